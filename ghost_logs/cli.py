@@ -1,0 +1,61 @@
+"""The ``ghost`` command line.
+
+Each command is a thin wrapper over a Python function. Commands from the other packages
+(``sim``, ``training``, ``dashboards``) plug in through the ``ghost.commands`` entry-point group,
+so this package imports none of them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from importlib.metadata import entry_points
+
+from ghost_logs.errors import GhostError
+
+Register = Callable[[argparse._SubParsersAction], None]
+
+
+def _builtin_registrars() -> list[Register]:
+    from ghost_logs import cli_logs
+
+    regs: list[Register] = [cli_logs.register]
+    try:  # the catalog commands live in ghost_logs too, but land in their own module
+        from ghost_logs import cli_catalog
+    except ImportError:
+        pass
+    else:
+        regs.append(cli_catalog.register)
+    return regs
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ghost", description="GHOST robot-learning data platform: log, index, slice, train, evaluate, look."
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for register in _builtin_registrars():
+        register(sub)
+    for ep in sorted(entry_points(group="ghost.commands"), key=lambda e: e.name):
+        ep.load()(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run a ``ghost`` command; a :class:`GhostError` is printed on one line, exit status 2."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        rc = args.func(args)
+    except GhostError as exc:
+        print(f"ghost: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ghost: interrupted", file=sys.stderr)
+        return 130
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
