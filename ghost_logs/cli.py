@@ -8,6 +8,7 @@ so this package imports none of them.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Callable, Sequence
 from importlib.metadata import entry_points
@@ -17,16 +18,20 @@ from ghost_logs.errors import GhostError
 Register = Callable[[argparse._SubParsersAction], None]
 
 
-def _builtin_registrars() -> list[Register]:
-    from ghost_logs import cli_logs
+# Modules of this package that add commands; each has ``register(subparsers)``.
+_COMMAND_MODULES = ("cli_logs", "cli_catalog", "cli_ingest")
 
-    regs: list[Register] = [cli_logs.register]
-    try:  # the catalog commands live in ghost_logs too, but land in their own module
-        from ghost_logs import cli_catalog
-    except ImportError:
-        pass
-    else:
-        regs.append(cli_catalog.register)
+
+def _builtin_registrars() -> list[Register]:
+    regs: list[Register] = []
+    for name in _COMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"ghost_logs.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"ghost_logs.{name}":
+                raise
+            continue
+        regs.append(module.register)
     return regs
 
 
