@@ -1,0 +1,142 @@
+"""Human sub-goal annotations, kept in a JSON sidecar beside the episode: ``<episode>.annotations.json``.
+
+Why a sidecar: the ``.mcap`` is the recording and is never rewritten (its content hash is what
+splits pin); the sidecar is small, human-readable, travels with the episode when the folder is
+copied, and survives any re-index because the catalog is rebuilt *from* it.
+
+Rule: when a sidecar exists, its list *is* the episode's annotation sub-goals and replaces any
+``source=annotation`` sub-goals recorded in the file (the first edit copies those in, so nothing
+is lost). Sub-goals extracted from the gripper are never edited here. An annotation holds only
+the step and label; its keypoints are read from the episode's ``/ee/keypoints`` at that step when
+the catalog is built, so they can never disagree with the recording.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ghost_logs.errors import CatalogError
+from ghost_logs.workspace import annotations_path
+
+FORMAT = "ghost.annotations/1"
+
+
+@dataclass(frozen=True)
+class Annotation:
+    step: int
+    label: str
+    annotator: str = ""
+    edited_at: str = ""
+
+
+@dataclass
+class AnnotationFile:
+    episode_id: str
+    annotations: list[Annotation]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            "episode_id": self.episode_id,
+            "annotations": [a.__dict__ for a in sorted(self.annotations, key=lambda a: a.step)],
+        }
+
+
+def read_annotations(path: Path) -> AnnotationFile:
+    """Parse a sidecar; :class:`CatalogError` naming the file when it is not a valid one."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CatalogError(f"{path}: annotation sidecar is not readable JSON ({exc}); fix or delete it") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise CatalogError(f"{path}: not a GHOST annotation sidecar (format must be {FORMAT!r}); fix or delete it")
+    out = []
+    seen: set[int] = set()
+    for i, a in enumerate(data.get("annotations", [])):
+        try:
+            step, label = int(a["step"]), str(a["label"])
+        except (KeyError, TypeError, ValueError):
+            raise CatalogError(f"{path}: annotation #{i} needs an integer 'step' and a 'label'") from None
+        if step < 0 or not label or step in seen:
+            raise CatalogError(f"{path}: annotation #{i} (step {step}, label {label!r}) is negative, unlabelled or a duplicate step")
+        seen.add(step)
+        out.append(Annotation(step, label, str(a.get("annotator", "")), str(a.get("edited_at", ""))))
+    return AnnotationFile(str(data.get("episode_id", "")), sorted(out, key=lambda a: a.step))
+
+
+def write_annotations(path: Path, doc: AnnotationFile) -> None:
+    """Write atomically: a reader (or ``ghost index``) sees the old file or the new one, never half."""
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(doc.to_json(), f, indent=2)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def annotate(
+    episode: str | os.PathLike[str],
+    step: int,
+    label: str | None = None,
+    *,
+    remove: bool = False,
+    move_to: int | None = None,
+    annotator: str = "",
+) -> Path:
+    """Add (or relabel) the annotation at ``step``; or ``remove`` it; or move it to ``move_to``.
+
+    Returns the sidecar path. The episode file is opened only to learn its id, step count and
+    recorded annotations. The next ``ghost index`` re-reads this episode's sub-goals.
+    """
+    from ghost_logs.reader import EpisodeReader  # the reader pulls in cv2; keep `import` of this module light
+
+    ep = Path(episode)
+    with EpisodeReader(ep) as r:
+        episode_id = r.record.episode_id
+        num_steps = r.num_steps
+        recorded = [s for s in r.subgoals() if s.source == "annotation"]
+    side = annotations_path(ep)
+    if side.exists():
+        doc = read_annotations(side)
+        if doc.episode_id and doc.episode_id != episode_id:
+            raise CatalogError(
+                f"{side}: belongs to episode {doc.episode_id}, but {ep} is episode {episode_id}; move or delete the sidecar"
+            )
+    else:
+        doc = AnnotationFile(episode_id, [Annotation(s.step, s.label, "recorded") for s in recorded])
+    by_step = {a.step: a for a in doc.annotations}
+    now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+    def check_step(k: int) -> None:
+        if not 0 <= k < num_steps:
+            raise CatalogError(f"{ep}: step {k} is out of range; the episode has steps 0..{num_steps - 1}")
+
+    check_step(step)
+    if remove or move_to is not None:
+        if step not in by_step:
+            have = ", ".join(str(k) for k in sorted(by_step)) or "none"
+            raise CatalogError(f"{ep}: no annotation at step {step} (annotated steps: {have}); gripper sub-goals cannot be edited")
+        old = by_step.pop(step)
+        if move_to is not None:
+            check_step(move_to)
+            if move_to in by_step:
+                raise CatalogError(f"{ep}: step {move_to} already has annotation {by_step[move_to].label!r}; remove it first")
+            by_step[move_to] = Annotation(move_to, label or old.label, annotator, now)
+    else:
+        if not label:
+            raise CatalogError("give --label for a new annotation (or --remove / --move-to to edit one)")
+        by_step[step] = Annotation(step, label, annotator, now)
+    doc = AnnotationFile(episode_id, sorted(by_step.values(), key=lambda a: a.step))
+    write_annotations(side, doc)
+    return side

@@ -1,0 +1,167 @@
+"""The catalog's tables: one DDL string per table, in the order they are created.
+
+The catalog is derived from the episode files and can always be rebuilt, so a catalog whose
+``schema_version`` differs from :data:`SCHEMA_VERSION` is rebuilt from scratch rather than migrated.
+Child tables are keyed by ``episode_id``; ``episodes`` is keyed by ``path`` because a file that
+does not decode (status ``invalid``) has no episode id but still has a row.
+Child tables carry no primary key: their rows are only ever replaced per episode, and an ART
+index on 10^7 step rows would slow every insert. Units are in the column names;
+``docs/catalog.md`` documents every column.
+"""
+
+from __future__ import annotations
+
+SCHEMA_VERSION = 1
+
+# Tables filled from episode files (rows of one file are replaced together).
+EPISODE_TABLES = ("cameras", "subgoals", "steps", "outcomes", "goal_predictions")
+# Every table a user predicate may name (in a sub-query).
+QUERYABLE_TABLES = ("episodes", *EPISODE_TABLES, "runs", "splits")
+
+DDL: dict[str, str] = {
+    "catalog_meta": """
+        CREATE TABLE catalog_meta (
+            key VARCHAR PRIMARY KEY,
+            value VARCHAR NOT NULL
+        )""",
+    "episodes": """
+        CREATE TABLE episodes (
+            path VARCHAR PRIMARY KEY,          -- relative to the workspace when inside it, else absolute
+            episode_id VARCHAR,                -- NULL when the file could not be decoded
+            status VARCHAR NOT NULL,           -- ok | incomplete | invalid
+            reason VARCHAR NOT NULL,           -- why incomplete/invalid ('' when ok)
+            size_bytes BIGINT NOT NULL,
+            mtime_ns BIGINT NOT NULL,
+            sha256 VARCHAR NOT NULL,           -- of the whole .mcap file
+            annotations_path VARCHAR,          -- sidecar of human sub-goal annotations, if any
+            annotations_sha256 VARCHAR,        -- of the sidecar; NULL without one
+            duplicate_of VARCHAR,              -- path already indexed with the same episode_id
+            indexed_at TIMESTAMPTZ NOT NULL,
+            kind VARCHAR,                      -- teleop | human | rollout
+            embodiment VARCHAR,
+            task VARCHAR,
+            instruction VARCHAR,
+            objects VARCHAR[],
+            variant VARCHAR,
+            source VARCHAR,                    -- sim | real
+            fps DOUBLE,
+            seed BIGINT,
+            operator VARCHAR,
+            policy VARCHAR,
+            checkpoint VARCHAR,
+            extra_json VARCHAR,                -- the record's free-form extra.* fields, a JSON object
+            success BOOLEAN,
+            steps_completed INTEGER,
+            steps_total INTEGER,
+            score DOUBLE,
+            failure_reason VARCHAR,
+            record_status VARCHAR,             -- complete | incomplete, as written in the file
+            num_steps INTEGER,
+            start_time_ns BIGINT,
+            end_time_ns BIGINT,
+            duration_s DOUBLE,
+            cameras VARCHAR[],
+            num_subgoals INTEGER,
+            num_outcomes INTEGER,
+            num_goal_predictions INTEGER,
+            recorded_at VARCHAR,
+            format_version VARCHAR,
+            software_version VARCHAR
+        )""",
+    "cameras": """
+        CREATE TABLE cameras (
+            episode_id VARCHAR NOT NULL,
+            camera VARCHAR NOT NULL,
+            width_px INTEGER NOT NULL,
+            height_px INTEGER NOT NULL,
+            K DOUBLE[3][3] NOT NULL,           -- pixels, row-major
+            D DOUBLE[] NOT NULL,               -- plumb_bob distortion
+            T_world_optical DOUBLE[4][4] NOT NULL,  -- metres; maps <camera>_optical points into world
+            has_depth BOOLEAN NOT NULL
+        )""",
+    "subgoals": """
+        CREATE TABLE subgoals (
+            episode_id VARCHAR NOT NULL,
+            source VARCHAR NOT NULL,           -- gripper | annotation
+            origin VARCHAR NOT NULL,           -- file | sidecar (where the sub-goal was read from)
+            "index" INTEGER NOT NULL,          -- 0-based order within (episode, source)
+            step INTEGER NOT NULL,
+            log_time_ns BIGINT,
+            time_s DOUBLE,                     -- since the episode's first step
+            label VARCHAR NOT NULL,
+            keypoints_m DOUBLE[3][4] NOT NULL  -- 4 keypoints x (x, y, z), world, metres
+        )""",
+    "steps": """
+        CREATE TABLE steps (
+            episode_id VARCHAR NOT NULL,
+            step INTEGER NOT NULL,
+            log_time_ns BIGINT NOT NULL,
+            time_s DOUBLE NOT NULL,            -- since the episode's first step
+            gripper_opening_m DOUBLE,
+            gripper_closed BOOLEAN,
+            keypoints_m DOUBLE[3][4],          -- 4 keypoints x (x, y, z), world, metres; NULL if not logged
+            keypoint_confidence FLOAT[4],
+            action DOUBLE[10]                  -- position m (3), 6D rotation (6), gripper opening m (1)
+        )""",
+    "outcomes": """
+        CREATE TABLE outcomes (
+            episode_id VARCHAR NOT NULL,
+            subgoal_index INTEGER NOT NULL,
+            label VARCHAR NOT NULL,
+            step INTEGER NOT NULL,
+            log_time_ns BIGINT,
+            time_s DOUBLE,
+            success BOOLEAN NOT NULL,
+            failure_reason VARCHAR NOT NULL
+        )""",
+    "goal_predictions": """
+        CREATE TABLE goal_predictions (
+            episode_id VARCHAR NOT NULL,
+            step INTEGER NOT NULL,
+            subgoal_index INTEGER NOT NULL,
+            policy VARCHAR NOT NULL,
+            log_time_ns BIGINT,
+            time_s DOUBLE,
+            num_components INTEGER NOT NULL,
+            weights DOUBLE[] NOT NULL,
+            means_m DOUBLE[3][4][] NOT NULL,   -- K components x 4 keypoints x (x, y, z)
+            sampled_m DOUBLE[3][4] NOT NULL,
+            target_m DOUBLE[3][4],             -- the true sub-goal; NULL when unknown
+            target_source VARCHAR,             -- message | subgoal | NULL
+            error_m DOUBLE[4],                 -- ||sampled - target|| per keypoint, metres
+            mean_error_m DOUBLE,
+            best_component_error_m DOUBLE,     -- min over components of the mean keypoint error
+            sigma_m DOUBLE,
+            nll DOUBLE                         -- NaN when the writer did not know it
+        )""",
+    "runs": """
+        CREATE TABLE runs (
+            run_id VARCHAR PRIMARY KEY,
+            name VARCHAR,
+            method VARCHAR,
+            split VARCHAR,
+            created_at TIMESTAMPTZ,
+            status VARCHAR,
+            config_json VARCHAR,
+            checkpoint_path VARCHAR
+        )""",
+    "splits": """
+        CREATE TABLE splits (
+            name VARCHAR PRIMARY KEY,
+            path VARCHAR NOT NULL,
+            size_bytes BIGINT NOT NULL,
+            mtime_ns BIGINT NOT NULL,
+            created_at VARCHAR,
+            predicate VARCHAR,
+            params_json VARCHAR,
+            seed BIGINT,
+            val_frac DOUBLE,
+            stratify VARCHAR,
+            num_train INTEGER,
+            num_val INTEGER
+        )""",
+}
+
+INDEXES = (
+    "CREATE INDEX episodes_episode_id ON episodes (episode_id)",
+)

@@ -1,0 +1,275 @@
+"""One episode file -> its catalog rows (Polars frames), or an ``invalid`` episodes row with the reason.
+
+This is the only place the indexer reads an episode, and it reads only the summary, the
+calibration and the small topics (never an image chunk): ``EpisodeReader`` opens the summary,
+``trajectory()`` decodes ``/ee/keypoints`` and ``/action``, then sub-goals, outcomes and goal
+predictions are read from their own topics.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from ghost_logs.annotations import read_annotations
+from ghost_logs.errors import GhostError
+
+KP = pl.Array(pl.Float64, (4, 3))
+
+# Polars schema of each table, in the DDL's column names (inserted BY NAME).
+SCHEMAS: dict[str, dict[str, pl.DataType]] = {
+    "episodes": {
+        "path": pl.Utf8, "episode_id": pl.Utf8, "status": pl.Utf8, "reason": pl.Utf8, "size_bytes": pl.Int64,
+        "mtime_ns": pl.Int64, "sha256": pl.Utf8, "annotations_path": pl.Utf8, "annotations_sha256": pl.Utf8,
+        "duplicate_of": pl.Utf8, "indexed_at": pl.Datetime("us", "UTC"), "kind": pl.Utf8, "embodiment": pl.Utf8,
+        "task": pl.Utf8, "instruction": pl.Utf8, "objects": pl.List(pl.Utf8), "variant": pl.Utf8, "source": pl.Utf8,
+        "fps": pl.Float64, "seed": pl.Int64, "operator": pl.Utf8, "policy": pl.Utf8, "checkpoint": pl.Utf8,
+        "extra_json": pl.Utf8, "success": pl.Boolean, "steps_completed": pl.Int32, "steps_total": pl.Int32,
+        "score": pl.Float64, "failure_reason": pl.Utf8, "record_status": pl.Utf8, "num_steps": pl.Int32,
+        "start_time_ns": pl.Int64, "end_time_ns": pl.Int64, "duration_s": pl.Float64, "cameras": pl.List(pl.Utf8),
+        "num_subgoals": pl.Int32, "num_outcomes": pl.Int32, "num_goal_predictions": pl.Int32,
+        "recorded_at": pl.Utf8, "format_version": pl.Utf8, "software_version": pl.Utf8,
+    },
+    "cameras": {
+        "episode_id": pl.Utf8, "camera": pl.Utf8, "width_px": pl.Int32, "height_px": pl.Int32,
+        "K": pl.Array(pl.Float64, (3, 3)), "D": pl.List(pl.Float64), "T_world_optical": pl.Array(pl.Float64, (4, 4)),
+        "has_depth": pl.Boolean,
+    },
+    "subgoals": {
+        "episode_id": pl.Utf8, "source": pl.Utf8, "origin": pl.Utf8, "index": pl.Int32, "step": pl.Int32,
+        "log_time_ns": pl.Int64, "time_s": pl.Float64, "label": pl.Utf8, "keypoints_m": KP,
+    },
+    "steps": {
+        "episode_id": pl.Utf8, "step": pl.Int32, "log_time_ns": pl.Int64, "time_s": pl.Float64,
+        "gripper_opening_m": pl.Float64, "gripper_closed": pl.Boolean, "keypoints_m": KP,
+        "keypoint_confidence": pl.Array(pl.Float32, 4), "action": pl.Array(pl.Float64, 10),
+    },
+    "outcomes": {
+        "episode_id": pl.Utf8, "subgoal_index": pl.Int32, "label": pl.Utf8, "step": pl.Int32,
+        "log_time_ns": pl.Int64, "time_s": pl.Float64, "success": pl.Boolean, "failure_reason": pl.Utf8,
+    },
+    "goal_predictions": {
+        "episode_id": pl.Utf8, "step": pl.Int32, "subgoal_index": pl.Int32, "policy": pl.Utf8,
+        "log_time_ns": pl.Int64, "time_s": pl.Float64, "num_components": pl.Int32, "weights": pl.List(pl.Float64),
+        "means_m": pl.List(KP), "sampled_m": KP, "target_m": KP, "target_source": pl.Utf8,
+        "error_m": pl.Array(pl.Float64, 4), "mean_error_m": pl.Float64, "best_component_error_m": pl.Float64,
+        "sigma_m": pl.Float64, "nll": pl.Float64,
+    },
+}
+
+HASH_BLOCK = 1 << 20
+
+
+def sha256_file(path: Path) -> str:
+    """Streamed, so memory stays flat for multi-GB episodes (~700 MB/s here)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(HASH_BLOCK):
+            h.update(block)
+    return h.hexdigest()
+
+
+def frame(table: str, rows: list[dict[str, Any]]) -> pl.DataFrame:
+    return pl.DataFrame(rows, schema=SCHEMAS[table], orient="row") if rows else pl.DataFrame(schema=SCHEMAS[table])
+
+
+@dataclass
+class FileStat:
+    key: str                # catalog path
+    path: Path              # where it is now
+    size_bytes: int
+    mtime_ns: int
+    sha256: str
+    annotations_path: Path | None = None
+    annotations_sha256: str | None = None
+
+
+@dataclass
+class EpisodeRows:
+    """Everything one file contributes to the catalog."""
+
+    episode: dict[str, Any]
+    tables: dict[str, pl.DataFrame] = field(default_factory=dict)
+
+    @property
+    def episode_id(self) -> str | None:
+        return self.episode.get("episode_id")
+
+    @property
+    def status(self) -> str:
+        return str(self.episode["status"])
+
+
+def _base_row(st: FileStat, now: _dt.datetime) -> dict[str, Any]:
+    return {
+        "path": st.key, "size_bytes": st.size_bytes, "mtime_ns": st.mtime_ns, "sha256": st.sha256,
+        "annotations_path": None if st.annotations_path is None else str(st.annotations_path.name),
+        "annotations_sha256": st.annotations_sha256, "indexed_at": now, "duplicate_of": None, "reason": "",
+    }
+
+
+def invalid_rows(st: FileStat, reason: str, now: _dt.datetime, *, episode_id: str | None = None,
+                 duplicate_of: str | None = None) -> EpisodeRows:
+    row = _base_row(st, now)
+    row.update(status="invalid", reason=reason, episode_id=episode_id, duplicate_of=duplicate_of)
+    return EpisodeRows(row, {})
+
+
+def _kp_or_none(a: np.ndarray) -> list[list[float]] | None:
+    return None if not np.all(np.isfinite(a)) else a.tolist()
+
+
+def read_episode_rows(st: FileStat, now: _dt.datetime | None = None) -> EpisodeRows:
+    """Read one file. Never raises for a bad file: it becomes an ``invalid`` row with the reason."""
+    now = now or _dt.datetime.now(_dt.UTC)
+    try:
+        return _read(st, now)
+    except GhostError as exc:
+        return invalid_rows(st, str(exc), now)
+    except Exception as exc:  # a reader bug on a strange file must still leave a row, not a crash
+        return invalid_rows(st, f"{st.path}: unexpected {type(exc).__name__} while reading: {exc}", now)
+
+
+def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
+    from ghost_logs.reader import EpisodeReader  # heavy import (cv2); only the indexer needs it
+
+    with EpisodeReader(st.path) as r:
+        rec = r.record
+        cams = r.cameras
+        topics = dict(r.topics)
+        traj = r.trajectory()
+        file_subgoals = r.subgoals()
+        outcomes = r.outcomes()
+        goals = r.goal_predictions()
+    eid = rec.episode_id
+    info, out = rec.info, rec.outcome
+    t = traj["log_time_ns"]
+    n = len(t)
+    t0 = int(t[0]) if n else rec.start_time_ns
+
+    def rel_s(t_ns: int | None) -> float | None:
+        return None if t_ns is None else (int(t_ns) - t0) / 1e9
+
+    status, reason = ("ok", "") if rec.status == "complete" else (
+        "incomplete", f"{st.path}: the record says '{rec.status}' (recovered from an unclosed recording)")
+    uncalibrated = sorted(
+        tp.split("/")[2] for tp in topics if tp.startswith("/cameras/") and tp.split("/")[2] not in cams
+        and tp.endswith("/image")
+    )
+    if uncalibrated:
+        return invalid_rows(
+            st, f"{st.path}: images from camera(s) {', '.join(uncalibrated)} but no calibration (camera_info and "
+            "/tf_static world->optical); re-record or re-import with calibration", now, episode_id=eid)
+
+    kp = traj["keypoints"]
+    conf = traj["keypoint_confidence"]
+    grip = traj["gripper_opening_m"]
+    closed = traj["gripper_closed"]
+    action = traj["action"]
+    steps = pl.DataFrame(
+        {
+            "episode_id": [eid] * n, "step": np.arange(n, dtype=np.int32), "log_time_ns": t.astype(np.int64),
+            "time_s": (t - t0) / 1e9,
+            "gripper_opening_m": grip,
+            "gripper_closed": closed,
+            "keypoints_m": pl.Series(kp, dtype=KP),
+            "keypoint_confidence": pl.Series(conf.astype(np.float32), dtype=pl.Array(pl.Float32, 4)),
+            "action": pl.Series(action if action is not None else np.full((n, 10), np.nan),
+                                dtype=pl.Array(pl.Float64, 10)),
+        },
+        schema=SCHEMAS["steps"],
+    )
+    # A step whose keypoints message is missing has NaN there: store NULL, not NaN.
+    kp_missing = ~np.all(np.isfinite(kp.reshape(n, -1)), axis=1) if n else np.zeros(0, bool)
+    act_missing = np.ones(n, bool) if action is None else ~np.all(np.isfinite(action), axis=1)
+    steps = steps.with_columns(
+        pl.when(pl.Series(kp_missing)).then(None).otherwise(pl.col(c)).alias(c)
+        for c in ("keypoints_m", "keypoint_confidence", "gripper_opening_m", "gripper_closed")
+    ).with_columns(pl.when(pl.Series(act_missing)).then(None).otherwise(pl.col("action")).alias("action"))
+
+    # Sub-goals: the file's gripper ones always; annotations from the sidecar when there is one.
+    subgoal_rows: list[dict[str, Any]] = []
+    sidecar = None
+    if st.annotations_path is not None:
+        try:
+            sidecar = read_annotations(st.annotations_path)
+        except GhostError as exc:
+            return invalid_rows(st, str(exc), now, episode_id=eid)
+        if sidecar.episode_id and sidecar.episode_id != eid:
+            return invalid_rows(st, f"{st.annotations_path}: annotations are for episode {sidecar.episode_id}, "
+                                f"not {eid}; move or delete the sidecar", now, episode_id=eid)
+    for sg in file_subgoals:
+        if sidecar is not None and sg.source == "annotation":
+            continue
+        subgoal_rows.append({"episode_id": eid, "source": sg.source, "origin": "file", "index": sg.index,
+                             "step": sg.step, "log_time_ns": sg.log_time_ns, "time_s": rel_s(sg.log_time_ns),
+                             "label": sg.label, "keypoints_m": sg.keypoints.tolist()})
+    if sidecar is not None:
+        for i, a in enumerate(sidecar.annotations):
+            if a.step >= n or not np.all(np.isfinite(kp[a.step])):
+                return invalid_rows(
+                    st, f"{st.annotations_path}: annotation {a.label!r} at step {a.step} has no keypoints in the "
+                    f"episode ({n} steps); fix it with `ghost annotate {st.path} --step {a.step} --remove`", now,
+                    episode_id=eid)
+            subgoal_rows.append({"episode_id": eid, "source": "annotation", "origin": "sidecar", "index": i,
+                                 "step": a.step, "log_time_ns": int(t[a.step]), "time_s": rel_s(int(t[a.step])),
+                                 "label": a.label, "keypoints_m": kp[a.step].tolist()})
+
+    outcome_rows = [
+        {"episode_id": eid, "subgoal_index": o.subgoal_index, "label": o.label, "step": o.step,
+         "log_time_ns": o.log_time_ns, "time_s": rel_s(o.log_time_ns), "success": bool(o.success),
+         "failure_reason": o.failure_reason}
+        for o in outcomes
+    ]
+
+    # The true sub-goal of a prediction: the message's target, else the episode's sub-goal of that index.
+    truth = {}
+    for row in subgoal_rows:
+        if row["source"] == "gripper" or row["index"] not in truth:
+            truth[row["index"]] = np.asarray(row["keypoints_m"])
+    goal_rows = []
+    for g in goals:
+        target, target_source = (g.target, "message") if g.target is not None else (
+            (truth[g.subgoal_index], "subgoal") if g.subgoal_index in truth else (None, None))
+        err = best = mean = None
+        if target is not None:
+            e = np.linalg.norm(g.sampled - target, axis=1)
+            err, mean = e.tolist(), float(e.mean())
+            best = float(np.linalg.norm(g.means - target[None], axis=2).mean(axis=1).min()) if len(g.weights) else None
+        goal_rows.append({
+            "episode_id": eid, "step": g.step, "subgoal_index": g.subgoal_index, "policy": g.policy,
+            "log_time_ns": g.log_time_ns, "time_s": rel_s(g.log_time_ns), "num_components": len(g.weights),
+            "weights": g.weights.tolist(), "means_m": g.means.tolist(), "sampled_m": g.sampled.tolist(),
+            "target_m": None if target is None else np.asarray(target).tolist(), "target_source": target_source,
+            "error_m": err, "mean_error_m": mean, "best_component_error_m": best, "sigma_m": g.sigma_m, "nll": g.nll,
+        })
+
+    camera_rows = [
+        {"episode_id": eid, "camera": c.name, "width_px": c.width, "height_px": c.height, "K": c.K.tolist(),
+         "D": c.D.tolist(), "T_world_optical": c.T_world_optical.tolist(), "has_depth": c.has_depth}
+        for c in cams.values()
+    ]
+
+    row = _base_row(st, now)
+    row.update(
+        episode_id=eid, status=status, reason=reason, kind=info.kind, embodiment=info.embodiment, task=info.task,
+        instruction=info.instruction, objects=list(info.objects), variant=info.variant, source=info.source,
+        fps=info.fps, seed=info.seed, operator=info.operator, policy=info.policy, checkpoint=info.checkpoint,
+        extra_json=json.dumps(info.extra, sort_keys=True), success=out.success, steps_completed=out.steps_completed,
+        steps_total=out.steps_total, score=out.score, failure_reason=out.failure_reason, record_status=rec.status,
+        num_steps=n, start_time_ns=rec.start_time_ns, end_time_ns=rec.end_time_ns, duration_s=rec.duration_s,
+        cameras=sorted(cams), num_subgoals=len(subgoal_rows), num_outcomes=len(outcome_rows),
+        num_goal_predictions=len(goal_rows), recorded_at=rec.recorded_at, format_version=rec.format_version,
+        software_version=rec.software_version,
+    )
+    return EpisodeRows(row, {
+        "cameras": frame("cameras", camera_rows), "subgoals": frame("subgoals", subgoal_rows), "steps": steps,
+        "outcomes": frame("outcomes", outcome_rows), "goal_predictions": frame("goal_predictions", goal_rows),
+    })

@@ -1,0 +1,332 @@
+"""``ghost index``: build or refresh ``<workspace>/catalog.duckdb`` from the episode files.
+
+Incremental rules (docs/catalog.md):
+
+* a known file whose size and mtime are unchanged is not opened at all;
+* when size or mtime changed, the file is hashed (sha256, streamed); an unchanged hash only
+  refreshes size/mtime, a changed hash re-reads the file;
+* a sidecar of annotations is hashed every run (it is a few hundred bytes); a changed sidecar
+  re-reads its episode;
+* a file that is gone loses its rows; a new file is hashed and read.
+
+Concurrency: writers serialize on ``catalog.lock`` (``flock``); a second ``ghost index`` waits up
+to ``wait_s`` then fails clearly. Readers never see a write in progress: changes are applied to a
+copy (``.catalog.duckdb.tmp-<pid>``) in one transaction per batch of files, checkpointed, and the
+copy atomically replaces ``catalog.duckdb`` (``os.replace``). DuckDB lets only one *process* hold
+a write handle and refuses read-only opens meanwhile, so writing in place would lock dashboards
+out for the whole write; the copy costs one file copy per run that changes something, and nothing
+when nothing changed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import fcntl
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import duckdb
+import polars as pl
+
+from ghost_logs.catalog_schema import DDL, EPISODE_TABLES, INDEXES, SCHEMA_VERSION
+from ghost_logs.episode_rows import EpisodeRows, FileStat, frame, invalid_rows, read_episode_rows, sha256_file
+from ghost_logs.errors import CatalogError
+from ghost_logs.workspace import Workspace, annotations_path, find_episode_files
+
+BATCH_FILES = 128  # files per write transaction: bounded memory, one transaction per file group
+
+Progress = Callable[[int, int, str], None]
+
+
+@dataclass
+class IndexReport:
+    workspace: Path
+    added: list[str] = field(default_factory=list)
+    updated: list[str] = field(default_factory=list)
+    removed: list[str] = field(default_factory=list)
+    touched: list[str] = field(default_factory=list)      # size/mtime changed, content hash did not
+    unchanged: int = 0
+    invalid: list[tuple[str, str]] = field(default_factory=list)   # (path, reason) of files read this run
+    hashed: int = 0
+    files_read: int = 0
+    wrote: bool = False
+    seconds: float = 0.0
+
+    def summary(self) -> str:
+        s = (f"indexed {self.workspace}: {len(self.added)} added, {len(self.updated)} updated, "
+             f"{len(self.removed)} removed, {self.unchanged + len(self.touched)} unchanged, "
+             f"{len(self.invalid)} invalid ({self.seconds:.2f} s)")
+        return s
+
+
+@contextlib.contextmanager
+def writer_lock(ws: Workspace, wait_s: float) -> Iterator[None]:
+    """Exclusive lock on ``catalog.lock``; waits up to ``wait_s`` seconds for another writer."""
+    ws.root.mkdir(parents=True, exist_ok=True)
+    fd = os.open(ws.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        deadline = time.monotonic() + wait_s
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+                    raise CatalogError(
+                        f"{ws.lock_path}: another `ghost index` (pid {holder}) is writing this catalog; waited "
+                        f"{wait_s:.0f} s. Run again when it finishes, or pass a longer --wait"
+                    ) from None
+                time.sleep(0.05)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the flock
+
+
+def _known_state(catalog: Path) -> tuple[dict[str, dict[str, Any]], dict[str, tuple[int, int]]] | None:
+    """Current rows ``{path: episode row}`` and ``{split: (size, mtime)}``; None when a rebuild is needed."""
+    if not catalog.exists():
+        return None
+    try:
+        con = duckdb.connect(str(catalog), read_only=True)
+    except duckdb.Error as exc:
+        raise CatalogError(f"{catalog}: cannot be opened ({exc}); delete it and run `ghost index` to rebuild") from None
+    try:
+        ver = con.execute("SELECT value FROM catalog_meta WHERE key = 'schema_version'").fetchone()
+        if ver is None or int(ver[0]) != SCHEMA_VERSION:
+            return None
+        cols = ["path", "episode_id", "status", "size_bytes", "mtime_ns", "sha256", "annotations_sha256", "duplicate_of"]
+        rows = con.execute(f"SELECT {', '.join(cols)} FROM episodes").fetchall()
+        splits = con.execute("SELECT name, size_bytes, mtime_ns FROM splits").fetchall()
+    except duckdb.Error:
+        return None  # a catalog from an older layout: rebuild, it is derived data
+    finally:
+        con.close()
+    return {r[0]: dict(zip(cols, r, strict=True)) for r in rows}, {n: (s, m) for n, s, m in splits}
+
+
+def _sidecar(path: Path) -> tuple[Path | None, str | None]:
+    side = annotations_path(path)
+    if not side.is_file():
+        return None, None
+    return side, sha256_file(side)
+
+
+def _split_files(ws: Workspace) -> dict[str, tuple[Path, int, int]]:
+    if not ws.splits_dir.is_dir():
+        return {}
+    out = {}
+    for p in sorted(ws.splits_dir.glob("*.json")):
+        st = p.stat()
+        out[p.stem] = (p, st.st_size, st.st_mtime_ns)
+    return out
+
+
+def index_workspace(
+    workspace: str | os.PathLike[str] | Workspace,
+    paths: Iterable[str | os.PathLike[str]] = (),
+    *,
+    full: bool = False,
+    wait_s: float = 60.0,
+    progress: Progress | None = None,
+) -> IndexReport:
+    """Build or refresh the workspace's catalog; see the module docstring for the rules."""
+    t_start = time.perf_counter()
+    ws = Workspace.of(workspace)
+    if not ws.root.is_dir():
+        raise CatalogError(f"{ws.root}: workspace folder does not exist; create it with an episodes/ folder inside")
+    report = IndexReport(ws.root)
+    with writer_lock(ws, wait_s):
+        state = None if full else _known_state(ws.catalog_path)
+        rebuild = state is None
+        known, known_splits = state if state is not None else ({}, {})
+
+        files = {ws.key(p): p for p in find_episode_files(ws, paths)}
+        for key in known:  # files indexed from extra paths stay while they exist
+            if key not in files and ws.resolve(key).is_file():
+                files[key] = ws.resolve(key)
+        report.removed = sorted(k for k in known if k not in files)
+
+        to_read: list[FileStat] = []
+        touched: list[FileStat] = []
+        unchanged: dict[str, FileStat] = {}
+        for key, path in sorted(files.items()):
+            st = path.stat()
+            side, side_hash = _sidecar(path)
+            old = known.get(key)
+            if old is not None and old["size_bytes"] == st.st_size and old["mtime_ns"] == st.st_mtime_ns:
+                digest = old["sha256"]  # size and mtime unchanged: trust the stored hash, do not open the file
+            else:
+                digest = sha256_file(path)
+                report.hashed += 1
+            fs = FileStat(key, path, st.st_size, st.st_mtime_ns, digest, side, side_hash)
+            if old is None or old["sha256"] != digest or old["annotations_sha256"] != side_hash:
+                to_read.append(fs)
+            elif (old["size_bytes"], old["mtime_ns"]) != (st.st_size, st.st_mtime_ns):
+                touched.append(fs)
+            else:
+                unchanged[key] = fs
+        # A duplicate is re-judged when the file it duplicated goes away or changes.
+        changed = set(report.removed) | {fs.key for fs in to_read}
+        for key in list(unchanged):
+            if known[key]["duplicate_of"] in changed:
+                to_read.append(unchanged.pop(key))
+        to_read += [fs for fs in touched if known[fs.key]["duplicate_of"] in changed]
+        touched = [fs for fs in touched if known[fs.key]["duplicate_of"] not in changed]
+        report.unchanged = len(unchanged)
+
+        splits_now = _split_files(ws)
+        splits_changed = {n: (s, m) for n, (_, s, m) in splits_now.items()} != known_splits
+        if not (rebuild or to_read or touched or report.removed or splits_changed):
+            report.seconds = time.perf_counter() - t_start
+            return report
+
+        # Read every changed file before taking any database handle (the slow part).
+        now = _dt.datetime.now(_dt.UTC)
+        results: list[EpisodeRows] = []
+        owner = {r["episode_id"]: k for k, r in known.items()
+                 if r["episode_id"] and r["duplicate_of"] is None and r["status"] != "invalid"}
+        rereads = {fs.key for fs in to_read} | set(report.removed)
+        owner = {e: k for e, k in owner.items() if k not in rereads}
+        for i, fs in enumerate(to_read):
+            if progress:
+                progress(i, len(to_read), fs.key)
+            rows = read_episode_rows(fs, now)
+            report.files_read += 1
+            eid = rows.episode_id
+            if rows.status != "invalid" and eid:
+                if eid in owner:
+                    rows = invalid_rows(fs, f"{fs.path}: duplicate episode_id {eid}, already indexed from "
+                                        f"{owner[eid]}; remove one copy", now, episode_id=eid, duplicate_of=owner[eid])
+                else:
+                    owner[eid] = fs.key
+            if rows.status == "invalid":
+                report.invalid.append((fs.key, rows.episode["reason"]))
+            (report.updated if fs.key in known else report.added).append(fs.key)
+            results.append(rows)
+        if progress:
+            progress(len(to_read), len(to_read), "")
+        report.touched = [fs.key for fs in touched]
+
+        _write(ws, rebuild, known, results, touched, report.removed, splits_now, now)
+        report.wrote = True
+    report.seconds = time.perf_counter() - t_start
+    return report
+
+
+def _owned_episode_id(row: dict[str, Any] | None) -> str | None:
+    """The episode id whose child rows belong to this episodes row (none for duplicates/invalid)."""
+    if row is None or row["status"] == "invalid" or row["duplicate_of"] is not None:
+        return None
+    return row["episode_id"]
+
+
+def _write(
+    ws: Workspace,
+    rebuild: bool,
+    known: dict[str, dict[str, Any]],
+    results: list[EpisodeRows],
+    touched: list[FileStat],
+    removed: list[str],
+    splits_now: dict[str, tuple[Path, int, int]],
+    now: _dt.datetime,
+) -> None:
+    tmp = ws.root / f".catalog.duckdb.tmp-{os.getpid()}"
+    for p in (tmp, Path(f"{tmp}.wal")):
+        p.unlink(missing_ok=True)
+    try:
+        if not rebuild:
+            shutil.copyfile(ws.catalog_path, tmp)
+        con = duckdb.connect(str(tmp))
+        try:
+            if rebuild:
+                for ddl in DDL.values():
+                    con.execute(ddl)
+                for ddl in INDEXES:
+                    con.execute(ddl)
+            meta = {"schema_version": str(SCHEMA_VERSION), "software_version": _software_version(),
+                    "updated_at": now.isoformat(timespec="seconds")}
+            con.execute("BEGIN")
+            con.execute("DELETE FROM catalog_meta")
+            con.executemany("INSERT INTO catalog_meta VALUES (?, ?)", list(meta.items()))
+            _delete_paths(con, removed, known)
+            for fs in touched:
+                con.execute("UPDATE episodes SET size_bytes = ?, mtime_ns = ?, indexed_at = ? WHERE path = ?",
+                            [fs.size_bytes, fs.mtime_ns, now, fs.key])
+            _refresh_splits(con, ws, splits_now)
+            con.execute("COMMIT")
+            for start in range(0, len(results), BATCH_FILES):
+                batch = results[start : start + BATCH_FILES]
+                con.execute("BEGIN")
+                _delete_paths(con, [r.episode["path"] for r in batch], known)
+                _insert(con, batch)
+                con.execute("COMMIT")
+            con.execute("CHECKPOINT")
+        finally:
+            con.close()
+        os.replace(tmp, ws.catalog_path)
+        dir_fd = os.open(ws.root, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    finally:
+        for p in (tmp, Path(f"{tmp}.wal")):
+            p.unlink(missing_ok=True)
+
+
+def _delete_paths(con: duckdb.DuckDBPyConnection, keys: list[str], known: dict[str, dict[str, Any]]) -> None:
+    if not keys:
+        return
+    ids = [e for e in (_owned_episode_id(known.get(k)) for k in keys) if e]
+    con.execute("DELETE FROM episodes WHERE path IN (SELECT unnest($k))", {"k": keys})
+    if ids:
+        for table in EPISODE_TABLES:
+            con.execute(f"DELETE FROM {table} WHERE episode_id IN (SELECT unnest($e))", {"e": ids})
+
+
+def _insert(con: duckdb.DuckDBPyConnection, batch: list[EpisodeRows]) -> None:
+    episodes = frame("episodes", [r.episode for r in batch])
+    con.register("new_episodes", episodes)
+    con.execute("INSERT INTO episodes BY NAME SELECT * FROM new_episodes")
+    con.unregister("new_episodes")
+    for table in EPISODE_TABLES:
+        parts = [r.tables[table] for r in batch if table in r.tables and r.tables[table].height]
+        if not parts:
+            continue
+        df = pl.concat(parts, how="vertical")
+        con.register("new_rows", df)
+        con.execute(f"INSERT INTO {table} BY NAME SELECT * FROM new_rows")
+        con.unregister("new_rows")
+
+
+def _refresh_splits(con: duckdb.DuckDBPyConnection, ws: Workspace, splits_now: dict[str, tuple[Path, int, int]]) -> None:
+    """Mirror ``splits/*.json`` into the ``splits`` table (the JSON files stay the truth)."""
+    con.execute("DELETE FROM splits")
+    for name, (path, size, mtime) in splits_now.items():
+        try:
+            d = json.loads(path.read_text(encoding="utf-8"))
+            counts = d.get("counts", {})
+            row = [name, ws.key(path), size, mtime, d.get("created_at"), d.get("predicate"),
+                   json.dumps(d.get("params", {}), sort_keys=True), d.get("seed"), d.get("val_frac"),
+                   d.get("stratify"), counts.get("train"), counts.get("val")]
+        except (OSError, ValueError, AttributeError):
+            row = [name, ws.key(path), size, mtime, None, None, None, None, None, None, None, None]
+        con.execute("INSERT INTO splits VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", row)
+
+
+def _software_version() -> str:
+    try:
+        from ghost_logs.version import SOFTWARE_VERSION
+    except ImportError:  # version.py lands with the reader/writer on main
+        return "0.0.0+source"
+    return SOFTWARE_VERSION

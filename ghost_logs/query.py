@@ -1,0 +1,203 @@
+"""Untrusted predicates: one SQL expression over the catalog, run read-only and sandboxed.
+
+Two layers, so that neither has to be perfect alone:
+
+1. **Shape check** (:func:`check_predicate`): the expression is tokenized and parsed by DuckDB
+   itself, inside ``SELECT * FROM <table> WHERE (<expr>)``. It must be one SELECT statement of
+   exactly that shape; it may not contain ``;``, comments, or parentheses that close the wrapper;
+   sub-queries may read only catalog tables; table functions (``read_csv``, ``glob``, ``range``...),
+   CTEs and the few scalar functions that reach outside the database are refused.
+2. **Sandbox** (:func:`sandboxed_connect`): the query runs on a read-only connection opened with
+   ``enable_external_access=false`` and ``lock_configuration=true``, so even a form the shape check
+   missed cannot read or write a file, attach a database, load an extension or change a setting.
+
+Values come in only as bound parameters (``$name``), never by string formatting.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import duckdb
+
+from ghost_logs.catalog_schema import QUERYABLE_TABLES
+from ghost_logs.errors import QueryError
+
+MAX_PREDICATE_CHARS = 10_000
+
+# Scalar functions that reach outside the database or its configuration. External access is off
+# in the sandbox anyway; refusing them here gives a clear message instead of a permission error.
+_REFUSED_FUNCTIONS = frozenset(
+    {
+        "getenv", "current_setting", "read_text", "read_blob", "read_csv", "read_csv_auto", "read_json",
+        "read_json_auto", "read_json_objects", "read_parquet", "parquet_scan", "glob", "query", "query_table",
+        "sniff_csv", "load", "install", "export", "import", "system", "shell",
+    }
+)
+
+_parser_lock = threading.Lock()
+_parser: duckdb.DuckDBPyConnection | None = None
+
+
+def _parser_connection() -> duckdb.DuckDBPyConnection:
+    """An in-memory connection, sandboxed too, used only to parse (connecting costs ~40 ms)."""
+    global _parser
+    if _parser is None:
+        _parser = duckdb.connect(
+            ":memory:", config={"enable_external_access": False, "lock_configuration": True}
+        )
+    return _parser
+
+
+def sandboxed_connect(path: str | Path) -> duckdb.DuckDBPyConnection:
+    """A read-only connection to the catalog file that cannot touch any other file or the network."""
+    return duckdb.connect(
+        str(path),
+        read_only=True,
+        config={"enable_external_access": False, "lock_configuration": True, "autoload_known_extensions": False},
+    )
+
+
+def _walk(node: Any) -> Iterator[dict[str, Any]]:
+    if isinstance(node, dict):
+        yield node
+        for v in node.values():
+            yield from _walk(v)
+    elif isinstance(node, list):
+        for v in node:
+            yield from _walk(v)
+
+
+def _check_tokens(expr: str) -> None:
+    try:
+        tokens = duckdb.tokenize(expr)
+    except Exception as exc:  # the tokenizer raises plain RuntimeError-like types
+        raise QueryError(f"predicate {expr!r} could not be tokenized ({exc})") from None
+    depth = 0
+    bounds = [t[0] for t in tokens] + [len(expr)]
+    for (offset, kind), end in zip(tokens, bounds[1:], strict=True):
+        text = expr[offset:end].strip()
+        if kind == duckdb.token_type.comment:
+            raise QueryError(f"predicate {expr!r}: comments are not allowed in a predicate; remove {text!r}")
+        if kind == duckdb.token_type.operator:
+            for ch in text:
+                if ch == ";":
+                    raise QueryError(
+                        f"predicate {expr!r}: ';' is not allowed; a predicate is one expression, not statements"
+                    )
+                depth += ch == "("
+                depth -= ch == ")"
+                if depth < 0:
+                    raise QueryError(f"predicate {expr!r}: unbalanced ')' at offset {offset}")
+    if depth != 0:
+        raise QueryError(f"predicate {expr!r}: unbalanced '('")
+
+
+def check_predicate(expr: str, table: str) -> str:
+    """Validate ``expr`` as a predicate over ``table``; return the SELECT that runs it.
+
+    Raises :class:`QueryError` saying what is refused and why.
+    """
+    if table not in QUERYABLE_TABLES:
+        raise QueryError(f"unknown catalog table {table!r}; tables are {', '.join(QUERYABLE_TABLES)}")
+    if not isinstance(expr, str) or not expr.strip():
+        raise QueryError("the predicate is empty; give one SQL expression, e.g. \"task = 'mug-in-bin'\"")
+    if len(expr) > MAX_PREDICATE_CHARS:
+        raise QueryError(f"the predicate is {len(expr)} characters long; the limit is {MAX_PREDICATE_CHARS}")
+    _check_tokens(expr)
+    sql = f"SELECT * FROM {table} WHERE (\n{expr}\n)"
+    try:
+        statements = duckdb.extract_statements(sql)
+    except duckdb.Error as exc:
+        raise QueryError(f"predicate {expr!r} is not valid SQL: {_first_line(exc)}") from None
+    if len(statements) != 1 or statements[0].type != duckdb.StatementType.SELECT:
+        raise QueryError(f"predicate {expr!r} must be one expression, not a statement or several")
+    with _parser_lock:
+        raw = _parser_connection().execute("SELECT json_serialize_sql($q)", {"q": sql}).fetchone()
+    ast = json.loads(raw[0]) if raw else {"error": True}
+    if ast.get("error"):
+        raise QueryError(f"predicate {expr!r} is not valid SQL: {ast.get('error_message', 'parse error')}")
+    stmts = ast["statements"]
+    node = stmts[0]["node"] if len(stmts) == 1 else {}
+    if (
+        node.get("type") != "SELECT_NODE"
+        or node.get("modifiers")
+        or node.get("group_expressions")
+        or node.get("having")
+        or node.get("qualify")
+        or (node.get("from_table") or {}).get("table_name") != table
+    ):
+        raise QueryError(f"predicate {expr!r} must be a single expression for a WHERE clause")
+    _check_nodes(expr, node.get("where_clause"))
+    return sql
+
+
+def _check_nodes(expr: str, where: Any) -> None:
+    for n in _walk(where):
+        kind = n.get("type")
+        if kind == "TABLE_FUNCTION":
+            name = (n.get("function") or {}).get("function_name", "?")
+            raise QueryError(f"predicate {expr!r}: table function {name}() is not allowed; query catalog tables only")
+        if kind == "BASE_TABLE":
+            name = n.get("table_name", "")
+            if n.get("schema_name") or n.get("catalog_name") or name not in QUERYABLE_TABLES:
+                raise QueryError(
+                    f"predicate {expr!r}: table {name!r} is not a catalog table; use one of {', '.join(QUERYABLE_TABLES)}"
+                )
+        if kind in ("SELECT_NODE", "SET_OPERATION_NODE", "RECURSIVE_CTE_NODE", "CTE_NODE"):
+            if (n.get("cte_map") or {}).get("map"):
+                raise QueryError(f"predicate {expr!r}: WITH (common table expressions) is not allowed")
+        if n.get("class") == "FUNCTION":
+            name = str(n.get("function_name", "")).lower()
+            if name in _REFUSED_FUNCTIONS or name.startswith("read_") or name.endswith("_scan"):
+                raise QueryError(f"predicate {expr!r}: function {name}() is not allowed in a predicate")
+
+
+def _first_line(exc: BaseException) -> str:
+    return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+
+
+def run_predicate(
+    con: duckdb.DuckDBPyConnection,
+    table: str,
+    where: str | None,
+    params: Mapping[str, Any] | None = None,
+    *,
+    columns: list[str] | None = None,
+    order_by: str = "",
+    limit: int | None = None,
+) -> duckdb.DuckDBPyRelation | duckdb.DuckDBPyConnection:
+    """Run ``where`` over ``table`` on ``con`` (a sandboxed connection) with bound ``params``.
+
+    ``columns`` and ``order_by`` are the caller's (trusted code), checked to be plain identifiers.
+    Returns the executed cursor; the caller fetches (``.pl()``, ``.fetchall()``).
+    """
+    if where is None or not str(where).strip():
+        if params:
+            raise QueryError(f"parameters {sorted(params)} were given without a predicate that uses them")
+        sql = check_predicate("TRUE", table)
+    else:
+        sql = check_predicate(where, table)
+    cols = "*"
+    if columns:
+        for c in columns:
+            if not c.replace("_", "").isalnum():
+                raise QueryError(f"column name {c!r} is not a plain identifier")
+        cols = ", ".join(f'"{c}"' for c in columns)
+    sql = sql.replace("SELECT *", f"SELECT {cols}", 1)
+    if order_by:
+        for c in order_by.split(","):
+            if not c.strip().replace("_", "").replace('"', "").isalnum():
+                raise QueryError(f"order_by {order_by!r} must be a list of column names")
+        sql += f" ORDER BY {order_by}"
+    if limit is not None:
+        sql += f" LIMIT {int(limit)}"
+    try:
+        return con.execute(sql, dict(params) if params else None)
+    except duckdb.Error as exc:
+        what = "predicate" if where else "query"
+        raise QueryError(f"{what} {where!r} over table {table!r} failed: {_first_line(exc)}") from None
