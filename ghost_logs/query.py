@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import duckdb
+import polars as pl
 
 from ghost_logs.catalog_schema import QUERYABLE_TABLES
 from ghost_logs.errors import QueryError
@@ -54,12 +55,24 @@ def _parser_connection() -> duckdb.DuckDBPyConnection:
 
 
 def sandboxed_connect(path: str | Path) -> duckdb.DuckDBPyConnection:
-    """A read-only connection to the catalog file that cannot touch any other file or the network."""
-    return duckdb.connect(
-        str(path),
-        read_only=True,
-        config={"enable_external_access": False, "lock_configuration": True, "autoload_known_extensions": False},
-    )
+    """A read-only connection to the catalog file that cannot touch any other file or the network.
+
+    The file is ATTACHed to a fresh in-memory database rather than opened with
+    ``duckdb.connect(path)``: the Python client caches database instances per path, so a reopen
+    after ``ghost index`` replaced the file would silently return the old instance. External
+    access is switched off and the configuration locked right after the attach.
+    """
+    con = duckdb.connect(":memory:", config={"autoload_known_extensions": False, "autoinstall_known_extensions": False})
+    try:
+        literal = str(path).replace("'", "''")
+        con.execute(f"ATTACH '{literal}' AS catalog (READ_ONLY)")
+        con.execute("USE catalog")
+        con.execute("SET enable_external_access = false")
+        con.execute("SET lock_configuration = true")
+    except BaseException:
+        con.close()
+        raise
+    return con
 
 
 def _walk(node: Any) -> Iterator[dict[str, Any]]:
@@ -144,7 +157,9 @@ def _check_nodes(expr: str, where: Any) -> None:
             raise QueryError(f"predicate {expr!r}: table function {name}() is not allowed; query catalog tables only")
         if kind == "BASE_TABLE":
             name = n.get("table_name", "")
-            if n.get("schema_name") or n.get("catalog_name") or name not in QUERYABLE_TABLES:
+            if n.get("schema_name") or n.get("catalog_name"):
+                raise QueryError(f"predicate {expr!r}: qualified table names are not allowed; write just {name!r}")
+            if name not in QUERYABLE_TABLES:
                 raise QueryError(
                     f"predicate {expr!r}: table {name!r} is not a catalog table; use one of {', '.join(QUERYABLE_TABLES)}"
                 )
@@ -170,11 +185,10 @@ def run_predicate(
     columns: list[str] | None = None,
     order_by: str = "",
     limit: int | None = None,
-) -> duckdb.DuckDBPyRelation | duckdb.DuckDBPyConnection:
+) -> pl.DataFrame:
     """Run ``where`` over ``table`` on ``con`` (a sandboxed connection) with bound ``params``.
 
     ``columns`` and ``order_by`` are the caller's (trusted code), checked to be plain identifiers.
-    Returns the executed cursor; the caller fetches (``.pl()``, ``.fetchall()``).
     """
     if where is None or not str(where).strip():
         if params:
@@ -197,7 +211,8 @@ def run_predicate(
     if limit is not None:
         sql += f" LIMIT {int(limit)}"
     try:
-        return con.execute(sql, dict(params) if params else None)
+        rel = con.sql(sql, params=dict(params) if params else None)
+        return pl.from_arrow(rel.to_arrow_table())  # type: ignore[return-value]
     except duckdb.Error as exc:
         what = "predicate" if where else "query"
         raise QueryError(f"{what} {where!r} over table {table!r} failed: {_first_line(exc)}") from None

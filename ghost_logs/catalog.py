@@ -1,0 +1,135 @@
+"""``Catalog``: the one read API over ``<workspace>/catalog.duckdb`` — training and dashboards use it.
+
+Every method takes an optional untrusted ``where`` predicate with bound ``params`` and returns a
+Polars frame. Reads go through one sandboxed read-only connection (see :mod:`ghost_logs.query`),
+kept open because opening one costs ~40 ms. ``ghost index`` replaces the catalog file atomically;
+before each query the catalog checks the file's identity (inode, mtime) and reopens when it was
+replaced, so a long-lived dashboard sees every finished index run and never a half-written one.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import duckdb
+import polars as pl
+
+from ghost_logs.catalog_schema import QUERYABLE_TABLES
+from ghost_logs.errors import CatalogError
+from ghost_logs.query import run_predicate, sandboxed_connect
+from ghost_logs.workspace import Workspace
+
+_ORDER = {
+    "episodes": "path",
+    "cameras": "episode_id, camera",
+    "subgoals": 'episode_id, source, "index"',
+    "steps": "episode_id, step",
+    "outcomes": "episode_id, subgoal_index, step",
+    "goal_predictions": "episode_id, step, subgoal_index",
+    "runs": "run_id",
+    "splits": "name",
+}
+
+
+class Catalog:
+    """Read the workspace catalog. Thread-safe (one lock around the shared connection)."""
+
+    def __init__(self, workspace: str | os.PathLike[str] | Workspace | None = None) -> None:
+        self.workspace = Workspace.of(workspace)
+        self.path = self.workspace.catalog_path
+        self._con: duckdb.DuckDBPyConnection | None = None
+        self._identity: tuple[int, int, int] | None = None
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ connection
+    def _file_identity(self) -> tuple[int, int, int]:
+        try:
+            st = self.path.stat()
+        except FileNotFoundError:
+            raise CatalogError(
+                f"{self.path}: no catalog yet; build it with `ghost index --workspace {self.workspace.root}`"
+            ) from None
+        return st.st_ino, st.st_mtime_ns, st.st_size
+
+    def _connection(self) -> duckdb.DuckDBPyConnection:
+        ident = self._file_identity()
+        if self._con is None or ident != self._identity:
+            self.close_connection()
+            try:
+                self._con = sandboxed_connect(self.path)
+            except duckdb.Error as exc:
+                raise CatalogError(f"{self.path}: cannot open the catalog read-only ({exc})") from None
+            self._identity = ident
+        return self._con
+
+    def close_connection(self) -> None:
+        if self._con is not None:
+            self._con.close()
+            self._con = None
+
+    def close(self) -> None:
+        with self._lock:
+            self.close_connection()
+
+    def __enter__(self) -> Catalog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ queries
+    def query(
+        self,
+        table: str,
+        where: str | None = None,
+        params: Mapping[str, Any] | None = None,
+        *,
+        columns: list[str] | None = None,
+        limit: int | None = None,
+    ) -> pl.DataFrame:
+        """Rows of ``table`` matching ``where`` (untrusted SQL expression; ``$name`` binds ``params``)."""
+        if table not in QUERYABLE_TABLES:
+            raise CatalogError(f"unknown catalog table {table!r}; tables are {', '.join(QUERYABLE_TABLES)}")
+        with self._lock:
+            return run_predicate(self._connection(), table, where, params, columns=columns,
+                                 order_by=_ORDER[table], limit=limit)
+
+    def episodes(self, where: str | None = None, params: Mapping[str, Any] | None = None, **kw: Any) -> pl.DataFrame:
+        """One row per indexed file (status ok / incomplete / invalid, with the reason)."""
+        return self.query("episodes", where, params, **kw)
+
+    def cameras(self, where: str | None = None, params: Mapping[str, Any] | None = None, **kw: Any) -> pl.DataFrame:
+        return self.query("cameras", where, params, **kw)
+
+    def subgoals(self, where: str | None = None, params: Mapping[str, Any] | None = None, **kw: Any) -> pl.DataFrame:
+        return self.query("subgoals", where, params, **kw)
+
+    def steps(self, where: str | None = None, params: Mapping[str, Any] | None = None, **kw: Any) -> pl.DataFrame:
+        return self.query("steps", where, params, **kw)
+
+    def outcomes(self, where: str | None = None, params: Mapping[str, Any] | None = None, **kw: Any) -> pl.DataFrame:
+        return self.query("outcomes", where, params, **kw)
+
+    def goal_predictions(
+        self, where: str | None = None, params: Mapping[str, Any] | None = None, **kw: Any
+    ) -> pl.DataFrame:
+        return self.query("goal_predictions", where, params, **kw)
+
+    def runs(self, where: str | None = None, params: Mapping[str, Any] | None = None, **kw: Any) -> pl.DataFrame:
+        return self.query("runs", where, params, **kw)
+
+    def splits(self, where: str | None = None, params: Mapping[str, Any] | None = None, **kw: Any) -> pl.DataFrame:
+        return self.query("splits", where, params, **kw)
+
+    def meta(self) -> dict[str, str]:
+        """``catalog_meta``: schema and software version, last update time."""
+        with self._lock:
+            return dict(self._connection().execute("SELECT key, value FROM catalog_meta").fetchall())
+
+    def episode_path(self, path_key: str) -> Path:
+        """The file behind an ``episodes.path`` value."""
+        return self.workspace.resolve(path_key)

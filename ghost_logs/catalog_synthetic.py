@@ -1,0 +1,72 @@
+"""Synthetic catalog rows (no episode files) for tests and the 100k-episode split benchmark."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+
+import duckdb
+import numpy as np
+import polars as pl
+
+from ghost_logs.catalog_schema import DDL, INDEXES, SCHEMA_VERSION
+from ghost_logs.episode_rows import SCHEMAS
+from ghost_logs.workspace import Workspace
+
+TASKS = ("mug-in-bin", "plate-on-table", "plate-in-bin", "mug-on-table")
+EMBODIMENTS = ("aloha-right", "human-hand")
+KINDS = ("teleop", "human", "rollout")
+
+
+def synthetic_catalog(
+    workspace: str | os.PathLike[str] | Workspace, num_episodes: int, *, seed: int = 0, steps_per_episode: int = 0
+) -> Workspace:
+    """Write ``catalog.duckdb`` with ``num_episodes`` plausible ``episodes`` rows (and optional steps)."""
+    ws = Workspace.of(workspace)
+    ws.root.mkdir(parents=True, exist_ok=True)
+    ws.catalog_path.unlink(missing_ok=True)
+    rng = np.random.default_rng(seed)
+    n = num_episodes
+    ids = [f"{i:08d}-0000-4000-8000-{rng.integers(0, 2**47):012x}" for i in range(n)]
+    kinds = rng.choice(KINDS, n)
+    emb = np.where(kinds == "human", EMBODIMENTS[1], EMBODIMENTS[0])
+    steps = rng.integers(50, 400, n).astype(np.int32)
+    success = rng.random(n) < 0.7
+    now = _dt.datetime.now(_dt.UTC)
+    df = pl.DataFrame(
+        {
+            "path": [f"episodes/{i}.mcap" for i in ids], "episode_id": ids,
+            "status": rng.choice(["ok", "ok", "ok", "ok", "incomplete", "invalid"], n), "reason": [""] * n,
+            "size_bytes": rng.integers(10**6, 10**8, n), "mtime_ns": rng.integers(10**18, 2 * 10**18, n),
+            "sha256": [f"{rng.integers(0, 2**63):064x}" for _ in range(n)], "indexed_at": [now] * n,
+            "kind": kinds, "embodiment": emb, "task": rng.choice(TASKS, n), "instruction": ["do the task"] * n,
+            "variant": rng.choice(["red_mug", "blue_mug", "white_plate"], n), "source": ["sim"] * n,
+            "fps": [15.0] * n, "seed": np.arange(n), "success": success, "steps_completed": np.where(success, 2, 1),
+            "steps_total": [2] * n, "score": np.where(success, 1.0, 0.5), "record_status": ["complete"] * n,
+            "num_steps": steps, "start_time_ns": np.zeros(n, np.int64), "end_time_ns": steps.astype(np.int64) * 66_666_667,
+            "duration_s": steps / 15.0, "cameras": [["left", "right", "wrist"]] * n, "num_subgoals": [3] * n,
+            "objects": [["red_mug"]] * n, "extra_json": ["{}"] * n,
+        }
+    )
+    df = df.with_columns(pl.col(c).cast(t) for c, t in SCHEMAS["episodes"].items() if c in df.columns)
+    con = duckdb.connect(str(ws.catalog_path))
+    try:
+        for ddl in DDL.values():
+            con.execute(ddl)
+        for ddl in INDEXES:
+            con.execute(ddl)
+        con.executemany("INSERT INTO catalog_meta VALUES (?, ?)",
+                        [["schema_version", str(SCHEMA_VERSION)], ["software_version", "synthetic"],
+                         ["updated_at", now.isoformat(timespec="seconds")]])
+        con.register("syn", df)
+        con.execute("INSERT INTO episodes BY NAME SELECT * FROM syn")
+        if steps_per_episode:
+            con.execute(
+                "INSERT INTO steps (episode_id, step, log_time_ns, time_s, gripper_opening_m, gripper_closed) "
+                "SELECT e.episode_id, s.i, s.i * 66666667, s.i / 15.0, 0.08, false "
+                f"FROM episodes e, range({int(steps_per_episode)}) s(i)"
+            )
+        con.execute("CHECKPOINT")
+    finally:
+        con.close()
+    return ws

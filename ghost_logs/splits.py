@@ -1,0 +1,257 @@
+"""Training splits: a catalog query frozen into ``<workspace>/splits/<name>.json``.
+
+Training reads splits only through :func:`load_split` / :func:`check_split`, so a run is
+reproducible from its split file alone: the predicate and parameters it came from, each
+episode's id, path, size and content hash (and annotation hash), and the seeded, stratified
+train/val assignment.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import re
+import tempfile
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ghost_logs.catalog import Catalog
+from ghost_logs.catalog_schema import SCHEMA_VERSION
+from ghost_logs.episode_rows import sha256_file
+from ghost_logs.errors import CatalogError
+from ghost_logs.workspace import Workspace, annotations_path
+
+FORMAT = "ghost.split/1"
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+STRATIFY_COLUMNS = ("task", "embodiment", "kind", "source", "variant", "policy")
+_SPLIT_COLUMNS = ["episode_id", "path", "sha256", "size_bytes", "mtime_ns", "annotations_sha256", "task",
+                  "embodiment", "kind", "source", "variant", "policy", "num_steps"]
+
+
+def validate_name(name: str) -> str:
+    """A split name is a file name, never a path: letters, digits, '.', '_', '-'."""
+    if not isinstance(name, str) or not NAME_RE.match(name) or ".." in name or name.endswith(".json"):
+        raise CatalogError(
+            f"split name {name!r} is not allowed; use letters, digits, '.', '_' and '-' (no '/', no '..', "
+            "at most 128 characters), e.g. 'mug-in-bin-v1'"
+        )
+    return name
+
+
+def split_path(workspace: str | os.PathLike[str] | Workspace, name: str) -> Path:
+    return Workspace.of(workspace).splits_dir / f"{validate_name(name)}.json"
+
+
+@dataclass
+class Split:
+    name: str
+    data: dict[str, Any]
+    path: Path
+
+    @property
+    def episodes(self) -> list[dict[str, Any]]:
+        return self.data["episodes"]
+
+    def ids(self, part: str | None = None) -> list[str]:
+        """Episode ids, optionally only of ``part`` ('train' or 'val')."""
+        return [e["episode_id"] for e in self.episodes if part is None or e["split"] == part]
+
+    @property
+    def train(self) -> list[dict[str, Any]]:
+        return [e for e in self.episodes if e["split"] == "train"]
+
+    @property
+    def val(self) -> list[dict[str, Any]]:
+        return [e for e in self.episodes if e["split"] == "val"]
+
+
+@dataclass
+class SplitCheck:
+    name: str
+    ok: bool
+    checked: int
+    changed: list[tuple[str, str]] = field(default_factory=list)   # (path, what changed)
+    missing: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        if self.ok:
+            return f"split {self.name}: all {self.checked} episode files unchanged"
+        parts = [f"{p}: {why}" for p, why in self.changed] + [f"{p}: missing" for p in self.missing]
+        return f"split {self.name}: {len(self.changed)} changed, {len(self.missing)} missing: " + "; ".join(parts[:10])
+
+
+def assign(
+    ids: list[str], strata: list[str], val_frac: float, seed: int
+) -> dict[str, str]:
+    """Seeded, stratified train/val assignment: within each stratum (sorted), episode ids are sorted,
+    permuted by ``np.random.default_rng(seed)``, and the first ``round(val_frac * n)`` go to val.
+    The result depends only on the set of ids, their strata, ``val_frac`` and ``seed``.
+    """
+    if not 0.0 <= val_frac < 1.0:
+        raise CatalogError(f"--val-frac must be in [0, 1), got {val_frac}")
+    rng = np.random.default_rng(seed)
+    groups: dict[str, list[str]] = {}
+    for i, s in zip(ids, strata, strict=True):
+        groups.setdefault(s, []).append(i)
+    out: dict[str, str] = {}
+    for s in sorted(groups):
+        members = sorted(groups[s])
+        order = rng.permutation(len(members))
+        n_val = int(round(val_frac * len(members)))
+        for rank, j in enumerate(order):
+            out[members[j]] = "val" if rank < n_val else "train"
+    return out
+
+
+def _atomic_write_json(path: Path, data: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(data, f, indent=1, sort_keys=False)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def create_split(
+    workspace: str | os.PathLike[str] | Workspace,
+    name: str,
+    where: str,
+    params: Mapping[str, Any] | None = None,
+    *,
+    val_frac: float = 0.1,
+    seed: int = 0,
+    stratify: str | None = "task",
+    overwrite: bool = False,
+    catalog: Catalog | None = None,
+) -> Split:
+    """Freeze the ``ok`` episodes matching ``where`` into ``splits/<name>.json`` (atomic write)."""
+    ws = Workspace.of(workspace)
+    path = split_path(ws, name)
+    if path.exists() and not overwrite:
+        raise CatalogError(f"{path}: split {name!r} exists; splits are frozen — pick a new name or pass --overwrite")
+    if stratify is not None and stratify not in STRATIFY_COLUMNS:
+        raise CatalogError(f"--stratify {stratify!r} is not one of {', '.join(STRATIFY_COLUMNS)} (or omit it)")
+    cat = catalog or Catalog(ws)
+    try:
+        # Only complete, valid episodes go into a split; the user predicate is ANDed in, sandboxed.
+        pred = f"status = 'ok' AND ({where})" if where and where.strip() else "status = 'ok'"
+        df = cat.episodes(pred, params, columns=_SPLIT_COLUMNS)
+        meta = cat.meta()
+    finally:
+        if catalog is None:
+            cat.close()
+    if df.height == 0:
+        raise CatalogError(f"split {name!r}: no ok episode matches {where!r} with {dict(params or {})}; check the predicate with `ghost episodes --where`")
+    rows = df.sort("episode_id").to_dicts()
+    strata = [str(r[stratify]) if stratify else "" for r in rows]
+    parts = assign([r["episode_id"] for r in rows], strata, val_frac, seed)
+    episodes = [
+        {"episode_id": r["episode_id"], "path": r["path"], "sha256": r["sha256"], "size_bytes": r["size_bytes"],
+         "mtime_ns": r["mtime_ns"], "annotations_sha256": r["annotations_sha256"], "task": r["task"],
+         "embodiment": r["embodiment"], "kind": r["kind"], "num_steps": r["num_steps"],
+         "split": parts[r["episode_id"]]}
+        for r in rows
+    ]
+
+    def count(key: str) -> dict[str, dict[str, int]]:
+        c: dict[str, Counter[str]] = {}
+        for e in episodes:
+            c.setdefault(str(e[key]), Counter())[e["split"]] += 1
+        return {k: {"train": v["train"], "val": v["val"]} for k, v in sorted(c.items())}
+
+    data = {
+        "format": FORMAT,
+        "name": name,
+        "created_at": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "predicate": where,
+        "params": dict(params or {}),
+        "val_frac": val_frac,
+        "seed": seed,
+        "stratify": stratify,
+        "catalog": {"schema_version": int(meta.get("schema_version", SCHEMA_VERSION)),
+                    "updated_at": meta.get("updated_at", ""), "software_version": meta.get("software_version", "")},
+        "software_version": _software_version(),
+        "counts": {"total": len(episodes), "train": sum(e["split"] == "train" for e in episodes),
+                   "val": sum(e["split"] == "val" for e in episodes), "by_task": count("task"),
+                   "by_embodiment": count("embodiment")},
+        "episodes": episodes,
+    }
+    _atomic_write_json(path, data)
+    return Split(name, data, path)
+
+
+def load_split(workspace: str | os.PathLike[str] | Workspace, name: str) -> Split:
+    path = split_path(workspace, name)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        have = ", ".join(list_splits(workspace)) or "none"
+        raise CatalogError(f"{path}: no split named {name!r} (splits: {have}); make one with `ghost split create`") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CatalogError(f"{path}: split file is not readable JSON ({exc})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("episodes"), list):
+        raise CatalogError(f"{path}: not a GHOST split file (format must be {FORMAT!r})")
+    return Split(name, data, path)
+
+
+def list_splits(workspace: str | os.PathLike[str] | Workspace) -> list[str]:
+    d = Workspace.of(workspace).splits_dir
+    return sorted(p.stem for p in d.glob("*.json") if NAME_RE.match(p.stem)) if d.is_dir() else []
+
+
+def check_split(
+    workspace: str | os.PathLike[str] | Workspace, name: str, *, full: bool = False
+) -> SplitCheck:
+    """Are the split's episode files (and annotation sidecars) still what was frozen?
+
+    A file whose size and mtime match the split is trusted without hashing (the indexer's rule);
+    otherwise, or with ``full=True``, it is hashed. Training calls this and refuses on failure.
+    """
+    ws = Workspace.of(workspace)
+    split = load_split(ws, name)
+    result = SplitCheck(name, True, len(split.episodes))
+    for e in split.episodes:
+        p = ws.resolve(e["path"])
+        try:
+            st = p.stat()
+        except FileNotFoundError:
+            result.missing.append(e["path"])
+            continue
+        if full or st.st_size != e["size_bytes"] or st.st_mtime_ns != e["mtime_ns"]:
+            if st.st_size != e["size_bytes"] or sha256_file(p) != e["sha256"]:
+                result.changed.append((e["path"], "content changed (sha256 differs)"))
+                continue
+        side = annotations_path(p)
+        side_hash = sha256_file(side) if side.is_file() else None
+        if side_hash != e.get("annotations_sha256"):
+            result.changed.append((e["path"], "sub-goal annotations changed"))
+    result.ok = not (result.changed or result.missing)
+    return result
+
+
+def require_split(workspace: str | os.PathLike[str] | Workspace, name: str) -> Split:
+    """Load a split for training; raise :class:`CatalogError` if any file changed or vanished."""
+    check = check_split(workspace, name)
+    if not check.ok:
+        raise CatalogError(check.summary() + "; re-create the split (new name) or restore the files")
+    return load_split(workspace, name)
+
+
+def _software_version() -> str:
+    try:
+        from ghost_logs.version import SOFTWARE_VERSION
+    except ImportError:  # version.py lands with the reader/writer on main
+        return "0.0.0+source"
+    return SOFTWARE_VERSION
