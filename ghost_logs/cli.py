@@ -56,6 +56,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except GhostError as exc:
         print(f"ghost: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into `head` and the like
+        return 0
     except KeyboardInterrupt:
         print("ghost: interrupted", file=sys.stderr)
         return 130

@@ -1,0 +1,60 @@
+"""``ghost logs info|check|recover``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from ghost_logs.check import check_file
+from ghost_logs.inspect import episode_info, format_info
+from ghost_logs.recover import recover
+
+
+def _info(args: argparse.Namespace) -> int:
+    info = episode_info(args.file)
+    print(json.dumps(info, indent=2) if args.json else format_info(info))
+    return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    bad = 0
+    for path in args.files:
+        problems = check_file(path, deep=args.deep)
+        if problems:
+            bad += 1
+            for p in problems:
+                print(f"{path}: INVALID: {p}" if not p.startswith(str(path)) else f"INVALID: {p}")
+        elif not args.quiet:
+            print(f"{path}: ok")
+    if bad:
+        print(f"{bad} of {len(args.files)} files invalid", file=sys.stderr)
+    return 1 if bad else 0
+
+
+def _recover(args: argparse.Namespace) -> int:
+    n = recover(args.input, args.output, overwrite=args.overwrite)
+    print(f"recovered {n} complete steps into {args.output} (status: incomplete)")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    logs = sub.add_parser("logs", help="inspect, validate and repair episode files")
+    lsub = logs.add_subparsers(dest="logs_command", metavar="COMMAND", required=True)
+
+    p = lsub.add_parser("info", help="topics, counts, duration, cameras and the episode record of a file")
+    p.add_argument("file")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.set_defaults(func=_info)
+
+    p = lsub.add_parser("check", help="validate episode files; exit 1 if any is invalid")
+    p.add_argument("files", nargs="+")
+    p.add_argument("--deep", action="store_true", help="decode every image, not only the first of each stream")
+    p.add_argument("--quiet", "-q", action="store_true", help="print only problems")
+    p.set_defaults(func=_check)
+
+    p = lsub.add_parser("recover", help="rebuild a valid (incomplete) episode from a file whose writer died")
+    p.add_argument("input")
+    p.add_argument("output")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=_recover)

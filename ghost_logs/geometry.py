@@ -1,0 +1,197 @@
+"""Camera and end-effector geometry: pure numpy functions, shapes in the docstrings.
+
+Conventions
+-----------
+* Frames follow REP-103: metres, radians; ``world`` is the table frame. A camera's optical frame
+  ``<cam>_optical`` has z forward, x right, y down. ``T_a_b`` (4, 4) maps points in frame ``b``
+  to frame ``a``: ``p_a = T_a_b @ p_b``.
+* Intrinsics ``K`` (3, 3) in pixels, pixel centres at integer coordinates (OpenCV's convention).
+  Distortion ``D`` is plumb_bob ``(k1, k2, p1, p2, k3)``.
+* 6D rotation (Zhou et al. 2019) is the **first two columns** of ``R``, stacked column by column:
+  ``[R00, R10, R20, R01, R11, R21]``; back to ``R`` by Gram-Schmidt.
+* Gripper frame ``ee``: origin at the gripper base keypoint, x along the approach direction (base to
+  fingertips), y from the right fingertip to the left fingertip, z = x × y.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def transform_points(T_a_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
+    """Apply ``T_a_b`` (4, 4) to ``points_b`` (..., 3) -> (..., 3)."""
+    points_b = np.asarray(points_b, dtype=np.float64)
+    return points_b @ T_a_b[:3, :3].T + T_a_b[:3, 3]
+
+
+def invert_transform(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid transform (4, 4)."""
+    R, t = T[:3, :3], T[:3, 3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ t
+    return out
+
+
+def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation and (3,) translation -> (4, 4)."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+def _distort(xy: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """Plumb-bob distortion of normalised image coordinates (N, 2)."""
+    k1, k2, p1, p2, k3 = (list(np.asarray(D, dtype=np.float64).ravel()) + [0.0] * 5)[:5]
+    x, y = xy[:, 0], xy[:, 1]
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return np.stack([xd, yd], axis=1)
+
+
+def project_points(
+    points_world: np.ndarray, K: np.ndarray, T_world_optical: np.ndarray, D: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Project world points (N, 3) into a camera.
+
+    Returns ``(uv_px (N, 2), depth_m (N,))``; ``depth_m`` is z in the optical frame. Points at or
+    behind the camera (depth <= 0) get ``uv = NaN``.
+    """
+    pts = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    p_cam = transform_points(invert_transform(T_world_optical), pts)
+    z = p_cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xy = p_cam[:, :2] / z[:, None]
+    if D is not None and np.any(np.asarray(D) != 0):
+        xy = _distort(xy, D)
+    uv = xy @ K[:2, :2].T + K[:2, 2]
+    uv[z <= 0] = np.nan
+    return uv, z
+
+
+def unproject_pixels(
+    uv_px: np.ndarray, depth_m: np.ndarray, K: np.ndarray, T_world_optical: np.ndarray
+) -> np.ndarray:
+    """Lift pixels (N, 2) with z-depth (N,) metres to world points (N, 3). Assumes a rectified image."""
+    uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
+    z = np.asarray(depth_m, dtype=np.float64).reshape(-1)
+    x = (uv[:, 0] - K[0, 2]) / K[0, 0] * z
+    y = (uv[:, 1] - K[1, 2]) / K[1, 1] * z
+    return transform_points(T_world_optical, np.stack([x, y, z], axis=1))
+
+
+def depth_to_points(depth_mm: np.ndarray, K: np.ndarray, T_world_optical: np.ndarray) -> np.ndarray:
+    """Depth image (H, W) uint16 millimetres -> world points (H, W, 3) metres; 0 depth gives NaN."""
+    h, w = depth_mm.shape
+    v, u = np.mgrid[0:h, 0:w]
+    z = depth_mm.astype(np.float64) / 1000.0
+    pts = unproject_pixels(np.stack([u.ravel(), v.ravel()], axis=1), z.ravel(), K, T_world_optical)
+    pts[z.ravel() == 0] = np.nan
+    return pts.reshape(h, w, 3)
+
+
+def intrinsics_from_fovy(fovy_deg: float, width: int, height: int) -> np.ndarray:
+    """Pinhole K (3, 3) of a camera with square pixels and vertical field of view ``fovy_deg``."""
+    f = 0.5 * height / np.tan(np.deg2rad(fovy_deg) / 2)
+    return np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def rotation_6d_from_matrix(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) -> (..., 6): first column then second column of ``R``."""
+    R = np.asarray(R, dtype=np.float64)
+    return np.concatenate([R[..., :, 0], R[..., :, 1]], axis=-1)
+
+
+def matrix_from_rotation_6d(r6: np.ndarray) -> np.ndarray:
+    """(..., 6) -> (..., 3, 3) by Gram-Schmidt; exact inverse of :func:`rotation_6d_from_matrix` on rotations."""
+    r6 = np.asarray(r6, dtype=np.float64)
+    a1, a2 = r6[..., 0:3], r6[..., 3:6]
+    b1 = a1 / np.linalg.norm(a1, axis=-1, keepdims=True)
+    a2 = a2 - np.sum(b1 * a2, axis=-1, keepdims=True) * b1
+    b2 = a2 / np.linalg.norm(a2, axis=-1, keepdims=True)
+    b3 = np.cross(b1, b2)
+    return np.stack([b1, b2, b3], axis=-1)
+
+
+@dataclass(frozen=True)
+class GripperGeometry:
+    """Keypoint offsets in the gripper frame ``ee`` (metres). Defaults fit the ALOHA ViperX gripper."""
+
+    finger_length_m: float = 0.09   # base keypoint to fingertip along x
+    grasp_center_back_m: float = 0.02  # grasp centre sits this far behind the fingertips
+
+
+def keypoints_from_gripper_pose(
+    T_world_ee: np.ndarray, opening_m: float, geometry: GripperGeometry = GripperGeometry()
+) -> np.ndarray:
+    """Gripper pose (4, 4) and opening -> keypoints (4, 3): base, left tip, right tip, grasp centre."""
+    L, c = geometry.finger_length_m, geometry.grasp_center_back_m
+    local = np.array(
+        [[0.0, 0.0, 0.0], [L, opening_m / 2, 0.0], [L, -opening_m / 2, 0.0], [L - c, 0.0, 0.0]]
+    )
+    return transform_points(T_world_ee, local)
+
+
+def gripper_pose_from_keypoints(keypoints: np.ndarray) -> tuple[np.ndarray, float]:
+    """Keypoints (4, 3) -> (T_world_ee (4, 4), opening_m). Inverse of :func:`keypoints_from_gripper_pose`."""
+    kp = np.asarray(keypoints, dtype=np.float64)
+    base, left, right = kp[0], kp[1], kp[2]
+    x = (left + right) / 2 - base
+    x /= np.linalg.norm(x)
+    y = left - right
+    opening = float(np.linalg.norm(y))
+    y = y - np.dot(y, x) * x
+    y /= np.linalg.norm(y)
+    z = np.cross(x, y)
+    return make_transform(np.stack([x, y, z], axis=1), base), opening
+
+
+def ee_heatmaps(points_px: np.ndarray, height: int, width: int) -> np.ndarray:
+    """End-effector heatmaps of the paper: ``H(x, y) = sqrt(||(x, y) - p|| / sqrt(h² + w²))``.
+
+    ``points_px`` (C, 2) pixel coordinates (may lie outside the image) -> (C, H, W) float32, one
+    channel per point. A NaN point (behind the camera) gives a channel of ones, "far everywhere".
+    """
+    pts = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
+    diag = np.hypot(height, width)
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
+    out = np.ones((len(pts), height, width), dtype=np.float32)
+    for c, (px, py) in enumerate(pts):
+        if np.isfinite(px) and np.isfinite(py):
+            out[c] = np.sqrt(np.hypot(xs - px, ys - py) / diag)
+    return out
+
+
+# Heatmap channels of the paper: gripper base (wrist) and the two fingertips, non-collinear.
+HEATMAP_KEYPOINTS = (0, 1, 2)
+
+
+def goal_heatmaps(
+    keypoints_world: np.ndarray,
+    K: np.ndarray,
+    T_world_optical: np.ndarray,
+    height: int,
+    width: int,
+    channels: tuple[int, ...] = HEATMAP_KEYPOINTS,
+) -> np.ndarray:
+    """Heatmaps (len(channels), H, W) of goal keypoints (4, 3) projected into one camera.
+
+    ``K`` must be the intrinsics at the heatmap's resolution (see :func:`scale_intrinsics`).
+    """
+    uv, _ = project_points(np.asarray(keypoints_world)[list(channels)], K, T_world_optical)
+    return ee_heatmaps(uv, height, width)
+
+
+def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """Intrinsics of an image resized by (sx, sy), consistent with OpenCV's pixel-centre convention."""
+    K2 = np.array(K, dtype=np.float64)
+    K2[0, 0] *= sx
+    K2[1, 1] *= sy
+    K2[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K2[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return K2

@@ -1,0 +1,384 @@
+"""``EpisodeReader``: open a GHOST episode, read its record and calibration, and any step at random.
+
+Random access uses the MCAP chunk index: ``step(k)`` reads the chunks whose time range holds
+step k's log time, nothing else. Every way a file can be broken becomes a one-line
+:class:`LogFormatError` that names the file and says what to do.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+
+import cv2
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Message, Schema
+
+from ghost_logs import messages as m
+from ghost_logs.errors import LogFormatError
+from ghost_logs.records import (
+    EPISODE_METADATA,
+    EPISODE_START_METADATA,
+    STEP_TIMES_ATTACHMENT,
+    CameraSpec,
+    EpisodeRecord,
+    GoalPrediction,
+    JointState,
+    Step,
+    StepOutcome,
+    SubGoal,
+    decode_record,
+)
+
+SMALL_TOPICS = (m.TOPIC_KEYPOINTS, m.TOPIC_ACTION, m.TOPIC_JOINTS, m.TOPIC_TF)
+
+
+class CountingReader:
+    """A read-only file wrapper that counts the bytes read, to show what random access costs.
+
+    Deliberately not an ``io.RawIOBase``: mcap wraps raw streams in buffered readers that close
+    the stream when they are collected.
+    """
+
+    def __init__(self, raw: io.BufferedReader) -> None:
+        self._raw = raw
+        self.bytes_read = 0
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        return self._raw.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def read(self, size: int = -1) -> bytes:
+        data = self._raw.read(size)
+        self.bytes_read += len(data)
+        return data
+
+    def readinto(self, b: bytearray | memoryview) -> int:  # type: ignore[override]
+        n = self._raw.readinto(b)
+        self.bytes_read += n or 0
+        return n or 0
+
+    def close(self) -> None:
+        self._raw.close()
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    topic: str
+    type: str
+    count: int
+
+
+def points_array(points: list[object]) -> np.ndarray:
+    """ROS ``geometry_msgs/Point[]`` -> (N, 3) float64."""
+    return np.array([[p.x, p.y, p.z] for p in points], dtype=np.float64).reshape(-1, 3)
+
+
+def quat_to_matrix(q: object) -> np.ndarray:
+    x, y, z, w = q.x, q.y, q.z, q.w
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def transform_to_matrix(tf: object) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = quat_to_matrix(tf.transform.rotation)
+    tr = tf.transform.translation
+    T[:3, 3] = [tr.x, tr.y, tr.z]
+    return T
+
+
+def decode_color(msg: object) -> np.ndarray:
+    """CompressedImage -> (H, W, 3) uint8 RGB."""
+    bgr = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise LogFormatError(f"a colour image ({msg.format}) at {msg.header.stamp.sec}s could not be decoded")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def decode_depth(msg: object) -> np.ndarray:
+    """sensor_msgs/Image 16UC1 -> (H, W) uint16 millimetres."""
+    if msg.encoding != "16UC1":
+        raise LogFormatError(f"depth image has encoding {msg.encoding!r}; the format requires 16UC1 millimetres")
+    dtype = ">u2" if msg.is_bigendian else "<u2"
+    rows = np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.step)
+    return rows[:, : msg.width * 2].copy().view(dtype).reshape(msg.height, msg.width).astype(np.uint16)
+
+
+def subgoal_from_msg(msg: object, t_ns: int) -> SubGoal:
+    return SubGoal(index=msg.index, step=msg.step, label=msg.label, keypoints=points_array(msg.keypoints),
+                   source=msg.source, log_time_ns=t_ns)
+
+
+def outcome_from_msg(msg: object, t_ns: int) -> StepOutcome:
+    return StepOutcome(subgoal_index=msg.subgoal_index, label=msg.label, step=msg.step, success=msg.success,
+                       failure_reason=msg.failure_reason, log_time_ns=t_ns)
+
+
+def goal_from_msg(msg: object, t_ns: int) -> GoalPrediction:
+    w = np.asarray(msg.weights, dtype=np.float64)
+    return GoalPrediction(
+        step=msg.step, subgoal_index=msg.subgoal_index, weights=w,
+        means=points_array(msg.means).reshape(len(w), 4, 3), sampled=points_array(msg.sampled),
+        target=points_array(msg.target) if len(msg.target) else None, sigma_m=float(msg.sigma_m),
+        nll=float(msg.nll), policy=msg.policy, log_time_ns=t_ns,
+    )
+
+
+class EpisodeReader:
+    """Read a GHOST episode file. Use as a context manager (or call :meth:`close`)."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        try:
+            raw = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+        except FileNotFoundError:
+            raise LogFormatError(f"{self.path}: no such file") from None
+        except IsADirectoryError:
+            raise LogFormatError(f"{self.path}: is a directory, not an .mcap episode file") from None
+        self._stream = CountingReader(raw)
+        try:
+            self._open()
+        except LogFormatError:
+            self.close()
+            raise
+        except (McapError, ValueError, KeyError, EOFError, OSError, AssertionError, IndexError) as exc:
+            self.close()
+            raise LogFormatError(f"{self.path}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
+
+    # ------------------------------------------------------------------ opening
+    def _open(self) -> None:
+        size = os.path.getsize(self.path)
+        if size == 0:
+            raise LogFormatError(f"{self.path}: the file is empty (0 bytes)")
+        if self._stream.read(8)[:5] != b"\x89MCAP":
+            raise LogFormatError(f"{self.path}: not an MCAP file (bad magic bytes)")
+        self._stream.seek(0)
+        self._reader = SeekingReader(self._stream, record_size_limit=1 << 31)
+        try:
+            summary = self._reader.get_summary()
+        except (McapError, ValueError, EOFError, AssertionError, IndexError) as exc:
+            raise LogFormatError(
+                f"{self.path}: the file has no valid footer/summary ({exc}); it is truncated or its writer was "
+                f"killed. Recover the complete chunks with `ghost logs recover {self.path} OUT.mcap`"
+            ) from None
+        if summary is None or summary.statistics is None:
+            raise LogFormatError(f"{self.path}: the MCAP file has no summary section; rewrite it with indexes")
+        self._summary = summary
+        metas = {md.name: md.metadata for md in self._reader.iter_metadata()}
+        if EPISODE_METADATA not in metas:
+            if EPISODE_START_METADATA in metas:
+                raise LogFormatError(f"{self.path}: the episode was never closed; run `ghost logs recover`")
+            raise LogFormatError(
+                f"{self.path}: an MCAP file but not a GHOST episode (no '{EPISODE_METADATA}' metadata record); "
+                "import foreign recordings with `ghost ingest rosbag`"
+            )
+        try:
+            self.record: EpisodeRecord = decode_record(metas[EPISODE_METADATA])
+        except (KeyError, ValueError) as exc:
+            raise LogFormatError(f"{self.path}: the '{EPISODE_METADATA}' record is malformed ({exc})") from None
+        times = None
+        for att in self._reader.iter_attachments():
+            if att.name == STEP_TIMES_ATTACHMENT:
+                times = np.frombuffer(att.data, dtype="<i8").astype(np.int64)
+        if times is None:
+            raise LogFormatError(f"{self.path}: the '{STEP_TIMES_ATTACHMENT}' attachment (step clock) is missing")
+        self.step_times_ns: np.ndarray = times
+        self._channels: dict[int, Channel] = dict(summary.channels)
+        self._schemas: dict[int, Schema] = dict(summary.schemas)
+        counts = summary.statistics.channel_message_counts
+        self.topics: dict[str, TopicInfo] = {
+            ch.topic: TopicInfo(ch.topic, self._schemas[ch.schema_id].name if ch.schema_id else "", counts.get(cid, 0))
+            for cid, ch in sorted(self._channels.items())
+        }
+        self.cameras: dict[str, CameraSpec] = self._read_cameras()
+
+    def _decode(self, schema: Schema | None, channel: Channel, message: Message) -> object:
+        if schema is None or schema.encoding != "ros2msg" or channel.message_encoding != "cdr":
+            raise LogFormatError(f"{self.path}: topic {channel.topic} is not ROS 2 CDR")
+        try:
+            return m.deserialize(message.data, schema.name)
+        except Exception as exc:  # rosbags raises many types for bad bytes
+            raise LogFormatError(f"{self.path}: a {schema.name} message on {channel.topic} does not decode ({exc})") from None
+
+    def _messages(
+        self, topics: list[str] | None = None, start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[tuple[str, int, object]]:
+        """(topic, log_time_ns, decoded message) in log-time order; end is exclusive."""
+        try:
+            for schema, channel, message in self._reader.iter_messages(topics=topics, starting_at=start_ns, ending_before=end_ns):
+                yield channel.topic, message.log_time, self._decode(schema, channel, message)
+        except (McapError, ValueError, EOFError, AssertionError) as exc:
+            raise LogFormatError(f"{self.path}: a chunk could not be read ({exc})") from None
+
+    def _read_cameras(self) -> dict[str, CameraSpec]:
+        info_topics = [t for t in self.topics if t.startswith("/cameras/") and t.endswith("/camera_info")]
+        extrinsics: dict[str, np.ndarray] = {}
+        infos: dict[str, object] = {}
+        for topic, _, msg in self._messages([*info_topics, m.TOPIC_TF_STATIC]):
+            if topic == m.TOPIC_TF_STATIC:
+                for tf in msg.transforms:
+                    if tf.header.frame_id == "world":
+                        extrinsics[tf.child_frame_id] = transform_to_matrix(tf)
+            else:
+                infos.setdefault(topic.split("/")[2], msg)
+        cams = {}
+        for name, info in infos.items():
+            frame = m.optical_frame(name)
+            if frame not in extrinsics:
+                continue  # reported by `ghost logs check`; a camera without extrinsics is not usable
+            color = self.topics.get(m.color_topic(name))
+            cams[name] = CameraSpec(
+                name=name, K=np.asarray(info.k, dtype=np.float64).reshape(3, 3), width=int(info.width),
+                height=int(info.height), T_world_optical=extrinsics[frame], D=np.asarray(info.d, dtype=np.float64),
+                has_depth=m.depth_topic(name) in self.topics, color_format="jpeg" if color is None else "jpeg",
+            )
+        return cams
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def num_steps(self) -> int:
+        return len(self.step_times_ns)
+
+    @property
+    def bytes_read(self) -> int:
+        """Bytes read from the file so far (opening included)."""
+        return self._stream.bytes_read
+
+    @property
+    def file_size(self) -> int:
+        return os.path.getsize(self.path)
+
+    @property
+    def instruction(self) -> str:
+        return self.record.info.instruction
+
+    def _fill(self, step: Step, topic: str, msg: object) -> None:
+        parts = topic.split("/")
+        if topic.startswith("/cameras/") and topic.endswith("/color/image"):
+            step.color[parts[2]] = decode_color(msg)
+        elif topic.startswith("/cameras/") and topic.endswith("/depth/image"):
+            step.depth_mm[parts[2]] = decode_depth(msg)
+        elif topic == m.TOPIC_KEYPOINTS:
+            step.keypoints = points_array(msg.points)
+            step.keypoint_confidence = np.asarray(msg.confidence, dtype=np.float64)
+            step.keypoint_source = msg.source
+            step.gripper_opening_m = float(msg.gripper_opening_m)
+            step.gripper_closed = bool(msg.gripper_closed)
+        elif topic == m.TOPIC_ACTION:
+            step.action = np.concatenate([msg.position_m, msg.rotation_6d, [msg.gripper_opening_m]]).astype(np.float64)
+        elif topic == m.TOPIC_JOINTS:
+            step.joints = JointState(names=list(msg.name), position=np.asarray(msg.position, dtype=np.float64),
+                                     velocity=np.asarray(msg.velocity, dtype=np.float64),
+                                     effort=np.asarray(msg.effort, dtype=np.float64))
+        elif topic == m.TOPIC_TF:
+            for tf in msg.transforms:
+                if tf.child_frame_id == "ee":
+                    step.ee_pose = transform_to_matrix(tf)
+        elif topic == m.TOPIC_GOAL:
+            step.goal_predictions.append(goal_from_msg(msg, step.log_time_ns))
+        elif topic == m.TOPIC_EVENTS:
+            step.events.append(outcome_from_msg(msg, step.log_time_ns))
+
+    def _check_step(self, k: int) -> int:
+        if not -self.num_steps <= k < self.num_steps:
+            raise LogFormatError(f"{self.path}: step {k} is out of range; the episode has {self.num_steps} steps")
+        return k % self.num_steps
+
+    def step(self, k: int) -> Step:
+        """Step ``k`` with every topic aligned to it, images decoded; reads only the chunks around it."""
+        k = self._check_step(k)
+        t = int(self.step_times_ns[k])
+        step = Step(index=k, log_time_ns=t)
+        for topic, _, msg in self._messages(start_ns=t, end_ns=t + 1):
+            self._fill(step, topic, msg)
+        return step
+
+    def iter_steps(self, start: int = 0, stop: int | None = None, *, images: bool = True) -> Iterator[Step]:
+        """Steps ``start`` .. ``stop - 1`` in one pass over the file; ``images=False`` skips the image chunks."""
+        stop = self.num_steps if stop is None else min(stop, self.num_steps)
+        if start >= stop:
+            return
+        index = {int(t): i for i, t in enumerate(self.step_times_ns[start:stop], start)}
+        topics = None if images else [*SMALL_TOPICS, m.TOPIC_GOAL, m.TOPIC_EVENTS]
+        current: Step | None = None
+        for topic, t, msg in self._messages(topics, int(self.step_times_ns[start]), int(self.step_times_ns[stop - 1]) + 1):
+            k = index.get(t)
+            if k is None:
+                continue
+            if current is None or current.index != k:
+                if current is not None:
+                    yield current
+                current = Step(index=k, log_time_ns=t)
+            self._fill(current, topic, msg)
+        if current is not None:
+            yield current
+
+    def trajectory(self) -> dict[str, np.ndarray | None]:
+        """Per-step arrays from the small topics only (no image is read).
+
+        ``log_time_ns`` (N,), ``keypoints`` (N, 4, 3), ``keypoint_confidence`` (N, 4),
+        ``gripper_opening_m`` (N,), ``gripper_closed`` (N,) bool, ``action`` (N, 10) or None.
+        """
+        n = self.num_steps
+        index = {int(t): i for i, t in enumerate(self.step_times_ns)}
+        kp = np.full((n, 4, 3), np.nan)
+        conf = np.zeros((n, 4))
+        grip = np.full(n, np.nan)
+        closed = np.zeros(n, dtype=bool)
+        action = np.full((n, 10), np.nan) if m.TOPIC_ACTION in self.topics else None
+        for topic, t, msg in self._messages([m.TOPIC_KEYPOINTS, m.TOPIC_ACTION]):
+            k = index.get(t)
+            if k is None:
+                continue
+            if topic == m.TOPIC_KEYPOINTS:
+                kp[k] = points_array(msg.points)
+                conf[k] = msg.confidence
+                grip[k] = msg.gripper_opening_m
+                closed[k] = msg.gripper_closed
+            elif action is not None:
+                action[k] = np.concatenate([msg.position_m, msg.rotation_6d, [msg.gripper_opening_m]])
+        return {"log_time_ns": self.step_times_ns.copy(), "keypoints": kp, "keypoint_confidence": conf,
+                "gripper_opening_m": grip, "gripper_closed": closed, "action": action}
+
+    def subgoals(self) -> list[SubGoal]:
+        out = [subgoal_from_msg(msg, t) for _, t, msg in self._messages([m.TOPIC_SUBGOALS])]
+        return sorted(out, key=lambda s: (s.index, s.step))
+
+    def outcomes(self) -> list[StepOutcome]:
+        return [outcome_from_msg(msg, t) for _, t, msg in self._messages([m.TOPIC_EVENTS])]
+
+    def goal_predictions(self) -> list[GoalPrediction]:
+        return [goal_from_msg(msg, t) for _, t, msg in self._messages([m.TOPIC_GOAL])]
+
+    def language(self) -> list[tuple[int, str]]:
+        """(log_time_ns, instruction) of every instruction given."""
+        return [(t, msg.data) for _, t, msg in self._messages([m.TOPIC_LANGUAGE])]
+
+    def close(self) -> None:
+        self._stream.close()
+
+    def __enter__(self) -> EpisodeReader:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        self.close()

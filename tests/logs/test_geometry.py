@@ -1,0 +1,127 @@
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from ghost_logs import geometry as g
+from ghost_logs.synthetic import look_at
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return q * np.sign(np.linalg.det(q))
+
+
+@pytest.fixture
+def camera():
+    K = np.array([[300.0, 0, 159.5], [0, 310.0, 119.5], [0, 0, 1]])
+    T = look_at(np.array([0.6, -0.5, 0.7]), np.array([0.0, 0.0, 0.0]))
+    return K, T
+
+
+def test_project_unproject_round_trip(camera):
+    K, T = camera
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-0.3, 0.3, (50, 3))
+    uv, z = g.project_points(pts, K, T)
+    assert np.all(z > 0)
+    back = g.unproject_pixels(uv, z, K, T)
+    np.testing.assert_allclose(back, pts, atol=1e-9)
+
+
+def test_projection_matches_opencv_with_distortion(camera):
+    K, T = camera
+    D = np.array([0.1, -0.05, 0.001, -0.002, 0.01])
+    pts = np.random.default_rng(1).uniform(-0.2, 0.2, (20, 3))
+    uv, _ = g.project_points(pts, K, T, D)
+    T_cam = g.invert_transform(T)
+    rvec, _ = cv2.Rodrigues(T_cam[:3, :3])
+    ref, _ = cv2.projectPoints(pts, rvec, T_cam[:3, 3], K, D)
+    np.testing.assert_allclose(uv, ref.reshape(-1, 2), atol=1e-6)
+
+
+def test_points_behind_camera_have_no_pixel(camera):
+    K, T = camera
+    behind = g.transform_points(T, np.array([[0.0, 0.0, -1.0]]))
+    uv, z = g.project_points(behind, K, T)
+    assert z[0] < 0 and np.all(np.isnan(uv))
+
+
+def test_optical_frame_convention_z_forward_y_down(camera):
+    K, T = camera
+    # a point straight ahead lands on the principal point; one "down" in the optical frame lands lower
+    ahead = g.transform_points(T, np.array([[0.0, 0.0, 1.0], [0.0, 0.1, 1.0]]))
+    uv, _ = g.project_points(ahead, K, T)
+    np.testing.assert_allclose(uv[0], K[:2, 2])
+    assert uv[1, 1] > uv[0, 1]
+
+
+def test_depth_to_points_matches_unproject(camera):
+    K, T = camera
+    depth = np.full((240, 320), 800, dtype=np.uint16)
+    depth[0, 0] = 0
+    pts = g.depth_to_points(depth, K, T)
+    assert np.all(np.isnan(pts[0, 0]))
+    np.testing.assert_allclose(pts[10, 20], g.unproject_pixels(np.array([[20, 10]]), np.array([0.8]), K, T)[0])
+
+
+def test_rotation_6d_round_trip_and_layout():
+    rng = np.random.default_rng(2)
+    Rs = np.stack([random_rotation(rng) for _ in range(20)])
+    r6 = g.rotation_6d_from_matrix(Rs)
+    assert r6.shape == (20, 6)
+    np.testing.assert_array_equal(r6[0, :3], Rs[0, :, 0])  # first column first
+    np.testing.assert_array_equal(r6[0, 3:], Rs[0, :, 1])
+    np.testing.assert_allclose(g.matrix_from_rotation_6d(r6), Rs, atol=1e-12)
+
+
+def test_rotation_6d_gram_schmidt_repairs_noise():
+    R = g.matrix_from_rotation_6d(np.array([1.0, 0.1, 0.0, 0.05, 2.0, 0.0]))
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.isclose(np.linalg.det(R), 1.0)
+
+
+def test_keypoints_gripper_pose_round_trip():
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        T = g.make_transform(random_rotation(rng), rng.normal(size=3))
+        opening = rng.uniform(0.0, 0.08)
+        kp = g.keypoints_from_gripper_pose(T, opening)
+        assert kp.shape == (4, 3)
+        np.testing.assert_allclose(np.linalg.norm(kp[1] - kp[2]), opening, atol=1e-12)
+        T2, opening2 = g.gripper_pose_from_keypoints(kp) if opening > 1e-6 else (T, opening)
+        np.testing.assert_allclose(T2, T, atol=1e-9)
+        assert np.isclose(opening2, opening)
+
+
+def test_heatmap_formula():
+    h, w = 48, 64
+    H = g.ee_heatmaps(np.array([[10.0, 20.0], [np.nan, np.nan]]), h, w)
+    assert H.shape == (2, h, w) and H.dtype == np.float32
+    assert H[0, 20, 10] == 0.0
+    diag = np.hypot(h, w)
+    assert np.isclose(H[0, 0, 0], np.sqrt(np.hypot(10, 20) / diag), atol=1e-6)
+    assert np.isclose(H[0, 47, 63], np.sqrt(np.hypot(53, 27) / diag), atol=1e-6)
+    assert np.all(H[1] == 1.0)  # a point behind the camera is "far everywhere"
+    assert H[0].min() >= 0 and H[0].max() <= 1
+
+
+def test_goal_heatmaps_minimum_at_projection(camera):
+    K, T = camera
+    kp = np.array([[0.0, 0.0, 0.05], [0.02, 0.04, 0.1], [0.02, -0.04, 0.1], [0.05, 0.0, 0.1]])
+    Ks = g.scale_intrinsics(K, 0.5, 0.5)
+    H = g.goal_heatmaps(kp, Ks, T, 120, 160)
+    assert H.shape == (3, 120, 160)
+    uv, _ = g.project_points(kp[:3], Ks, T)
+    for c in range(3):
+        v, u = np.unravel_index(np.argmin(H[c]), H[c].shape)
+        assert abs(u - uv[c, 0]) <= 0.5 and abs(v - uv[c, 1]) <= 0.5
+
+
+def test_scale_intrinsics_consistent_with_resize(camera):
+    K, T = camera
+    p = np.array([[0.05, 0.02, 0.0]])
+    uv, _ = g.project_points(p, K, T)
+    uv2, _ = g.project_points(p, g.scale_intrinsics(K, 0.25, 0.25), T)
+    np.testing.assert_allclose(uv2, (uv + 0.5) * 0.25 - 0.5, atol=1e-9)
