@@ -16,8 +16,12 @@ $(BIN)/ghost: pyproject.toml
 
 venv: $(BIN)/ghost
 
+# The whole pipeline on a fresh workspace, one `ghost` command a step.
 demo: venv
-	$(BIN)/python -m ghost_logs.demo --workspace $(WORKSPACE)
+	rm -rf $(WORKSPACE)
+	$(BIN)/ghost logs synth --workspace $(WORKSPACE) --episodes 3 --seed 0
+	$(BIN)/ghost logs check $(WORKSPACE)/episodes/*.mcap
+	$(BIN)/ghost logs info $(WORKSPACE)/episodes/synthetic-00000.mcap
 
 test: venv
 	$(BIN)/ruff check .

@@ -38,6 +38,22 @@ def _recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def _synth(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from ghost_logs.synthetic import write_synthetic_episode
+
+    out = Path(args.workspace) / "episodes"
+    for i in tqdm(range(args.episodes), desc="synthetic episodes", unit="ep"):
+        seed = args.seed + i
+        path = write_synthetic_episode(out / f"synthetic-{seed:05d}.mcap", num_steps=args.steps, seed=seed,
+                                       success=i % 4 != 3)
+        tqdm.write(str(path))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     logs = sub.add_parser("logs", help="inspect, validate and repair episode files")
     lsub = logs.add_subparsers(dest="logs_command", metavar="COMMAND", required=True)
@@ -58,3 +74,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("output")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_recover)
+
+    p = lsub.add_parser("synth", help="write small synthetic episodes (try the tools without a simulator)")
+    p.add_argument("--workspace", required=True)
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--steps", type=int, default=45)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_synth)
