@@ -38,6 +38,17 @@ def _recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def _view(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ghost_logs.rerun_view import export_rrd
+
+    out = Path(args.rrd) if args.rrd else Path(args.file).with_suffix(".rrd")
+    export_rrd(args.file, out, images=not args.no_images, every=args.every)
+    print(f"wrote {out}; open it with `rerun {out}`")
+    return 0
+
+
 def _synth(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -74,6 +85,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("output")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_recover)
+
+    p = lsub.add_parser("view", help="export an episode to a Rerun recording (.rrd) for 3D replay")
+    p.add_argument("file")
+    p.add_argument("--rrd", help="output path (default: FILE with .rrd suffix)")
+    p.add_argument("--no-images", action="store_true", help="keypoints, sub-goals and cameras only")
+    p.add_argument("--every", type=int, default=1, help="log every N-th step")
+    p.set_defaults(func=_view)
 
     p = lsub.add_parser("synth", help="write small synthetic episodes (try the tools without a simulator)")
     p.add_argument("--workspace", required=True)

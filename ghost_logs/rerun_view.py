@@ -1,0 +1,57 @@
+"""Episodes in Rerun: cameras in 3D at their logged calibration, images, depth, keypoints, sub-goals.
+
+``ghost logs view FILE --rrd OUT.rrd`` writes a recording that ``rerun OUT.rrd`` opens; the
+entity tree mirrors the log's frames (``world/cameras/<cam>`` is ``<cam>_optical``), so a
+calibration error shows as keypoints that miss the gripper in the image views.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+from tqdm import tqdm
+
+from ghost_logs.reader import EpisodeReader
+
+KEYPOINT_COLORS = np.array([[230, 60, 60], [60, 200, 60], [60, 120, 230], [240, 200, 40]], dtype=np.uint8)
+
+
+def export_rrd(episode: str | Path, rrd: str | Path, *, images: bool = True, every: int = 1) -> Path:
+    """Write ``episode`` as a Rerun recording ``rrd``; timelines ``step`` and ``log_time``."""
+    rrd = Path(rrd)
+    with EpisodeReader(episode) as r:
+        rec = rr.RecordingStream("ghost", recording_id=r.record.episode_id)
+        rec.save(str(rrd))
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec.log("instruction", rr.TextDocument(r.instruction or "(none)"), static=True)
+        for name, cam in r.cameras.items():
+            T = cam.T_world_optical
+            rec.log(f"world/cameras/{name}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
+            rec.log(f"world/cameras/{name}", rr.Pinhole(image_from_camera=cam.K, width=cam.width, height=cam.height,
+                                                        camera_xyz=rr.ViewCoordinates.RDF), static=True)
+        for sg in r.subgoals():
+            rec.log(f"world/subgoals/{sg.index}_{sg.label}",
+                    rr.Points3D(sg.keypoints, colors=KEYPOINT_COLORS, radii=0.008, labels=[sg.label] * 4), static=True)
+        steps = r.iter_steps(images=images)
+        for step in tqdm(steps, total=r.num_steps, desc=f"rerun {r.path.name}", unit="step", leave=False):
+            if step.index % every:
+                continue
+            rec.set_time("step", sequence=step.index)
+            rec.set_time("log_time", timestamp=np.datetime64(step.log_time_ns, "ns"))
+            for name, rgb in step.color.items():
+                rec.log(f"world/cameras/{name}/color", rr.Image(rgb))
+            for name, depth in step.depth_mm.items():
+                rec.log(f"world/cameras/{name}/depth", rr.DepthImage(depth, meter=1000.0))
+            if step.keypoints is not None:
+                rec.log("world/ee/keypoints", rr.Points3D(step.keypoints, colors=KEYPOINT_COLORS, radii=0.005))
+                rec.log("gripper/opening_m", rr.Scalars(step.gripper_opening_m))
+            if step.action is not None:
+                rec.log("world/ee/action", rr.Points3D(step.action[None, :3], radii=0.004, colors=[[255, 255, 255]]))
+        for o in r.outcomes():
+            rec.set_time("step", sequence=o.step)
+            rec.log("events", rr.TextLog(f"{o.label}: {'success' if o.success else 'FAILED ' + o.failure_reason}",
+                                         level="INFO" if o.success else "WARN"))
+        rec.flush()
+    return rrd
