@@ -246,11 +246,10 @@ class EpisodeReader:
             frame = m.optical_frame(name)
             if frame not in extrinsics:
                 continue  # reported by `ghost logs check`; a camera without extrinsics is not usable
-            color = self.topics.get(m.color_topic(name))
             cams[name] = CameraSpec(
                 name=name, K=np.asarray(info.k, dtype=np.float64).reshape(3, 3), width=int(info.width),
                 height=int(info.height), T_world_optical=extrinsics[frame], D=np.asarray(info.d, dtype=np.float64),
-                has_depth=m.depth_topic(name) in self.topics, color_format="jpeg" if color is None else "jpeg",
+                has_depth=m.depth_topic(name) in self.topics,
             )
         return cams
 

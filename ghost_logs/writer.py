@@ -419,7 +419,7 @@ class EpisodeWriter:
             self._flush_small()
             times = np.asarray(self._step_times, dtype="<i8")
             self._mcap.add_attachment(
-                create_time=time.time_ns(), log_time=self.start_time_ns, name=STEP_TIMES_ATTACHMENT,
+                create_time=self.start_time_ns, log_time=self.start_time_ns, name=STEP_TIMES_ATTACHMENT,
                 media_type="application/octet-stream", data=times.tobytes(),
             )
             self._mcap.add_metadata(EPISODE_METADATA, self._record("complete"))

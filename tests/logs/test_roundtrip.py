@@ -171,3 +171,15 @@ def test_bad_records_are_refused():
         make.__post_init__()
     with pytest.raises(WriterError, match="sub-goal 0"):
         SubGoal(0, 1, "grasp", np.zeros((5, 3)))
+
+
+def test_same_input_gives_same_digest_and_different_input_does_not(tmp_path):
+    from ghost_logs.digest import episode_digest
+    from ghost_logs.synthetic import write_synthetic_episode
+
+    a = write_synthetic_episode(tmp_path / "a.mcap", num_steps=12, seed=5)
+    b = write_synthetic_episode(tmp_path / "b.mcap", num_steps=12, seed=5)
+    c = write_synthetic_episode(tmp_path / "c.mcap", num_steps=12, seed=6)
+    assert a.read_bytes() != b.read_bytes()  # episode ids and wall-clock fields differ ...
+    assert episode_digest(a) == episode_digest(b)  # ... but nothing else does
+    assert episode_digest(a) != episode_digest(c)
