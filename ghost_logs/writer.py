@@ -408,7 +408,10 @@ class EpisodeWriter:
     def write_language(self, text: str, log_time_ns: int | None = None) -> None:
         """A new instruction from now on (the episode's own instruction is written at open)."""
         self._check_open()
-        t_ns = self._step_times[-1] if log_time_ns is None and self._step_times else (log_time_ns or self.start_time_ns)
+        if log_time_ns is not None:
+            t_ns = int(log_time_ns)
+        else:
+            t_ns = self._step_times[-1] if self._step_times else self.start_time_ns
         self._queue_small(m.TOPIC_LANGUAGE, m.T_STRING, m.typestore().types[m.T_STRING](data=text), t_ns)
 
     def close(self) -> Path:
