@@ -5,13 +5,15 @@ Polars frame. Reads go through one sandboxed read-only connection (see :mod:`gho
 kept open because opening one costs ~40 ms. ``ghost index`` replaces the catalog file atomically;
 before each query the catalog checks the file's identity (inode, mtime) and reopens when it was
 replaced, so a long-lived dashboard sees every finished index run and never a half-written one.
+Queries that must agree with each other run inside ``with catalog.snapshot():``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +45,8 @@ class Catalog:
         self.path = self.workspace.catalog_path
         self._con: duckdb.DuckDBPyConnection | None = None
         self._identity: tuple[int, int, int] | None = None
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
+        self._pinned = 0
 
     # ------------------------------------------------------------------ connection
     def _file_identity(self) -> tuple[int, int, int]:
@@ -56,6 +59,8 @@ class Catalog:
         return st.st_ino, st.st_mtime_ns, st.st_size
 
     def _connection(self) -> duckdb.DuckDBPyConnection:
+        if self._pinned and self._con is not None:
+            return self._con
         ident = self._file_identity()
         if self._con is None or ident != self._identity:
             self.close_connection()
@@ -65,6 +70,18 @@ class Catalog:
                 raise CatalogError(f"{self.path}: cannot open the catalog read-only ({exc})") from None
             self._identity = ident
         return self._con
+
+    @contextlib.contextmanager
+    def snapshot(self) -> Iterator[Catalog]:
+        """Pin the catalog version: every query inside sees the same index run, even if
+        ``ghost index`` replaces the file meanwhile (the old file stays readable until released)."""
+        with self._lock:
+            self._connection()
+            self._pinned += 1
+            try:
+                yield self
+            finally:
+                self._pinned -= 1
 
     def close_connection(self) -> None:
         if self._con is not None:
