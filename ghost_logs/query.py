@@ -40,6 +40,16 @@ _REFUSED_FUNCTIONS = frozenset(
     }
 )
 
+# Words that start a statement, never an expression: a clear refusal instead of a parser riddle
+# (`ATTACH 'x'` alone would parse as a cast to an unknown type).
+_STATEMENT_WORDS = frozenset(
+    {
+        "attach", "detach", "copy", "pragma", "set", "reset", "install", "load", "export", "import", "call",
+        "create", "drop", "insert", "update", "delete", "alter", "use", "checkpoint", "vacuum", "begin",
+        "commit", "rollback", "prepare", "execute", "deallocate", "summarize", "describe", "show", "explain",
+    }
+)
+
 _parser_lock = threading.Lock()
 _parser: duckdb.DuckDBPyConnection | None = None
 
@@ -94,6 +104,11 @@ def _check_tokens(expr: str) -> None:
     bounds = [t[0] for t in tokens] + [len(expr)]
     for (offset, kind), end in zip(tokens, bounds[1:], strict=True):
         text = expr[offset:end].strip()
+        if kind in (duckdb.token_type.keyword, duckdb.token_type.identifier) and text.lower() in _STATEMENT_WORDS:
+            raise QueryError(
+                f"predicate {expr!r}: {text.upper()} starts a statement; a predicate is one expression "
+                "over catalog columns (no ATTACH, COPY, PRAGMA, SET, INSTALL, LOAD, ...)"
+            )
         if kind == duckdb.token_type.comment:
             raise QueryError(f"predicate {expr!r}: comments are not allowed in a predicate; remove {text!r}")
         if kind == duckdb.token_type.operator:
