@@ -59,6 +59,22 @@ def template_200(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def template_200_indexed(template_200, tmp_path_factory) -> Path:
+    from ghost_logs.indexer import index_workspace
+
+    root = copy_workspace(template_200, tmp_path_factory.mktemp("t200i") / "ws")
+    (root / "episodes" / "broken.mcap").write_bytes(b"garbage")
+    index_workspace(root)
+    return root
+
+
+@pytest.fixture
+def indexed200(template_200_indexed, tmp_path) -> Path:
+    """200 episodes and one broken file, indexed (catalog paths are relative, so the copy is valid)."""
+    return copy_workspace(template_200_indexed, tmp_path / "ws")
+
+
+@pytest.fixture(scope="session")
 def template_small(tmp_path_factory) -> Path:
     root = make_workspace(tmp_path_factory.mktemp("template_small"), 8, images=True)
     write_rollout(root / "episodes" / "rollout.mcap")

@@ -1,0 +1,137 @@
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+import ghost_logs.splits as splits_mod
+from ghost_logs.annotations import annotate
+from ghost_logs.errors import CatalogError
+from ghost_logs.indexer import index_workspace
+from ghost_logs.splits import assign, check_split, create_split, list_splits, load_split, require_split
+from ghost_logs.synthetic import write_synthetic_episode
+
+
+@pytest.fixture
+def indexed(indexed200):
+    assert index_workspace(indexed200).files_read == 0  # the copied catalog is valid as is
+    return indexed200
+
+
+def test_create_freezes_ok_episodes_with_hashes_and_stratified_assignment(indexed):
+    s = create_split(indexed, "robot-v1", "kind = $k", {"k": "teleop"}, val_frac=0.2, seed=3)
+    d = json.loads((indexed / "splits" / "robot-v1.json").read_text())
+    assert d == s.data and d["format"] == "ghost.split/1"
+    assert d["predicate"] == "kind = $k" and d["params"] == {"k": "teleop"} and d["seed"] == 3
+    assert d["counts"]["total"] == 150 and {e["kind"] for e in d["episodes"]} == {"teleop"}
+    for e in d["episodes"]:
+        assert len(e["sha256"]) == 64 and (indexed / e["path"]).is_file() and e["split"] in ("train", "val")
+    # stratified: each task gets round(0.2 * 50) = 10 val episodes
+    assert d["counts"]["by_task"] == {t: {"train": 40, "val": 10} for t in ("mug-in-bin", "plate-in-bin", "plate-on-table")}
+    assert d["counts"]["by_embodiment"] == {"aloha-right": {"train": 120, "val": 30}}
+    assert d["created_at"] and d["software_version"] and d["catalog"]["schema_version"] == 1
+    assert "broken" not in json.dumps(d["episodes"])  # invalid files never enter a split
+
+
+def test_assignment_is_seeded_and_depends_only_on_the_set():
+    ids = [f"id{i:03d}" for i in range(100)]
+    strata = ["a" if i % 3 else "b" for i in range(100)]
+    a = assign(ids, strata, 0.25, seed=0)
+    assert a == assign(list(reversed(ids)), list(reversed(strata)), 0.25, seed=0)
+    assert a != assign(ids, strata, 0.25, seed=1)
+    assert sum(v == "val" for v in a.values()) == round(0.25 * 66) + round(0.25 * 34)
+    with pytest.raises(CatalogError, match="val-frac"):
+        assign(ids, strata, 1.0, seed=0)
+
+
+def test_same_query_and_seed_give_the_same_split(indexed):
+    a = create_split(indexed, "a", "task = 'mug-in-bin'", seed=5)
+    b = create_split(indexed, "b", "task = 'mug-in-bin'", seed=5)
+    assert a.data["episodes"] == b.data["episodes"]
+
+
+def test_split_names_are_validated(indexed):
+    for bad in ("../escape", "a/b", "", ".hidden", "x" * 200, "name.json", "a\\b", "..", "sp ace"):
+        with pytest.raises(CatalogError, match="not allowed"):
+            create_split(indexed, bad, "true")
+    assert not (indexed.parent / "escape.json").exists()
+
+
+def test_existing_split_is_frozen_unless_overwrite(indexed):
+    create_split(indexed, "s", "true")
+    with pytest.raises(CatalogError, match="frozen"):
+        create_split(indexed, "s", "true")
+    create_split(indexed, "s", "kind = 'human'", overwrite=True)
+    assert load_split(indexed, "s").data["counts"]["total"] == 50
+    assert list_splits(indexed) == ["s"]
+
+
+def test_empty_result_is_an_error(indexed):
+    with pytest.raises(CatalogError, match="no ok episode matches"):
+        create_split(indexed, "none", "task = 'nope'")
+
+
+def test_check_fails_when_a_file_changed_vanished_or_was_reannotated(indexed):
+    s = create_split(indexed, "s", "task = 'plate-in-bin'")
+    assert check_split(indexed, "s").ok
+    paths = [indexed / e["path"] for e in s.episodes]
+    # touched but identical: still ok (hashed because mtime moved)
+    st = paths[0].stat()
+    os.utime(paths[0], ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert check_split(indexed, "s").ok
+    write_synthetic_episode(paths[1], num_steps=20, seed=12345, overwrite=True)
+    paths[2].unlink()
+    annotate(paths[3], 4, "reach")
+    r = check_split(indexed, "s")
+    assert not r.ok and r.missing == [s.episodes[2]["path"]]
+    assert dict(r.changed) == {s.episodes[1]["path"]: "content changed (sha256 differs)",
+                               s.episodes[3]["path"]: "sub-goal annotations changed"}
+    with pytest.raises(CatalogError, match="1 missing"):
+        require_split(indexed, "s")
+
+
+def test_check_full_hashes_even_when_size_and_mtime_match(indexed):
+    s = create_split(indexed, "s", "task = 'plate-in-bin'")
+    p = indexed / s.episodes[0]["path"]
+    st = p.stat()
+    data = bytearray(p.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # same size; restore the mtime to hide the edit
+    p.write_bytes(bytes(data))
+    os.utime(p, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert check_split(indexed, "s").ok
+    assert not check_split(indexed, "s", full=True).ok
+
+
+def test_split_write_is_atomic(indexed, monkeypatch):
+    create_split(indexed, "s", "true")
+    before = (indexed / "splits" / "s.json").read_bytes()
+
+    def broken_dump(obj, f, **kw):
+        f.write('{"format": "ghost.split/1", "episodes": [')
+        raise OSError("disk full")
+
+    monkeypatch.setattr(splits_mod.json, "dump", broken_dump)
+    with pytest.raises(OSError):
+        create_split(indexed, "s", "kind = 'human'", overwrite=True)
+    assert (indexed / "splits" / "s.json").read_bytes() == before
+    assert sorted(p.name for p in (indexed / "splits").iterdir()) == ["s.json"]
+
+
+def test_load_missing_or_foreign_split(indexed):
+    create_split(indexed, "real", "true")
+    with pytest.raises(CatalogError, match=r"no split named 'nope' \(splits: real\)"):
+        load_split(indexed, "nope")
+    (indexed / "splits" / "foreign.json").write_text('{"hello": 1}')
+    with pytest.raises(CatalogError, match="not a GHOST split"):
+        load_split(indexed, "foreign")
+
+
+def test_index_mirrors_splits_into_the_catalog(indexed):
+    from ghost_logs.catalog import Catalog
+
+    create_split(indexed, "s", "true", val_frac=0.5)
+    index_workspace(indexed)
+    with Catalog(indexed) as cat:
+        row = cat.splits().row(0, named=True)
+    assert row["name"] == "s" and row["num_train"] + row["num_val"] == 200 and row["predicate"] == "true"
