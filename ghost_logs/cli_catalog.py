@@ -38,8 +38,21 @@ def print_frame(df: pl.DataFrame, fmt: str) -> None:
     elif fmt == "json":
         sys.stdout.write(df.write_json() + "\n")
     else:
-        with pl.Config(tbl_rows=200, tbl_cols=12, fmt_str_lengths=48):
-            print(df)
+        print(format_table(df))
+
+
+def format_table(df: pl.DataFrame, max_width: int = 60) -> str:
+    """Plain aligned columns, one row per line (paths are never wrapped), long cells cut with '…'."""
+    def cell(v: object) -> str:
+        s = "" if v is None else str(v.to_list() if hasattr(v, "to_list") else v)
+        return s if len(s) <= max_width else s[: max_width - 1] + "…"
+
+    rows = [[cell(v) for v in r] for r in df.iter_rows()]
+    widths = [max([len(c)] + [len(r[i]) for r in rows]) for i, c in enumerate(df.columns)]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(df.columns, widths, strict=True)).rstrip()]
+    lines += ["  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    lines.append(f"({df.height} rows)")
+    return "\n".join(lines)
 
 
 def _index(args: argparse.Namespace) -> int:
