@@ -62,7 +62,8 @@ def _index(args: argparse.Namespace) -> int:
         if n >= 20 and (i % 50 == 0 or i == n):
             print(f"  reading {i}/{n} {key}", file=sys.stderr)
 
-    report = index_workspace(args.workspace, args.paths, full=args.full, wait_s=args.wait, progress=progress)
+    report = index_workspace(args.workspace, args.paths, full=args.full, wait_s=args.wait, progress=progress,
+                             jobs=args.jobs)
     for path, reason in report.invalid:
         print(f"INVALID {path}: {reason}")
     print(report.summary())
@@ -162,6 +163,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("paths", nargs="*", help="extra .mcap files or folders (besides WORKSPACE/episodes)")
     p.add_argument("--full", action="store_true", help="rebuild from scratch, re-reading every file")
     p.add_argument("--wait", type=float, default=60.0, help="seconds to wait for another running index")
+    p.add_argument("--jobs", "-j", type=int, default=None,
+                   help="processes reading changed files (default 1; pays off for thousands of files on many cores)")
     p.set_defaults(func=_index)
 
     p = sub.add_parser("episodes", help="list catalog rows matching a predicate")

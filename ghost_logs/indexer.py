@@ -24,10 +24,12 @@ import contextlib
 import datetime as _dt
 import fcntl
 import json
+import multiprocessing
 import os
 import shutil
 import time
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -138,8 +140,13 @@ def index_workspace(
     full: bool = False,
     wait_s: float = 60.0,
     progress: Progress | None = None,
+    jobs: int | None = None,
 ) -> IndexReport:
-    """Build or refresh the workspace's catalog; see the module docstring for the rules."""
+    """Build or refresh the workspace's catalog; see the module docstring for the rules.
+
+    ``jobs`` > 1 reads changed files in that many processes (spawned; each costs ~1 s of imports,
+    so it pays only for many files on many cores — on a 2-core machine, 200 files: 1.01x).
+    """
     t_start = time.perf_counter()
     ws = Workspace.of(workspace)
     if not ws.root.is_dir():
@@ -197,10 +204,9 @@ def index_workspace(
                  if r["episode_id"] and r["duplicate_of"] is None and r["status"] != "invalid"}
         rereads = {fs.key for fs in to_read} | set(report.removed)
         owner = {e: k for e, k in owner.items() if k not in rereads}
-        for i, fs in enumerate(to_read):
+        for i, (fs, rows) in enumerate(zip(to_read, _read_all(to_read, now, jobs), strict=True)):
             if progress:
                 progress(i, len(to_read), fs.key)
-            rows = read_episode_rows(fs, now)
             report.files_read += 1
             eid = rows.episode_id
             if rows.status != "invalid" and eid:
@@ -221,6 +227,17 @@ def index_workspace(
         report.wrote = True
     report.seconds = time.perf_counter() - t_start
     return report
+
+
+def _read_all(to_read: list[FileStat], now: _dt.datetime, jobs: int | None) -> Iterator[EpisodeRows]:
+    """Rows of each file, in order. Reading is independent per file, so it maps onto processes."""
+    if jobs is None or jobs <= 1 or len(to_read) < 2:
+        for fs in to_read:
+            yield read_episode_rows(fs, now)
+        return
+    ctx = multiprocessing.get_context("spawn")  # no fork: the parent may hold DuckDB/thread state
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        yield from pool.map(read_episode_rows, to_read, [now] * len(to_read), chunksize=8)
 
 
 def _owned_episode_id(row: dict[str, Any] | None) -> str | None:

@@ -109,13 +109,21 @@ def assign(
     return out
 
 
+def split_json_text(data: dict[str, Any]) -> str:
+    """Indented header, one episode per line: readable, diff-friendly, and fast (``json`` only uses
+    its C encoder without ``indent``, so the episode lines are encoded compactly)."""
+    head = {k: v for k, v in data.items() if k != "episodes"}
+    lines = ",\n".join("  " + json.dumps(e, sort_keys=False) for e in data["episodes"])
+    body = json.dumps(head, indent=1)
+    return body[:-2] + ',\n "episodes": [\n' + lines + "\n ]\n}\n"
+
+
 def _atomic_write_json(path: Path, data: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(data, f, indent=1, sort_keys=False)
-            f.write("\n")
+            f.write(split_json_text(data))
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

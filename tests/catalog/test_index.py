@@ -238,3 +238,13 @@ def test_failed_write_leaves_the_old_catalog(ws, monkeypatch):
     assert not list(ws.glob(".catalog.duckdb.tmp-*"))
     with Catalog(ws) as cat:
         assert cat.episodes().drop("indexed_at").equals(before.drop("indexed_at"))
+
+
+def test_parallel_read_gives_the_same_catalog(ws):
+    index_workspace(ws, jobs=1)
+    with Catalog(ws) as cat:
+        serial = {t: cat.query(t).drop("indexed_at", strict=False) for t in ("episodes", "steps", "subgoals")}
+    index_workspace(ws, full=True, jobs=2)
+    with Catalog(ws) as cat:
+        for t, df in serial.items():
+            assert cat.query(t).drop("indexed_at", strict=False).equals(df), t

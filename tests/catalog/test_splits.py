@@ -107,11 +107,10 @@ def test_split_write_is_atomic(indexed, monkeypatch):
     create_split(indexed, "s", "true")
     before = (indexed / "splits" / "s.json").read_bytes()
 
-    def broken_dump(obj, f, **kw):
-        f.write('{"format": "ghost.split/1", "episodes": [')
+    def broken_fsync(fd):  # the new text is written, then the disk fails before the rename
         raise OSError("disk full")
 
-    monkeypatch.setattr(splits_mod.json, "dump", broken_dump)
+    monkeypatch.setattr(splits_mod.os, "fsync", broken_fsync)
     with pytest.raises(OSError):
         create_split(indexed, "s", "kind = 'human'", overwrite=True)
     assert (indexed / "splits" / "s.json").read_bytes() == before

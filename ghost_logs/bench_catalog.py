@@ -1,0 +1,184 @@
+"""Catalog benchmarks: ``python -m ghost_logs.bench_catalog [--episodes 200] [--catalog-rows 100000]``.
+
+Prints timings and ratios (never asserts on them):
+
+1. indexing: time per episode of a fresh ``ghost index`` vs hashing the file and vs reading only
+   its summary and small topics with ``mcap`` directly (raw, and CDR-decoded), the re-index of an
+   unchanged workspace, an incremental run that adds files, and the cost of the catalog swap copy;
+2. split queries over a synthetic catalog of ``--catalog-rows`` episodes: the predicate a split
+   runs, and ``create_split`` end to end (query, assignment, JSON write).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+from ghost_logs import messages as m
+
+SMALL_TOPICS = [m.TOPIC_KEYPOINTS, m.TOPIC_ACTION, m.TOPIC_SUBGOALS, m.TOPIC_EVENTS, m.TOPIC_GOAL, m.TOPIC_TF_STATIC]
+
+
+def _per(seconds: float, n: int) -> str:
+    return f"{1e3 * seconds / max(n, 1):8.2f} ms/episode"
+
+
+def read_small_topics_directly(path: Path, decode: bool) -> int:
+    """What the indexer cannot avoid: summary, metadata, attachments index, small-topic chunks."""
+    n = 0
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        summary = r.get_summary()
+        cams = [c.topic for c in summary.channels.values() if c.topic.endswith("/camera_info")]
+        list(r.iter_metadata())
+        list(r.iter_attachments())
+        for schema, _channel, message in r.iter_messages(topics=SMALL_TOPICS + cams):
+            if decode:
+                m.deserialize(message.data, schema.name)
+            n += 1
+    return n
+
+
+def bench_index(num_episodes: int, steps: int, add: int) -> None:
+    from ghost_logs.episode_rows import sha256_file
+    from ghost_logs.indexer import index_workspace
+    from ghost_logs.synthetic import write_synthetic_episode
+
+    root = Path(tempfile.mkdtemp(prefix="ghost-bench-index-"))
+    try:
+        eps = root / "episodes"
+        eps.mkdir()
+        t = time.perf_counter()
+        for i in range(num_episodes):
+            write_synthetic_episode(eps / f"ep{i:05d}.mcap", num_steps=steps, seed=i, task=("a", "b", "c")[i % 3])
+        t_write = time.perf_counter() - t
+        files = sorted(eps.glob("*.mcap"))
+        mb = sum(p.stat().st_size for p in files) / 1e6
+        print(f"== index: {num_episodes} synthetic episodes x {steps} steps, 2 cameras with images, "
+              f"{mb:.1f} MB ({mb / num_episodes:.2f} MB/episode; written in {t_write:.1f} s)")
+
+        t = time.perf_counter()
+        for p in files:
+            sha256_file(p)
+        t_hash = time.perf_counter() - t
+        t = time.perf_counter()
+        for p in files:
+            read_small_topics_directly(p, decode=False)
+        t_raw = time.perf_counter() - t
+        t = time.perf_counter()
+        for p in files:
+            read_small_topics_directly(p, decode=True)
+        t_dec = time.perf_counter() - t
+
+        t = time.perf_counter()
+        rep = index_workspace(root, jobs=1)
+        t_full = time.perf_counter() - t
+        assert len(rep.added) == num_episodes and not rep.invalid
+        t = time.perf_counter()
+        index_workspace(root, full=True, jobs=os.cpu_count())
+        t_full_par = time.perf_counter() - t
+
+        t = time.perf_counter()
+        rep2 = index_workspace(root)
+        t_again = time.perf_counter() - t
+        assert rep2.files_read == 0 and rep2.hashed == 0
+
+        incremental = []
+        for k in (max(add // 4, 1), add):  # two sizes: fixed cost + per-file cost
+            for i in range(k):
+                write_synthetic_episode(eps / f"new{k}-{i:05d}.mcap", num_steps=steps, seed=10_000 * k + i)
+            t = time.perf_counter()
+            rep3 = index_workspace(root, jobs=1)
+            incremental.append((k, time.perf_counter() - t))
+            assert rep3.files_read == k
+        (k1, t1), (k2, t2) = incremental
+        per_file = (t2 - t1) / (k2 - k1)
+        fixed = t1 - k1 * per_file
+
+        cat = root / "catalog.duckdb"
+        t = time.perf_counter()
+        shutil.copyfile(cat, root / "copy.duckdb")
+        t_copy = time.perf_counter() - t
+
+        print(f"  sha256 of the whole file               {_per(t_hash, num_episodes)}")
+        print(f"  mcap: summary + small topics, raw      {_per(t_raw, num_episodes)}")
+        print(f"  mcap: summary + small topics, decoded  {_per(t_dec, num_episodes)}")
+        print(f"  ghost index, fresh, 1 process           {_per(t_full, num_episodes)}   total {t_full:.2f} s")
+        print(f"    ratio index / (hash + decoded read)  {t_full / (t_hash + t_dec):8.2f}x")
+        print(f"    ratio index / decoded read           {t_full / t_dec:8.2f}x")
+        print(f"  ghost index --full, jobs=CPUs            {_per(t_full_par, num_episodes)}   total {t_full_par:.2f} s "
+              f"(speed-up {t_full / t_full_par:.2f}x)")
+        print(f"  ghost index, nothing changed           total {1e3 * t_again:.0f} ms for {num_episodes} episodes "
+              f"(0 files opened)")
+        for k, tk in incremental:
+            print(f"  ghost index, {k:3d} new files            total {tk:.2f} s")
+        print(f"    fit: {1e3 * fixed:.0f} ms fixed + {1e3 * per_file:.2f} ms per new file "
+              f"(ratio per new file / fresh per episode {per_file / (t_full / num_episodes):.2f}x)")
+        print(f"  catalog swap copy: {cat.stat().st_size / 1e6:.1f} MB in {1e3 * t_copy:.1f} ms")
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def bench_split_query(rows: int, repeats: int) -> None:
+    from ghost_logs.catalog import Catalog
+    from ghost_logs.catalog_synthetic import synthetic_catalog
+    from ghost_logs.splits import _SPLIT_COLUMNS, create_split
+
+    root = Path(tempfile.mkdtemp(prefix="ghost-bench-split-"))
+    try:
+        t = time.perf_counter()
+        synthetic_catalog(root, rows, seed=0)
+        t_make = time.perf_counter() - t
+        size = (root / "catalog.duckdb").stat().st_size / 1e6
+        print(f"== split query: synthetic catalog of {rows} episodes ({size:.1f} MB, built in {t_make:.1f} s)")
+        pred = "status = 'ok' AND (kind <> 'human' AND task IN ($a, $b) AND success AND num_steps BETWEEN $lo AND $hi)"
+        params = {"a": "mug-in-bin", "b": "plate-in-bin", "lo": 100, "hi": 300}
+        with Catalog(root) as cat:
+            t = time.perf_counter()
+            df = cat.episodes(pred, params, columns=_SPLIT_COLUMNS)
+            t_first = time.perf_counter() - t
+            times = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                cat.episodes(pred, params, columns=_SPLIT_COLUMNS)
+                times.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            s = create_split(root, "bench", "kind <> 'human' AND task IN ($a, $b) AND success AND num_steps BETWEEN $lo AND $hi",
+                             params, catalog=cat)
+            t_create = time.perf_counter() - t
+        print(f"  predicate -> Polars frame: {df.height} rows; first {1e3 * t_first:.1f} ms (includes opening), "
+              f"median {1e3 * statistics.median(times):.1f} ms, min {1e3 * min(times):.1f} ms over {repeats}")
+        print(f"    ratio median / 200 ms budget         {statistics.median(times) / 0.2:8.2f}")
+        print(f"  create_split end to end ({s.data['counts']['total']} episodes, JSON "
+              f"{s.path.stat().st_size / 1e6:.1f} MB): {1e3 * t_create:.0f} ms")
+        print(f"    ratio / 200 ms budget                {t_create / 0.2:8.2f}")
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--steps", type=int, default=45)
+    ap.add_argument("--add", type=int, default=20, help="new files for the incremental run")
+    ap.add_argument("--catalog-rows", type=int, default=100_000)
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--skip-index", action="store_true")
+    ap.add_argument("--skip-split", action="store_true")
+    args = ap.parse_args(argv)
+    if not args.skip_index:
+        bench_index(args.episodes, args.steps, args.add)
+    if not args.skip_split:
+        bench_split_query(args.catalog_rows, args.repeats)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
