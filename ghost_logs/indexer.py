@@ -28,6 +28,7 @@ import multiprocessing
 import os
 import shutil
 import time
+import uuid
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -40,6 +41,7 @@ import polars as pl
 from ghost_logs.catalog_schema import DDL, EPISODE_TABLES, INDEXES, SCHEMA_VERSION
 from ghost_logs.episode_rows import EpisodeRows, FileStat, frame, invalid_rows, read_episode_rows, sha256_file
 from ghost_logs.errors import CatalogError
+from ghost_logs.query import sandboxed_connect
 from ghost_logs.workspace import Workspace, annotations_path, find_episode_files
 
 BATCH_FILES = 128  # files per write transaction: bounded memory, one transaction per file group
@@ -99,7 +101,9 @@ def _known_state(catalog: Path) -> tuple[dict[str, dict[str, Any]], dict[str, tu
     if not catalog.exists():
         return None
     try:
-        con = duckdb.connect(str(catalog), read_only=True)
+        # Not duckdb.connect(path): the client caches instances per path, and a Catalog open in
+        # this process on the replaced file would hand back its stale instance.
+        con = sandboxed_connect(catalog)
     except duckdb.Error as exc:
         raise CatalogError(f"{catalog}: cannot be opened ({exc}); delete it and run `ghost index` to rebuild") from None
     try:
@@ -257,7 +261,7 @@ def _write(
     splits_now: dict[str, tuple[Path, int, int]],
     now: _dt.datetime,
 ) -> None:
-    tmp = ws.root / f".catalog.duckdb.tmp-{os.getpid()}"
+    tmp = ws.root / f".catalog.duckdb.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     for p in (tmp, Path(f"{tmp}.wal")):
         p.unlink(missing_ok=True)
     try:

@@ -248,3 +248,16 @@ def test_parallel_read_gives_the_same_catalog(ws):
     with Catalog(ws) as cat:
         for t, df in serial.items():
             assert cat.query(t).drop("indexed_at", strict=False).equals(df), t
+
+
+def test_index_in_a_process_that_holds_a_catalog_open_sees_fresh_state(ws):
+    """A dashboard that re-indexes: its open Catalog must not make the indexer diff a stale file."""
+    index_workspace(ws)
+    cat = Catalog(ws)
+    assert cat.episodes().height == 9
+    write_synthetic_episode(ws / "episodes" / "n1.mcap", num_steps=10, seed=501, with_images=False)
+    assert index_workspace(ws).added == ["episodes/n1.mcap"]
+    write_synthetic_episode(ws / "episodes" / "n2.mcap", num_steps=10, seed=502, with_images=False)
+    assert index_workspace(ws).added == ["episodes/n2.mcap"]  # not n1 again
+    assert cat.episodes().height == 11
+    cat.close()
