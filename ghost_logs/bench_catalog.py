@@ -46,10 +46,12 @@ def read_small_topics_directly(path: Path, decode: bool) -> int:
     return n
 
 
-def bench_index(num_episodes: int, steps: int, add: int) -> None:
+def bench_index(num_episodes: int, steps: int, add: int, image_size: tuple[int, int] = (64, 48)) -> None:
     from ghost_logs.episode_rows import sha256_file
     from ghost_logs.indexer import index_workspace
-    from ghost_logs.synthetic import write_synthetic_episode
+    from ghost_logs.synthetic import default_cameras, write_synthetic_episode
+
+    cams = default_cameras(*image_size)
 
     root = Path(tempfile.mkdtemp(prefix="ghost-bench-index-"))
     try:
@@ -57,11 +59,12 @@ def bench_index(num_episodes: int, steps: int, add: int) -> None:
         eps.mkdir()
         t = time.perf_counter()
         for i in range(num_episodes):
-            write_synthetic_episode(eps / f"ep{i:05d}.mcap", num_steps=steps, seed=i, task=("a", "b", "c")[i % 3])
+            write_synthetic_episode(eps / f"ep{i:05d}.mcap", num_steps=steps, seed=i, task=("a", "b", "c")[i % 3],
+                                    cameras=cams)
         t_write = time.perf_counter() - t
         files = sorted(eps.glob("*.mcap"))
         mb = sum(p.stat().st_size for p in files) / 1e6
-        print(f"== index: {num_episodes} synthetic episodes x {steps} steps, 2 cameras with images, "
+        print(f"== index: {num_episodes} synthetic episodes x {steps} steps, 2 cameras {image_size[0]}x{image_size[1]} with images, "
               f"{mb:.1f} MB ({mb / num_episodes:.2f} MB/episode; written in {t_write:.1f} s)")
 
         t = time.perf_counter()
@@ -93,7 +96,8 @@ def bench_index(num_episodes: int, steps: int, add: int) -> None:
         incremental = []
         for k in (max(add // 4, 1), add):  # two sizes: fixed cost + per-file cost
             for i in range(k):
-                write_synthetic_episode(eps / f"new{k}-{i:05d}.mcap", num_steps=steps, seed=10_000 * k + i)
+                write_synthetic_episode(eps / f"new{k}-{i:05d}.mcap", num_steps=steps, seed=10_000 * k + i,
+                                        cameras=cams)
             t = time.perf_counter()
             rep3 = index_workspace(root, jobs=1)
             incremental.append((k, time.perf_counter() - t))
@@ -168,13 +172,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--steps", type=int, default=45)
     ap.add_argument("--add", type=int, default=20, help="new files for the incremental run")
+    ap.add_argument("--image-size", default="64x48", help="WxH of the synthetic cameras (file size)")
     ap.add_argument("--catalog-rows", type=int, default=100_000)
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--skip-index", action="store_true")
     ap.add_argument("--skip-split", action="store_true")
     args = ap.parse_args(argv)
     if not args.skip_index:
-        bench_index(args.episodes, args.steps, args.add)
+        w, h = (int(v) for v in args.image_size.split("x"))
+        bench_index(args.episodes, args.steps, args.add, (w, h))
     if not args.skip_split:
         bench_split_query(args.catalog_rows, args.repeats)
     return 0

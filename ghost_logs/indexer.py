@@ -30,7 +30,7 @@ import shutil
 import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +44,7 @@ from ghost_logs.errors import CatalogError
 from ghost_logs.query import sandboxed_connect
 from ghost_logs.workspace import Workspace, annotations_path, find_episode_files
 
+HASH_THREADS = 2
 BATCH_FILES = 128  # files per write transaction: bounded memory, one transaction per file group
 
 Progress = Callable[[int, int, str], None]
@@ -170,67 +171,87 @@ def index_workspace(
         to_read: list[FileStat] = []
         touched: list[FileStat] = []
         unchanged: dict[str, FileStat] = {}
-        for key, path in sorted(files.items()):
-            st = path.stat()
-            side, side_hash = _sidecar(path)
-            old = known.get(key)
-            if old is not None and old["size_bytes"] == st.st_size and old["mtime_ns"] == st.st_mtime_ns:
-                digest = old["sha256"]  # size and mtime unchanged: trust the stored hash, do not open the file
-            else:
-                digest = sha256_file(path)
+        # Hashing reads whole files (images and all) and hashlib releases the GIL, so hashes run on
+        # threads while this thread reads small topics. A known file whose size/mtime moved waits
+        # for its hash (it decides read vs touch); a new file is read at once, its hash joins later.
+        with ThreadPoolExecutor(max_workers=HASH_THREADS, thread_name_prefix="ghost-hash") as hasher:
+            pending: dict[str, Future[str]] = {}
+            undecided: list[FileStat] = []
+            for key, path in sorted(files.items()):
+                st = path.stat()  # taken before hash and read: a later edit shows up as a change next run
+                side, side_hash = _sidecar(path)
+                old = known.get(key)
+                fs = FileStat(key, path, st.st_size, st.st_mtime_ns, "", side, side_hash)
+                if old is not None and old["size_bytes"] == st.st_size and old["mtime_ns"] == st.st_mtime_ns:
+                    fs.sha256 = old["sha256"]  # size and mtime unchanged: trust the stored hash, do not open the file
+                    if old["annotations_sha256"] != side_hash:
+                        to_read.append(fs)
+                    else:
+                        unchanged[key] = fs
+                    continue
+                pending[key] = hasher.submit(sha256_file, path)
                 report.hashed += 1
-            fs = FileStat(key, path, st.st_size, st.st_mtime_ns, digest, side, side_hash)
-            if old is None or old["sha256"] != digest or old["annotations_sha256"] != side_hash:
-                to_read.append(fs)
-            elif (old["size_bytes"], old["mtime_ns"]) != (st.st_size, st.st_mtime_ns):
-                touched.append(fs)
-            else:
-                unchanged[key] = fs
-        # A duplicate is re-judged when the file it duplicated goes away or changes.
-        changed = set(report.removed) | {fs.key for fs in to_read}
-        for key in list(unchanged):
-            if known[key]["duplicate_of"] in changed:
-                to_read.append(unchanged.pop(key))
-        to_read += [fs for fs in touched if known[fs.key]["duplicate_of"] in changed]
-        touched = [fs for fs in touched if known[fs.key]["duplicate_of"] not in changed]
-        report.unchanged = len(unchanged)
-
-        splits_now = _split_files(ws)
-        splits_changed = {n: (s, m) for n, (_, s, m) in splits_now.items()} != known_splits
-        if not (rebuild or to_read or touched or report.removed or splits_changed):
-            report.seconds = time.perf_counter() - t_start
-            return report
-
-        # Read every changed file before taking any database handle (the slow part).
-        now = _dt.datetime.now(_dt.UTC)
-        results: list[EpisodeRows] = []
-        owner = {r["episode_id"]: k for k, r in known.items()
-                 if r["episode_id"] and r["duplicate_of"] is None and r["status"] != "invalid"}
-        rereads = {fs.key for fs in to_read} | set(report.removed)
-        owner = {e: k for e, k in owner.items() if k not in rereads}
-        for i, (fs, rows) in enumerate(zip(to_read, _read_all(to_read, now, jobs), strict=True)):
-            if progress:
-                progress(i, len(to_read), fs.key)
-            report.files_read += 1
-            eid = rows.episode_id
-            if rows.status != "invalid" and eid:
-                if eid in owner:
-                    rows = invalid_rows(fs, f"{fs.path}: duplicate episode_id {eid}, already indexed from "
-                                        f"{owner[eid]}; remove one copy", now, episode_id=eid, duplicate_of=owner[eid])
+                (to_read if old is None else undecided).append(fs)
+            for fs in undecided:
+                old = known[fs.key]
+                fs.sha256 = pending.pop(fs.key).result()
+                if old["sha256"] != fs.sha256 or old["annotations_sha256"] != fs.annotations_sha256:
+                    to_read.append(fs)
                 else:
-                    owner[eid] = fs.key
-            if rows.status == "invalid":
-                report.invalid.append((fs.key, rows.episode["reason"]))
-            (report.updated if fs.key in known else report.added).append(fs.key)
-            results.append(rows)
-        if progress:
-            progress(len(to_read), len(to_read), "")
+                    touched.append(fs)
+            # A duplicate is re-judged when the file it duplicated goes away or changes.
+            changed = set(report.removed) | {fs.key for fs in to_read}
+            for key in list(unchanged):
+                if known[key]["duplicate_of"] in changed:
+                    to_read.append(unchanged.pop(key))
+            to_read += [fs for fs in touched if known[fs.key]["duplicate_of"] in changed]
+            touched = [fs for fs in touched if known[fs.key]["duplicate_of"] not in changed]
+            report.unchanged = len(unchanged)
+
+            splits_now = _split_files(ws)
+            splits_changed = {n: (s, m) for n, (_, s, m) in splits_now.items()} != known_splits
+            if not (rebuild or to_read or touched or report.removed or splits_changed):
+                report.seconds = time.perf_counter() - t_start
+                return report
+
+            # Read every changed file before taking any database handle (the slow part).
+            now = _dt.datetime.now(_dt.UTC)
+            results: list[EpisodeRows] = []
+            owner = {r["episode_id"]: k for k, r in known.items()
+                     if r["episode_id"] and r["duplicate_of"] is None and r["status"] != "invalid"}
+            rereads = {fs.key for fs in to_read} | set(report.removed)
+            owner = {e: k for e, k in owner.items() if k not in rereads}
+            for i, (fs, rows) in enumerate(zip(to_read, _read_all(to_read, now, jobs), strict=True)):
+                if progress:
+                    progress(i, len(to_read), fs.key)
+                report.files_read += 1
+                if fs.key in pending:
+                    fs.sha256 = rows.episode["sha256"] = pending.pop(fs.key).result()
+                results.append(_judge(rows, fs, owner, now, report, known))
+            if progress:
+                progress(len(to_read), len(to_read), "")
         report.touched = [fs.key for fs in touched]
 
         _write(ws, rebuild, known, results, touched, report.removed, splits_now, now)
         report.wrote = True
     report.seconds = time.perf_counter() - t_start
     return report
+
+
+def _judge(rows: EpisodeRows, fs: FileStat, owner: dict[str, str], now: _dt.datetime, report: IndexReport,
+           known: dict[str, dict[str, Any]]) -> EpisodeRows:
+    """Flag a second file with an already-owned episode id; record the outcome in the report."""
+    eid = rows.episode_id
+    if rows.status != "invalid" and eid:
+        if eid in owner:
+            rows = invalid_rows(fs, f"{fs.path}: duplicate episode_id {eid}, already indexed from "
+                                f"{owner[eid]}; remove one copy", now, episode_id=eid, duplicate_of=owner[eid])
+        else:
+            owner[eid] = fs.key
+    if rows.status == "invalid":
+        report.invalid.append((fs.key, rows.episode["reason"]))
+    (report.updated if fs.key in known else report.added).append(fs.key)
+    return rows
 
 
 def _read_all(to_read: list[FileStat], now: _dt.datetime, jobs: int | None) -> Iterator[EpisodeRows]:
