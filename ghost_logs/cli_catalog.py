@@ -146,6 +146,15 @@ def _annotate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from ghost_logs.catalog_export import export_parquet
+
+    part = None if args.partition_by == "none" else args.partition_by
+    counts = export_parquet(args.workspace, args.out, partition_by=part, overwrite=args.overwrite)
+    print(f"exported to {args.out}: " + ", ".join(f"{t} {n}" for t, n in counts.items()))
+    return 0
+
+
 def _workspace_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workspace", "-w", default=DEFAULT_WORKSPACE,
                    help=f"workspace folder holding episodes/ and catalog.duckdb (default: {DEFAULT_WORKSPACE})")
@@ -202,6 +211,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     _workspace_arg(p)
     p.add_argument("--full", action="store_true", help="hash every file, even when size and mtime match")
     p.set_defaults(func=_split_check)
+
+    cp = sub.add_parser("catalog", help="catalog maintenance: export")
+    csub = cp.add_subparsers(dest="catalog_command", metavar="COMMAND", required=True)
+    p = csub.add_parser("export", help="write every table as hive-partitioned Parquet (DuckDB/Spark/Trino read it)")
+    p.add_argument("out", help="output folder")
+    _workspace_arg(p)
+    p.add_argument("--partition-by", default="task", help="task, embodiment, kind, source or none")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=_export)
 
     p = sub.add_parser("annotate", help="add, relabel, move or remove a human sub-goal annotation")
     p.add_argument("episode", help="an episode .mcap path, or an episode id looked up in the catalog")

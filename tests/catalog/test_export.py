@@ -1,0 +1,33 @@
+from __future__ import annotations
+
+import duckdb
+import polars as pl
+import pytest
+
+from ghost_logs.catalog import Catalog
+from ghost_logs.catalog_export import export_parquet
+from ghost_logs.cli import main
+from ghost_logs.errors import CatalogError
+from ghost_logs.indexer import index_workspace
+
+
+def test_partitioned_parquet_export_reads_back_in_place(ws, tmp_path):
+    (ws / "episodes" / "junk.mcap").write_bytes(b"junk")
+    index_workspace(ws)
+    out = tmp_path / "export"
+    counts = export_parquet(ws, out)
+    with Catalog(ws) as cat:
+        for table, n in counts.items():
+            assert cat.query(table).height == n, table
+        steps = cat.steps()
+    assert (out / "episodes" / "task=mug-in-bin").is_dir()
+    con = duckdb.connect()
+    n = con.execute(f"SELECT count(*) FROM read_parquet('{out}/steps/**/*.parquet', hive_partitioning=true) "
+                    "WHERE task = 'mug-in-bin'").fetchone()[0]
+    assert 0 < n < steps.height
+    back = pl.read_parquet(out / "steps" / "**" / "*.parquet", hive_partitioning=True)
+    assert back.height == steps.height and "task" in back.columns
+    with pytest.raises(CatalogError, match="exists"):
+        export_parquet(ws, out)
+    assert main(["catalog", "export", str(out), "-w", str(ws), "--overwrite", "--partition-by", "none"]) == 0
+    assert (out / "episodes" / "data_0.parquet").is_file()
