@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import duckdb
+import numpy as np
 import pytest
 
 from ghost_logs.catalog import Catalog
@@ -131,3 +132,17 @@ def test_check_predicate_returns_one_select(cat):
     assert len(statements) == 1 and statements[0].type == duckdb.StatementType.SELECT
     with pytest.raises(QueryError, match="unknown catalog table"):
         check_predicate("true", "duckdb_settings")
+
+
+def test_rich_legal_predicates_over_real_rows(ws):
+    from ghost_logs.indexer import index_workspace
+
+    index_workspace(ws)
+    with Catalog(ws) as c:
+        high = c.steps("keypoints_m[4][3] > $z", {"z": 0.2})  # grasp centre above 20 cm
+        assert high.height > 0 and all(np.asarray(k)[3, 2] > 0.2 for k in high["keypoints_m"])
+        assert c.subgoals("list_max(list_transform(keypoints_m, lambda x: x[3])) > 0").height > 0
+        failed = c.episodes("episode_id IN (SELECT o.episode_id FROM outcomes o JOIN subgoals s "
+                            "USING (episode_id) WHERE NOT o.success AND s.label = 'grasp')")
+        assert failed.height > 0 and not failed["success"].any()
+        assert c.episodes("list_contains(objects, 'red_mug') AND task ILIKE '%bin%'").height > 0
