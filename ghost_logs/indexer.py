@@ -59,6 +59,7 @@ class IndexReport:
     touched: list[str] = field(default_factory=list)      # size/mtime changed, content hash did not
     unchanged: int = 0
     invalid: list[tuple[str, str]] = field(default_factory=list)   # (path, reason) of files read this run
+    invalid_total: int = 0   # invalid rows in the catalog after this run (read now or earlier)
     hashed: int = 0
     files_read: int = 0
     wrote: bool = False
@@ -68,6 +69,9 @@ class IndexReport:
         s = (f"indexed {self.workspace}: {len(self.added)} added, {len(self.updated)} updated, "
              f"{len(self.removed)} removed, {self.unchanged + len(self.touched)} unchanged, "
              f"{len(self.invalid)} invalid ({self.seconds:.2f} s)")
+        if self.invalid_total:
+            s += (f"; {self.invalid_total} invalid file(s) in the catalog: "
+                  "ghost episodes --where \"status = 'invalid'\"")
         return s
 
 
@@ -208,6 +212,8 @@ def index_workspace(
             touched = [fs for fs in touched if known[fs.key]["duplicate_of"] not in changed]
             report.unchanged = len(unchanged)
 
+            rereads = {fs.key for fs in to_read} | set(report.removed)
+            report.invalid_total = sum(1 for k, r in known.items() if r["status"] == "invalid" and k not in rereads)
             splits_now = _split_files(ws)
             splits_changed = {n: (s, m) for n, (_, s, m) in splits_now.items()} != known_splits
             if not (rebuild or to_read or touched or report.removed or splits_changed):
@@ -219,7 +225,6 @@ def index_workspace(
             results: list[EpisodeRows] = []
             owner = {r["episode_id"]: k for k, r in known.items()
                      if r["episode_id"] and r["duplicate_of"] is None and r["status"] != "invalid"}
-            rereads = {fs.key for fs in to_read} | set(report.removed)
             owner = {e: k for e, k in owner.items() if k not in rereads}
             for i, (fs, rows) in enumerate(zip(to_read, _read_all(to_read, now, jobs), strict=True)):
                 if progress:
@@ -231,6 +236,7 @@ def index_workspace(
             if progress:
                 progress(len(to_read), len(to_read), "")
         report.touched = [fs.key for fs in touched]
+        report.invalid_total += len(report.invalid)
 
         _write(ws, rebuild, known, results, touched, report.removed, splits_now, now)
         report.wrote = True

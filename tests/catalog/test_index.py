@@ -157,8 +157,9 @@ def test_truncated_and_garbage_files_are_invalid_rows_and_others_stay(ws):
         assert after_eps.drop("indexed_at").equals(before["episodes"].drop("indexed_at"))
         for t in ("steps", "subgoals", "cameras"):
             assert cat.query(t).equals(before[t]), t
-    # A still-unchanged invalid file is not read again either.
-    assert index_workspace(ws).files_read == 0
+    # A still-unchanged invalid file is not read again either, but it is still counted.
+    again = index_workspace(ws)
+    assert again.files_read == 0 and again.invalid_total == 3 and "3 invalid file(s)" in again.summary()
 
 
 def test_recovered_episode_is_incomplete(ws):
