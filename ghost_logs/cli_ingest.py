@@ -1,0 +1,95 @@
+"""``ghost ingest rosbag|aloha-hdf5|human-video``: thin wrappers over :mod:`ghost_logs.ingest`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+DEFAULT_WORKSPACE = "ghost_workspace"
+
+
+def _report(paths: list[Path]) -> int:
+    for p in paths:
+        print(p)
+    print(f"wrote {len(paths)} episode{'s' if len(paths) != 1 else ''}")
+    return 0
+
+
+def _rosbag(args: argparse.Namespace) -> int:
+    from ghost_logs.ingest.rosbag import ingest_rosbag
+
+    return _report(ingest_rosbag(args.bag, args.mapping, args.workspace, task=args.task, name=args.name,
+                                 overwrite=args.overwrite, progress=not args.quiet))
+
+
+def _aloha(args: argparse.Namespace) -> int:
+    from ghost_logs.ingest.aloha_hdf5 import ingest_aloha_hdf5
+
+    return _report(ingest_aloha_hdf5(
+        args.files, args.calibration, args.task, args.workspace, instruction=args.instruction, fps=args.fps,
+        source_fps=args.source_fps, ee_pose_dataset=args.ee_pose_dataset, cameras=args.camera or None,
+        embodiment=args.embodiment, operator=args.operator, overwrite=args.overwrite, progress=not args.quiet,
+    ))
+
+
+def _human(args: argparse.Namespace) -> int:
+    from ghost_logs.ingest.human_video import ingest_human_video
+
+    return _report([ingest_human_video(
+        args.folder, args.workspace, task=args.task, instruction=args.instruction, fps=args.fps,
+        source_fps=args.source_fps, calibration=args.calibration, keypoints=args.keypoints, subgoals=args.subgoals,
+        name=args.name, operator=args.operator, closed_below_m=args.closed_below_m, overwrite=args.overwrite,
+        progress=not args.quiet,
+    )])
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workspace", "-w", default=DEFAULT_WORKSPACE,
+                   help=f"workspace folder; episodes go to WORKSPACE/episodes/ (default: {DEFAULT_WORKSPACE})")
+    p.add_argument("--overwrite", action="store_true", help="replace episodes of the same name")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    ingest = sub.add_parser("ingest", help="import real recordings (ROS bags, ALOHA HDF5, human video) as episodes",
+                            description="Import real recordings as episodes. See docs/ingest.md for the formats.")
+    isub = ingest.add_subparsers(dest="ingest_command", metavar="FORMAT", required=True)
+
+    p = isub.add_parser("rosbag", help="a ROS 1 .bag or ROS 2 bag folder, with a YAML topic mapping")
+    p.add_argument("bag", help="ROS 1 .bag file or ROS 2 bag folder")
+    p.add_argument("--mapping", "-m", required=True, help="YAML mapping of topics, calibration and episode cutting")
+    p.add_argument("--task", help="override the mapping's task")
+    p.add_argument("--name", help="output name (prefix when the bag is cut into several episodes)")
+    _common(p)
+    p.set_defaults(func=_rosbag)
+
+    p = isub.add_parser("aloha-hdf5", help="ALOHA / ACT episode files (one episode per file)")
+    p.add_argument("files", nargs="+", metavar="FILE")
+    p.add_argument("--calibration", "-c", required=True, help="YAML/JSON: cameras {K, D, width, height, "
+                   "T_world_optical}, optional aloha: settings")
+    p.add_argument("--task", required=True)
+    p.add_argument("--instruction", default="")
+    p.add_argument("--fps", type=float, default=15.0, help="output step rate (default 15)")
+    p.add_argument("--source-fps", type=float, help="recording rate (default: calibration aloha.source_fps, 50)")
+    p.add_argument("--ee-pose-dataset", help="HDF5 dataset of end-effector poses (default /observations/ee_pose)")
+    p.add_argument("--camera", action="append", help="import only this camera (repeatable)")
+    p.add_argument("--embodiment", help="default aloha-<arm>")
+    p.add_argument("--operator", default="")
+    _common(p)
+    p.set_defaults(func=_aloha)
+
+    p = isub.add_parser("human-video", help="a folder of RGB-D frames, hand keypoints and sub-goal annotations")
+    p.add_argument("folder")
+    p.add_argument("--task", help="default: meta.yaml task")
+    p.add_argument("--instruction", help="default: meta.yaml instruction")
+    p.add_argument("--fps", type=float, help="output step rate (default: the frames' rate)")
+    p.add_argument("--source-fps", type=float, help="frame rate of the folder (default: meta.yaml fps, else 15)")
+    p.add_argument("--calibration", help="default FOLDER/calibration.yaml|json")
+    p.add_argument("--keypoints", help="default FOLDER/keypoints.npz|json")
+    p.add_argument("--subgoals", help="default FOLDER/subgoals.yaml|json")
+    p.add_argument("--name", help="output name (default: the folder's name)")
+    p.add_argument("--operator")
+    p.add_argument("--closed-below-m", type=float, default=0.03,
+                   help="hand counts as closed when thumb-index distance is below this (m; default 0.03)")
+    _common(p)
+    p.set_defaults(func=_human)
