@@ -179,8 +179,10 @@ def step_times(start_ns: int, end_ns: int, fps: float) -> np.ndarray:
     if end_ns < start_ns:
         return np.zeros(0, dtype=np.int64)
     period = 1e9 / fps
-    n = int(np.floor((end_ns - start_ns) / period + 1e-9)) + 1
-    return start_ns + np.round(np.arange(n) * period).astype(np.int64)
+    # +0.5 ns: an end that is itself a rounded step time (e.g. the last frame of a 30 Hz video) is kept
+    n = int(np.floor((end_ns - start_ns + 0.5) / period)) + 1
+    times = start_ns + np.round(np.arange(n) * period).astype(np.int64)
+    return times[times <= end_ns]
 
 
 def nearest_previous(src_times_ns: np.ndarray, query_ns: np.ndarray) -> np.ndarray:
