@@ -50,6 +50,7 @@ from ghost_logs.ingest.common import (
     safe_name,
     source_fingerprint,
     step_times,
+    subgoals_available,
     to_rgb8,
 )
 from ghost_logs.records import CameraSpec, EpisodeInfo, EpisodeOutcome, JointState
@@ -115,6 +116,7 @@ class _Source:
     qpos: np.ndarray                    # (T, 14)
     qvel: np.ndarray | None
     effort: np.ndarray | None
+    action: np.ndarray | None           # (T, 14) ACT joint targets; its gripper column is the operator's command
     T_world_pose: np.ndarray            # (T, 4, 4) recorded pose of the active arm, in world
     cameras: list[CameraSpec]
     image_keys: dict[str, str]          # camera -> dataset
@@ -164,7 +166,7 @@ def _inspect(path: Path, calib: dict[str, dict[str, Any]], s: AlohaSettings, cam
                 raise IngestError(f"{where}: /{key} has shape {a.shape}, /observations/qpos {qpos.shape}")
             return a
 
-        qvel, effort = optional("observations/qvel"), optional("observations/effort")
+        qvel, effort, action = optional("observations/qvel"), optional("observations/effort"), optional("action")
         images = f.get("observations/images")
         if not isinstance(images, h5py.Group) or len(images) == 0:
             raise IngestError(f"{where}: no camera images (/observations/images/<cam> is missing or empty); "
@@ -217,7 +219,7 @@ def _inspect(path: Path, calib: dict[str, dict[str, Any]], s: AlohaSettings, cam
             )
         if not np.all(np.isfinite(poses)):
             raise IngestError(f"{where}: the end-effector poses contain NaN or inf")
-    return _Source(path, T, qpos, qvel, effort, poses, cams, image_keys, depth_keys, compressed)
+    return _Source(path, T, qpos, qvel, effort, action, poses, cams, image_keys, depth_keys, compressed)
 
 
 def _frame(ds: Any, i: int, compressed: bool, order: str, what: str) -> np.ndarray:
@@ -238,14 +240,20 @@ def _write(src: _Source, s: AlohaSettings, info: EpisodeInfo, fps: float, path: 
     times = step_times(0, round((src.T - 1) * 1e9 / s.source_fps), fps)
     src_times = np.round(np.arange(src.T) * 1e9 / s.source_fps).astype(np.int64)
     idx = nearest_previous(src_times, times)
-    g = src.qpos[:, GRIPPER_INDEX[s.arm]]
-    opening = (s.gripper_closed_m + g * (s.gripper_open_m - s.gripper_closed_m)) if s.gripper_normalized \
-        else g * s.gripper_open_m
+    def to_m(g: np.ndarray) -> np.ndarray:
+        return (s.gripper_closed_m + g * (s.gripper_open_m - s.gripper_closed_m)) if s.gripper_normalized \
+            else g * s.gripper_open_m
+
+    opening = to_m(src.qpos[:, GRIPPER_INDEX[s.arm]])
     kps, ees = zip(*(s.gripper.keypoints(src.T_world_pose[i], float(opening[i])) for i in idx), strict=True)
     keypoints, ee = np.stack(kps), np.stack(ees)
     op = opening[idx]
     closed = op < s.closed_below_m
     n = len(idx)
+    # sub-goals from the leader's gripper command when the file has it: the follower's measured gap
+    # stops at the object's width on a grasp
+    signal = op if src.action is None else to_m(src.action[:, GRIPPER_INDEX[s.arm]])[idx]
+    subgoals = gripper_subgoals(signal, keypoints, s.closed_below_m, where=f"HDF5 {src.path}")
     with h5py.File(src.path, "r") as f, EpisodeWriter(path, info, cameras=src.cameras, start_time_ns=start_ns) as w:
         for k in tqdm(range(n), desc=f"write {src.path.stem}", unit="step", disable=None if progress else True,
                       leave=False):
@@ -263,7 +271,7 @@ def _write(src: _Source, s: AlohaSettings, info: EpisodeInfo, fps: float, path: 
                          gripper_closed=bool(closed[k]), color=color, depth_mm=depth, joints=joints,
                          action=action_from_pose(ee[nxt], float(op[nxt])), ee_pose=ee[k],
                          log_time_ns=start_ns + int(times[k]))
-        for sg in gripper_subgoals(keypoints, closed):
+        for sg in subgoals:
             w.write_subgoal(sg)
         w.outcome = EpisodeOutcome(success=None)
 
@@ -318,7 +326,8 @@ def ingest_aloha_hdf5(
                 episode_id=episode_id_for("aloha-hdf5", source_fingerprint(src.path), fps),
                 extra={"ingested_from": str(src.path), "ingest_format": "aloha-hdf5",
                        "ingest_calibration": str(calib_path), "source_fps": repr(s.source_fps),
-                       "keypoints_from": "fk callable" if fk else s.ee_pose},
+                       "keypoints_from": "fk callable" if fk else s.ee_pose,
+                       "subgoals": "gripper" if subgoals_available() else "not extracted (ghost_logs.subgoals missing)"},
             )
             # ACT files carry no capture time; the file's modification time is the best anchor left.
             start_ns = src.path.stat().st_mtime_ns

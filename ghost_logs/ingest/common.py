@@ -22,7 +22,7 @@ import numpy as np
 import yaml
 
 from ghost_logs.errors import GhostError, IngestError
-from ghost_logs.records import CameraSpec
+from ghost_logs.records import CameraSpec, SubGoal
 
 # Namespace of the deterministic episode ids of imported episodes (uuid5 over source and segment),
 # so importing the same bag twice gives the same ids and the catalog sees a duplicate, not a twin.
@@ -273,17 +273,40 @@ def gripper_model_from_dict(d: Mapping[str, Any] | None, where: str) -> GripperK
 
 
 # --------------------------------------------------------------------------- sub-goals
-def gripper_subgoals(keypoints: np.ndarray, closed: np.ndarray) -> list:
-    """Sub-goals at gripper open/close transitions (robot data), or ``[]`` while unavailable.
+SUBGOAL_HYSTERESIS_M = 0.005  # re-open threshold above the close threshold, so jitter is not a transition
 
-    Call site for ``ghost_logs.subgoals.extract_subgoals`` (the sim engineer's); importers do not
-    carry their own copy so that sim and real data are cut by one rule.
+
+def subgoals_available() -> bool:
+    try:
+        import ghost_logs.subgoals  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def gripper_subgoals(
+    opening_m: np.ndarray, keypoints: np.ndarray, close_below_m: float, open_above_m: float | None = None,
+    where: str = "",
+) -> list[SubGoal]:
+    """Sub-goals at gripper close/open transitions of ``opening_m`` (T,) m, keypoints (T, 4, 3) world.
+
+    The one call site of ``ghost_logs.subgoals.extract_subgoals`` (the sim engineer's), so sim and
+    real robot data are cut by the same rule. Returns ``[]`` while that module is not installed;
+    the episode's ``extra["subgoals"]`` says so. Called before the writer opens, so a refusal
+    leaves nothing behind.
     """
     try:
-        from ghost_logs.subgoals import extract_subgoals  # type: ignore[import-not-found]
+        from ghost_logs.subgoals import extract_subgoals  # type: ignore[import-not-found,unused-ignore]
     except ImportError:
         return []
-    return list(extract_subgoals(keypoints=keypoints, gripper_closed=closed))
+    try:
+        return list(extract_subgoals(
+            np.asarray(opening_m, dtype=np.float64), np.asarray(keypoints, dtype=np.float64),
+            close_below_m=close_below_m,
+            open_above_m=close_below_m + SUBGOAL_HYSTERESIS_M if open_above_m is None else open_above_m,
+        ))
+    except GhostError as exc:
+        raise IngestError(f"{where}: sub-goal extraction failed: {exc}") from None
 
 
 # --------------------------------------------------------------------------- output

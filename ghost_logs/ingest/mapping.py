@@ -48,6 +48,7 @@ class GripperMapping:
     scale: float = 1.0                  # opening_m = scale * value + offset
     offset: float = 0.0
     closed_below_m: float = 0.01
+    open_above_m: float | None = None   # sub-goal hysteresis: re-opened above this (default +5 mm)
     closed_topic: str | None = None     # std_msgs/Bool, overrides the threshold when given
 
 
@@ -199,12 +200,16 @@ def parse_mapping(data: object, where: str = "mapping", *, task: str | None = No
 
     g = require_mapping(d.get("gripper"), f"{where}: gripper")
     gw = f"{where}: gripper"
-    check_keys(g, {"topic", "joint", "scale", "offset", "closed_below_m", "closed_topic"}, gw)
+    check_keys(g, {"topic", "joint", "scale", "offset", "closed_below_m", "open_above_m", "closed_topic"}, gw)
     gripper = GripperMapping(
         topic=_str(g, "topic", gw), joint=_str(g, "joint", gw), scale=_num(g, "scale", gw, 1.0),
         offset=_num(g, "offset", gw, 0.0), closed_below_m=_num(g, "closed_below_m", gw, 0.01),
+        open_above_m=_num(g, "open_above_m", gw, 0.0) if "open_above_m" in g else None,
         closed_topic=_str(g, "closed_topic", gw),
     )
+    if gripper.open_above_m is not None and gripper.open_above_m <= gripper.closed_below_m:
+        raise IngestError(f"{gw}: open_above_m ({gripper.open_above_m}) must be above closed_below_m "
+                          f"({gripper.closed_below_m})")
     if not gripper.topic and not ee.keypoints_topic:
         raise IngestError(
             f"{gw}: a gripper opening is needed to place the fingertip keypoints from a pose; "

@@ -40,10 +40,11 @@ from ghost_logs.ingest.common import (
     safe_name,
     source_fingerprint,
     step_times,
+    subgoals_available,
     to_rgb8,
 )
 from ghost_logs.ingest.mapping import CameraMapping, RosbagMapping, load_mapping
-from ghost_logs.records import CameraSpec, EpisodeInfo, EpisodeOutcome, JointState
+from ghost_logs.records import CameraSpec, EpisodeInfo, EpisodeOutcome, JointState, SubGoal
 
 log = logging.getLogger(__name__)
 
@@ -461,6 +462,7 @@ class _Plan:
     ee_pose: np.ndarray | None                # (T, 4, 4)
     action: list[np.ndarray | None]
     joints: list[JointState | None]
+    subgoals: list[SubGoal]
 
 
 def _select(scan: _Scan, topic: str, times: np.ndarray, required: bool, m: RosbagMapping, seg: _Segment) -> np.ndarray:
@@ -602,7 +604,14 @@ def _plan(scan: _Scan, m: RosbagMapping, seg: _Segment) -> _Plan:
                 names = list(m.joint_names)
             joints[k] = JointState(names=names, position=pos)
 
-    return _Plan(seg, times, image_sel, keypoints, opening, closed, ee_pose, action, joints)
+    # Sub-goals follow what the operator commanded when the bag has it (the measured gap stalls at
+    # the object's width on a grasp), else the measured opening.
+    signal = opening
+    if m.action.topic and all(a is not None for a in action):
+        signal = np.array([a[9] for a in action])  # type: ignore[index]
+    subgoals = gripper_subgoals(signal, keypoints, m.gripper.closed_below_m, m.gripper.open_above_m,
+                                f"bag {scan.bag}: episode {seg.name}")
+    return _Plan(seg, times, image_sel, keypoints, opening, closed, ee_pose, action, joints, subgoals)
 
 
 # --------------------------------------------------------------------------- pass 2
@@ -618,7 +627,7 @@ def _write_episode(reader: Any, scan: _Scan, m: RosbagMapping, plan: _Plan, path
             "ingested_from": str(scan.bag), "ingest_format": "rosbag2" if scan.ros2 else "rosbag1",
             "ingest_mapping": m.source_path, "ingest_time_source": m.time,
             "ingest_segment_s": f"{(plan.times_ns[0] - scan.first_ns) / 1e9:.3f}-{(plan.times_ns[-1] - scan.first_ns) / 1e9:.3f}",
-            "subgoals": "gripper" if _subgoals_available() else "not extracted (ghost_logs.subgoals missing)",
+            "subgoals": "gripper" if subgoals_available() else "not extracted (ghost_logs.subgoals missing)",
         },
     )
     # message index -> steps that show it, per image topic
@@ -680,17 +689,9 @@ def _write_episode(reader: Any, scan: _Scan, m: RosbagMapping, plan: _Plan, path
         if next_k != T:
             raise IngestError(f"bag {scan.bag}: episode {seg.name}: only {next_k} of {T} steps could be assembled; "
                               "the bag changed between passes or is truncated")
-        for sg in gripper_subgoals(plan.keypoints, plan.closed):
+        for sg in plan.subgoals:
             w.write_subgoal(sg)
         w.outcome = EpisodeOutcome(success=None)
-
-
-def _subgoals_available() -> bool:
-    try:
-        import ghost_logs.subgoals  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 # --------------------------------------------------------------------------- public API

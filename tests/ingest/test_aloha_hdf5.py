@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import sys
+import types
 from pathlib import Path
 
 import cv2
@@ -14,6 +16,7 @@ from ghost_logs.geometry import keypoints_from_gripper_pose
 from ghost_logs.ingest.aloha_hdf5 import ALOHA_JOINT_NAMES, ingest_aloha_hdf5
 from ghost_logs.ingest.common import pose_matrix
 from ghost_logs.reader import EpisodeReader
+from ghost_logs.records import SubGoal
 
 W, H, T = 32, 24, 25
 K = [[30.0, 0.0, 15.5], [0.0, 30.0, 11.5], [0.0, 0.0, 1.0]]
@@ -190,3 +193,21 @@ def test_cli_aloha(tmp_path, capsys):
     rc = main(["ingest", "aloha-hdf5", str(tmp_path / "nope.hdf5"), "--calibration", str(write_calib(tmp_path)),
                "--task", "t", "--workspace", str(tmp_path / "ws")])
     assert rc == 2 and "nope.hdf5: file not found" in capsys.readouterr().err
+
+
+def test_subgoals_follow_the_leaders_gripper_command(tmp_path, monkeypatch):
+    seen = {}
+
+    def extract_subgoals(gripper_opening_m, keypoints, close_below_m, open_above_m, min_hold_steps=2):
+        seen["opening"] = np.array(gripper_opening_m)
+        return [SubGoal(index=0, step=2, label="grasp", keypoints=keypoints[2], source="gripper")]
+
+    monkeypatch.setitem(sys.modules, "ghost_logs.subgoals", types.SimpleNamespace(extract_subgoals=extract_subgoals))
+    h5 = write_h5(tmp_path / "ep.hdf5")
+    with h5py.File(h5, "a") as f:
+        f["action"][:, 13] = np.where(np.arange(T) < 8, 1.0, 0.0)  # the leader closes before the follower does
+    p = ingest_aloha_hdf5([h5], write_calib(tmp_path), "t", tmp_path / "ws", progress=False)[0]
+    idx = np.floor(np.arange(8) * 50 / 15 + 1e-9).astype(int)
+    np.testing.assert_allclose(seen["opening"], np.where(idx < 8, 0.08, 0.0))
+    with EpisodeReader(p) as r:
+        assert [(g.step, g.label) for g in r.subgoals()] == [(2, "grasp")]
