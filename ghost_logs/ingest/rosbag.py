@@ -367,6 +367,14 @@ def _scan(reader: Any, m: RosbagMapping, bag: Path) -> _Scan:
         defaults: dict[str, Any] = {}
         info = infos.get(c.camera_info) if c.camera_info else None
         if info is not None:
+            model = str(info.distortion_model)
+            D = np.asarray(_field(info, "d", "D"), dtype=np.float64)
+            # the platform's geometry is plumb_bob (k1, k2, p1, p2, k3); other models would be misread
+            if model not in ("plumb_bob", "") and np.any(D != 0) and "D" not in c.calibration:
+                raise IngestError(
+                    f"{where}: camera {c.name!r}: distortion model {model!r} on {c.camera_info} is not supported "
+                    "(plumb_bob only); rectify the images, or give calibration K and D (plumb_bob) in the mapping"
+                )
             defaults.update(K=np.asarray(_field(info, "k", "K"), dtype=np.float64).reshape(3, 3),
                             D=np.asarray(_field(info, "d", "D"), dtype=np.float64),
                             width=int(info.width), height=int(info.height))

@@ -16,6 +16,8 @@ import cv2
 import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from ghost_logs.geometry import keypoints_from_gripper_pose
+
 W, H = 32, 24
 CAM_HZ = 30.0
 POSE_HZ = 100.0
@@ -71,6 +73,8 @@ class BagSpec:
     corrupt_frame: int | None = None                 # CompressedImage frame with garbage bytes
     drop_frames: tuple[int, ...] = ()                # colour frames the camera "dropped"
     bag_latency_ns: int = 4_000_000                  # receive time = capture time + latency
+    storage: str = "sqlite3"                         # ROS 2 storage plugin: sqlite3 | mcap
+    distortion_model: str = "plumb_bob"
 
 
 def _time(store, t_ns: int):
@@ -155,7 +159,7 @@ def write_bag(path: Path, spec: BagSpec) -> Path:
             p = np.hstack([K, np.zeros((3, 1))]).reshape(-1)
             kw = dict(k=K.reshape(-1), d=D, r=r, p=p) if ros2 else dict(K=K.reshape(-1), D=D, R=r, P=p)
             add("/left/camera_info", "sensor_msgs/msg/CameraInfo", t, ty["sensor_msgs/msg/CameraInfo"](
-                header=hdr, height=H, width=W, distortion_model="plumb_bob", binning_x=0, binning_y=0,
+                header=hdr, height=H, width=W, distortion_model=spec.distortion_model, binning_x=0, binning_y=0,
                 roi=ty["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
                 **kw))
     for j in range(n_poses):
@@ -169,6 +173,14 @@ def write_bag(path: Path, spec: BagSpec) -> Path:
         T_base_ee = np.linalg.inv(T_WORLD_BASE) @ np.block([[np.eye(3), p[:, None]], [np.zeros((1, 3)), 1]])
         add("/tf", "tf2_msgs/msg/TFMessage", t, ty["tf2_msgs/msg/TFMessage"](
             transforms=[_tf(store, T_base_ee, t, "base", "ee_link", ros2)]))
+        # the same gripper as 4 keypoints in the base frame, as an external tracker would publish them
+        kp_world = keypoints_from_gripper_pose(np.block([[np.eye(3), p[:, None]], [np.zeros((1, 3)), 1]]),
+                                               opening_m(j, n_poses))
+        kp_base = kp_world @ np.linalg.inv(T_WORLD_BASE)[:3, :3].T + np.linalg.inv(T_WORLD_BASE)[:3, 3]
+        add("/ee_keypoints", "geometry_msgs/msg/PoseArray", t, ty["geometry_msgs/msg/PoseArray"](
+            header=_header(store, t, "base", ros2), poses=[ty["geometry_msgs/msg/Pose"](
+                position=ty["geometry_msgs/msg/Point"](x=float(q[0]), y=float(q[1]), z=float(q[2])),
+                orientation=ty["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)) for q in kp_base]))
         add("/gripper", "std_msgs/msg/Float64", t, ty["std_msgs/msg/Float64"](data=opening_m(j, n_poses)))
         add("/joint_states", "sensor_msgs/msg/JointState", t, ty["sensor_msgs/msg/JointState"](
             header=_header(store, t, "", ros2), name=["waist", "shoulder", "gripper"],
@@ -182,9 +194,11 @@ def write_bag(path: Path, spec: BagSpec) -> Path:
 
     msgs.sort(key=lambda x: x[2])
     if ros2:
+        from rosbags.rosbag2 import StoragePlugin
         from rosbags.rosbag2 import Writer as Writer2
 
-        writer = Writer2(path, version=9)
+        plugin = StoragePlugin.MCAP if spec.storage == "mcap" else StoragePlugin.SQLITE3
+        writer = Writer2(path, version=9, storage_plugin=plugin)
     else:
         from rosbags.rosbag1 import Writer as Writer1
 

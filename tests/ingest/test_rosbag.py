@@ -16,8 +16,9 @@ from ghost_logs.records import SubGoal
 from tests.ingest import bags
 from tests.ingest.bags import BagSpec, mapping_dict, write_bag
 
-# (ros2, colour as, depth as): both bag formats, both colour transports, both depth encodings
-VARIANTS = [(True, "raw", "16UC1"), (False, "png", "32FC1")]
+# (ros2, colour as, depth as, ROS 2 storage): both bag formats, both colour transports, both depth
+# encodings, both ROS 2 storage plugins
+VARIANTS = [(True, "raw", "16UC1", "sqlite3"), (False, "png", "32FC1", ""), (True, "png", "32FC1", "mcap")]
 
 
 def bag_path(tmp_path: Path, ros2: bool, name: str = "demo") -> Path:
@@ -48,9 +49,9 @@ def latest(times: list[int], t: int) -> int:
     return max(i for i, ti in enumerate(times) if ti <= t)
 
 
-@pytest.mark.parametrize("ros2,color,depth", VARIANTS)
-def test_round_trip_resampled_30_to_15_hz(tmp_path, ros2, color, depth):
-    spec = BagSpec(duration_s=1.0, ros2=ros2, color=color, depth=depth)
+@pytest.mark.parametrize("ros2,color,depth,storage", VARIANTS)
+def test_round_trip_resampled_30_to_15_hz(tmp_path, ros2, color, depth, storage):
+    spec = BagSpec(duration_s=1.0, ros2=ros2, color=color, depth=depth, storage=storage or "sqlite3")
     bag = write_bag(bag_path(tmp_path, ros2), spec)
     paths = ingest_rosbag(bag, write_mapping(tmp_path), tmp_path / "ws", progress=False)
     assert [p.name for p in paths] == ["demo.mcap"] and outputs(tmp_path / "ws") == ["demo.mcap"]
@@ -110,6 +111,20 @@ def test_tf_frame_gives_the_same_keypoints_as_the_pose_topic(tmp_path):
         assert ra.num_steps == rb.num_steps > 5
         for k in range(ra.num_steps):
             np.testing.assert_allclose(rb.step(k).keypoints, ra.step(k).keypoints, atol=1e-9)
+
+
+def test_keypoints_topic_in_another_frame(tmp_path):
+    bag = write_bag(bag_path(tmp_path, False), BagSpec(duration_s=0.6, ros2=False, color="png"))
+    a = ingest_rosbag(bag, write_mapping(tmp_path), tmp_path / "a", progress=False)[0]
+    b = ingest_rosbag(bag, write_mapping(tmp_path, end_effector={"keypoints_topic": "/ee_keypoints"},
+                                         gripper={}, action={}), tmp_path / "b", progress=False)[0]
+    with EpisodeReader(a) as ra, EpisodeReader(b) as rb:
+        assert ra.num_steps == rb.num_steps > 5
+        for k in range(ra.num_steps):
+            sa, sb = ra.step(k), rb.step(k)
+            np.testing.assert_allclose(sb.keypoints, sa.keypoints, atol=1e-9)  # base frame -> world via tf_static
+            assert sb.gripper_opening_m == pytest.approx(sa.gripper_opening_m)  # fingertip distance
+            assert sb.ee_pose is None and sb.action is None
 
 
 def test_gripper_geometry_offsets_from_the_mapping(tmp_path):
@@ -196,6 +211,12 @@ def test_camera_without_calibration_is_refused(tmp_path):
     with pytest.raises(IngestError, match=r"camera 'left' has no calibration \(K, width, height, T_world_optical"):
         ingest_rosbag(bag, write_mapping(tmp_path, cameras=cams), tmp_path / "ws", progress=False)
     assert outputs(tmp_path / "ws") == []
+
+
+def test_non_pinhole_distortion_is_refused(tmp_path):
+    bag = write_bag(bag_path(tmp_path, True), BagSpec(duration_s=0.3, distortion_model="equidistant"))
+    with pytest.raises(IngestError, match="distortion model 'equidistant'"):
+        ingest_rosbag(bag, write_mapping(tmp_path), tmp_path / "ws", progress=False)
 
 
 def test_camera_without_extrinsics_is_refused(tmp_path):
