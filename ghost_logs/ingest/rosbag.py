@@ -18,7 +18,6 @@ from __future__ import annotations
 import logging
 import struct
 from collections import defaultdict
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -712,7 +711,6 @@ def ingest_rosbag(
     name: str | None = None,
     overwrite: bool = False,
     progress: bool = True,
-    on_episode: Callable[[Path], None] | None = None,
 ) -> list[Path]:
     """Import one ROS 1 ``.bag`` or ROS 2 bag folder into ``<workspace>/episodes/<name>.mcap``.
 
@@ -738,7 +736,4 @@ def ingest_rosbag(
                 _write_episode(reader, scan, m, p, batch.reserve(p.seg.name), progress)
     finally:
         reader.close()
-    for p in batch.written:
-        if on_episode:
-            on_episode(p)
     return list(batch.written)

@@ -55,7 +55,7 @@ def depth_frame(i: int) -> np.ndarray:
 
 def color_frame(i: int) -> np.ndarray:
     rgb = np.zeros((H, W, 3), dtype=np.uint8)
-    rgb[..., 0] = i
+    rgb[..., 0] = i % 256
     rgb[..., 1] = 200
     rgb[:, : W // 2, 2] = 50
     return rgb
@@ -74,6 +74,7 @@ class BagSpec:
     drop_frames: tuple[int, ...] = ()                # colour frames the camera "dropped"
     bag_latency_ns: int = 4_000_000                  # receive time = capture time + latency
     storage: str = "sqlite3"                         # ROS 2 storage plugin: sqlite3 | mcap
+    jitter_ns: int = 0                               # extra random receive delay, up to this (seeded)
     distortion_model: str = "plumb_bob"
 
 
@@ -125,8 +126,11 @@ def write_bag(path: Path, spec: BagSpec) -> Path:
     n_poses = int(spec.duration_s * POSE_HZ)
     msgs: list[tuple[str, str, int, object]] = []  # topic, type, bag time, message
 
+    rng = np.random.default_rng(7)
+
     def add(topic: str, typ: str, t_ns: int, msg: object, latency: bool = True) -> None:
-        msgs.append((topic, typ, t_ns + (spec.bag_latency_ns if latency else 0), msg))
+        delay = spec.bag_latency_ns + (int(rng.integers(0, spec.jitter_ns + 1)) if spec.jitter_ns else 0)
+        msgs.append((topic, typ, t_ns + (delay if latency else 0), msg))
 
     for i in range(n_frames):
         t = frame_time_ns(i)

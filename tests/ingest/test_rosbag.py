@@ -102,6 +102,19 @@ def test_round_trip_resampled_30_to_15_hz(tmp_path, ros2, color, depth, storage)
             assert s.action[9] == pytest.approx(bags.opening_m(jn, n_poses))
 
 
+def test_capture_stamps_out_of_receive_order(tmp_path):
+    # up to 80 ms of receive jitter: frames reach the bag out of capture order, the clock must not care
+    bag = write_bag(bag_path(tmp_path, True), BagSpec(duration_s=1.0, jitter_ns=80_000_000))
+    p = ingest_rosbag(bag, write_mapping(tmp_path), tmp_path / "ws", progress=False)[0]
+    frame_t = [bags.frame_time_ns(i) for i in range(30)]
+    with EpisodeReader(p) as r:
+        assert r.num_steps == 15
+        for k, s in enumerate(r.iter_steps()):
+            i = latest(frame_t, int(r.step_times_ns[k]))
+            assert int(s.color["left"][5, 5, 0]) == i == 2 * k
+            np.testing.assert_array_equal(s.depth_mm["left"], bags.depth_frame(i))
+
+
 def test_tf_frame_gives_the_same_keypoints_as_the_pose_topic(tmp_path):
     bag = write_bag(bag_path(tmp_path, True), BagSpec(duration_s=0.6))
     a = ingest_rosbag(bag, write_mapping(tmp_path), tmp_path / "a", progress=False)[0]
