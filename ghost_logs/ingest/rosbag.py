@@ -332,19 +332,20 @@ def _scan(reader: Any, m: RosbagMapping, bag: Path) -> _Scan:
             if topic not in streams:
                 continue
         s = streams[topic]
-        if topic in image_topics:
+        value: Any = None
+        if topic in image_topics:  # Image and CompressedImage both start with a header
             stamp = _header_stamp_ns(raw, ros2)
             if topic not in first_image:
                 first_image[topic] = reader.deserialize(raw, conn.msgtype)
-            value = None
         else:
             msg = reader.deserialize(raw, conn.msgtype)
+            # header-less types (Float64, Bool, String) only have the receive time
             stamp = _stamp_ns(msg.header.stamp) if hasattr(msg, "header") else bag_ns
-            value = msg
             if conn.msgtype == T_CAMERA_INFO:
                 infos.setdefault(topic, msg)
-                value = None
-        if m.time == "bag" or not hasattr(first_image.get(topic, value), "header"):
+            else:
+                value = msg
+        if m.time == "bag":
             stamp = bag_ns
         elif stamp == 0:
             s.header_zero = True
