@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ghost_logs.errors import IngestError
+
 DEFAULT_WORKSPACE = "ghost_workspace"
 
 
@@ -16,8 +18,17 @@ def _report(paths: list[Path]) -> int:
 
 
 def _rosbag(args: argparse.Namespace) -> int:
-    from ghost_logs.ingest.rosbag import ingest_rosbag
+    from ghost_logs.ingest.rosbag import bag_topics, ingest_rosbag
 
+    if args.list_topics:
+        rows = bag_topics(args.bag)
+        width = max((len(t) for t, _, _ in rows), default=5)
+        for topic, typ, count in rows:
+            print(f"{topic:<{width}}  {typ:<40}  {count}")
+        return 0
+    if not args.mapping:
+        raise IngestError("ghost ingest rosbag needs --mapping M.yaml (see docs/ingest.md; --list-topics shows "
+                          "the bag's topics)")
     return _report(ingest_rosbag(args.bag, args.mapping, args.workspace, task=args.task, name=args.name,
                                  overwrite=args.overwrite, progress=not args.quiet))
 
@@ -57,7 +68,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = isub.add_parser("rosbag", help="a ROS 1 .bag or ROS 2 bag folder, with a YAML topic mapping")
     p.add_argument("bag", help="ROS 1 .bag file or ROS 2 bag folder")
-    p.add_argument("--mapping", "-m", required=True, help="YAML mapping of topics, calibration and episode cutting")
+    p.add_argument("--mapping", "-m", help="YAML mapping of topics, calibration and episode cutting (required)")
+    p.add_argument("--list-topics", action="store_true", help="print the bag's topics, types and counts, and exit")
     p.add_argument("--task", help="override the mapping's task")
     p.add_argument("--name", help="output name (prefix when the bag is cut into several episodes)")
     _common(p)

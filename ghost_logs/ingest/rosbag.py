@@ -703,6 +703,15 @@ def _write_episode(reader: Any, scan: _Scan, m: RosbagMapping, plan: _Plan, path
 
 
 # --------------------------------------------------------------------------- public API
+def bag_topics(bag: str | Path) -> list[tuple[str, str, int]]:
+    """``[(topic, type, message count), ...]`` of a bag, to write its mapping from."""
+    reader = _open_reader(Path(bag))
+    try:
+        return [(t, str(i.msgtype), int(i.msgcount)) for t, i in sorted(reader.topics.items())]
+    finally:
+        reader.close()
+
+
 def ingest_rosbag(
     bag: str | Path,
     mapping: str | Path | RosbagMapping,

@@ -351,3 +351,12 @@ def test_gripper_subgoals_with_the_real_extractor(tmp_path):
     with EpisodeReader(p) as r:
         # the gripper closes at 0.5 s: step 8 (0.533 s) is the first closed one; the last step is "final"
         assert [(g.step, g.label) for g in r.subgoals()] == [(8, "grasp"), (r.num_steps - 1, "final")]
+
+
+def test_cli_list_topics(tmp_path, capsys):
+    bag = write_bag(bag_path(tmp_path, True), BagSpec(duration_s=0.2))
+    assert main(["ingest", "rosbag", str(bag), "--list-topics"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert any(ln.split() == ["/left/color", "sensor_msgs/msg/Image", "6"] for ln in lines)
+    assert main(["ingest", "rosbag", str(bag)]) == 2
+    assert "needs --mapping" in capsys.readouterr().err
