@@ -11,6 +11,7 @@ Folder layout (see ``docs/ingest.md``)::
       subgoals.yaml        [{step: 41, label: grasp}, ...]  step = frame index   (or .json)
       meta.yaml            optional: task, instruction, fps (of the frames), operator, objects, variant,
                            start_time_ns
+      timestamps.txt       optional: capture time of each frame, integer ns, one per line
 
 Keypoints are palm, thumb tip, index tip, grasp centre (``records.HUMAN_KEYPOINT_NAMES``). Frames
 where the tracker lost the hand (NaN keypoints) keep the last seen keypoints with confidence 0,
@@ -81,6 +82,7 @@ class _Demo:
     subgoals: list[tuple[int, str]]
     meta: dict[str, Any]
     keypoint_frame: str
+    timestamps_ns: np.ndarray | None  # (T,) capture times, from timestamps.txt
 
 
 def _load_keypoints(path: Path) -> dict[str, Any]:
@@ -211,7 +213,18 @@ def _inspect(folder: Path, calibration: Path | None, keypoints: Path | None, sub
             if marks and step <= marks[-1][0]:
                 raise IngestError(f"sub-goals {sg_path}[{i}]: steps must increase ({marks[-1][0]} then {step})")
             marks.append((step, str(item.get("label", f"subgoal_{i}"))))
-    return _Demo(folder, cameras, color, depth, kp, conf, closed, marks, meta, frame)
+    stamps = None
+    ts_path = folder / "timestamps.txt"
+    if ts_path.is_file():
+        try:
+            stamps = np.array([int(x) for x in ts_path.read_text().split()], dtype=np.int64)
+        except ValueError:
+            raise IngestError(f"timestamps {ts_path}: expected one integer capture time (ns) per frame") from None
+        if len(stamps) != T:
+            raise IngestError(f"timestamps {ts_path}: {len(stamps)} times but {T} frames")
+        if np.any(np.diff(stamps) <= 0):
+            raise IngestError(f"timestamps {ts_path}: capture times must increase frame to frame")
+    return _Demo(folder, cameras, color, depth, kp, conf, closed, marks, meta, frame, stamps)
 
 
 def ingest_human_video(
@@ -253,13 +266,23 @@ def ingest_human_video(
     if src_fps <= 0 or out_fps <= 0:
         raise IngestError(f"human video {folder}: fps must be positive")
     T = len(demo.keypoints)
-    times = step_times(0, round((T - 1) * 1e9 / src_fps), out_fps)
-    src_times = np.round(np.arange(T) * 1e9 / src_fps).astype(np.int64)
+    if demo.timestamps_ns is not None:
+        # real capture times: a recorder that dropped frames keeps the others where they were
+        src_times = demo.timestamps_ns - demo.timestamps_ns[0]
+        fps_from_meta = fps or meta.get("fps")
+        out_fps = float(fps_from_meta) if fps_from_meta else (T - 1) * 1e9 / max(int(src_times[-1]), 1)
+    else:
+        src_times = np.round(np.arange(T) * 1e9 / src_fps).astype(np.int64)
+    times = step_times(0, int(src_times[-1]), out_fps)
     idx = nearest_previous(src_times, times)
     opening = np.linalg.norm(demo.keypoints[:, 1] - demo.keypoints[:, 2], axis=1)   # thumb tip - index tip
     closed = demo.closed if demo.closed is not None else opening < closed_below_m
-    start_ns = int(meta["start_time_ns"]) if "start_time_ns" in meta else \
-        demo.color[demo.cameras[0].name][0].stat().st_mtime_ns
+    if demo.timestamps_ns is not None:
+        start_ns = int(demo.timestamps_ns[0])
+    elif "start_time_ns" in meta:
+        start_ns = int(meta["start_time_ns"])
+    else:  # no capture time anywhere: the first frame's file time is the best anchor left
+        start_ns = demo.color[demo.cameras[0].name][0].stat().st_mtime_ns
     info = EpisodeInfo(
         kind="human", embodiment="human-hand", task=str(task),
         instruction=str(instruction if instruction is not None else meta.get("instruction", "")),

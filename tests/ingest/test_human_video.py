@@ -160,3 +160,21 @@ def test_cli_human_video(tmp_path, capsys):
     assert rc == 0 and files_in(tmp_path / "ws") == ["pick_1.mcap"]
     rc = main(["ingest", "human-video", str(demo), "--workspace", str(tmp_path / "ws"), "--name", "pick_1"])
     assert rc == 2 and "already exists; pass --overwrite" in capsys.readouterr().err
+
+
+def test_capture_timestamps_place_frames_with_drops(tmp_path):
+    demo = make_demo(tmp_path / "d")
+    t0 = 1_800_000_000_000_000_000
+    # 30 Hz, but the recorder dropped what would have been frames 5..9: frame 5 was captured at slot 10
+    slots = list(range(5)) + list(range(10, 25))
+    (demo / "timestamps.txt").write_text("\n".join(str(t0 + round(s * 1e9 / 30)) for s in slots))
+    p = ingest_human_video(demo, tmp_path / "ws", fps=15, progress=False)
+    with EpisodeReader(p) as r:
+        assert r.record.start_time_ns == t0 and r.step_times_ns[0] == t0
+        assert r.num_steps == 13  # 24 slots of 1/30 s -> steps at 0, 2, ..., 24
+        shown = [int(s.color["front"][0, 0, 0]) // 10 for s in r.iter_steps()]
+        # step k shows the latest frame captured by slot 2k: frame 4 (slot 4) holds through the gap
+        assert shown == [0, 2, 4, 4, 4, 5, 7, 9, 11, 13, 15, 17, 19]
+    (demo / "timestamps.txt").write_text("1\n2\n")
+    with pytest.raises(IngestError, match="2 times but 20 frames"):
+        ingest_human_video(demo, tmp_path / "ws2", progress=False)
