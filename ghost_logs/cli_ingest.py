@@ -21,7 +21,7 @@ def _rosbag(args: argparse.Namespace) -> int:
     from ghost_logs.ingest.rosbag import bag_topics, ingest_rosbag
 
     if args.list_topics:
-        rows = bag_topics(args.bag)
+        rows = bag_topics(args.bag[0])
         width = max((len(t) for t, _, _ in rows), default=5)
         for topic, typ, count in rows:
             print(f"{topic:<{width}}  {typ:<40}  {count}")
@@ -67,7 +67,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     isub = ingest.add_subparsers(dest="ingest_command", metavar="FORMAT", required=True)
 
     p = isub.add_parser("rosbag", help="a ROS 1 .bag or ROS 2 bag folder, with a YAML topic mapping")
-    p.add_argument("bag", help="ROS 1 .bag file or ROS 2 bag folder")
+    p.add_argument("bag", nargs="+", metavar="BAG",
+                   help="ROS 1 .bag file or ROS 2 bag folder (several .bag files: parts of one split ROS 1 recording)")
     p.add_argument("--mapping", "-m", help="YAML mapping of topics, calibration and episode cutting (required)")
     p.add_argument("--list-topics", action="store_true", help="print the bag's topics, types and counts, and exit")
     p.add_argument("--task", help="override the mapping's task")

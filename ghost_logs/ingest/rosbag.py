@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import struct
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,16 +66,22 @@ MARKER_STOP = ("stop", "end", "ended", "done")
 
 
 # --------------------------------------------------------------------------- bag access
-def _open_reader(bag: Path) -> Any:
+def _open_reader(bags: Sequence[Path]) -> Any:
+    """One reader over a ROS 2 bag, a ROS 1 bag, or the parts of a split ROS 1 recording."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
-    if not bag.exists():
-        raise IngestError(f"bag {bag}: not found")
+    bag = bags[0]
+    if len(bags) > 1 and any(b.suffix != ".bag" for b in bags):
+        raise IngestError(f"bags {', '.join(map(str, bags))}: several inputs are read as one split ROS 1 "
+                          "recording and must all be .bag files; import ROS 2 bags one at a time")
+    for b in bags:
+        if not b.exists():
+            raise IngestError(f"bag {b}: not found")
     try:
         # ROS 2 sqlite bags need a typestore when they carry no message definitions; ROS 1 bags
         # and mcap bags bring theirs.
-        reader = AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY))
+        reader = AnyReader(list(bags), default_typestore=get_typestore(Stores.ROS2_JAZZY))
         reader.open()
     except Exception as exc:  # rosbags raises several unrelated types for unreadable input
         raise IngestError(f"bag {bag}: not a readable ROS 1 or ROS 2 bag: {exc}") from None
@@ -222,7 +229,8 @@ class _Stream:
 
 @dataclass
 class _Scan:
-    bag: Path
+    bag: Path                           # the (first) bag, for messages
+    parts: list[Path]                   # every file of the recording
     ros2: bool
     streams: dict[str, _Stream]
     tf: TfBuffer
@@ -280,7 +288,8 @@ def _decode_depth(msg: Any, msgtype: str, what: str) -> np.ndarray:
     return arr.astype(np.uint16) if scale is None else depth_m_to_mm(arr)
 
 
-def _scan(reader: Any, m: RosbagMapping, bag: Path) -> _Scan:
+def _scan(reader: Any, m: RosbagMapping, parts: list[Path]) -> _Scan:
+    bag = parts[0]
     topics = reader.topics
     ros2 = bool(reader.is2)
     wanted = m.topics()
@@ -407,7 +416,7 @@ def _scan(reader: Any, m: RosbagMapping, bag: Path) -> _Scan:
         camera_src[c.name] = c
 
     first_ns = min(min(s.t_ns) for s in streams.values())
-    return _Scan(bag, ros2, streams, tfbuf, cameras, camera_src, first_ns, int(reader.start_time))
+    return _Scan(bag, parts, ros2, streams, tfbuf, cameras, camera_src, first_ns, int(reader.start_time))
 
 
 # --------------------------------------------------------------------------- episodes
@@ -630,9 +639,9 @@ def _write_episode(reader: Any, scan: _Scan, m: RosbagMapping, plan: _Plan, path
     info = EpisodeInfo(
         kind=m.kind, embodiment=m.embodiment, task=seg.task, instruction=seg.instruction, objects=list(m.objects),
         variant=m.variant, source="real", fps=m.fps, operator=m.operator,
-        episode_id=episode_id_for("rosbag", source_fingerprint(scan.bag), seg.start_ns, seg.end_ns, m.fps),
+        episode_id=episode_id_for("rosbag", *map(source_fingerprint, scan.parts), seg.start_ns, seg.end_ns, m.fps),
         extra={
-            "ingested_from": str(scan.bag), "ingest_format": "rosbag2" if scan.ros2 else "rosbag1",
+            "ingested_from": ",".join(map(str, scan.parts)), "ingest_format": "rosbag2" if scan.ros2 else "rosbag1",
             "ingest_mapping": m.source_path, "ingest_time_source": m.time,
             "ingest_segment_s": f"{(plan.times_ns[0] - scan.first_ns) / 1e9:.3f}-{(plan.times_ns[-1] - scan.first_ns) / 1e9:.3f}",
             "subgoals": "gripper" if subgoals_available() else "not extracted (ghost_logs.subgoals missing)",
@@ -705,7 +714,7 @@ def _write_episode(reader: Any, scan: _Scan, m: RosbagMapping, plan: _Plan, path
 # --------------------------------------------------------------------------- public API
 def bag_topics(bag: str | Path) -> list[tuple[str, str, int]]:
     """``[(topic, type, message count), ...]`` of a bag, to write its mapping from."""
-    reader = _open_reader(Path(bag))
+    reader = _open_reader([Path(bag)])
     try:
         return [(t, str(i.msgtype), int(i.msgcount)) for t, i in sorted(reader.topics.items())]
     finally:
@@ -713,7 +722,7 @@ def bag_topics(bag: str | Path) -> list[tuple[str, str, int]]:
 
 
 def ingest_rosbag(
-    bag: str | Path,
+    bag: str | Path | Sequence[str | Path],
     mapping: str | Path | RosbagMapping,
     workspace: str | Path,
     *,
@@ -724,19 +733,24 @@ def ingest_rosbag(
 ) -> list[Path]:
     """Import one ROS 1 ``.bag`` or ROS 2 bag folder into ``<workspace>/episodes/<name>.mcap``.
 
+    ``bag`` may also be the parts of a split ROS 1 recording (``rosbag record --split``), read as one.
+
     Returns the written episode paths. Raises :class:`IngestError` — with nothing written — when
     the mapping names a topic the bag lacks, a camera has no calibration, an episode has no data,
     or anything else in the input is unusable.
     """
-    bag = Path(bag)
+    parts = [Path(bag)] if isinstance(bag, str | Path) else [Path(b) for b in bag]
+    if not parts:
+        raise IngestError("no bag given")
+    bag = parts[0]
     m = mapping if isinstance(mapping, RosbagMapping) else load_mapping(mapping, task=task)
     if task:
         m.task = task
     prefix = safe_name(name or m.name or (bag.stem if bag.suffix == ".bag" else bag.name))
     out_dir = Path(workspace) / "episodes"
-    reader = _open_reader(bag)
+    reader = _open_reader(parts)
     try:
-        scan = _scan(reader, m, bag)
+        scan = _scan(reader, m, parts)
         segs = _segments(scan, m, prefix)
         plans = [_plan(scan, m, s) for s in segs]
         batch = OutputBatch(out_dir, overwrite=overwrite)

@@ -75,6 +75,7 @@ class BagSpec:
     bag_latency_ns: int = 4_000_000                  # receive time = capture time + latency
     storage: str = "sqlite3"                         # ROS 2 storage plugin: sqlite3 | mcap
     jitter_ns: int = 0                               # extra random receive delay, up to this (seeded)
+    window_s: tuple[float, float] | None = None      # keep only messages received in [a, b) s: a split part
     distortion_model: str = "plumb_bob"
 
 
@@ -197,6 +198,9 @@ def write_bag(path: Path, spec: BagSpec) -> Path:
         add("/episode", "std_msgs/msg/Bool", T0_NS + round(t_s * 1e9), ty["std_msgs/msg/Bool"](data=flag), latency=False)
 
     msgs.sort(key=lambda x: x[2])
+    if spec.window_s is not None:
+        a, b = spec.window_s
+        msgs = [x for x in msgs if a <= (x[2] - T0_NS) / 1e9 < b]
     if ros2:
         from rosbags.rosbag2 import StoragePlugin
         from rosbags.rosbag2 import Writer as Writer2

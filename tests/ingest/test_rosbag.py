@@ -115,6 +115,26 @@ def test_capture_stamps_out_of_receive_order(tmp_path):
             np.testing.assert_array_equal(s.depth_mm["left"], bags.depth_frame(i))
 
 
+def test_split_ros1_recording_reads_as_one(tmp_path):
+    whole = write_bag(tmp_path / "whole.bag", BagSpec(duration_s=1.0, ros2=False, color="png"))
+    parts = [write_bag(tmp_path / f"rec_{i}.bag", BagSpec(duration_s=1.0, ros2=False, color="png", window_s=w))
+             for i, w in enumerate([(-1.0, 0.5), (0.5, 9.0)])]
+    m = write_mapping(tmp_path)
+    a = ingest_rosbag(whole, m, tmp_path / "a", progress=False)[0]
+    rc = main(["ingest", "rosbag", *map(str, parts), "--mapping", str(m), "-w", str(tmp_path / "b"), "-q"])
+    assert rc == 0
+    b = tmp_path / "b" / "episodes" / "rec_0.mcap"
+    with EpisodeReader(a) as ra, EpisodeReader(b) as rb:
+        assert list(ra.step_times_ns) == list(rb.step_times_ns) and ra.num_steps == 15
+        for k in range(ra.num_steps):
+            sa, sb = ra.step(k), rb.step(k)
+            np.testing.assert_array_equal(sb.color["left"], sa.color["left"])
+            np.testing.assert_array_equal(sb.keypoints, sa.keypoints)
+        assert rb.record.info.extra["ingested_from"] == ",".join(map(str, parts))
+    with pytest.raises(IngestError, match="must all be .bag files"):
+        ingest_rosbag([bag_path(tmp_path, True, "x"), whole], m, tmp_path / "c", progress=False)
+
+
 def test_tf_frame_gives_the_same_keypoints_as_the_pose_topic(tmp_path):
     bag = write_bag(bag_path(tmp_path, True), BagSpec(duration_s=0.6))
     a = ingest_rosbag(bag, write_mapping(tmp_path), tmp_path / "a", progress=False)[0]
