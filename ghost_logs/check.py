@@ -50,7 +50,16 @@ def check_file(path: str | Path, *, deep: bool = False) -> list[str]:
             if cam not in info_cams:
                 problems.append(f"camera `{cam}` has images but no camera_info")
             elif cam not in reader.cameras:
-                problems.append(f"camera `{cam}` has no extrinsics (world -> {m.optical_frame(cam)}) on /tf_static")
+                problems.append(
+                    f"camera `{cam}` has no extrinsics on /tf_static (world -> {m.optical_frame(cam)}, "
+                    f"or ee -> {m.optical_frame(cam)} for a wrist camera)"
+                )
+        mounted = [c for c in reader.cameras.values() if not c.fixed]
+        ee_count = reader.topics[m.TOPIC_TF].count if m.TOPIC_TF in reader.topics else 0
+        if mounted and ee_count != n:
+            problems.append(
+                f"camera `{mounted[0].name}` is mounted on the gripper but /tf has {ee_count} ee poses for {n} steps"
+            )
         kp = reader.topics.get(m.TOPIC_KEYPOINTS)
         if (0 if kp is None else kp.count) != n:
             problems.append(f"{m.TOPIC_KEYPOINTS} has {0 if kp is None else kp.count} messages for {n} steps")

@@ -22,7 +22,8 @@ def episode_info(path: str | Path) -> dict[str, object]:
             "cameras": {
                 name: {
                     "width": c.width, "height": c.height, "K": c.K.tolist(), "D": c.D.tolist(),
-                    "T_world_optical": np.round(c.T_world_optical, 6).tolist(), "has_depth": c.has_depth,
+                    "parent_frame": c.parent_frame, "T_parent_optical": np.round(c.T_parent_optical, 6).tolist(),
+                    "has_depth": c.has_depth,
                 }
                 for name, c in r.cameras.items()
             },
@@ -45,10 +46,10 @@ def format_info(info: dict[str, object]) -> str:
     lines.append("  cameras")
     for name, c in info["cameras"].items():
         K = c["K"]
-        t = [row[3] for row in c["T_world_optical"][:3]]
+        t = [row[3] for row in c["T_parent_optical"][:3]]
         lines.append(
             f"    {name:<8} {c['width']}x{c['height']} fx={K[0][0]:.1f} fy={K[1][1]:.1f} cx={K[0][2]:.1f} cy={K[1][2]:.1f}"
-            f"  at ({t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f}) m  depth={'yes' if c['has_depth'] else 'no'}"
+            f"  at ({t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f}) m in {c['parent_frame']}  depth={'yes' if c['has_depth'] else 'no'}"
         )
     lines.append("  topics")
     width = max((len(t["topic"]) for t in info["topics"]), default=10)

@@ -25,6 +25,7 @@ from ghost_logs.errors import LogFormatError
 from ghost_logs.records import (
     EPISODE_METADATA,
     EPISODE_START_METADATA,
+    MOUNT_FRAMES,
     STEP_TIMES_ATTACHMENT,
     CameraSpec,
     EpisodeRecord,
@@ -232,24 +233,25 @@ class EpisodeReader:
 
     def _read_cameras(self) -> dict[str, CameraSpec]:
         info_topics = [t for t in self.topics if t.startswith("/cameras/") and t.endswith("/camera_info")]
-        extrinsics: dict[str, np.ndarray] = {}
+        mounts: dict[str, tuple[str, np.ndarray]] = {}  # optical frame -> (parent frame, T_parent_optical)
         infos: dict[str, object] = {}
         for topic, _, msg in self._messages([*info_topics, m.TOPIC_TF_STATIC]):
             if topic == m.TOPIC_TF_STATIC:
                 for tf in msg.transforms:
-                    if tf.header.frame_id == "world":
-                        extrinsics[tf.child_frame_id] = transform_to_matrix(tf)
+                    mounts[tf.child_frame_id] = (tf.header.frame_id, transform_to_matrix(tf))
             else:
                 infos.setdefault(topic.split("/")[2], msg)
         cams = {}
         for name, info in infos.items():
-            frame = m.optical_frame(name)
-            if frame not in extrinsics:
+            mount = mounts.get(m.optical_frame(name))
+            if mount is None or mount[0] not in MOUNT_FRAMES:
                 continue  # reported by `ghost logs check`; a camera without extrinsics is not usable
+            parent, T = mount
             cams[name] = CameraSpec(
                 name=name, K=np.asarray(info.k, dtype=np.float64).reshape(3, 3), width=int(info.width),
-                height=int(info.height), T_world_optical=extrinsics[frame], D=np.asarray(info.d, dtype=np.float64),
-                has_depth=m.depth_topic(name) in self.topics,
+                height=int(info.height), D=np.asarray(info.d, dtype=np.float64),
+                has_depth=m.depth_topic(name) in self.topics, parent_frame=parent,
+                T_world_optical=T if parent == "world" else None, T_parent_optical=T,
             )
         return cams
 
@@ -310,7 +312,15 @@ class EpisodeReader:
         step = Step(index=k, log_time_ns=t)
         for topic, _, msg in self._messages(start_ns=t, end_ns=t + 1):
             self._fill(step, topic, msg)
+        self._set_camera_poses(step)
         return step
+
+    def _set_camera_poses(self, step: Step) -> None:
+        for name, cam in self.cameras.items():
+            if cam.fixed:
+                step.camera_poses[name] = cam.T_world_optical
+            elif step.ee_pose is not None:
+                step.camera_poses[name] = step.ee_pose @ cam.T_parent_optical
 
     def iter_steps(self, start: int = 0, stop: int | None = None, *, images: bool = True) -> Iterator[Step]:
         """Steps ``start`` .. ``stop - 1`` in one pass over the file; ``images=False`` skips the image chunks."""
@@ -326,10 +336,12 @@ class EpisodeReader:
                 continue
             if current is None or current.index != k:
                 if current is not None:
+                    self._set_camera_poses(current)
                     yield current
                 current = Step(index=k, log_time_ns=t)
             self._fill(current, topic, msg)
         if current is not None:
+            self._set_camera_poses(current)
             yield current
 
     def trajectory(self) -> dict[str, np.ndarray | None]:

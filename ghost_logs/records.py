@@ -52,37 +52,74 @@ def as_finite(value: object, what: str, shape: tuple[int, ...] | None = None) ->
     return arr
 
 
+MOUNT_FRAMES = ("world", "ee")
+
+
+def _check_rotation(T: np.ndarray, what: str) -> None:
+    R = T[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or not math.isclose(np.linalg.det(R), 1.0, abs_tol=1e-5):
+        raise WriterError(f"{what} rotation is not orthonormal")
+
+
 @dataclass
 class CameraSpec:
     """A calibrated camera: pinhole intrinsics, distortion and pose of its optical frame.
 
-    ``K`` (3, 3) pixels; ``D`` (5,) plumb_bob coefficients; ``T_world_optical`` (4, 4) maps points
-    in ``<name>_optical`` (z forward, x right, y down) to ``world``; ``has_depth`` says whether
-    a registered 16UC1 depth stream (millimetres, same intrinsics) is logged.
+    ``K`` (3, 3) pixels; ``D`` (5,) plumb_bob coefficients; ``has_depth`` says whether a registered
+    16UC1 depth stream (millimetres, same intrinsics) is logged.
+
+    A fixed camera (``parent_frame = "world"``) has ``T_world_optical`` (4, 4), mapping points in
+    ``<name>_optical`` (z forward, x right, y down) to ``world``. A camera that moves with the
+    gripper (a wrist camera) has ``parent_frame = "ee"`` and its mount ``T_parent_optical``
+    instead; its world pose at step k is ``T_world_ee(k) @ T_parent_optical``, as in a ROS tf tree.
     """
 
     name: str
     K: np.ndarray
     width: int
     height: int
-    T_world_optical: np.ndarray
+    T_world_optical: np.ndarray | None = None
     D: np.ndarray = field(default_factory=lambda: np.zeros(5))
     has_depth: bool = True
     color_format: str = "jpeg"  # jpeg | png
+    parent_frame: str = "world"
+    T_parent_optical: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name or " " in self.name:
             raise WriterError(f"camera name {self.name!r} must be non-empty, without '/' or spaces")
         self.K = as_finite(self.K, f"camera {self.name!r} K", (3, 3))
         self.D = as_finite(self.D, f"camera {self.name!r} D").reshape(-1)
-        self.T_world_optical = as_finite(self.T_world_optical, f"camera {self.name!r} T_world_optical", (4, 4))
+        if self.parent_frame not in MOUNT_FRAMES:
+            raise WriterError(f"camera {self.name!r}: parent_frame must be one of {MOUNT_FRAMES}, got {self.parent_frame!r}")
+        if self.parent_frame == "world":
+            if self.T_world_optical is None:
+                raise WriterError(f"camera {self.name!r}: a fixed camera needs T_world_optical (its extrinsics)")
+            self.T_world_optical = as_finite(self.T_world_optical, f"camera {self.name!r} T_world_optical", (4, 4))
+            _check_rotation(self.T_world_optical, f"camera {self.name!r}: T_world_optical")
+            self.T_parent_optical = self.T_world_optical
+        else:
+            if self.T_parent_optical is None:
+                raise WriterError(f"camera {self.name!r}: a camera mounted on {self.parent_frame!r} needs T_parent_optical")
+            self.T_parent_optical = as_finite(self.T_parent_optical, f"camera {self.name!r} T_parent_optical", (4, 4))
+            _check_rotation(self.T_parent_optical, f"camera {self.name!r}: T_parent_optical")
+            self.T_world_optical = None
         if self.width <= 0 or self.height <= 0:
             raise WriterError(f"camera {self.name!r}: width and height must be positive, got {self.width}x{self.height}")
         if self.color_format not in ("jpeg", "png"):
             raise WriterError(f"camera {self.name!r}: color_format must be 'jpeg' or 'png', got {self.color_format!r}")
-        R = self.T_world_optical[:3, :3]
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or not math.isclose(np.linalg.det(R), 1.0, abs_tol=1e-5):
-            raise WriterError(f"camera {self.name!r}: T_world_optical rotation is not orthonormal")
+
+    @property
+    def fixed(self) -> bool:
+        return self.parent_frame == "world"
+
+    def pose_at(self, T_world_ee: np.ndarray | None) -> np.ndarray:
+        """World pose (4, 4) of the optical frame, given the gripper pose of the step (mounted cameras)."""
+        if self.fixed:
+            return self.T_world_optical
+        if T_world_ee is None:
+            raise WriterError(f"camera {self.name!r} is mounted on the gripper; its pose needs the step's ee pose")
+        return T_world_ee @ self.T_parent_optical
 
     @property
     def P(self) -> np.ndarray:
@@ -320,5 +357,6 @@ class Step:
     joints: JointState | None = None
     action: np.ndarray | None = None
     ee_pose: np.ndarray | None = None  # (4, 4) T_world_ee from /tf, when logged
+    camera_poses: dict[str, np.ndarray] = field(default_factory=dict)  # (4, 4) T_world_optical per camera
     goal_predictions: list[GoalPrediction] = field(default_factory=list)
     events: list[StepOutcome] = field(default_factory=list)

@@ -27,8 +27,9 @@ def export_rrd(episode: str | Path, rrd: str | Path, *, images: bool = True, eve
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log("instruction", rr.TextDocument(r.instruction or "(none)"), static=True)
         for name, cam in r.cameras.items():
-            T = cam.T_world_optical
-            rec.log(f"world/cameras/{name}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
+            if cam.fixed:  # a wrist camera's pose is logged per step below
+                T = cam.T_world_optical
+                rec.log(f"world/cameras/{name}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
             rec.log(f"world/cameras/{name}", rr.Pinhole(image_from_camera=cam.K, width=cam.width, height=cam.height,
                                                         camera_xyz=rr.ViewCoordinates.RDF), static=True)
         for sg in r.subgoals():
@@ -40,6 +41,9 @@ def export_rrd(episode: str | Path, rrd: str | Path, *, images: bool = True, eve
                 continue
             rec.set_time("step", sequence=step.index)
             rec.set_time("log_time", timestamp=np.datetime64(step.log_time_ns, "ns"))
+            for name, T in step.camera_poses.items():
+                if not r.cameras[name].fixed:
+                    rec.log(f"world/cameras/{name}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
             for name, rgb in step.color.items():
                 rec.log(f"world/cameras/{name}/color", rr.Image(rgb))
             for name, depth in step.depth_mm.items():

@@ -175,6 +175,7 @@ class EpisodeWriter:
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._keypoint_names = list(keypoint_names_for(info.embodiment))
+        self._mounted_cameras = [c.name for c in cameras if not c.fixed]
         self._recorded_at = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
         self._closed = False
 
@@ -225,7 +226,8 @@ class EpisodeWriter:
         if self.cameras:
             for cam in self.cameras.values():
                 self._write_now(m.camera_info_topic(cam.name), m.T_CAMERA_INFO, camera_info_msg(cam, t0), t0, True)
-            tfs = [transform_msg(c.T_world_optical, t0, "world", m.optical_frame(c.name)) for c in self.cameras.values()]
+            tfs = [transform_msg(c.T_parent_optical, t0, c.parent_frame, m.optical_frame(c.name))
+                   for c in self.cameras.values()]
             self._write_now(m.TOPIC_TF_STATIC, m.T_TF, TF(transforms=tfs), t0, True)
         if self.info.instruction:
             String = m.typestore().types[m.T_STRING]
@@ -320,6 +322,10 @@ class EpisodeWriter:
             action = as_finite(action, f"{where} action", (10,))
         if ee_pose is not None:
             ee_pose = as_finite(ee_pose, f"{where} ee_pose", (4, 4))
+        elif self._mounted_cameras:
+            raise WriterError(
+                f"{where}: cameras {self._mounted_cameras} are mounted on the gripper, so every step needs ee_pose"
+            )
         if joints is not None:
             pos = as_finite(joints.position, f"{where} joint positions").reshape(-1)
             if len(pos) != len(joints.names):

@@ -183,3 +183,30 @@ def test_same_input_gives_same_digest_and_different_input_does_not(tmp_path):
     assert a.read_bytes() != b.read_bytes()  # episode ids and wall-clock fields differ ...
     assert episode_digest(a) == episode_digest(b)  # ... but nothing else does
     assert episode_digest(a) != episode_digest(c)
+
+
+def test_wrist_camera_moves_with_the_gripper(tmp_path, info):
+    from ghost_logs.check import check_file
+    from ghost_logs.geometry import make_transform
+    from ghost_logs.records import CameraSpec
+
+    mount = make_transform(np.eye(3), np.array([0.0, 0.0, 0.05]))
+    wrist = CameraSpec("wrist", np.array([[20.0, 0, 15.5], [0, 20.0, 11.5], [0, 0, 1]]), 32, 24,
+                       parent_frame="ee", T_parent_optical=mount, has_depth=False)
+    path = tmp_path / "w.mcap"
+    poses = [make_transform(np.eye(3), np.array([0.1 * k, 0.0, 0.3])) for k in range(3)]
+    with EpisodeWriter(path, info, cameras=[make_camera("left"), wrist]) as w:
+        with pytest.raises(WriterError, match="mounted on the gripper, so every step needs ee_pose"):
+            w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0)
+        for T in poses:
+            w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0, ee_pose=T,
+                         color={"wrist": np.zeros((24, 32, 3), np.uint8)})
+    assert check_file(path) == []
+    with EpisodeReader(path) as r:
+        cam = r.cameras["wrist"]
+        assert cam.parent_frame == "ee" and not cam.fixed
+        np.testing.assert_allclose(cam.T_parent_optical, mount, atol=1e-12)
+        for k, s in enumerate(r.iter_steps()):
+            np.testing.assert_allclose(s.camera_poses["wrist"], poses[k] @ mount, atol=1e-12)
+            np.testing.assert_allclose(s.camera_poses["left"], r.cameras["left"].T_world_optical)
+        np.testing.assert_allclose(r.step(2).camera_poses["wrist"][:3, 3], [0.2, 0.0, 0.35], atol=1e-12)
