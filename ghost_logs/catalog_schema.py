@@ -11,7 +11,7 @@ index on 10^7 step rows would slow every insert. Units are in the column names;
 
 from __future__ import annotations
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: cameras.parent_frame / T_parent_optical (wrist cameras)
 
 # Tables filled from episode files (rows of one file are replaced together).
 EPISODE_TABLES = ("cameras", "subgoals", "steps", "outcomes", "goal_predictions")
@@ -76,7 +76,9 @@ DDL: dict[str, str] = {
             height_px INTEGER NOT NULL,
             K DOUBLE[3][3] NOT NULL,           -- pixels, row-major
             D DOUBLE[] NOT NULL,               -- plumb_bob distortion
-            T_world_optical DOUBLE[4][4] NOT NULL,  -- metres; maps <camera>_optical points into world
+            parent_frame VARCHAR NOT NULL,     -- world (fixed camera) | ee (mounted on the gripper)
+            T_parent_optical DOUBLE[4][4] NOT NULL,  -- metres; maps <camera>_optical points into parent_frame
+            T_world_optical DOUBLE[4][4],      -- = T_parent_optical for fixed cameras; NULL for mounted ones
             has_depth BOOLEAN NOT NULL
         )""",
     "subgoals": """

@@ -39,7 +39,8 @@ SCHEMAS: dict[str, dict[str, pl.DataType]] = {
     },
     "cameras": {
         "episode_id": pl.Utf8, "camera": pl.Utf8, "width_px": pl.Int32, "height_px": pl.Int32,
-        "K": pl.Array(pl.Float64, (3, 3)), "D": pl.List(pl.Float64), "T_world_optical": pl.Array(pl.Float64, (4, 4)),
+        "K": pl.Array(pl.Float64, (3, 3)), "D": pl.List(pl.Float64), "parent_frame": pl.Utf8,
+        "T_parent_optical": pl.Array(pl.Float64, (4, 4)), "T_world_optical": pl.Array(pl.Float64, (4, 4)),
         "has_depth": pl.Boolean,
     },
     "subgoals": {
@@ -253,7 +254,9 @@ def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
 
     camera_rows = [
         {"episode_id": eid, "camera": c.name, "width_px": c.width, "height_px": c.height, "K": c.K.tolist(),
-         "D": c.D.tolist(), "T_world_optical": c.T_world_optical.tolist(), "has_depth": c.has_depth}
+         "D": c.D.tolist(), "parent_frame": c.parent_frame, "T_parent_optical": c.T_parent_optical.tolist(),
+         "T_world_optical": None if c.T_world_optical is None else c.T_world_optical.tolist(),
+         "has_depth": c.has_depth}
         for c in cams.values()
     ]
 

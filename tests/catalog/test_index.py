@@ -262,3 +262,28 @@ def test_index_in_a_process_that_holds_a_catalog_open_sees_fresh_state(ws):
     assert index_workspace(ws).added == ["episodes/n2.mcap"]  # not n1 again
     assert cat.episodes().height == 11
     cat.close()
+
+
+def test_wrist_camera_is_stored_with_its_mount(ws):
+    from ghost_logs.geometry import make_transform
+    from ghost_logs.records import CameraSpec, EpisodeInfo
+    from ghost_logs.synthetic import default_cameras
+    from ghost_logs.writer import EpisodeWriter
+
+    mount = make_transform(np.eye(3), np.array([0.0, 0.0, 0.05]))
+    wrist = CameraSpec("wrist", np.array([[20.0, 0, 15.5], [0, 20.0, 11.5], [0, 0, 1]]), 32, 24,
+                       parent_frame="ee", T_parent_optical=mount, has_depth=False)
+    info = EpisodeInfo(kind="teleop", embodiment="aloha-right", task="mug-in-bin")
+    with EpisodeWriter(ws / "episodes" / "wrist.mcap", info, cameras=[default_cameras()[0], wrist]) as w:
+        for k in range(3):
+            w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0,
+                         ee_pose=make_transform(np.eye(3), np.array([0.1 * k, 0.0, 0.3])),
+                         color={"wrist": np.zeros((24, 32, 3), np.uint8)})
+    index_workspace(ws)
+    with Catalog(ws) as cat:
+        eid = cat.episodes("path = 'episodes/wrist.mcap'")["episode_id"][0]
+        cams = {r["camera"]: r for r in cat.cameras("episode_id = $e", {"e": eid}).iter_rows(named=True)}
+    assert cams["wrist"]["parent_frame"] == "ee" and cams["wrist"]["T_world_optical"] is None
+    np.testing.assert_allclose(np.asarray(cams["wrist"]["T_parent_optical"]), mount)
+    assert cams["left"]["parent_frame"] == "world"
+    np.testing.assert_allclose(np.asarray(cams["left"]["T_world_optical"]), np.asarray(cams["left"]["T_parent_optical"]))

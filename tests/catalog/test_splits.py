@@ -7,6 +7,7 @@ import pytest
 
 import ghost_logs.splits as splits_mod
 from ghost_logs.annotations import annotate
+from ghost_logs.catalog_schema import SCHEMA_VERSION
 from ghost_logs.errors import CatalogError
 from ghost_logs.indexer import index_workspace
 from ghost_logs.splits import assign, check_split, create_split, list_splits, load_split, require_split
@@ -30,7 +31,7 @@ def test_create_freezes_ok_episodes_with_hashes_and_stratified_assignment(indexe
     # stratified: each task gets round(0.2 * 50) = 10 val episodes
     assert d["counts"]["by_task"] == {t: {"train": 40, "val": 10} for t in ("mug-in-bin", "plate-in-bin", "plate-on-table")}
     assert d["counts"]["by_embodiment"] == {"aloha-right": {"train": 120, "val": 30}}
-    assert d["created_at"] and d["software_version"] and d["catalog"]["schema_version"] == 1
+    assert d["created_at"] and d["software_version"] and d["catalog"]["schema_version"] == SCHEMA_VERSION
     assert "broken" not in json.dumps(d["episodes"])  # invalid files never enter a split
 
 
