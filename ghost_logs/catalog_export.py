@@ -15,6 +15,7 @@ import duckdb
 
 from ghost_logs.catalog_schema import EPISODE_TABLES
 from ghost_logs.errors import CatalogError
+from ghost_logs.query import attach_catalog
 from ghost_logs.workspace import Workspace
 
 PARTITION_COLUMNS = ("task", "embodiment", "kind", "source")
@@ -48,8 +49,7 @@ def export_parquet(
     con = duckdb.connect(":memory:")
     counts: dict[str, int] = {}
     try:
-        con.execute(f"ATTACH {_literal(ws.catalog_path)} AS catalog (READ_ONLY)")
-        con.execute("USE catalog")
+        attach_catalog(con, ws.catalog_path)  # with the `steps` view over the step generations
         tables = ["episodes", *EPISODE_TABLES, "runs", "splits"]
         for table in tables:
             if partition_by and table == "episodes":

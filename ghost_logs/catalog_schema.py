@@ -11,10 +11,12 @@ index on 10^7 step rows would slow every insert. Units are in the column names;
 
 from __future__ import annotations
 
-SCHEMA_VERSION = 2  # 2: cameras.parent_frame / T_parent_optical (wrist cameras)
+SCHEMA_VERSION = 3  # 2: cameras.parent_frame / T_parent_optical; 3: steps in generation files
 
-# Tables filled from episode files (rows of one file are replaced together).
+# Tables filled from episode files (rows of one file are replaced together). `steps` is one of
+# them for readers, but it is stored apart: see STEPS_DDL.
 EPISODE_TABLES = ("cameras", "subgoals", "steps", "outcomes", "goal_predictions")
+MAIN_EPISODE_TABLES = ("cameras", "subgoals", "outcomes", "goal_predictions", "steps_location")
 # Every table a user predicate may name (in a sub-query).
 QUERYABLE_TABLES = ("episodes", *EPISODE_TABLES, "runs", "splits")
 
@@ -93,18 +95,6 @@ DDL: dict[str, str] = {
             label VARCHAR NOT NULL,
             keypoints_m DOUBLE[3][4] NOT NULL  -- 4 keypoints x (x, y, z), world, metres
         )""",
-    "steps": """
-        CREATE TABLE steps (
-            episode_id VARCHAR NOT NULL,
-            step INTEGER NOT NULL,
-            log_time_ns BIGINT NOT NULL,
-            time_s DOUBLE NOT NULL,            -- since the episode's first step
-            gripper_opening_m DOUBLE,
-            gripper_closed BOOLEAN,
-            keypoints_m DOUBLE[3][4],          -- 4 keypoints x (x, y, z), world, metres; NULL if not logged
-            keypoint_confidence FLOAT[4],
-            action DOUBLE[10]                  -- position m (3), 6D rotation (6), gripper opening m (1)
-        )""",
     "outcomes": """
         CREATE TABLE outcomes (
             episode_id VARCHAR NOT NULL,
@@ -136,6 +126,22 @@ DDL: dict[str, str] = {
             sigma_m DOUBLE,
             nll DOUBLE                         -- NaN when the writer did not know it
         )""",
+    # Where each episode's step rows live: steps are ~90% of the catalog's bytes, so they are kept
+    # in immutable generation files (catalog.steps/steps-<generation>-<id>.duckdb), one written per
+    # index run; the main file, copied on every run, stays small. See ghost_logs/catalog_steps.py.
+    "step_generations": """
+        CREATE TABLE step_generations (
+            generation INTEGER PRIMARY KEY,
+            file VARCHAR NOT NULL,             -- name inside <workspace>/catalog.steps/
+            num_rows BIGINT NOT NULL,          -- rows written (live or superseded)
+            created_at TIMESTAMPTZ NOT NULL
+        )""",
+    "steps_location": """
+        CREATE TABLE steps_location (
+            episode_id VARCHAR NOT NULL,
+            generation INTEGER NOT NULL,
+            num_rows BIGINT NOT NULL
+        )""",
     "runs": """
         CREATE TABLE runs (
             run_id VARCHAR PRIMARY KEY,
@@ -163,6 +169,20 @@ DDL: dict[str, str] = {
             num_val INTEGER
         )""",
 }
+
+# The table of a generation file; readers see the live rows of all generations as `steps`.
+STEPS_DDL = """
+        CREATE TABLE steps (
+            episode_id VARCHAR NOT NULL,
+            step INTEGER NOT NULL,
+            log_time_ns BIGINT NOT NULL,
+            time_s DOUBLE NOT NULL,            -- since the episode's first step
+            gripper_opening_m DOUBLE,
+            gripper_closed BOOLEAN,
+            keypoints_m DOUBLE[3][4],          -- 4 keypoints x (x, y, z), world, metres; NULL if not logged
+            keypoint_confidence FLOAT[4],
+            action DOUBLE[10]                  -- position m (3), 6D rotation (6), gripper opening m (1)
+        )"""
 
 INDEXES = (
     "CREATE INDEX episodes_episode_id ON episodes (episode_id)",

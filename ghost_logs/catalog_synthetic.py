@@ -10,6 +10,7 @@ import numpy as np
 import polars as pl
 
 from ghost_logs.catalog_schema import DDL, INDEXES, SCHEMA_VERSION
+from ghost_logs.catalog_steps import create_generation, steps_dir
 from ghost_logs.episode_rows import SCHEMAS
 from ghost_logs.workspace import Workspace
 
@@ -60,12 +61,23 @@ def synthetic_catalog(
                          ["updated_at", now.isoformat(timespec="seconds")]])
         con.register("syn", df)
         con.execute("INSERT INTO episodes BY NAME SELECT * FROM syn")
-        if steps_per_episode:
+        if steps_per_episode:  # one step generation, as an index run would write it
+            name = "steps-000001-synthetic.duckdb"
+            path = steps_dir(ws.catalog_path) / name
+            path.unlink(missing_ok=True)
+            create_generation(con, path, "gen")
             con.execute(
-                "INSERT INTO steps (episode_id, step, log_time_ns, time_s, gripper_opening_m, gripper_closed) "
-                "SELECT e.episode_id, s.i, s.i * 66666667, s.i / 15.0, 0.08, false "
+                "INSERT INTO gen.main.steps SELECT e.episode_id, s.i::INTEGER, s.i * 66666667, s.i / 15.0, "
+                "0.02 + 0.06 * random(), random() < 0.5, "
+                "[[random(), random(), random()], [random(), random(), random()], [random(), random(), random()], "
+                "[random(), random(), random()]]::DOUBLE[3][4], [1, 1, 1, 1]::FLOAT[4], "
+                "[random(), random(), random(), 1, 0, 0, 0, 1, 0, random()]::DOUBLE[10] "
                 f"FROM episodes e, range({int(steps_per_episode)}) s(i)"
             )
+            con.execute("CHECKPOINT gen")
+            con.execute("DETACH gen")
+            con.execute("INSERT INTO steps_location SELECT episode_id, 1, ? FROM episodes", [int(steps_per_episode)])
+            con.execute("INSERT INTO step_generations VALUES (1, ?, ?, ?)", [name, n * int(steps_per_episode), now])
         con.execute("CHECKPOINT")
     finally:
         con.close()

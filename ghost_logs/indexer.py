@@ -38,7 +38,15 @@ from typing import Any
 import duckdb
 import polars as pl
 
-from ghost_logs.catalog_schema import DDL, EPISODE_TABLES, INDEXES, SCHEMA_VERSION
+from ghost_logs.catalog_schema import DDL, EPISODE_TABLES, INDEXES, MAIN_EPISODE_TABLES, SCHEMA_VERSION
+from ghost_logs.catalog_steps import (
+    MAX_GARBAGE_FRACTION,
+    MAX_GENERATIONS,
+    create_generation,
+    generations,
+    literal,
+    steps_dir,
+)
 from ghost_logs.episode_rows import EpisodeRows, FileStat, frame, invalid_rows, read_episode_rows, sha256_file
 from ghost_logs.errors import CatalogError
 from ghost_logs.query import sandboxed_connect
@@ -108,7 +116,7 @@ def _known_state(catalog: Path) -> tuple[dict[str, dict[str, Any]], dict[str, tu
     try:
         # Not duckdb.connect(path): the client caches instances per path, and a Catalog open in
         # this process on the replaced file would hand back its stale instance.
-        con = sandboxed_connect(catalog)
+        con = sandboxed_connect(catalog, steps=False)
     except duckdb.Error as exc:
         raise CatalogError(f"{catalog}: cannot be opened ({exc}); delete it and run `ghost index` to rebuild") from None
     try:
@@ -289,11 +297,13 @@ def _write(
     now: _dt.datetime,
 ) -> None:
     tmp = ws.root / f".catalog.duckdb.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    folder = steps_dir(ws.catalog_path)
+    created: list[Path] = []  # generation files of this run: deleted again if the run fails
     for p in (tmp, Path(f"{tmp}.wal")):
         p.unlink(missing_ok=True)
     try:
         if not rebuild:
-            shutil.copyfile(ws.catalog_path, tmp)
+            shutil.copyfile(ws.catalog_path, tmp)  # the main file only: steps live in generations
         con = duckdb.connect(str(tmp))
         try:
             if rebuild:
@@ -301,6 +311,12 @@ def _write(
                     con.execute(ddl)
                 for ddl in INDEXES:
                     con.execute(ddl)
+            gen = max((g for g, _ in generations(con)), default=0) + 1
+            has_steps = any(r.tables.get("steps") is not None and r.tables["steps"].height for r in results)
+            gen_name = f"steps-{gen:06d}-{uuid.uuid4().hex[:8]}.duckdb"
+            if has_steps:
+                created.append(folder / gen_name)
+                create_generation(con, folder / gen_name, "newgen")
             meta = {"schema_version": str(SCHEMA_VERSION), "software_version": _software_version(),
                     "updated_at": now.isoformat(timespec="seconds")}
             con.execute("BEGIN")
@@ -312,12 +328,29 @@ def _write(
                             [fs.size_bytes, fs.mtime_ns, now, fs.key])
             _refresh_splits(con, ws, splits_now)
             con.execute("COMMIT")
+            step_rows = 0
             for start in range(0, len(results), BATCH_FILES):
                 batch = results[start : start + BATCH_FILES]
+                # DuckDB writes one database per transaction: the generation's rows first (invisible
+                # until the main file lists them), then the batch's main rows in one transaction.
+                step_rows += _insert_steps(con, batch)
                 con.execute("BEGIN")
                 _delete_paths(con, [r.episode["path"] for r in batch], known)
-                _insert(con, batch)
+                _insert(con, batch, gen)
                 con.execute("COMMIT")
+            if has_steps:
+                con.execute("CHECKPOINT newgen")
+                con.execute("DETACH newgen")
+                con.execute("INSERT INTO step_generations VALUES (?, ?, ?, ?)", [gen, gen_name, step_rows, now])
+            # A generation nobody points to any more is dropped; many or mostly-garbage ones are merged.
+            con.execute("DELETE FROM step_generations WHERE generation NOT IN (SELECT generation FROM steps_location)")
+            total, live = con.execute(
+                "SELECT (SELECT coalesce(sum(num_rows), 0) FROM step_generations), "
+                "(SELECT coalesce(sum(num_rows), 0) FROM steps_location)").fetchone()
+            n_gens = len(generations(con))
+            if n_gens > MAX_GENERATIONS or (n_gens > 1 and total and 1 - live / total > MAX_GARBAGE_FRACTION):
+                _compact(con, folder, gen + 1, now, created)
+            keep = {name for _, name in generations(con)}
             con.execute("CHECKPOINT")
         finally:
             con.close()
@@ -327,9 +360,41 @@ def _write(
             os.fsync(dir_fd)
         finally:
             os.close(dir_fd)
+        created.clear()
+        # Only now may old generations go: the swapped-in catalog no longer lists them, and a reader
+        # that still has them attached keeps reading its open inode.
+        for f in folder.glob("steps-*.duckdb*") if folder.is_dir() else []:
+            if f.name.removesuffix(".wal") not in keep:
+                f.unlink(missing_ok=True)
     finally:
-        for p in (tmp, Path(f"{tmp}.wal")):
+        for p in (tmp, Path(f"{tmp}.wal"), *created, *(Path(f"{c}.wal") for c in created)):
             p.unlink(missing_ok=True)
+
+
+def _compact(con: duckdb.DuckDBPyConnection, folder: Path, gen: int, now: _dt.datetime, created: list[Path]) -> None:
+    """Merge the live rows of every generation into one new generation (sorted by episode, step)."""
+    gens = generations(con)
+    name = f"steps-{gen:06d}-{uuid.uuid4().hex[:8]}.duckdb"
+    created.append(folder / name)
+    for g, f in gens:
+        con.execute(f"ATTACH {literal(folder / f)} AS old{g} (READ_ONLY)")
+    create_generation(con, folder / name, "compact")
+    union = " UNION ALL ".join(f"SELECT {g} AS generation, * FROM old{g}.main.steps" for g, _ in gens)
+    con.execute(
+        f"INSERT INTO compact.main.steps SELECT s.* EXCLUDE (generation) FROM ({union}) s "
+        "SEMI JOIN steps_location l ON s.episode_id = l.episode_id AND s.generation = l.generation "
+        "ORDER BY s.episode_id, s.step"
+    )
+    rows = con.execute("SELECT count(*) FROM compact.main.steps").fetchone()[0]
+    con.execute("CHECKPOINT compact")
+    con.execute("DETACH compact")
+    for g, _ in gens:
+        con.execute(f"DETACH old{g}")
+    con.execute("BEGIN")
+    con.execute("UPDATE steps_location SET generation = ?", [gen])
+    con.execute("DELETE FROM step_generations")
+    con.execute("INSERT INTO step_generations VALUES (?, ?, ?, ?)", [gen, name, rows, now])
+    con.execute("COMMIT")
 
 
 def _delete_paths(con: duckdb.DuckDBPyConnection, keys: list[str], known: dict[str, dict[str, Any]]) -> None:
@@ -337,17 +402,30 @@ def _delete_paths(con: duckdb.DuckDBPyConnection, keys: list[str], known: dict[s
         return
     ids = [e for e in (_owned_episode_id(known.get(k)) for k in keys) if e]
     con.execute("DELETE FROM episodes WHERE path IN (SELECT unnest($k))", {"k": keys})
-    if ids:
-        for table in EPISODE_TABLES:
+    if ids:  # step rows are not deleted: losing the location row makes them garbage
+        for table in MAIN_EPISODE_TABLES:
             con.execute(f"DELETE FROM {table} WHERE episode_id IN (SELECT unnest($e))", {"e": ids})
 
 
-def _insert(con: duckdb.DuckDBPyConnection, batch: list[EpisodeRows]) -> None:
+def _insert_steps(con: duckdb.DuckDBPyConnection, batch: list[EpisodeRows]) -> int:
+    parts = [r.tables["steps"] for r in batch if "steps" in r.tables and r.tables["steps"].height]
+    if not parts:
+        return 0
+    df = pl.concat(parts, how="vertical")
+    con.register("new_steps", df)
+    con.execute("INSERT INTO newgen.main.steps BY NAME SELECT * FROM new_steps")
+    con.unregister("new_steps")
+    return df.height
+
+
+def _insert(con: duckdb.DuckDBPyConnection, batch: list[EpisodeRows], gen: int) -> None:
     episodes = frame("episodes", [r.episode for r in batch])
     con.register("new_episodes", episodes)
     con.execute("INSERT INTO episodes BY NAME SELECT * FROM new_episodes")
     con.unregister("new_episodes")
     for table in EPISODE_TABLES:
+        if table == "steps":
+            continue
         parts = [r.tables[table] for r in batch if table in r.tables and r.tables[table].height]
         if not parts:
             continue
@@ -355,6 +433,10 @@ def _insert(con: duckdb.DuckDBPyConnection, batch: list[EpisodeRows]) -> None:
         con.register("new_rows", df)
         con.execute(f"INSERT INTO {table} BY NAME SELECT * FROM new_rows")
         con.unregister("new_rows")
+    located = [(r.episode_id, gen, r.tables["steps"].height) for r in batch
+               if "steps" in r.tables and r.tables["steps"].height]
+    if located:
+        con.executemany("INSERT INTO steps_location VALUES (?, ?, ?)", located)
 
 
 def _refresh_splits(con: duckdb.DuckDBPyConnection, ws: Workspace, splits_now: dict[str, tuple[Path, int, int]]) -> None:

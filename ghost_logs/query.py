@@ -26,6 +26,7 @@ import duckdb
 import polars as pl
 
 from ghost_logs.catalog_schema import QUERYABLE_TABLES
+from ghost_logs.catalog_steps import attach_steps_view, literal
 from ghost_logs.errors import QueryError
 
 MAX_PREDICATE_CHARS = 10_000
@@ -64,25 +65,41 @@ def _parser_connection() -> duckdb.DuckDBPyConnection:
     return _parser
 
 
-def sandboxed_connect(path: str | Path) -> duckdb.DuckDBPyConnection:
-    """A read-only connection to the catalog file that cannot touch any other file or the network.
+def attach_catalog(con: duckdb.DuckDBPyConnection, path: str | Path, *, steps: bool = True) -> None:
+    """ATTACH the catalog read-only as ``catalog`` (the default database) and, with ``steps``,
+    its step generations behind the ``steps`` view."""
+    con.execute(f"ATTACH {literal(path)} AS catalog (READ_ONLY)")
+    con.execute("USE catalog")
+    if steps:
+        attach_steps_view(con, Path(path))
+
+
+def sandboxed_connect(path: str | Path, *, steps: bool = True, retries: int = 3) -> duckdb.DuckDBPyConnection:
+    """A read-only connection to the catalog that cannot touch any other file or the network.
 
     The file is ATTACHed to a fresh in-memory database rather than opened with
     ``duckdb.connect(path)``: the Python client caches database instances per path, so a reopen
     after ``ghost index`` replaced the file would silently return the old instance. External
-    access is switched off and the configuration locked right after the attach.
+    access is switched off and the configuration locked right after the attaches. If a step
+    generation vanished between reading the main file and attaching it (an index run swapped in
+    a new catalog and collected the old generation), the open is retried on the new file.
     """
-    con = duckdb.connect(":memory:", config={"autoload_known_extensions": False, "autoinstall_known_extensions": False})
-    try:
-        literal = str(path).replace("'", "''")
-        con.execute(f"ATTACH '{literal}' AS catalog (READ_ONLY)")
-        con.execute("USE catalog")
-        con.execute("SET enable_external_access = false")
-        con.execute("SET lock_configuration = true")
-    except BaseException:
-        con.close()
-        raise
-    return con
+    for attempt in range(retries):
+        con = duckdb.connect(":memory:", config={"autoload_known_extensions": False,
+                                                 "autoinstall_known_extensions": False})
+        try:
+            attach_catalog(con, path, steps=steps)
+            con.execute("SET enable_external_access = false")
+            con.execute("SET lock_configuration = true")
+            return con
+        except duckdb.IOException:
+            con.close()
+            if attempt == retries - 1:
+                raise
+        except BaseException:
+            con.close()
+            raise
+    raise AssertionError("unreachable")
 
 
 def _walk(node: Any) -> Iterator[dict[str, Any]]:

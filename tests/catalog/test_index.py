@@ -237,6 +237,7 @@ def test_failed_write_leaves_the_old_catalog(ws, monkeypatch):
     with pytest.raises(RuntimeError):
         index_workspace(ws)
     assert not list(ws.glob(".catalog.duckdb.tmp-*"))
+    assert len(list((ws / "catalog.steps").glob("steps-*"))) == 1  # the new generation went too
     with Catalog(ws) as cat:
         assert cat.episodes().drop("indexed_at").equals(before.drop("indexed_at"))
 

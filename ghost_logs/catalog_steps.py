@@ -1,0 +1,66 @@
+"""``steps`` in immutable generation files, so an index run never copies the big table.
+
+Layout: ``<workspace>/catalog.steps/steps-<generation>-<id>.duckdb``, each holding one ``steps``
+table with the step rows of the episodes read in one index run. The main catalog lists the
+generations (``step_generations``) and which generation holds each episode's live rows
+(``steps_location``); a re-read or removed episode just moves or loses its location row, its old
+rows become garbage. Readers attach every listed generation read-only and see one ``steps`` view
+of the live rows. When there are more than :data:`MAX_GENERATIONS` files or more than half of
+the rows are garbage, the indexer compacts them into one new generation.
+
+Generation files are written before the main file is swapped in, and deleted only after a swap
+that no longer lists them; a reader that attached them keeps its open inode.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import duckdb
+
+from ghost_logs.catalog_schema import STEPS_DDL
+
+STEPS_DIRNAME = "catalog.steps"
+MAX_GENERATIONS = 8
+MAX_GARBAGE_FRACTION = 0.5
+
+
+def literal(path: Path | str) -> str:
+    return "'" + str(path).replace("'", "''") + "'"
+
+
+def steps_dir(catalog_path: Path) -> Path:
+    return catalog_path.parent / STEPS_DIRNAME
+
+
+def generations(con: duckdb.DuckDBPyConnection, catalog_alias: str = "") -> list[tuple[int, str]]:
+    prefix = f"{catalog_alias}." if catalog_alias else ""
+    return [(int(g), str(f)) for g, f in
+            con.execute(f"SELECT generation, file FROM {prefix}step_generations ORDER BY generation").fetchall()]
+
+
+def attach_steps_view(con: duckdb.DuckDBPyConnection, catalog_path: Path, catalog_alias: str = "catalog") -> None:
+    """Attach every generation of the catalog (already attached as ``catalog_alias``) read-only and
+    create the ``steps`` view of their live rows."""
+    folder = steps_dir(catalog_path)
+    gens = generations(con, catalog_alias)
+    parts = []
+    for g, name in gens:
+        con.execute(f"ATTACH {literal(folder / name)} AS g{g} (READ_ONLY)")
+        parts.append(f"SELECT {g} AS generation, * FROM g{g}.main.steps")
+    if not parts:
+        con.execute(STEPS_DDL.replace("CREATE TABLE steps", "CREATE TEMP TABLE steps", 1))
+        return
+    union = " UNION ALL ".join(parts)
+    con.execute(
+        f"CREATE TEMP VIEW steps AS SELECT s.* EXCLUDE (generation) FROM ({union}) s "
+        f"SEMI JOIN {catalog_alias}.main.steps_location l "
+        "ON s.episode_id = l.episode_id AND s.generation = l.generation"
+    )
+
+
+def create_generation(con: duckdb.DuckDBPyConnection, path: Path, alias: str) -> None:
+    """A new, empty generation file attached read-write as ``alias``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    con.execute(f"ATTACH {literal(path)} AS {alias}")
+    con.execute(STEPS_DDL.replace("CREATE TABLE steps", f"CREATE TABLE {alias}.main.steps", 1))
