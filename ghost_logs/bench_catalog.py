@@ -167,6 +167,45 @@ def bench_split_query(rows: int, repeats: int) -> None:
         shutil.rmtree(root, ignore_errors=True)
 
 
+def bench_steps_scale(rows: int, steps_per_episode: int, repeats: int) -> None:
+    from ghost_logs.catalog import Catalog
+    from ghost_logs.catalog_steps import steps_dir
+    from ghost_logs.catalog_synthetic import synthetic_catalog
+
+    root = Path(tempfile.mkdtemp(prefix="ghost-bench-steps-"))
+    try:
+        t = time.perf_counter()
+        ws = synthetic_catalog(root, rows, seed=0, steps_per_episode=steps_per_episode)
+        t_make = time.perf_counter() - t
+        main_mb = ws.catalog_path.stat().st_size / 1e6
+        steps_mb = sum(p.stat().st_size for p in steps_dir(ws.catalog_path).glob("*.duckdb")) / 1e6
+        t = time.perf_counter()
+        shutil.copyfile(ws.catalog_path, root / "copy.duckdb")
+        t_copy = time.perf_counter() - t
+        n_steps = rows * steps_per_episode
+        print(f"== steps at scale: {rows} episodes x {steps_per_episode} steps = {n_steps / 1e6:.0f} M step rows "
+              f"(random values; built in {t_make:.1f} s)")
+        print(f"  main catalog file (copied per index run) {main_mb:8.1f} MB, copy {1e3 * t_copy:.0f} ms")
+        print(f"  step generations (never copied)           {steps_mb:8.1f} MB ({1e6 * steps_mb / n_steps:.0f} B/step row)")
+        with Catalog(ws) as cat:
+            ids = cat.episodes(columns=["episode_id"], limit=repeats)["episode_id"].to_list()
+            times = []
+            for e in ids:
+                t = time.perf_counter()
+                df = cat.steps("episode_id = $e", {"e": e})
+                times.append(time.perf_counter() - t)
+            assert df.height == steps_per_episode
+            t = time.perf_counter()
+            agg = cat.episodes("episode_id IN (SELECT episode_id FROM steps WHERE step = 0 AND gripper_opening_m > $g)",
+                               {"g": 0.07}, columns=["episode_id"])
+            t_agg = time.perf_counter() - t
+        print(f"  steps of one episode through the view     median {1e3 * statistics.median(times):.1f} ms "
+              f"over {len(times)} episodes")
+        print(f"  episodes filtered by a steps sub-query     {1e3 * t_agg:.0f} ms ({agg.height} episodes)")
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=200)
@@ -177,12 +216,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--skip-index", action="store_true")
     ap.add_argument("--skip-split", action="store_true")
+    ap.add_argument("--scale-episodes", type=int, default=20_000, help="episodes of the steps-at-scale catalog (0: skip)")
+    ap.add_argument("--scale-steps", type=int, default=200, help="steps per episode of that catalog")
     args = ap.parse_args(argv)
     if not args.skip_index:
         w, h = (int(v) for v in args.image_size.split("x"))
         bench_index(args.episodes, args.steps, args.add, (w, h))
     if not args.skip_split:
         bench_split_query(args.catalog_rows, args.repeats)
+    if args.scale_episodes:
+        bench_steps_scale(args.scale_episodes, args.scale_steps, args.repeats)
     return 0
 
 
