@@ -76,3 +76,24 @@ def test_a_reader_with_collected_generations_attached_keeps_reading(ws):
         assert cat.steps().height == before  # the open inode still reads
     assert cat.steps().height != before  # and the next query sees the new run
     cat.close()
+
+
+def test_open_retries_when_a_generation_vanished_under_it(ws, monkeypatch):
+    import duckdb
+
+    import ghost_logs.query as query
+
+    index_workspace(ws)
+    real = query.attach_steps_view
+    calls = []
+
+    def flaky(con, path, *a, **k):
+        calls.append(path)
+        if len(calls) == 1:  # as if an index run had just collected the generation
+            raise duckdb.IOException("IO Error: Cannot open file ... No such file or directory")
+        return real(con, path, *a, **k)
+
+    monkeypatch.setattr(query, "attach_steps_view", flaky)
+    with Catalog(ws) as cat:
+        assert cat.steps().height > 0
+    assert len(calls) == 2
