@@ -97,7 +97,14 @@ class EpisodeRows:
     """Everything one file contributes to the catalog."""
 
     episode: dict[str, Any]
-    tables: dict[str, pl.DataFrame] = field(default_factory=dict)
+    # Row dicts of the small tables: frames are built once per batch of files, not per file
+    # (a Polars frame costs ~1 ms to build, whatever its size).
+    rows: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    steps: pl.DataFrame | None = None   # built from numpy arrays, so a frame from the start
+
+    @property
+    def num_steps(self) -> int:
+        return 0 if self.steps is None else self.steps.height
 
     @property
     def episode_id(self) -> str | None:
@@ -120,7 +127,7 @@ def invalid_rows(st: FileStat, reason: str, now: _dt.datetime, *, episode_id: st
                  duplicate_of: str | None = None) -> EpisodeRows:
     row = _base_row(st, now)
     row.update(status="invalid", reason=reason, episode_id=episode_id, duplicate_of=duplicate_of)
-    return EpisodeRows(row, {})
+    return EpisodeRows(row)
 
 
 def _kp_or_none(a: np.ndarray) -> list[list[float]] | None:
@@ -272,7 +279,5 @@ def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
         num_goal_predictions=len(goal_rows), recorded_at=rec.recorded_at, format_version=rec.format_version,
         software_version=rec.software_version,
     )
-    return EpisodeRows(row, {
-        "cameras": frame("cameras", camera_rows), "subgoals": frame("subgoals", subgoal_rows), "steps": steps,
-        "outcomes": frame("outcomes", outcome_rows), "goal_predictions": frame("goal_predictions", goal_rows),
-    })
+    return EpisodeRows(row, {"cameras": camera_rows, "subgoals": subgoal_rows, "outcomes": outcome_rows,
+                             "goal_predictions": goal_rows}, steps)

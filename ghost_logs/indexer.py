@@ -312,7 +312,7 @@ def _write(
                 for ddl in INDEXES:
                     con.execute(ddl)
             gen = max((g for g, _ in generations(con)), default=0) + 1
-            has_steps = any(r.tables.get("steps") is not None and r.tables["steps"].height for r in results)
+            has_steps = any(r.num_steps for r in results)
             gen_name = f"steps-{gen:06d}-{uuid.uuid4().hex[:8]}.duckdb"
             if has_steps:
                 created.append(folder / gen_name)
@@ -408,7 +408,7 @@ def _delete_paths(con: duckdb.DuckDBPyConnection, keys: list[str], known: dict[s
 
 
 def _insert_steps(con: duckdb.DuckDBPyConnection, batch: list[EpisodeRows]) -> int:
-    parts = [r.tables["steps"] for r in batch if "steps" in r.tables and r.tables["steps"].height]
+    parts = [r.steps for r in batch if r.steps is not None and r.steps.height]
     if not parts:
         return 0
     df = pl.concat(parts, how="vertical")
@@ -426,15 +426,14 @@ def _insert(con: duckdb.DuckDBPyConnection, batch: list[EpisodeRows], gen: int) 
     for table in EPISODE_TABLES:
         if table == "steps":
             continue
-        parts = [r.tables[table] for r in batch if table in r.tables and r.tables[table].height]
-        if not parts:
+        rows = [row for r in batch for row in r.rows.get(table, [])]
+        if not rows:
             continue
-        df = pl.concat(parts, how="vertical")
+        df = frame(table, rows)
         con.register("new_rows", df)
         con.execute(f"INSERT INTO {table} BY NAME SELECT * FROM new_rows")
         con.unregister("new_rows")
-    located = [(r.episode_id, gen, r.tables["steps"].height) for r in batch
-               if "steps" in r.tables and r.tables["steps"].height]
+    located = [(r.episode_id, gen, r.num_steps) for r in batch if r.num_steps]
     if located:
         con.executemany("INSERT INTO steps_location VALUES (?, ?, ?)", located)
 
