@@ -43,7 +43,8 @@ def test_reader_process_sees_whole_snapshots_while_index_writes(tmp_path: Path):
     reader = subprocess.Popen([sys.executable, "-c", READER, str(ws), str(tmp_path / "stop")], stdout=subprocess.PIPE, text=True,
                               cwd=Path(__file__).parents[2])
     assert reader.stdout.readline().strip() == "ready"
-    for i in range(1, 7):  # each run adds one episode, in another process than the reader
+    for i in range(1, 11):  # each run adds one episode in another process; run 9 also compacts the
+        # step generations and deletes files the reader may have attached
         write_synthetic_episode(ws / "episodes" / f"e{i:03d}.mcap", num_steps=10, seed=i, with_images=False)
         subprocess.run([sys.executable, "-m", "ghost_logs.cli", "index", "--workspace", str(ws)], check=True,
                        capture_output=True, cwd=Path(__file__).parents[2])
@@ -55,7 +56,8 @@ def test_reader_process_sees_whole_snapshots_while_index_writes(tmp_path: Path):
     assert len(counts) > 10
     assert all(steps == 10 * eps for eps, steps in counts)
     assert [c[0] for c in counts] == sorted(c[0] for c in counts)  # snapshots only move forward
-    assert counts[0][0] == 1 and counts[-1][0] == 7  # and it saw every index run land
+    assert counts[0][0] == 1 and counts[-1][0] == 11  # and it saw every index run land
+    assert len(list((ws / "catalog.steps").glob("steps-*.duckdb"))) <= 8
 
 
 def test_two_index_processes_at_once_do_not_corrupt(tmp_path: Path):
