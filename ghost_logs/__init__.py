@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ghost_logs.catalog import Catalog
 from ghost_logs.errors import GhostError, LogFormatError, WriterError
 from ghost_logs.reader import EpisodeReader
 from ghost_logs.records import (
@@ -19,7 +20,7 @@ from ghost_logs.version import SOFTWARE_VERSION
 from ghost_logs.writer import EpisodeWriter
 
 __all__ = [
-    "SOFTWARE_VERSION", "CameraSpec", "EpisodeInfo", "EpisodeOutcome", "EpisodeReader", "EpisodeRecord",
+    "SOFTWARE_VERSION", "CameraSpec", "Catalog", "EpisodeInfo", "EpisodeOutcome", "EpisodeReader", "EpisodeRecord",
     "EpisodeWriter", "GhostError", "GoalPrediction", "JointState", "LogFormatError", "Step", "StepOutcome",
     "SubGoal", "WriterError",
 ]

@@ -10,7 +10,7 @@ from __future__ import annotations
 import io
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 
@@ -75,6 +75,17 @@ class CountingReader:
 
     def close(self) -> None:
         self._raw.close()
+
+
+@dataclass
+class SmallTopics:
+    """Everything of an episode except images, from one pass over its small chunks."""
+
+    trajectory: dict[str, np.ndarray | None]
+    subgoals: list[SubGoal] = field(default_factory=list)
+    outcomes: list[StepOutcome] = field(default_factory=list)
+    goal_predictions: list[GoalPrediction] = field(default_factory=list)
+    language: list[tuple[int, str]] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -157,6 +168,7 @@ class EpisodeReader:
         except IsADirectoryError:
             raise LogFormatError(f"{self.path}: is a directory, not an .mcap episode file") from None
         self._stream = CountingReader(raw)
+        self._small: SmallTopics | None = None
         try:
             self._open()
         except LogFormatError:
@@ -344,12 +356,11 @@ class EpisodeReader:
             self._set_camera_poses(current)
             yield current
 
-    def trajectory(self) -> dict[str, np.ndarray | None]:
-        """Per-step arrays from the small topics only (no image is read).
-
-        ``log_time_ns`` (N,), ``keypoints`` (N, 4, 3), ``keypoint_confidence`` (N, 4),
-        ``gripper_opening_m`` (N,), ``gripper_closed`` (N,) bool, ``action`` (N, 10) or None.
-        """
+    def small_topics(self) -> SmallTopics:
+        """Trajectory, sub-goals, outcomes, goal predictions and language in one pass over the
+        small chunks (no image is read); cached, so the methods below share it."""
+        if self._small is not None:
+            return self._small
         n = self.num_steps
         index = {int(t): i for i, t in enumerate(self.step_times_ns)}
         kp = np.full((n, 4, 3), np.nan)
@@ -357,33 +368,52 @@ class EpisodeReader:
         grip = np.full(n, np.nan)
         closed = np.zeros(n, dtype=bool)
         action = np.full((n, 10), np.nan) if m.TOPIC_ACTION in self.topics else None
-        for topic, t, msg in self._messages([m.TOPIC_KEYPOINTS, m.TOPIC_ACTION]):
-            k = index.get(t)
-            if k is None:
+        small = SmallTopics(trajectory={})
+        topics = [m.TOPIC_KEYPOINTS, m.TOPIC_ACTION, m.TOPIC_SUBGOALS, m.TOPIC_EVENTS, m.TOPIC_GOAL, m.TOPIC_LANGUAGE]
+        for topic, t, msg in self._messages(topics):
+            if topic == m.TOPIC_SUBGOALS:
+                small.subgoals.append(subgoal_from_msg(msg, t))
+            elif topic == m.TOPIC_EVENTS:
+                small.outcomes.append(outcome_from_msg(msg, t))
+            elif topic == m.TOPIC_GOAL:
+                small.goal_predictions.append(goal_from_msg(msg, t))
+            elif topic == m.TOPIC_LANGUAGE:
+                small.language.append((t, msg.data))
+            elif (k := index.get(t)) is None:
                 continue
-            if topic == m.TOPIC_KEYPOINTS:
+            elif topic == m.TOPIC_KEYPOINTS:
                 kp[k] = points_array(msg.points)
                 conf[k] = msg.confidence
                 grip[k] = msg.gripper_opening_m
                 closed[k] = msg.gripper_closed
             elif action is not None:
                 action[k] = np.concatenate([msg.position_m, msg.rotation_6d, [msg.gripper_opening_m]])
-        return {"log_time_ns": self.step_times_ns.copy(), "keypoints": kp, "keypoint_confidence": conf,
-                "gripper_opening_m": grip, "gripper_closed": closed, "action": action}
+        small.subgoals.sort(key=lambda sg: (sg.index, sg.step))
+        small.trajectory = {"log_time_ns": self.step_times_ns.copy(), "keypoints": kp, "keypoint_confidence": conf,
+                            "gripper_opening_m": grip, "gripper_closed": closed, "action": action}
+        self._small = small
+        return small
+
+    def trajectory(self) -> dict[str, np.ndarray | None]:
+        """Per-step arrays from the small topics only (no image is read).
+
+        ``log_time_ns`` (N,), ``keypoints`` (N, 4, 3), ``keypoint_confidence`` (N, 4),
+        ``gripper_opening_m`` (N,), ``gripper_closed`` (N,) bool, ``action`` (N, 10) or None.
+        """
+        return dict(self.small_topics().trajectory)
 
     def subgoals(self) -> list[SubGoal]:
-        out = [subgoal_from_msg(msg, t) for _, t, msg in self._messages([m.TOPIC_SUBGOALS])]
-        return sorted(out, key=lambda s: (s.index, s.step))
+        return list(self.small_topics().subgoals)
 
     def outcomes(self) -> list[StepOutcome]:
-        return [outcome_from_msg(msg, t) for _, t, msg in self._messages([m.TOPIC_EVENTS])]
+        return list(self.small_topics().outcomes)
 
     def goal_predictions(self) -> list[GoalPrediction]:
-        return [goal_from_msg(msg, t) for _, t, msg in self._messages([m.TOPIC_GOAL])]
+        return list(self.small_topics().goal_predictions)
 
     def language(self) -> list[tuple[int, str]]:
         """(log_time_ns, instruction) of every instruction given."""
-        return [(t, msg.data) for _, t, msg in self._messages([m.TOPIC_LANGUAGE])]
+        return list(self.small_topics().language)
 
     def close(self) -> None:
         self._stream.close()
