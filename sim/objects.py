@@ -11,6 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# Half thickness of a plate's rim: a chunky toy-plate rim, so the pinch has something to squeeze.
+PLATE_RIM_HALF_T_M = 0.007
+
 
 @dataclass(frozen=True)
 class Prop:
@@ -34,7 +37,7 @@ class Prop:
         x, y = float(pos[0]), float(pos[1])
         q = (np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2))
         rgba = " ".join(f"{c:.3f}" for c in self.rgba)
-        fr = 'friction="1.2 0.01 0.0001" condim="4" solref="0.01 1" solimp="0.95 0.99 0.001"'
+        fr = 'friction="1.2 0.03 0.0001" condim="4" solref="0.01 1" solimp="0.95 0.99 0.001"'
         geoms: list[str] = []
         h2 = self.height_m / 2
         if self.kind == "mug":
@@ -50,7 +53,8 @@ class Prop:
         else:  # plate: thin disc plus a rim of boxes
             base_h = 0.003
             geoms.append(f'<geom name="{self.name}/base" type="cylinder" size="{self.radius_m} {base_h}" pos="0 0 {base_h}" rgba="{rgba}" {fr}/>')
-            n, r_rim, half_t = 16, self.radius_m - 0.004, 0.004
+            n, half_t = 16, PLATE_RIM_HALF_T_M
+            r_rim = self.radius_m - half_t
             half_len = r_rim * np.tan(np.pi / n) + 0.001
             rim_h2 = (self.height_m - 2 * base_h) / 2
             for i in range(n):
@@ -76,17 +80,17 @@ class Prop:
 MUGS: dict[str, Prop] = {
     p.name: p
     for p in (
-        Prop("red_mug", "mug", "red", (0.85, 0.12, 0.10, 1), "cylinder", 0.027, 0.075, 0.12, 0.055, 0.054),
-        Prop("green_mug", "mug", "green", (0.15, 0.70, 0.20, 1), "square", 0.023, 0.080, 0.12, 0.060, 0.046),
-        Prop("blue_mug", "mug", "blue", (0.15, 0.30, 0.85, 1), "tall", 0.021, 0.100, 0.12, 0.080, 0.042),
+        Prop("red_mug", "mug", "red", (0.85, 0.12, 0.10, 1), "cylinder", 0.026, 0.075, 0.08, 0.045, 0.052),
+        Prop("green_mug", "mug", "green", (0.15, 0.70, 0.20, 1), "square", 0.023, 0.080, 0.08, 0.050, 0.046),
+        Prop("blue_mug", "mug", "blue", (0.15, 0.30, 0.85, 1), "tall", 0.021, 0.100, 0.08, 0.060, 0.042),
     )
 }
 PLATES: dict[str, Prop] = {
     p.name: p
     for p in (
-        Prop("yellow_plate", "plate", "yellow", (0.95, 0.80, 0.15, 1), "plate", 0.060, 0.024, 0.10, 0.016, 0.008, (0.056, 0.0)),
-        Prop("pink_plate", "plate", "pink", (0.95, 0.45, 0.70, 1), "plate", 0.060, 0.024, 0.10, 0.016, 0.008, (0.056, 0.0)),
-        Prop("white_plate", "plate", "white", (0.92, 0.92, 0.90, 1), "plate", 0.060, 0.024, 0.10, 0.016, 0.008, (0.056, 0.0)),
+        Prop("yellow_plate", "plate", "yellow", (0.95, 0.80, 0.15, 1), "plate", 0.060, 0.030, 0.04, 0.030, 2 * PLATE_RIM_HALF_T_M, (0.060 - PLATE_RIM_HALF_T_M, 0.0)),
+        Prop("pink_plate", "plate", "pink", (0.95, 0.45, 0.70, 1), "plate", 0.060, 0.030, 0.04, 0.030, 2 * PLATE_RIM_HALF_T_M, (0.060 - PLATE_RIM_HALF_T_M, 0.0)),
+        Prop("white_plate", "plate", "white", (0.92, 0.92, 0.90, 1), "plate", 0.060, 0.030, 0.04, 0.030, 2 * PLATE_RIM_HALF_T_M, (0.060 - PLATE_RIM_HALF_T_M, 0.0)),
     )
 }
 PROPS: dict[str, Prop] = {**MUGS, **PLATES}

@@ -39,9 +39,15 @@ FINGER_LINK_X = 0.0687        # finger-link origin in the gripper_link frame
 GRIPPER_BASE_X = 0.064        # back of the fingers, gripper_link frame
 GRASP_CENTRE_X = 0.135        # between the finger pads, gripper_link frame
 MAX_OPENING_M = 2 * (FINGER_Q_RANGE[1] - FINGER_INNER_Y)
+# Finger position gain: gym-aloha uses 200; the active arm squeezes harder so a plate held by its
+# rim does not swing out of the pinch.
+FINGER_KP = 1000
+# ... but not so hard that a tall, light mug is squeezed out sideways: cap the pinch force.
+FINGER_FORCE_N = 14.0
 
 # Home pose of each arm (gym-aloha START_ARM_POSE), joints waist..wrist_rotate.
 ARM_HOME = np.array([0.0, -0.96, 1.16, 0.0, -0.3, 0.0])
+ARM_FRICTIONLOSS = 1.0  # N m, active arm (see build_model)
 ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
 
 # Workspace cameras: in front of the table on either side, like two tripod Kinects.
@@ -127,10 +133,10 @@ def _scene_xml(layout: Layout, embodiment: str, cfg: SceneConfig) -> str:
         # relpose given explicitly: the mocap pose *is* the gripper_link pose target.
         equality = """<weld body1="mocap_left" body2="vx300s_left/gripper_link" relpose="0 0 0 1 0 0 0" solref="0.01 1" solimp="0.9 0.95 0.001"/>
     <weld body1="mocap_right" body2="vx300s_right/gripper_link" relpose="0 0 0 1 0 0 0" solref="0.01 1" solimp="0.9 0.95 0.001"/>"""
-        actuators = """<position ctrllimited="true" ctrlrange="0.021 0.057" joint="vx300s_left/left_finger" kp="200"/>
+        actuators = f"""<position ctrllimited="true" ctrlrange="0.021 0.057" joint="vx300s_left/left_finger" kp="200"/>
     <position ctrllimited="true" ctrlrange="-0.057 -0.021" joint="vx300s_left/right_finger" kp="200"/>
-    <position ctrllimited="true" ctrlrange="0.021 0.057" joint="vx300s_right/left_finger" kp="200"/>
-    <position ctrllimited="true" ctrlrange="-0.057 -0.021" joint="vx300s_right/right_finger" kp="200"/>"""
+    <position ctrllimited="true" ctrlrange="0.021 0.057" joint="vx300s_right/left_finger" kp="{FINGER_KP}" forcelimited="true" forcerange="-{FINGER_FORCE_N} {FINGER_FORCE_N}"/>
+    <position ctrllimited="true" ctrlrange="-0.057 -0.021" joint="vx300s_right/right_finger" kp="{FINGER_KP}" forcelimited="true" forcerange="-{FINGER_FORCE_N} {FINGER_FORCE_N}"/>"""
     else:
         robot_assets = ""
         # Visual-only capsules (no contacts): the hand holds objects through the welds below.
@@ -180,6 +186,11 @@ def build_model(layout: Layout, embodiment: str, cfg: SceneConfig) -> mujoco.MjM
         if cam.name not in WORKSPACE_CAMERAS:
             spec.delete(cam)
     if embodiment == "robot":
+        # gym-aloha's joint friction (30-60 N m) is tuned for its joint-space position control;
+        # against a mocap weld it makes the gripper lag and tilt by ~15 deg in transport, which
+        # swings held mugs out of line. A servo-driven follower holds its pose: keep it small.
+        for j in ARM_JOINTS:
+            spec.joint(f"vx300s_right/{j}").frictionloss = ARM_FRICTIONLOSS
         d = WRIST_CAM_TARGET - WRIST_CAM_POS
         d /= np.linalg.norm(d)
         up = np.array([0.0, 0.0, 1.0])
@@ -267,13 +278,18 @@ class AlohaScene:
 
     # ------------------------------------------------------------------ robot control
     def apply_action(self, action: np.ndarray) -> None:
-        """Robot: absolute 10-D action (position m, 6D rotation, gripper opening m) of gripper_link."""
+        """Robot: absolute 10-D action of the ``ee`` frame: position m (3), 6D rotation (6), gripper opening m (1).
+
+        ``ee`` is the platform's gripper frame (``ghost_logs.geometry``): origin at the gripper-base
+        keypoint, x towards the fingertips, y from the right to the left fingertip.
+        """
         a = np.asarray(action, float)
         if a.shape != (10,) or not np.all(np.isfinite(a)):
             raise SimError(f"robot action must be 10 finite numbers (pos 3, rot6d 6, gripper 1), got shape {a.shape}")
         d = self.data
-        d.mocap_pos[self._mocap_r] = a[:3]
-        d.mocap_quat[self._mocap_r] = quat_from_matrix(matrix_from_rotation_6d(a[3:9]))
+        R = matrix_from_rotation_6d(a[3:9])
+        d.mocap_pos[self._mocap_r] = a[:3] - R[:, 0] * GRIPPER_BASE_X
+        d.mocap_quat[self._mocap_r] = quat_from_matrix(R)
         q = np.clip(a[9] / 2 + FINGER_INNER_Y, *FINGER_Q_RANGE)
         d.ctrl[2], d.ctrl[3] = q, -q
 
@@ -281,11 +297,12 @@ class AlohaScene:
         mujoco.mj_step(self.model, self.data, nstep=self.cfg.substeps)
 
     def ee_pose(self) -> np.ndarray:
-        """(4, 4) T_world_gripper_link of the right arm (robot) or the hand frame (human)."""
+        """(4, 4) T_world_ee: the right gripper's ``ee`` frame (robot) or the hand frame (human)."""
         if self.embodiment == "human":
             return self.hand_pose.copy()
         d = self.data
-        return make_transform(d.xmat[self._gripper].reshape(3, 3), d.xpos[self._gripper])
+        R = d.xmat[self._gripper].reshape(3, 3)
+        return make_transform(R, d.xpos[self._gripper] + R[:, 0] * GRIPPER_BASE_X)
 
     def gripper_opening_m(self) -> float:
         """Distance between the inner finger pads (robot) or thumb and index tips (human), m."""
