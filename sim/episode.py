@@ -143,9 +143,14 @@ def run_episode(
     variant: str | None = None,
     start_time_ns: int | None = None,
     overwrite: bool = False,
+    render_unlogged: bool = False,
 ) -> EpisodeResult:
     """Run one episode; with ``path`` it is logged there as an MCAP episode (cameras rendered when
-    ``cfg.scene.render``). Failed demonstrations are kept and logged with their outcome."""
+    ``cfg.scene.render``). Failed demonstrations are kept and logged with their outcome.
+
+    ``render_unlogged`` renders every step even without ``path`` and drops the images: the bare
+    loop that ``sim.bench`` compares recording against.
+    """
     cfg = cfg or EpisodeConfig()
     seed = check_seed(seed)
     if embodiment not in EMBODIMENTS:
@@ -156,13 +161,14 @@ def run_episode(
     human = embodiment == "human"
     scene = AlohaScene(layout, embodiment, cfg.scene)
     try:
-        return _run(task, seed, embodiment, cfg, scene, rng, human, path, start_time_ns, overwrite)
+        return _run(task, seed, embodiment, cfg, scene, rng, human, path, start_time_ns, overwrite, render_unlogged)
     finally:
         scene.close()
 
 
 def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: AlohaScene, rng: np.random.Generator,
-         human: bool, path: str | Path | None, start_time_ns: int | None, overwrite: bool) -> EpisodeResult:
+         human: bool, path: str | Path | None, start_time_ns: int | None, overwrite: bool,
+         render_unlogged: bool) -> EpisodeResult:
     layout = scene.layout
     planner = Planner(scene, rng, cfg.expert, human=human)
     start_gc, start_R = _start_pose(rng)
@@ -215,11 +221,13 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
                     keypoints=kp, keypoint_source="tracker" if human else "fk",
                     keypoint_confidence=None if not human else conf,
                     gripper_opening_m=scene.gripper_opening_m() if not human else float(np.linalg.norm(kp[1] - kp[2])),
-                    gripper_closed=cmd.closed if not human else planner_closed(closed),
+                    gripper_closed=cmd.closed,
                     color=color, depth_mm=depth,
                     joints=None if human else scene.joint_state(), action=action,
                     ee_pose=None if human else scene.ee_pose(),
                 )
+            elif render_unlogged and cfg.scene.render:
+                scene.render()
             kps.append(kp)
             confs.append(conf)
             meas.append(scene.gripper_opening_m())
@@ -279,10 +287,6 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
         actions=np.array(actions) if actions else None, events=events, subgoals=subgoals, outcomes=outcomes,
         outcome=outcome, path=None if path is None else Path(path),
     )
-
-
-def planner_closed(closed_so_far: list[bool]) -> bool:
-    return bool(closed_so_far[-1]) if closed_so_far else False
 
 
 def _apply(scene: AlohaScene, cmd: Command, human: bool) -> None:

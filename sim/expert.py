@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ghost_logs.errors import SimError
-from sim.geometry import rot_z, rotation_6d, slerp_rotation, top_down_rotation
+from sim.geometry import rotation_6d, slerp_rotation, top_down_rotation
 from sim.objects import PROPS
 from sim.scene import GRASP_CENTRE_X, GRIPPER_BASE_X, MAX_OPENING_M, AlohaScene
 
@@ -145,7 +145,7 @@ class Planner:
         g, yaw, width = self.grasp_target()
         R_grasp = top_down_rotation(yaw)
         if self.human:  # a hand tilts its pinch a little, differently every time
-            R_grasp = rot_z(0.0) @ R_grasp @ _small_rotation(rng, 0.12)
+            R_grasp = R_grasp @ _small_rotation(rng, 0.12)
         pre_open = min(width + (0.03 if self.human else 0.02), MAX_OPENING_M)
         hover = g + np.array([0.0, 0.0, cfg.hover_m])
         # approach, maybe with a missed aim that is corrected
@@ -188,11 +188,12 @@ class Planner:
 
 
 def _small_rotation(rng: np.random.Generator, std_rad: float) -> np.ndarray:
-    """A random rotation about the hand's pointing axis and pinch axis (never about yaw of the jaw)."""
+    """A random tilt of the hand about its pinch axis (y) and its palm normal (z); the pinch
+    direction itself (a rotation about x, the pointing axis) stays aligned with the object."""
     a, b = rng.normal(0, std_rad, 2)
-    Rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
-    Ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
-    return Rx @ Ry
+    Ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    Rz = np.array([[np.cos(b), -np.sin(b), 0], [np.sin(b), np.cos(b), 0], [0, 0, 1]])
+    return Ry @ Rz
 
 
 def robot_action(cmd: Command) -> np.ndarray:

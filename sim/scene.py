@@ -52,8 +52,8 @@ ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wris
 
 # Workspace cameras: in front of the table on either side, like two tripod Kinects.
 WORKSPACE_CAMERAS = {
-    "left": (np.array([-0.32, 0.02, 0.52]), np.array([0.06, 0.56, 0.02])),
-    "right": (np.array([0.46, 0.04, 0.52]), np.array([0.04, 0.58, 0.02])),
+    "left": (np.array([-0.20, 0.08, 0.46]), np.array([0.08, 0.54, 0.03])),
+    "right": (np.array([0.36, 0.06, 0.46]), np.array([0.06, 0.55, 0.03])),
 }
 WRIST_CAMERA = "wrist"
 # Wrist camera on the gripper, above the fingers looking along them (gripper_link frame).

@@ -1,0 +1,50 @@
+"""``ghost sim ...`` commands, plugged in through the ``ghost.commands`` entry point."""
+
+from __future__ import annotations
+
+import argparse
+
+from sim.scene import EMBODIMENTS, SceneConfig
+
+
+def _tasks(args: argparse.Namespace) -> int:
+    from sim.tasks import all_tasks
+
+    for t in all_tasks():
+        steps = ", ".join(s.label for s in t.steps)
+        print(f"{t.name:<16} {t.family:<15} steps: {steps:<13} {t.description}")
+    return 0
+
+
+def _record(args: argparse.Namespace) -> int:
+    from ghost_logs.reader import EpisodeReader
+    from sim.record import record_episodes
+
+    paths = record_episodes(
+        args.task, args.embodiment, args.episodes, args.seed, args.workspace, args.workers,
+        width=args.width, height=args.height, overwrite=args.overwrite,
+    )
+    ok = 0
+    for p in paths:
+        with EpisodeReader(p) as r:
+            ok += bool(r.record.outcome.success)
+    print(f"wrote {len(paths)} episodes to {args.workspace}/episodes ({ok} successful demonstrations)")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="simulated ALOHA: tasks and demonstration recording")
+    simsub = p.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
+    t = simsub.add_parser("tasks", help="list the registered tasks")
+    t.set_defaults(func=_tasks)
+    r = simsub.add_parser("record", help="record scripted teleop or simulated human demonstrations")
+    r.add_argument("--task", required=True, help="task name (see `ghost sim tasks`)")
+    r.add_argument("--embodiment", choices=EMBODIMENTS, default="robot")
+    r.add_argument("--episodes", type=int, default=1)
+    r.add_argument("--seed", type=int, default=0, help="command seed; episode seeds derive from it")
+    r.add_argument("--workspace", required=True, help="folder; episodes go to WORKSPACE/episodes/")
+    r.add_argument("--workers", type=int, default=1, help="processes recording in parallel")
+    r.add_argument("--width", type=int, default=SceneConfig.width, help="camera width, pixels")
+    r.add_argument("--height", type=int, default=SceneConfig.height, help="camera height, pixels")
+    r.add_argument("--overwrite", action="store_true", help="replace existing episode files")
+    r.set_defaults(func=_record)

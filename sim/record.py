@@ -1,0 +1,111 @@
+"""``ghost sim record``: write demonstration episodes, one MCAP file per episode.
+
+Episode seeds derive from the command's ``seed``: episode ``i`` gets
+``np.random.SeedSequence(seed).spawn(N)[i].generate_state(1)[0]`` (a uint32), so the same command
+writes the same episodes, and asking for more episodes keeps the first ones unchanged. The
+episode id is a uuid5 of (task, embodiment, episode seed); only wall-clock fields (start time,
+recorded_at) differ between two runs.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ghost_logs.errors import SimError
+from sim.episode import EpisodeConfig, check_seed, run_episode
+from sim.scene import EMBODIMENTS, SceneConfig
+from sim.tasks import get_task
+
+
+@dataclass(frozen=True)
+class RecordedEpisode:
+    path: Path
+    task: str
+    embodiment: str
+    seed: int
+    num_steps: int
+    success: bool
+    steps_completed: int
+    failure_reason: str
+
+
+def episode_seeds(seed: int, episodes: int) -> list[int]:
+    """Seeds of ``episodes`` episodes derived from one command seed (prefix-stable)."""
+    seed = check_seed(seed)
+    return [int(c.generate_state(1)[0]) for c in np.random.SeedSequence(seed).spawn(episodes)]
+
+
+def episode_path(workspace: Path, task: str, embodiment: str, seed: int, index: int) -> Path:
+    return Path(workspace) / "episodes" / f"{task}_{embodiment}_s{seed}_{index:04d}.mcap"
+
+
+def record_one(task: str, embodiment: str, seed: int, path: str | Path, cfg: EpisodeConfig,
+               overwrite: bool = False) -> RecordedEpisode:
+    """Worker: a plain function of (task, seed, config) that writes one episode file."""
+    r = run_episode(task, seed, embodiment, cfg, path, overwrite=overwrite)
+    return RecordedEpisode(Path(path), task, embodiment, seed, r.num_steps, bool(r.outcome.success),
+                           r.outcome.steps_completed, r.outcome.failure_reason)
+
+
+def _star(args: tuple) -> RecordedEpisode:
+    return record_one(*args)
+
+
+def record_episodes(
+    task: str,
+    embodiment: str,
+    episodes: int,
+    seed: int,
+    workspace: str | Path,
+    workers: int = 1,
+    *,
+    width: int | None = None,
+    height: int | None = None,
+    config: EpisodeConfig | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> list[Path]:
+    """Record ``episodes`` demonstrations of ``task`` into ``workspace/episodes/``; returns the paths
+    in episode order. ``workers`` > 1 records in a process pool."""
+    get_task(task)  # validates the name, listing the valid ones
+    if embodiment not in EMBODIMENTS:
+        raise SimError(f"embodiment {embodiment!r} is not valid; choose one of {', '.join(EMBODIMENTS)}")
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise SimError(f"episodes must be a positive integer, got {episodes!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise SimError(f"workers must be a positive integer, got {workers!r}")
+    cfg = config or EpisodeConfig()
+    if width is not None or height is not None:
+        cfg = replace(cfg, scene=SceneConfig(**{**cfg.scene.__dict__, "width": width or cfg.scene.width,
+                                                 "height": height or cfg.scene.height}))
+    seeds = episode_seeds(seed, episodes)
+    ws = Path(workspace)
+    paths = [episode_path(ws, task, embodiment, seed, i) for i in range(episodes)]
+    if not overwrite:
+        exists = [p for p in paths if p.exists()]
+        if exists:
+            raise SimError(f"{exists[0]} already exists ({len(exists)} of {episodes} files); pass --overwrite or use another --seed/--workspace")
+    (ws / "episodes").mkdir(parents=True, exist_ok=True)
+    jobs = [(task, embodiment, s, p, cfg, overwrite) for s, p in zip(seeds, paths, strict=True)]
+    bar = tqdm(total=episodes, desc=f"{task} ({embodiment})", unit="ep", disable=not progress)
+    done: list[RecordedEpisode] = []
+    try:
+        if workers == 1:
+            for job in jobs:
+                done.append(_star(job))
+                bar.update()
+        else:
+            # spawn, not fork: each worker makes its own OpenGL context.
+            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+                for rec in pool.map(_star, jobs):
+                    done.append(rec)
+                    bar.update()
+    finally:
+        bar.close()
+    return [r.path for r in done]
