@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import json
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,7 +67,8 @@ class EpisodeResult:
     embodiment: str
     seed: int
     info: EpisodeInfo
-    keypoints: np.ndarray
+    keypoints: np.ndarray           # as logged (human: with tracker noise)
+    true_keypoints: np.ndarray      # (T, 4, 3) noise-free
     confidence: np.ndarray          # (T, 4)
     gripper_opening_m: np.ndarray   # (T,) measured (fingertip / thumb-index distance)
     commanded_opening_m: np.ndarray  # (T,)
@@ -181,6 +183,7 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
     info = episode_info(task, embodiment, seed, layout.target, list(layout.props), cfg.scene.control_hz)
 
     kps: list[np.ndarray] = []
+    true_kps: list[np.ndarray] = []
     confs: list[np.ndarray] = []
     meas: list[float] = []
     cmd_open: list[float] = []
@@ -195,6 +198,10 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
         from ghost_logs.writer import EpisodeWriter
 
         cams: list[CameraSpec] = scene.camera_specs()
+        if not human:
+            # The wrist camera rides on the gripper: its CameraSpec holds the pose at step 0; the
+            # fixed ee -> optical transform goes into the record so any step's pose follows from /tf.
+            info.extra["wrist_T_ee_optical"] = json.dumps(np.round(scene.wrist_T_ee_optical(), 9).tolist())
         writer = EpisodeWriter(path, info, cameras=cams if cfg.scene.render else [], start_time_ns=start_time_ns,
                                jpeg_quality=cfg.scene.jpeg_quality, overwrite=overwrite)
         writer.__enter__()
@@ -229,6 +236,7 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
             elif render_unlogged and cfg.scene.render:
                 scene.render()
             kps.append(kp)
+            true_kps.append(true_kp)
             confs.append(conf)
             meas.append(scene.gripper_opening_m())
             cmd_open.append(cmd.opening_m)
@@ -282,7 +290,7 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
             writer.__exit__(type(exc), exc, exc.__traceback__)
         raise
     return EpisodeResult(
-        task=task.name, embodiment=embodiment, seed=seed, info=info, keypoints=kp_arr, confidence=np.array(confs),
+        task=task.name, embodiment=embodiment, seed=seed, info=info, keypoints=kp_arr, true_keypoints=np.array(true_kps), confidence=np.array(confs),
         gripper_opening_m=np.array(meas), commanded_opening_m=np.array(cmd_open), closed=np.array(closed),
         actions=np.array(actions) if actions else None, events=events, subgoals=subgoals, outcomes=outcomes,
         outcome=outcome, path=None if path is None else Path(path),

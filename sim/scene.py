@@ -438,6 +438,11 @@ class AlohaScene:
             ))
         return out
 
+    def wrist_T_ee_optical(self) -> np.ndarray:
+        """(4, 4) pose of the wrist camera's optical frame in the ``ee`` frame (constant)."""
+        spec = next(c for c in self.camera_specs() if c.name == WRIST_CAMERA)
+        return np.linalg.inv(self.ee_pose()) @ spec.T_world_optical
+
     @property
     def renderer(self) -> mujoco.Renderer:
         if self._renderer is None:
