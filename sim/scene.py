@@ -57,9 +57,10 @@ WORKSPACE_CAMERAS = {
 }
 WRIST_CAMERA = "wrist"
 # Wrist camera on the gripper, above the fingers looking along them (gripper_link frame).
-WRIST_CAM_POS = np.array([0.0, 0.0, 0.07])
-WRIST_CAM_TARGET = np.array([0.22, 0.0, 0.0])
+WRIST_CAM_POS = np.array([-0.02, 0.0, 0.09])
+WRIST_CAM_TARGET = np.array([0.26, 0.0, 0.0])
 
+NEAR_PLANE_M = 0.01
 SKIN_RGBA = "0.87 0.68 0.56 1"
 # Hand geometry (hand frame, same convention as the gripper: x towards the fingertips, y across the pinch).
 HAND_FINGER_BASE_Y = 0.018
@@ -203,7 +204,10 @@ def build_model(layout: Layout, embodiment: str, cfg: SceneConfig) -> mujoco.MjM
         )
     for light in spec.lights:
         light.castshadow = False
-    return spec.compile()
+    model = spec.compile()
+    # gym-aloha's near plane is 0.1 x extent (~0.2 m): it clips the fingers out of the wrist view.
+    model.vis.map.znear = NEAR_PLANE_M / model.stat.extent
+    return model
 
 
 class AlohaScene:
@@ -472,10 +476,23 @@ class AlohaScene:
                 depth[name] = depth_to_mm(z_m, self.cfg.depth_far_m)
         return color, depth
 
-    def render_segmentation(self, camera: str) -> np.ndarray:
-        """(H, W, 2) int32: object id and object type per pixel (MuJoCo segmentation render)."""
+    def render_segmentation(self, camera: str, only_geoms: set[int] | None = None) -> np.ndarray:
+        """(H, W, 2) int32: object id and object type per pixel (MuJoCo segmentation render).
+
+        ``only_geoms``: render just these geoms (nothing occludes them), e.g. to check calibration.
+        """
         r = self.renderer
-        r.update_scene(self.data, camera=camera)
+        opt = None
+        saved = self.model.geom_group.copy()
+        if only_geoms is not None:
+            hidden = np.array([g not in only_geoms for g in range(self.model.ngeom)])
+            self.model.geom_group[hidden] = 5
+            opt = mujoco.MjvOption()
+            opt.geomgroup[5] = 0
+        try:
+            r.update_scene(self.data, camera=camera, scene_option=opt)
+        finally:
+            self.model.geom_group[:] = saved
         r.enable_segmentation_rendering()
         try:
             return r.render().copy()
