@@ -3,8 +3,10 @@ nothing logged). ``python -m sim.bench [--task T] [--seed S] [--repeats N] [--wi
 
 Both runs execute the identical episode (same seed, so the same commands, physics and renders);
 the only difference is the :class:`~ghost_logs.writer.EpisodeWriter` (JPEG/PNG encoding, CDR
-serialisation, zstd chunks, disk). Each variant runs ``repeats`` times, alternating, and the best
-time of each is kept so that one slow hiccup of a shared machine does not decide the ratio.
+serialisation, zstd chunks, disk), run on a background thread (the default) or inline. Each
+variant runs ``repeats`` times, interleaved, and the best time of each is kept so that one busy
+spell of a shared machine does not decide the ratio. ``--profile`` prints where the inline
+recording spends its time.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
+import os
 import pstats
 import tempfile
 import time
@@ -22,34 +25,38 @@ from sim.episode import EpisodeConfig, run_episode
 from sim.scene import SceneConfig
 
 
-def bench(task: str = "mug-in-bin", seed: int = 0, repeats: int = 2, width: int | None = None,
+def bench(task: str = "mug-in-bin", seed: int = 0, repeats: int = 3, width: int | None = None,
           height: int | None = None, profile: bool = False) -> dict[str, float]:
+    """Steps/s of the bare loop, of recording with the background encoder and without it."""
     scene = SceneConfig()
     scene = replace(scene, width=width or scene.width, height=height or scene.height)
     cfg = EpisodeConfig(scene=scene)
-    bare_s, rec_s = [], []
+    sync = replace(cfg, background_writer=False)
+    times: dict[str, list[float]] = {"bare": [], "recorded": [], "recorded_sync": []}
     steps = 0
     prof = cProfile.Profile() if profile else None
     with tempfile.TemporaryDirectory() as tmp:
         run_episode(task, seed, "robot", cfg, render_unlogged=True)  # warm-up: GL context, caches
-        for i in range(repeats):
+        for i in range(repeats):  # interleaved, so a busy spell of a shared machine hits all three
             t = time.perf_counter()
-            r = run_episode(task, seed, "robot", cfg, render_unlogged=True)
-            bare_s.append(time.perf_counter() - t)
-            steps = r.num_steps
-            t = time.perf_counter()
-            if prof is not None:
-                prof.enable()
-            run_episode(task, seed, "robot", cfg, Path(tmp) / f"e{i}.mcap")
-            if prof is not None:
-                prof.disable()
-            rec_s.append(time.perf_counter() - t)
-    bare, rec = steps / min(bare_s), steps / min(rec_s)
-    out = {"steps": float(steps), "bare_steps_per_s": bare, "recorded_steps_per_s": rec, "ratio": rec / bare,
-           "width": float(scene.width), "height": float(scene.height)}
+            steps = run_episode(task, seed, "robot", cfg, render_unlogged=True).num_steps
+            times["bare"].append(time.perf_counter() - t)
+            for key, c in (("recorded", cfg), ("recorded_sync", sync)):
+                t = time.perf_counter()
+                if prof is not None and key == "recorded_sync":
+                    prof.enable()
+                run_episode(task, seed, "robot", c, Path(tmp) / f"{key}{i}.mcap")
+                if prof is not None:
+                    prof.disable()
+                times[key].append(time.perf_counter() - t)
+    out = {f"{k}_steps_per_s": steps / min(v) for k, v in times.items()}
+    out.update(steps=float(steps), width=float(scene.width), height=float(scene.height),
+               ratio=out["recorded_steps_per_s"] / out["bare_steps_per_s"],
+               ratio_sync=out["recorded_sync_steps_per_s"] / out["bare_steps_per_s"],
+               load_avg_1min=os.getloadavg()[0])
     if prof is not None:
         s = io.StringIO()
-        pstats.Stats(prof, stream=s).sort_stats("cumulative").print_stats(25)
+        pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(15)
         print(s.getvalue())
     return out
 
@@ -58,17 +65,20 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--task", default="mug-in-bin")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--width", type=int)
     p.add_argument("--height", type=int)
-    p.add_argument("--profile", action="store_true", help="print a cProfile of the recorded runs")
+    p.add_argument("--profile", action="store_true", help="print a cProfile of the inline recorded runs")
     a = p.parse_args()
     r = bench(a.task, a.seed, a.repeats, a.width, a.height, a.profile)
     print(f"{a.task} seed {a.seed}, {int(r['steps'])} steps, 2 workspace RGB-D + wrist RGB at "
-          f"{int(r['width'])}x{int(r['height'])}")
-    print(f"bare loop (physics + renders):  {r['bare_steps_per_s']:.1f} steps/s")
-    print(f"recorded (same + EpisodeWriter): {r['recorded_steps_per_s']:.1f} steps/s")
-    print(f"ratio recorded / bare:           {r['ratio']:.3f}")
+          f"{int(r['width'])}x{int(r['height'])}, best of {a.repeats}, load average {r['load_avg_1min']:.1f} "
+          f"on {os.cpu_count()} cores")
+    print(f"bare loop (physics + renders):             {r['bare_steps_per_s']:.1f} steps/s")
+    print(f"recorded, encoding on a background thread: {r['recorded_steps_per_s']:.1f} steps/s  "
+          f"ratio {r['ratio']:.3f}")
+    print(f"recorded, encoding inline:                 {r['recorded_sync_steps_per_s']:.1f} steps/s  "
+          f"ratio {r['ratio_sync']:.3f}")
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import uuid
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,7 @@ class EpisodeConfig:
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     settle_steps: int = 20           # control steps before recording (arm reaches its start pose)
     max_steps: int = 400
+    background_writer: bool = True   # encode step k on a thread while step k+1 is simulated
 
     def __post_init__(self) -> None:
         if self.settle_steps < 0 or self.max_steps < 10:
@@ -194,6 +196,10 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
     after_close = False
 
     writer = None
+    # Encoding (JPEG, CDR, zstd) runs on a background thread while the next step is simulated and
+    # rendered: both release the GIL, and this machine has a second core for it.
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="episode-writer")
+    pending: Future | None = None
     if path is not None:
         from ghost_logs.writer import EpisodeWriter
 
@@ -224,7 +230,10 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
                     grasp_reason = why
             if writer is not None:
                 color, depth = scene.render() if cfg.scene.render else ({}, {})
-                writer.write_step(
+                if pending is not None:
+                    pending.result()  # one step in flight at most; re-raises a refused step here
+                pending = (pool.submit if cfg.background_writer else _now)(
+                    writer.write_step,
                     keypoints=kp, keypoint_source="tracker" if human else "fk",
                     keypoint_confidence=None if not human else conf,
                     gripper_opening_m=scene.gripper_opening_m() if not human else float(np.linalg.norm(kp[1] - kp[2])),
@@ -278,6 +287,9 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
         else:
             subgoals = extract_subgoals(np.array(cmd_open), kp_arr)
         if writer is not None:
+            if pending is not None:
+                pending.result()
+                pending = None
             for sg in subgoals:
                 writer.write_subgoal(sg)
             for o in outcomes:
@@ -286,15 +298,32 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
             writer.__exit__(None, None, None)
             writer = None
     except BaseException as exc:
+        if pending is not None:
+            try:
+                pending.result()
+            except BaseException:  # noqa: S110 - the first error is the one reported
+                pass
         if writer is not None:
             writer.__exit__(type(exc), exc, exc.__traceback__)
         raise
+    finally:
+        pool.shutdown(wait=True)
     return EpisodeResult(
         task=task.name, embodiment=embodiment, seed=seed, info=info, keypoints=kp_arr, true_keypoints=np.array(true_kps), confidence=np.array(confs),
         gripper_opening_m=np.array(meas), commanded_opening_m=np.array(cmd_open), closed=np.array(closed),
         actions=np.array(actions) if actions else None, events=events, subgoals=subgoals, outcomes=outcomes,
         outcome=outcome, path=None if path is None else Path(path),
     )
+
+
+def _now(fn: Any, /, **kwargs: Any) -> Future:
+    """Run ``fn`` at once and hand back a finished future (the synchronous path)."""
+    f: Future = Future()
+    try:
+        f.set_result(fn(**kwargs))
+    except BaseException as exc:  # noqa: BLE001 - re-raised by .result(), as from the thread
+        f.set_exception(exc)
+    return f
 
 
 def _apply(scene: AlohaScene, cmd: Command, human: bool) -> None:
