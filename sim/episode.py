@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import json
 import uuid
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -204,10 +203,6 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
         from ghost_logs.writer import EpisodeWriter
 
         cams: list[CameraSpec] = scene.camera_specs()
-        if not human:
-            # The wrist camera rides on the gripper: its CameraSpec holds the pose at step 0; the
-            # fixed ee -> optical transform goes into the record so any step's pose follows from /tf.
-            info.extra["wrist_T_ee_optical"] = json.dumps(np.round(scene.wrist_T_ee_optical(), 9).tolist())
         writer = EpisodeWriter(path, info, cameras=cams if cfg.scene.render else [], start_time_ns=start_time_ns,
                                jpeg_quality=cfg.scene.jpeg_quality, overwrite=overwrite)
         writer.__enter__()

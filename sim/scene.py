@@ -427,25 +427,31 @@ class AlohaScene:
         return PROPS[self.layout.target]
 
     # ------------------------------------------------------------------ cameras
-    def camera_specs(self) -> list[CameraSpec]:
-        """Calibration of every camera as it renders *now* (the wrist camera moves with the gripper)."""
+    def camera_world_poses(self) -> dict[str, np.ndarray]:
+        """``{cam: T_world_optical (4, 4)}`` of every camera as it renders now."""
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
-        out = []
+        out = {}
         for name in self.camera_names:
             cid = self.model.camera(name).id
-            T = make_transform(self.data.cam_xmat[cid].reshape(3, 3), self.data.cam_xpos[cid]) @ MJCAM_TO_OPTICAL
-            K = intrinsics_from_fovy(float(self.model.cam_fovy[cid]), self.cfg.width, self.cfg.height)
-            out.append(CameraSpec(
-                name=name, K=K, width=self.cfg.width, height=self.cfg.height, T_world_optical=T,
-                D=np.zeros(5), has_depth=name != WRIST_CAMERA, color_format="jpeg",
-            ))
+            out[name] = make_transform(self.data.cam_xmat[cid].reshape(3, 3), self.data.cam_xpos[cid]) @ MJCAM_TO_OPTICAL
         return out
 
-    def wrist_T_ee_optical(self) -> np.ndarray:
-        """(4, 4) pose of the wrist camera's optical frame in the ``ee`` frame (constant)."""
-        spec = next(c for c in self.camera_specs() if c.name == WRIST_CAMERA)
-        return np.linalg.inv(self.ee_pose()) @ spec.T_world_optical
+    def camera_specs(self) -> list[CameraSpec]:
+        """Calibration of every camera. The workspace cameras are fixed in ``world``; the wrist
+        camera is mounted on the gripper (``parent_frame="ee"``): its mount ``T_ee_optical`` is
+        constant and its world pose per step follows from the logged ``ee`` pose."""
+        poses = self.camera_world_poses()
+        out = []
+        for name in self.camera_names:
+            K = intrinsics_from_fovy(float(self.model.cam_fovy[self.model.camera(name).id]), self.cfg.width, self.cfg.height)
+            common = dict(name=name, K=K, width=self.cfg.width, height=self.cfg.height, D=np.zeros(5), color_format="jpeg")
+            if name == WRIST_CAMERA:
+                T_ee_optical = np.linalg.inv(self.ee_pose()) @ poses[name]
+                out.append(CameraSpec(**common, has_depth=False, parent_frame="ee", T_parent_optical=T_ee_optical))
+            else:
+                out.append(CameraSpec(**common, has_depth=True, T_world_optical=poses[name]))
+        return out
 
     @property
     def renderer(self) -> mujoco.Renderer:

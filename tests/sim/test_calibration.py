@@ -39,7 +39,8 @@ def posed(tmp_path_factory: pytest.TempPathFactory) -> tuple[AlohaScene, Path]:
     path = tmp_path_factory.mktemp("calib") / "calib.mcap"
     info = EpisodeInfo(kind="teleop", embodiment="aloha-right", task="mug-in-bin", fps=15.0)
     with EpisodeWriter(path, info, cameras=sc.camera_specs()) as w:
-        w.write_step(keypoints=sc.keypoints(), gripper_opening_m=sc.gripper_opening_m(), color=color, depth_mm=depth)
+        w.write_step(keypoints=sc.keypoints(), gripper_opening_m=sc.gripper_opening_m(), color=color, depth_mm=depth,
+                     ee_pose=sc.ee_pose())
     return sc, path
 
 
@@ -48,13 +49,15 @@ def test_projected_gripper_lands_on_its_segmentation(posed: tuple[AlohaScene, Pa
     sc, path = posed
     with EpisodeReader(path) as r:
         spec = r.cameras[cam]  # the logged calibration, not the simulator's
+        T_world_optical = r.step(0).camera_poses[cam]  # the wrist camera's comes from the logged ee pose
+    assert spec.fixed == (cam != "wrist")
     m, d = sc.model, sc.data
     for name in FINGERS:
         g = m.geom(name).id
         seg = sc.render_segmentation(cam, only_geoms={g})  # nothing in front of it
         mask = (seg[..., 0] == g) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM))
         assert mask.sum() > 10, f"{name} not visible in {cam}"
-        uv, z = project_points(_mesh_vertices_world(m, d, g), spec.K, spec.T_world_optical, spec.D)
+        uv, z = project_points(_mesh_vertices_world(m, d, g), spec.K, T_world_optical, spec.D)
         assert np.all(z > 0)
         vs, us = np.nonzero(mask)
         # A convex mesh's silhouette extremes are vertices: the bounding boxes agree to a pixel.

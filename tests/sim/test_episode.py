@@ -82,7 +82,7 @@ def _contents(path: Path) -> dict:
         return {
             "info": rec.info, "outcome": rec.outcome, "n": r.num_steps,
             "t": np.asarray(r.step_times_ns) - rec.start_time_ns,
-            "cams": {k: (c.K.tolist(), c.T_world_optical.tolist()) for k, c in r.cameras.items()},
+            "cams": {k: (c.K.tolist(), c.parent_frame, c.T_parent_optical.tolist()) for k, c in r.cameras.items()},
             "subgoals": [(s.index, s.step, s.label, s.keypoints.tolist(), s.source) for s in r.subgoals()],
             "outcomes": [(o.subgoal_index, o.label, o.step, o.success, o.failure_reason) for o in r.outcomes()],
             "steps": steps,
@@ -121,6 +121,9 @@ def test_recorded_robot_episode_contents(recorded: dict[str, list[Path]]) -> Non
         assert info.task == "plate-in-bin" and info.instruction.startswith("put the ") and info.variant in info.objects
         assert set(r.cameras) == {"left", "right", "wrist"}
         assert r.cameras["left"].has_depth and not r.cameras["wrist"].has_depth
+        assert r.cameras["left"].parent_frame == "world" and r.cameras["wrist"].parent_frame == "ee"
+        # the wrist camera moves with the gripper: its world pose differs from step to step
+        assert not np.allclose(r.step(0).camera_poses["wrist"], r.step(40).camera_poses["wrist"], atol=1e-3)
         s = r.step(5)
         assert s.color["left"].shape == (72, 96, 3) and s.depth_mm["left"].dtype == np.uint16
         assert "wrist" in s.color and "wrist" not in s.depth_mm
