@@ -188,3 +188,17 @@ def test_cli_tasks_and_record(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert main(["sim", "record", "--task", "plate-on-table", "--embodiment", "human", "--seed", "2",
                  "--workspace", str(tmp_path), "--width", "64", "--height", "48"]) == 2
     assert "already exists" in capsys.readouterr().err
+
+
+def test_failed_demonstration_is_kept_with_its_outcome(tmp_path: Path) -> None:
+    from sim.expert import ExpertConfig
+
+    # an operator who aims 8 cm off misses the grasp; the episode is still written, marked failed
+    cfg = EpisodeConfig(scene=SceneConfig(render=False), expert=ExpertConfig(aim_noise_m=0.08, correction_prob=0.0))
+    r = run_episode("mug-in-bin", 0, "robot", cfg, tmp_path / "miss.mcap")
+    assert r.outcome.success is False and r.outcome.steps_completed == 0
+    assert check_file(tmp_path / "miss.mcap") == []
+    with EpisodeReader(tmp_path / "miss.mcap") as rd:
+        assert rd.record.outcome.success is False
+        assert rd.record.outcome.failure_reason.startswith("grasp: ")
+        assert [o.success for o in rd.outcomes()] == [False, False]
