@@ -28,7 +28,7 @@ from sim.episode import EpisodeConfig, run_episode
 from sim.scene import SceneConfig
 
 
-def bench(task: str = "mug-in-bin", seed: int = 0, repeats: int = 3, width: int | None = None,
+def bench(task: str = "mug-in-bin", seed: int = 0, repeats: int = 5, width: int | None = None,
           height: int | None = None, profile: bool = False) -> dict[str, float]:
     """Steps/s of the bare loop, of recording with the background encoder and without it."""
     scene = SceneConfig()
@@ -63,6 +63,8 @@ def bench(task: str = "mug-in-bin", seed: int = 0, repeats: int = 3, width: int 
     # CPU seconds of the whole process (all threads, the software rasteriser's included): the work
     # each variant does, which the other jobs on a shared machine do not change.
     out["cpu_ratio"] = float(np.median(times["cpu_bare"]) / np.median(times["cpu_recorded"]))
+    # each bare run is followed directly by its recorded run: the median of those pairs' ratios
+    out["paired_ratio"] = float(np.median(np.array(times["bare"]) / np.array(times["recorded"])))
     inline_step_s = sum(times["recorded_sync"]) / (repeats * steps)
     out.update(steps=float(steps), width=float(scene.width), height=float(scene.height),
                ratio=out["recorded_steps_per_s"] / out["bare_steps_per_s"],
@@ -81,7 +83,9 @@ def bench(task: str = "mug-in-bin", seed: int = 0, repeats: int = 3, width: int 
 def _run_all(task: str, seed: int, repeats: int, cfg: EpisodeConfig, sync: EpisodeConfig,
              times: dict[str, list[float]], prof: cProfile.Profile | None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        run_episode(task, seed, "robot", cfg, render_unlogged=True)  # warm-up: GL context, caches
+        # warm-up of both paths: GL context, imports, the ROS typestore (built once per process)
+        run_episode(task, seed, "robot", cfg, render_unlogged=True)
+        run_episode(task, seed, "robot", cfg, Path(tmp) / "warmup.mcap")
         for i in range(repeats):  # interleaved, so a busy spell of a shared machine hits all three
             t, c0 = time.perf_counter(), time.process_time()
             times["steps"] = [run_episode(task, seed, "robot", cfg, render_unlogged=True).num_steps]
@@ -102,7 +106,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--task", default="mug-in-bin")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--width", type=int)
     p.add_argument("--height", type=int)
     p.add_argument("--profile", action="store_true", help="print a cProfile of the inline recorded runs")
@@ -116,6 +120,7 @@ def main() -> None:
           f"ratio {r['ratio']:.3f}")
     print(f"recorded, encoding inline:                 {r['recorded_sync_steps_per_s']:.1f} steps/s  "
           f"ratio {r['ratio_sync']:.3f}")
+    print(f"median of paired runs, recorded (background) / bare:  ratio {r['paired_ratio']:.3f}")
     print(f"CPU time per episode, bare / recorded (background thread, median): ratio {r['cpu_ratio']:.3f}")
     print(f"inside EpisodeWriter.write_step (inline):  {r['write_ms_per_step']:.1f} ms of "
           f"{r['inline_ms_per_step']:.1f} ms per recorded step ({100 * r['writer_share']:.1f} %)")

@@ -26,6 +26,7 @@ from sim.geometry import (
     quat_from_matrix,
 )
 from sim.objects import PROPS, RECEPTACLES, Prop, Receptacle
+from sim.render import RgbdRenderer
 
 EMBODIMENTS = ("robot", "human")
 MIN_RESOLUTION, MAX_RESOLUTION = 32, 1280
@@ -224,6 +225,7 @@ class AlohaScene:
         self.prop_geoms = {n: {g for g in range(m.ngeom) if m.geom_bodyid[g] == b} for n, b in self.prop_body.items()}
         self.camera_names = list(WORKSPACE_CAMERAS) + ([WRIST_CAMERA] if embodiment == "robot" else [])
         self._renderer: mujoco.Renderer | None = None
+        self._rgbd: RgbdRenderer | None = None
         self.hand_aperture_m = 0.08
         self.attached: str | None = None
         if embodiment == "robot":
@@ -455,6 +457,7 @@ class AlohaScene:
 
     @property
     def renderer(self) -> mujoco.Renderer:
+        """MuJoCo's own renderer, for segmentation renders (tests, debugging)."""
         if self._renderer is None:
             r = mujoco.Renderer(self.model, self.cfg.height, self.cfg.width)
             # Software OpenGL: everything that costs fill rate and buys nothing for learning is off.
@@ -465,20 +468,18 @@ class AlohaScene:
         return self._renderer
 
     def render(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """Render every camera: ``color[cam]`` (H, W, 3) uint8 RGB; ``depth_mm[cam]`` (H, W) uint16, 0 = invalid/far."""
-        r = self.renderer
+        """Render every camera: ``color[cam]`` (H, W, 3) uint8 RGB; ``depth_mm[cam]`` (H, W) uint16, 0 = invalid/far.
+
+        Colour and depth of a camera come from one draw (:class:`sim.render.RgbdRenderer`).
+        """
+        if self._rgbd is None:
+            self._rgbd = RgbdRenderer(self.model, self.cfg.width, self.cfg.height)
         color: dict[str, np.ndarray] = {}
         depth: dict[str, np.ndarray] = {}
         for name in self.camera_names:
-            r.update_scene(self.data, camera=name)
-            for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
-                         mujoco.mjtRndFlag.mjRND_SKYBOX, mujoco.mjtRndFlag.mjRND_FOG):
-                r.scene.flags[flag] = 0
-            color[name] = r.render().copy()
-            if name != WRIST_CAMERA:
-                r.enable_depth_rendering()
-                z_m = r.render()
-                r.disable_depth_rendering()
+            rgb, z_m = self._rgbd.render(self.data, name, depth=name != WRIST_CAMERA)
+            color[name] = rgb
+            if z_m is not None:
                 depth[name] = depth_to_mm(z_m, self.cfg.depth_far_m)
         return color, depth
 
@@ -506,6 +507,9 @@ class AlohaScene:
             r.disable_segmentation_rendering()
 
     def close(self) -> None:
+        if self._rgbd is not None:
+            self._rgbd.close()
+            self._rgbd = None
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
