@@ -176,9 +176,8 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
     planner = Planner(scene, rng, cfg.expert, human=human)
     start_gc, start_R = _start_pose(rng)
     planner.pos, planner.R = start_gc, start_R
-    first = planner._cmd()
-    planner.step = 0
-    _apply(scene, first, human)
+    # Move to the start pose and let arm and props settle before the first logged step.
+    _apply(scene, planner.current(), human)
     scene.settle(cfg.settle_steps)
     tracker = _Tracker(cfg.tracker, rng) if human else None
     info = episode_info(task, embodiment, seed, layout.target, list(layout.props), cfg.scene.control_hz)
@@ -304,7 +303,8 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
     finally:
         pool.shutdown(wait=True)
     return EpisodeResult(
-        task=task.name, embodiment=embodiment, seed=seed, info=info, keypoints=kp_arr, true_keypoints=np.array(true_kps), confidence=np.array(confs),
+        task=task.name, embodiment=embodiment, seed=seed, info=info, keypoints=kp_arr,
+        true_keypoints=np.array(true_kps), confidence=np.array(confs),
         gripper_opening_m=np.array(meas), commanded_opening_m=np.array(cmd_open), closed=np.array(closed),
         actions=np.array(actions) if actions else None, events=events, subgoals=subgoals, outcomes=outcomes,
         outcome=outcome, path=None if path is None else Path(path),

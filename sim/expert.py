@@ -116,6 +116,10 @@ class Planner:
         self.events.append((self.step, event))
         yield from self.hold(int(self.rng.integers(self.cfg.dwell_steps[0], self.cfg.dwell_steps[1] + 1)), event)
 
+    def current(self) -> Command:
+        """The command for the current target, without advancing the step clock."""
+        return Command(self.pos.copy(), self.R.copy(), float(self.opening), self.closed)
+
     def _cmd(self, event: str = "") -> Command:
         self.step += 1
         return Command(self.pos.copy(), self.R.copy(), float(self.opening), self.closed, event)

@@ -53,3 +53,28 @@ def test_instruction_names_colour_object_and_target() -> None:
     assert get_task("plate-on-table").instruction("pink_plate") == "put the pink plate on the table"
     with pytest.raises(SimError, match="valid: red_mug"):
         get_task("mug-in-bin").sample_layout(np.random.default_rng(0), "pink_plate")
+
+
+def test_a_new_family_is_just_a_new_module(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    import sim.tasks as pkg
+    from sim.tasks import base
+
+    (tmp_path / "wiggle.py").write_text(
+        "from sim.tasks.base import Task, TaskStep, register\n"
+        "class Wiggle(Task):\n"
+        "    name = 'wiggle'\n"
+        "    family = 'wiggle'\n"
+        "    steps = (TaskStep('wiggle', 'wiggles'),)\n"
+        "register(Wiggle())\n"
+    )
+    monkeypatch.setattr(pkg, "__path__", [*pkg.__path__, str(tmp_path)])
+    monkeypatch.setattr(base, "_LOADED", False)
+    monkeypatch.setattr(base, "_REGISTRY", dict(base._REGISTRY))
+    try:
+        assert "wiggle" in task_names() and get_task("wiggle").family == "wiggle"
+    finally:
+        import sys
+
+        sys.modules.pop("sim.tasks.wiggle", None)
+    with pytest.raises(SimError, match="registered twice"):
+        base.register(get_task("mug-in-bin"))
