@@ -16,12 +16,23 @@ $(BIN)/ghost: pyproject.toml
 
 venv: $(BIN)/ghost
 
-# The whole pipeline on a fresh workspace, one `ghost` command a step.
+# The whole pipeline on a fresh workspace, one `ghost` command a step: record robot demos of the
+# three in-distribution tasks and human demos of the held-out one, validate, index, slice.
+DEMO_EPISODES ?= 2
 demo: venv
 	rm -rf $(WORKSPACE)
-	$(BIN)/ghost logs synth --workspace $(WORKSPACE) --episodes 3 --seed 0
+	$(BIN)/ghost sim tasks
+	for task in mug-in-bin plate-on-table plate-in-bin; do \
+	  $(BIN)/ghost sim record --task $$task --embodiment robot --episodes $(DEMO_EPISODES) --seed 0 --workspace $(WORKSPACE) || exit 1; \
+	done
+	$(BIN)/ghost sim record --task mug-on-table --embodiment human --episodes $(DEMO_EPISODES) --seed 0 --workspace $(WORKSPACE)
 	$(BIN)/ghost logs check $(WORKSPACE)/episodes/*.mcap
-	$(BIN)/ghost logs info $(WORKSPACE)/episodes/synthetic-00000.mcap
+	$(BIN)/ghost index --workspace $(WORKSPACE)
+	$(BIN)/ghost episodes --workspace $(WORKSPACE)
+	$(BIN)/ghost split create hi-train --workspace $(WORKSPACE) --where "status = 'ok' AND success" --val-frac 0.5 --seed 0
+	$(BIN)/ghost split create lo-train --workspace $(WORKSPACE) --where "kind = 'teleop' AND success" --val-frac 0.5 --seed 0
+	$(BIN)/ghost split show hi-train --workspace $(WORKSPACE)
+	@f=$$(ls $(WORKSPACE)/episodes/*.mcap | head -n 1); $(BIN)/ghost logs info $$f
 
 test: venv
 	$(BIN)/ruff check .
