@@ -120,10 +120,11 @@ def matrix_from_rotation_6d(r6: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class GripperGeometry:
-    """Keypoint offsets in the gripper frame ``ee`` (metres). Defaults fit the ALOHA ViperX gripper."""
+    """Keypoint offsets in the gripper frame ``ee`` (metres). Defaults are the ViperX gripper of
+    gym-aloha's model, the one the simulator's forward kinematics measures (tested there)."""
 
-    finger_length_m: float = 0.09   # base keypoint to fingertip along x
-    grasp_center_back_m: float = 0.02  # grasp centre sits this far behind the fingertips
+    finger_length_m: float = 0.085  # base keypoint to fingertip along x
+    grasp_center_back_m: float = 0.014  # grasp centre sits this far behind the fingertips
 
 
 def keypoints_from_gripper_pose(

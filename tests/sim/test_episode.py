@@ -202,3 +202,20 @@ def test_failed_demonstration_is_kept_with_its_outcome(tmp_path: Path) -> None:
         assert rd.record.outcome.success is False
         assert rd.record.outcome.failure_reason.startswith("grasp: ")
         assert [o.success for o in rd.outcomes()] == [False, False]
+
+
+def test_fk_keypoints_agree_with_the_platform_gripper_model(tmp_path):
+    """The sim's forward-kinematics keypoints and ghost_logs' gripper model are one geometry."""
+    import numpy as np
+
+    from ghost_logs import EpisodeReader
+    from ghost_logs.geometry import keypoints_from_gripper_pose
+    from sim.episode import EpisodeConfig, run_episode
+    from sim.scene import SceneConfig
+
+    path = tmp_path / "e.mcap"
+    run_episode("plate-on-table", 2, "robot", EpisodeConfig(scene=SceneConfig(width=48, height=36)), path)
+    with EpisodeReader(path) as r:
+        for s in r.iter_steps(images=False):
+            model = keypoints_from_gripper_pose(s.ee_pose, s.gripper_opening_m)
+            assert np.abs(model - s.keypoints).max() < 1.5e-3, s.index
