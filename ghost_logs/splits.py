@@ -25,6 +25,7 @@ from ghost_logs.catalog import Catalog
 from ghost_logs.catalog_schema import SCHEMA_VERSION
 from ghost_logs.episode_rows import sha256_file
 from ghost_logs.errors import CatalogError
+from ghost_logs.query import check_predicate
 from ghost_logs.workspace import Workspace, annotations_path
 
 FORMAT = "ghost.split/1"
@@ -100,13 +101,32 @@ def assign(
     for i, s in zip(ids, strata, strict=True):
         groups.setdefault(s, []).append(i)
     out: dict[str, str] = {}
+    n_val = _val_counts({s: len(g) for s, g in groups.items()}, val_frac)
     for s in sorted(groups):
         members = sorted(groups[s])
         order = rng.permutation(len(members))
-        n_val = int(round(val_frac * len(members)))
         for rank, j in enumerate(order):
-            out[members[j]] = "val" if rank < n_val else "train"
+            out[members[j]] = "val" if rank < n_val[s] else "train"
     return out
+
+
+def _val_counts(sizes: dict[str, int], val_frac: float) -> dict[str, int]:
+    """Validation episodes per stratum: ``round(val_frac * total)`` overall, shared out by largest
+    remainder, so small strata don't each round down to none (8 episodes at 0.1 give 1, not 0)."""
+    total = sum(sizes.values())
+    want = int(np.floor(val_frac * total + 0.5))
+    if val_frac > 0 and total >= 2:
+        want = max(want, 1)
+    exact = {s: val_frac * n for s, n in sizes.items()}
+    counts = {s: int(np.floor(x)) for s, x in exact.items()}
+    # leftover val episodes go to the strata with the largest remainders (ties: larger, then by name)
+    order = sorted(sizes, key=lambda s: (-(exact[s] - counts[s]), -sizes[s], s))
+    for s in order:
+        if sum(counts.values()) >= want:
+            break
+        if counts[s] < sizes[s] - 1:  # every stratum keeps a training episode
+            counts[s] += 1
+    return counts
 
 
 def split_json_text(data: dict[str, Any]) -> str:
@@ -154,6 +174,9 @@ def create_split(
     cat = catalog or Catalog(ws)
     try:
         # Only complete, valid episodes go into a split; the user predicate is ANDed in, sandboxed.
+        # Checked alone first: a predicate that closes the wrapper's bracket must not escape the filter.
+        if where and where.strip():
+            check_predicate(where, "episodes")
         pred = f"status = 'ok' AND ({where})" if where and where.strip() else "status = 'ok'"
         df = cat.episodes(pred, params, columns=_SPLIT_COLUMNS)
         meta = cat.meta()

@@ -8,7 +8,7 @@ import pytest
 import ghost_logs.splits as splits_mod
 from ghost_logs.annotations import annotate
 from ghost_logs.catalog_schema import SCHEMA_VERSION
-from ghost_logs.errors import CatalogError
+from ghost_logs.errors import CatalogError, QueryError
 from ghost_logs.indexer import index_workspace
 from ghost_logs.splits import assign, check_split, create_split, list_splits, load_split, require_split
 from ghost_logs.synthetic import write_synthetic_episode
@@ -41,9 +41,30 @@ def test_assignment_is_seeded_and_depends_only_on_the_set():
     a = assign(ids, strata, 0.25, seed=0)
     assert a == assign(list(reversed(ids)), list(reversed(strata)), 0.25, seed=0)
     assert a != assign(ids, strata, 0.25, seed=1)
-    assert sum(v == "val" for v in a.values()) == round(0.25 * 66) + round(0.25 * 34)
+    # the validation share is taken over the whole split, each stratum within one of its exact share
+    assert sum(v == "val" for v in a.values()) == 25
+    for stratum, size in (("a", 66), ("b", 34)):
+        n_val = sum(a[i] == "val" for i, s in zip(ids, strata, strict=True) if s == stratum)
+        assert abs(n_val - 0.25 * size) < 1
     with pytest.raises(CatalogError, match="val-frac"):
         assign(ids, strata, 1.0, seed=0)
+
+
+def test_small_strata_do_not_all_round_to_an_empty_validation_set():
+    ids = [f"id{i}" for i in range(8)]
+    strata = ["t0", "t0", "t1", "t1", "t2", "t2", "t3", "t3"]
+    a = assign(ids, strata, 0.1, seed=0)
+    assert sum(v == "val" for v in a.values()) == 1  # round(0.8) over the split, not round(0.2) per task
+    b = assign(ids, strata, 0.5, seed=0)
+    for t in set(strata):  # every task keeps a training episode and gives one to val
+        assert sorted(b[i] for i, s in zip(ids, strata, strict=True) if s == t) == ["train", "val"]
+    assert assign(["only"], ["t"], 0.5, seed=0) == {"only": "train"}
+
+
+def test_a_predicate_cannot_close_the_status_filter(indexed):
+    with pytest.raises(QueryError, match="unbalanced"):
+        create_split(indexed, "escape", "task = 'nope') OR (TRUE")
+    assert not (indexed / "splits" / "escape.json").exists()
 
 
 def test_same_query_and_seed_give_the_same_split(indexed):
