@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import os
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -132,7 +133,12 @@ def decode_depth(msg: object) -> np.ndarray:
     if msg.encoding != "16UC1":
         raise LogFormatError(f"depth image has encoding {msg.encoding!r}; the format requires 16UC1 millimetres")
     dtype = ">u2" if msg.is_bigendian else "<u2"
-    rows = np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.step)
+    data = np.frombuffer(bytes(msg.data), np.uint8)
+    if msg.step < msg.width * 2 or data.size != msg.height * msg.step:
+        raise LogFormatError(
+            f"depth image of {msg.width}x{msg.height} (step {msg.step}) carries {data.size} bytes; it is malformed"
+        )
+    rows = data.reshape(msg.height, msg.step)
     return rows[:, : msg.width * 2].copy().view(dtype).reshape(msg.height, msg.width).astype(np.uint16)
 
 
@@ -148,6 +154,8 @@ def outcome_from_msg(msg: object, t_ns: int) -> StepOutcome:
 
 def goal_from_msg(msg: object, t_ns: int) -> GoalPrediction:
     w = np.asarray(msg.weights, dtype=np.float64)
+    if len(msg.means) != 4 * len(w) or len(msg.sampled) != 4:
+        raise LogFormatError(f"goal prediction at step {msg.step}: {len(msg.means)} means for {len(w)} weights")
     return GoalPrediction(
         step=msg.step, subgoal_index=msg.subgoal_index, weights=w,
         means=points_array(msg.means).reshape(len(w), 4, 3), sampled=points_array(msg.sampled),
@@ -174,7 +182,7 @@ class EpisodeReader:
         except LogFormatError:
             self.close()
             raise
-        except (McapError, ValueError, KeyError, EOFError, OSError, AssertionError, IndexError) as exc:
+        except (McapError, ValueError, KeyError, EOFError, OSError, AssertionError, IndexError, struct.error) as exc:
             self.close()
             raise LogFormatError(f"{self.path}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
 
@@ -189,7 +197,7 @@ class EpisodeReader:
         self._reader = SeekingReader(self._stream, record_size_limit=1 << 31)
         try:
             summary = self._reader.get_summary()
-        except (McapError, ValueError, EOFError, AssertionError, IndexError) as exc:
+        except (McapError, ValueError, EOFError, AssertionError, IndexError, struct.error) as exc:
             raise LogFormatError(
                 f"{self.path}: the file has no valid footer/summary ({exc}); it is truncated or its writer was "
                 f"killed. Recover the complete chunks with `ghost logs recover {self.path} OUT.mcap`"
@@ -240,7 +248,7 @@ class EpisodeReader:
         try:
             for schema, channel, message in self._reader.iter_messages(topics=topics, starting_at=start_ns, ending_before=end_ns):
                 yield channel.topic, message.log_time, self._decode(schema, channel, message)
-        except (McapError, ValueError, EOFError, AssertionError) as exc:
+        except (McapError, ValueError, EOFError, AssertionError, IndexError, struct.error) as exc:
             raise LogFormatError(f"{self.path}: a chunk could not be read ({exc})") from None
 
     def _read_cameras(self) -> dict[str, CameraSpec]:

@@ -8,6 +8,7 @@ step) survived; anything logged after the last complete step is dropped. The res
 from __future__ import annotations
 
 import os
+import struct
 import tempfile
 import time
 from pathlib import Path
@@ -24,6 +25,8 @@ from ghost_logs.errors import LogFormatError
 from ghost_logs.reader import EpisodeReader
 from ghost_logs.records import EPISODE_METADATA, EPISODE_START_METADATA, STEP_TIMES_ATTACHMENT
 from ghost_logs.writer import PROFILE
+
+STATIC_TOPICS = (m.TOPIC_TF_STATIC, m.TOPIC_LANGUAGE)
 
 
 def _salvage(path: Path) -> tuple[dict[int, Schema], dict[int, Channel], list[Message], dict[str, dict[str, str]]]:
@@ -44,7 +47,7 @@ def _salvage(path: Path) -> tuple[dict[int, Schema], dict[int, Channel], list[Me
                     metas[rec.name] = dict(rec.metadata)
                 elif isinstance(rec, Attachment):
                     pass
-        except (McapError, ValueError, EOFError, AssertionError, IndexError, KeyError):
+        except (McapError, ValueError, EOFError, AssertionError, IndexError, KeyError, struct.error):
             pass  # the torn end of the file: everything before it is kept
     return schemas, channels, msgs, metas
 
@@ -71,13 +74,19 @@ def recover(in_path: str | Path, out_path: str | Path, *, overwrite: bool = Fals
         raise LogFormatError(f"{src}: no '{EPISODE_START_METADATA}' record survived; not a GHOST episode")
     kp_ids = {cid for cid, ch in channels.items() if ch.topic == m.TOPIC_KEYPOINTS}
     step_times = sorted({msg.log_time for msg in msgs if msg.channel_id in kp_ids})
-    last = step_times[-1] if step_times else int(start["start_time_ns"])
-    keep = [msg for msg in msgs if msg.log_time <= last and msg.channel_id in channels]
+    if step_times:
+        last = step_times[-1]
+        keep = [msg for msg in msgs if msg.log_time <= last and msg.channel_id in channels]
+    else:  # no complete step: only what was written at open (calibration, instruction) survives
+        last = int(start["start_time_ns"])
+        static = {cid for cid, ch in channels.items() if ch.topic in STATIC_TOPICS or ch.topic.endswith("/camera_info")}
+        keep = [msg for msg in msgs if msg.channel_id in static]
 
     record = dict(start)
     record.update(status="incomplete", num_steps=str(len(step_times)), end_time_ns=str(last),
                   failure_reason=record.get("failure_reason") or "recording ended without close; recovered")
-    fd, tmp = tempfile.mkstemp(suffix=".mcap.part", dir=dst.parent if dst.parent.exists() else None)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".part", dir=dst.parent)  # same file system
     try:
         with os.fdopen(fd, "wb") as out:
             w = McapWriter(out, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
@@ -93,7 +102,6 @@ def recover(in_path: str | Path, out_path: str | Path, *, overwrite: bool = Fals
                              "application/octet-stream", np.asarray(step_times, dtype="<i8").tobytes())
             w.add_metadata(EPISODE_METADATA, record)
             w.finish()
-        dst.parent.mkdir(parents=True, exist_ok=True)
         os.replace(tmp, dst)
     finally:
         Path(tmp).unlink(missing_ok=True)

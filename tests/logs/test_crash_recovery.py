@@ -59,3 +59,36 @@ def test_recover_refuses_garbage(tmp_path):
     with pytest.raises(LogFormatError, match="not an MCAP file"):
         recover(bad, tmp_path / "out.mcap")
     assert not (tmp_path / "out.mcap").exists()
+
+
+def test_recover_with_no_complete_step_keeps_only_calibration(tmp_path):
+    """Killed before the first small chunk: the result is valid, with 0 steps and its calibration."""
+    from ghost_logs.records import EpisodeInfo
+    from ghost_logs.synthetic import default_cameras
+    from ghost_logs.writer import EpisodeWriter
+
+    path = tmp_path / "early.mcap"
+    cams = default_cameras(32, 24)
+    w = EpisodeWriter(path, EpisodeInfo(kind="teleop", embodiment="aloha-right", task="t"), cameras=cams,
+                      small_chunk_steps=100, chunk_size=1)  # every image chunk hits the disk at once
+    for _ in range(3):
+        w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0,
+                     color={c.name: np.zeros((24, 32, 3), np.uint8) for c in cams})
+    w._file.flush()  # as if the process died here: images on disk, no keypoints yet
+    out = tmp_path / "sub" / "dir" / "early_recovered.mcap"  # a folder that does not exist yet
+    assert recover(path, out) == 0
+    assert check_file(out) == []
+    with EpisodeReader(out) as r:
+        assert r.num_steps == 0 and set(r.cameras) == {c.name for c in cams}
+        assert r.topics["/cameras/left/color/image"].count == 0
+    w.abort()
+
+
+def test_cli_prints_os_errors_in_one_line(tmp_path, capsys, episode):
+    bad = tmp_path / "truncated.mcap"
+    bad.write_bytes(episode.read_bytes()[:-100])
+    (tmp_path / "ro").mkdir()
+    (tmp_path / "ro" / "f").write_text("a file where a folder is needed")
+    assert main(["logs", "recover", str(bad), str(tmp_path / "ro" / "f" / "out.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("ghost: error:") and err.count("\n") == 1 and "Traceback" not in err
