@@ -16,11 +16,11 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ghost_logs.atomic import atomic_write_text
 from ghost_logs.errors import CatalogError
 from ghost_logs.workspace import annotations_path
 
@@ -72,17 +72,7 @@ def read_annotations(path: Path) -> AnnotationFile:
 
 def write_annotations(path: Path, doc: AnnotationFile) -> None:
     """Write atomically: a reader (or ``ghost index``) sees the old file or the new one, never half."""
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(doc.to_json(), f, indent=2)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, json.dumps(doc.to_json(), indent=2) + "\n")
 
 
 def annotate(

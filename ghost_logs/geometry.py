@@ -147,6 +147,9 @@ def gripper_pose_from_keypoints(keypoints: np.ndarray) -> tuple[np.ndarray, floa
     y = left - right
     opening = float(np.linalg.norm(y))
     y = y - np.dot(y, x) * x
+    if np.linalg.norm(y) < 1e-9:  # fingertips together (a closed pinch): any y normal to x will do
+        helper = np.array([0.0, 0.0, 1.0]) if abs(x[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        y = np.cross(helper, x)
     y /= np.linalg.norm(y)
     z = np.cross(x, y)
     return make_transform(np.stack([x, y, z], axis=1), base), opening

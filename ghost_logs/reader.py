@@ -408,7 +408,7 @@ class EpisodeReader:
         ``log_time_ns`` (N,), ``keypoints`` (N, 4, 3), ``keypoint_confidence`` (N, 4),
         ``gripper_opening_m`` (N,), ``gripper_closed`` (N,) bool, ``action`` (N, 10) or None.
         """
-        return dict(self.small_topics().trajectory)
+        return {k: None if v is None else v.copy() for k, v in self.small_topics().trajectory.items()}
 
     def subgoals(self) -> list[SubGoal]:
         return list(self.small_topics().subgoals)

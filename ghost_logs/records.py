@@ -301,6 +301,11 @@ class StepOutcome:
     failure_reason: str = ""
     log_time_ns: int | None = None
 
+    def __post_init__(self) -> None:
+        if self.subgoal_index < 0 or self.step < 0:
+            raise WriterError(f"step outcome {self.label!r}: subgoal_index and step must be >= 0, "
+                              f"got {self.subgoal_index}, {self.step}")
+
 
 @dataclass
 class GoalPrediction:
@@ -318,7 +323,15 @@ class GoalPrediction:
     log_time_ns: int | None = None
 
     def __post_init__(self) -> None:
+        if self.step < 0 or self.subgoal_index < 0:
+            raise WriterError(f"goal prediction: step and subgoal_index must be >= 0, got {self.step}, {self.subgoal_index}")
         self.weights = as_finite(self.weights, "goal prediction weights").reshape(-1)
+        # top-K of a mixture: non-negative, and at most the whole mixture's mass
+        if len(self.weights) == 0 or np.any(self.weights < 0) or self.weights.sum() > 1 + 1e-4:
+            raise WriterError(
+                f"goal prediction at step {self.step}: weights must be K >= 1 non-negative mixture weights "
+                f"summing to at most 1, got {np.round(self.weights, 4).tolist()}"
+            )
         self.means = as_finite(self.means, "goal prediction means")
         if self.means.shape != (len(self.weights), NUM_KEYPOINTS, 3):
             raise WriterError(

@@ -12,7 +12,6 @@ import datetime as _dt
 import json
 import os
 import re
-import tempfile
 from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -21,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from ghost_logs.atomic import atomic_write_text
 from ghost_logs.catalog import Catalog
 from ghost_logs.catalog_schema import SCHEMA_VERSION
 from ghost_logs.episode_rows import sha256_file
@@ -138,20 +138,6 @@ def split_json_text(data: dict[str, Any]) -> str:
     return body[:-2] + ',\n "episodes": [\n' + lines + "\n ]\n}\n"
 
 
-def _atomic_write_json(path: Path, data: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(split_json_text(data))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def create_split(
     workspace: str | os.PathLike[str] | Workspace,
     name: str,
@@ -219,7 +205,7 @@ def create_split(
                    "by_embodiment": count("embodiment")},
         "episodes": episodes,
     }
-    _atomic_write_json(path, data)
+    atomic_write_text(path, split_json_text(data))
     return Split(name, data, path)
 
 

@@ -50,6 +50,8 @@ from ghost_logs.records import (
 from ghost_logs.version import SOFTWARE_VERSION
 
 PROFILE = "ros2"
+# When the caller does not say, a gripper narrower than this counts as closed (ViperX: 0-0.07 m).
+CLOSED_BELOW_M = 0.01
 # Static topics are latched (transient local) so `ros2 bag play` republishes them to late joiners.
 _LATCHED_QOS = (
     "- history: 1\n  depth: 1\n  reliability: 1\n  durability: 1\n"
@@ -180,7 +182,13 @@ class EpisodeWriter:
         self._closed = False
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: io.BufferedWriter = open(self.path, "wb")  # noqa: SIM115 - closed in close()/abort()
+        # Replacing an episode writes beside it and swaps at close, so a failed re-recording keeps the old one.
+        replacing = overwrite and self.path.exists()
+        self._write_path = self.path.with_name(f".{self.path.name}.partial") if replacing else self.path
+        try:  # "x": two recorders given one path must not clobber each other's episode
+            self._file: io.BufferedWriter = open(self._write_path, "wb" if replacing else "xb")  # noqa: SIM115
+        except FileExistsError:
+            raise WriterError(f"{self.path}: already exists; pass overwrite=True or choose another path") from None
         try:
             self._mcap = McapWriter(
                 self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
@@ -292,7 +300,7 @@ class EpisodeWriter:
         opening = float(gripper_opening_m)
         if not np.isfinite(opening):
             raise WriterError(f"{where}: gripper_opening_m is {opening}")
-        closed = bool(gripper_closed) if gripper_closed is not None else False
+        closed = bool(gripper_closed) if gripper_closed is not None else opening < CLOSED_BELOW_M
         t_ns = self.start_time_ns + round(k * self._period_ns) if log_time_ns is None else int(log_time_ns)
         if self._step_times and t_ns <= self._step_times[-1]:
             raise WriterError(
@@ -434,6 +442,8 @@ class EpisodeWriter:
             self._mcap.add_metadata(EPISODE_METADATA, self._record("complete"))
             self._mcap.finish()
             self._file.close()
+            if self._write_path != self.path:
+                os.replace(self._write_path, self.path)
         except BaseException:
             self.abort()
             raise
@@ -447,7 +457,7 @@ class EpisodeWriter:
             self._file.close()
         except Exception:  # pragma: no cover - closing a broken stream is best effort
             pass
-        self.path.unlink(missing_ok=True)
+        self._write_path.unlink(missing_ok=True)
 
     def __enter__(self) -> EpisodeWriter:
         return self

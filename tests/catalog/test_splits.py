@@ -156,3 +156,12 @@ def test_index_mirrors_splits_into_the_catalog(indexed):
     with Catalog(indexed) as cat:
         row = cat.splits().row(0, named=True)
     assert row["name"] == "s" and row["num_train"] + row["num_val"] == 200 and row["predicate"] == "true"
+
+
+def test_split_files_are_readable_by_others_sharing_the_workspace(indexed):
+    old = os.umask(0o022)
+    try:
+        create_split(indexed, "shared", "true")
+    finally:
+        os.umask(old)
+    assert (indexed / "splits" / "shared.json").stat().st_mode & 0o777 == 0o644

@@ -90,9 +90,19 @@ def test_keypoints_gripper_pose_round_trip():
         kp = g.keypoints_from_gripper_pose(T, opening)
         assert kp.shape == (4, 3)
         np.testing.assert_allclose(np.linalg.norm(kp[1] - kp[2]), opening, atol=1e-12)
-        T2, opening2 = g.gripper_pose_from_keypoints(kp) if opening > 1e-6 else (T, opening)
+        T2, opening2 = g.gripper_pose_from_keypoints(kp)
         np.testing.assert_allclose(T2, T, atol=1e-9)
         assert np.isclose(opening2, opening)
+
+
+def test_gripper_pose_of_a_closed_pinch_is_a_valid_pose():
+    T = g.make_transform(np.eye(3), np.array([0.1, 0.2, 0.3]))
+    kp = g.keypoints_from_gripper_pose(T, 0.0)
+    T2, opening = g.gripper_pose_from_keypoints(kp)
+    assert opening == 0.0 and np.all(np.isfinite(T2))
+    np.testing.assert_allclose(T2[:3, 3], T[:3, 3])
+    np.testing.assert_allclose(T2[:3, 0], T[:3, 0], atol=1e-12)  # the approach axis is still known
+    np.testing.assert_allclose(T2[:3, :3] @ T2[:3, :3].T, np.eye(3), atol=1e-12)
 
 
 def test_heatmap_formula():

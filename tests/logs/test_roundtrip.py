@@ -190,11 +190,14 @@ def test_wrist_camera_moves_with_the_gripper(tmp_path, info):
     from ghost_logs.geometry import make_transform
     from ghost_logs.records import CameraSpec
 
-    mount = make_transform(np.eye(3), np.array([0.0, 0.0, 0.05]))
+    mount = make_transform(np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]]), np.array([-0.02, 0.0, 0.05]))
     wrist = CameraSpec("wrist", np.array([[20.0, 0, 15.5], [0, 20.0, 11.5], [0, 0, 1]]), 32, 24,
                        parent_frame="ee", T_parent_optical=mount, has_depth=False)
     path = tmp_path / "w.mcap"
-    poses = [make_transform(np.eye(3), np.array([0.1 * k, 0.0, 0.3])) for k in range(3)]
+    rng = np.random.default_rng(7)
+    rots = [np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(3)]
+    rots = [q * np.sign(np.linalg.det(q)) for q in rots]  # random proper rotations: catch quaternion order/sign slips
+    poses = [make_transform(rots[k], np.array([0.1 * k, 0.0, 0.3])) for k in range(3)]
     with EpisodeWriter(path, info, cameras=[make_camera("left"), wrist]) as w:
         with pytest.raises(WriterError, match="mounted on the gripper, so every step needs ee_pose"):
             w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0)
@@ -209,4 +212,42 @@ def test_wrist_camera_moves_with_the_gripper(tmp_path, info):
         for k, s in enumerate(r.iter_steps()):
             np.testing.assert_allclose(s.camera_poses["wrist"], poses[k] @ mount, atol=1e-12)
             np.testing.assert_allclose(s.camera_poses["left"], r.cameras["left"].T_world_optical)
-        np.testing.assert_allclose(r.step(2).camera_poses["wrist"][:3, 3], [0.2, 0.0, 0.35], atol=1e-12)
+        np.testing.assert_allclose(r.step(2).camera_poses["wrist"], poses[2] @ mount, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (lambda: StepOutcome(0, "grasp", -1, True), "must be >= 0"),
+        (lambda: GoalPrediction(step=-1, subgoal_index=0, weights=np.ones(1), means=np.zeros((1, 4, 3)),
+                                sampled=np.zeros((4, 3))), "must be >= 0"),
+        (lambda: GoalPrediction(step=0, subgoal_index=0, weights=np.array([0.8, -0.1]), means=np.zeros((2, 4, 3)),
+                                sampled=np.zeros((4, 3))), "non-negative"),
+        (lambda: GoalPrediction(step=0, subgoal_index=0, weights=np.array([0.8, 0.7]), means=np.zeros((2, 4, 3)),
+                                sampled=np.zeros((4, 3))), "summing to at most 1"),
+    ],
+)
+def test_bad_outcomes_and_predictions_are_refused_where_made(make, message):
+    with pytest.raises(WriterError, match=message):
+        make()
+
+
+def test_overwrite_keeps_the_old_episode_until_the_new_one_is_closed(tmp_path, info, episode):
+    before = episode.read_bytes()
+    with pytest.raises(RuntimeError):
+        with EpisodeWriter(episode, info, overwrite=True) as w:
+            w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0)
+            raise RuntimeError("re-recording failed")
+    assert episode.read_bytes() == before and list(episode.parent.glob(".*partial")) == []
+    with EpisodeWriter(episode, info, overwrite=True) as w:
+        w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0)
+    with EpisodeReader(episode) as r:
+        assert r.num_steps == 1 and r.record.info.task == info.task
+
+
+def test_gripper_state_defaults_from_the_opening(tmp_path, info):
+    with EpisodeWriter(tmp_path / "g.mcap", info) as w:
+        w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.002)
+        w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.05)
+    with EpisodeReader(tmp_path / "g.mcap") as r:
+        assert r.trajectory()["gripper_closed"].tolist() == [True, False]
