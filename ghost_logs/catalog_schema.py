@@ -11,7 +11,7 @@ index on 10^7 step rows would slow every insert. Units are in the column names;
 
 from __future__ import annotations
 
-SCHEMA_VERSION = 3  # 2: cameras.parent_frame / T_parent_optical; 3: steps in generation files
+SCHEMA_VERSION = 4  # 2: cameras.parent_frame / T_parent_optical; 3: steps in generation files; 4: unclosed recordings are incomplete rows
 
 # Tables filled from episode files (rows of one file are replaced together). `steps` is one of
 # them for readers, but it is stored apart: see STEPS_DDL.

@@ -20,6 +20,7 @@ import polars as pl
 
 from ghost_logs.annotations import read_annotations
 from ghost_logs.errors import GhostError
+from ghost_logs.records import EpisodeRecord
 
 KP = pl.Array(pl.Float64, (4, 3))
 
@@ -130,15 +131,36 @@ def invalid_rows(st: FileStat, reason: str, now: _dt.datetime, *, episode_id: st
     return EpisodeRows(row)
 
 
+def _record_fields(rec: EpisodeRecord) -> dict[str, Any]:
+    """``episodes`` columns that come straight from the episode record."""
+    info, out = rec.info, rec.outcome
+    return dict(
+        episode_id=rec.episode_id, kind=info.kind, embodiment=info.embodiment, task=info.task,
+        instruction=info.instruction, objects=list(info.objects), variant=info.variant, source=info.source,
+        fps=info.fps, seed=info.seed, operator=info.operator, policy=info.policy, checkpoint=info.checkpoint,
+        extra_json=json.dumps(info.extra, sort_keys=True), success=out.success, steps_completed=out.steps_completed,
+        steps_total=out.steps_total, score=out.score, failure_reason=out.failure_reason, record_status=rec.status,
+        start_time_ns=rec.start_time_ns, end_time_ns=rec.end_time_ns, duration_s=rec.duration_s,
+        recorded_at=rec.recorded_at, format_version=rec.format_version, software_version=rec.software_version,
+    )
+
+
 def _kp_or_none(a: np.ndarray) -> list[list[float]] | None:
     return None if not np.all(np.isfinite(a)) else a.tolist()
 
 
 def read_episode_rows(st: FileStat, now: _dt.datetime | None = None) -> EpisodeRows:
     """Read one file. Never raises for a bad file: it becomes an ``invalid`` row with the reason."""
+    from ghost_logs.reader import UnclosedEpisodeError
+
     now = now or _dt.datetime.now(_dt.UTC)
     try:
         return _read(st, now)
+    except UnclosedEpisodeError as exc:  # killed or still recording: listed with what it is, no steps
+        row = _base_row(st, now)
+        row.update(_record_fields(exc.record), status="incomplete", reason=str(exc), num_steps=0, cameras=exc.record.cameras,
+                   num_subgoals=0, num_outcomes=0, num_goal_predictions=0)
+        return EpisodeRows(row)
     except GhostError as exc:
         return invalid_rows(st, str(exc), now)
     except Exception as exc:  # a reader bug on a strange file must still leave a row, not a crash
@@ -157,7 +179,6 @@ def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
         outcomes = r.outcomes()
         goals = r.goal_predictions()
     eid = rec.episode_id
-    info, out = rec.info, rec.outcome
     t = traj["log_time_ns"]
     n = len(t)
     t0 = int(t[0]) if n else rec.start_time_ns
@@ -269,15 +290,8 @@ def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
 
     row = _base_row(st, now)
     row.update(
-        episode_id=eid, status=status, reason=reason, kind=info.kind, embodiment=info.embodiment, task=info.task,
-        instruction=info.instruction, objects=list(info.objects), variant=info.variant, source=info.source,
-        fps=info.fps, seed=info.seed, operator=info.operator, policy=info.policy, checkpoint=info.checkpoint,
-        extra_json=json.dumps(info.extra, sort_keys=True), success=out.success, steps_completed=out.steps_completed,
-        steps_total=out.steps_total, score=out.score, failure_reason=out.failure_reason, record_status=rec.status,
-        num_steps=n, start_time_ns=rec.start_time_ns, end_time_ns=rec.end_time_ns, duration_s=rec.duration_s,
-        cameras=sorted(cams), num_subgoals=len(subgoal_rows), num_outcomes=len(outcome_rows),
-        num_goal_predictions=len(goal_rows), recorded_at=rec.recorded_at, format_version=rec.format_version,
-        software_version=rec.software_version,
+        _record_fields(rec), status=status, reason=reason, num_steps=n, cameras=sorted(cams),
+        num_subgoals=len(subgoal_rows), num_outcomes=len(outcome_rows), num_goal_predictions=len(goal_rows),
     )
     return EpisodeRows(row, {"cameras": camera_rows, "subgoals": subgoal_rows, "outcomes": outcome_rows,
                              "goal_predictions": goal_rows}, steps)

@@ -19,7 +19,8 @@ import cv2
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Schema
+from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
 
 from ghost_logs import messages as m
 from ghost_logs.errors import LogFormatError
@@ -39,6 +40,14 @@ from ghost_logs.records import (
 )
 
 SMALL_TOPICS = (m.TOPIC_KEYPOINTS, m.TOPIC_ACTION, m.TOPIC_JOINTS, m.TOPIC_TF)
+
+
+class UnclosedEpisodeError(LogFormatError):
+    """A GHOST episode whose writer never closed it; ``record`` is what the writer knew at open."""
+
+    def __init__(self, message: str, record: EpisodeRecord) -> None:
+        super().__init__(message)
+        self.record = record
 
 
 class CountingReader:
@@ -198,6 +207,12 @@ class EpisodeReader:
         try:
             summary = self._reader.get_summary()
         except (McapError, ValueError, EOFError, AssertionError, IndexError, struct.error) as exc:
+            start = self._start_record()
+            if start is not None:
+                raise UnclosedEpisodeError(
+                    f"{self.path}: the recording was never closed (its writer was killed, or is still writing); "
+                    f"recover the complete chunks with `ghost logs recover {self.path} OUT.mcap`", start
+                ) from None
             raise LogFormatError(
                 f"{self.path}: the file has no valid footer/summary ({exc}); it is truncated or its writer was "
                 f"killed. Recover the complete chunks with `ghost logs recover {self.path} OUT.mcap`"
@@ -232,6 +247,19 @@ class EpisodeReader:
             for cid, ch in sorted(self._channels.items())
         }
         self.cameras: dict[str, CameraSpec] = self._read_cameras()
+
+    def _start_record(self) -> EpisodeRecord | None:
+        """The ``ghost.episode_start`` record at the head of an unclosed file (written before any chunk)."""
+        self._stream.seek(0)
+        try:
+            for i, rec in enumerate(StreamReader(self._stream, skip_magic=False, record_size_limit=1 << 31).records):
+                if isinstance(rec, Metadata) and rec.name == EPISODE_START_METADATA:
+                    return decode_record(dict(rec.metadata))
+                if i > 8 or isinstance(rec, Chunk):
+                    return None
+        except (McapError, ValueError, KeyError, EOFError, AssertionError, IndexError, struct.error):
+            return None
+        return None
 
     def _decode(self, schema: Schema | None, channel: Channel, message: Message) -> object:
         if schema is None or schema.encoding != "ros2msg" or channel.message_encoding != "cdr":

@@ -151,8 +151,10 @@ def test_truncated_and_garbage_files_are_invalid_rows_and_others_stay(ws):
         reasons = dict(zip(bad["path"], bad["reason"], strict=True))
         assert "empty" in reasons["episodes/empty.mcap"]
         assert "not an MCAP file" in reasons["episodes/garbage.mcap"]
-        assert "recover" in reasons["episodes/truncated.mcap"]  # says what to do
-        assert bad["episode_id"].is_null().all()
+        # a torn copy of ep0003 is recognised as that episode (its start record) and refused as a second copy
+        assert "duplicate episode_id" in reasons["episodes/truncated.mcap"]
+        assert "remove one copy" in reasons["episodes/truncated.mcap"]  # says what to do
+        assert bad.filter(pl.col("path") != "episodes/truncated.mcap")["episode_id"].is_null().all()
         after_eps = cat.episodes("status <> 'invalid'")
         assert after_eps.drop("indexed_at").equals(before["episodes"].drop("indexed_at"))
         for t in ("steps", "subgoals", "cameras"):
@@ -288,3 +290,30 @@ def test_wrist_camera_is_stored_with_its_mount(ws):
     np.testing.assert_allclose(np.asarray(cams["wrist"]["T_parent_optical"]), mount)
     assert cams["left"]["parent_frame"] == "world"
     np.testing.assert_allclose(np.asarray(cams["left"]["T_world_optical"]), np.asarray(cams["left"]["T_parent_optical"]))
+
+
+def test_an_unclosed_recording_is_listed_incomplete_with_its_record(tmp_path):
+    """A writer killed (or still writing) leaves a file the catalog shows as `incomplete`, not hidden
+    and not half-read: its record fields are there, its steps are not."""
+    import shutil
+
+    import numpy as np
+
+    from ghost_logs.catalog import Catalog
+    from ghost_logs.records import EpisodeInfo
+    from ghost_logs.writer import EpisodeWriter
+
+    ws = tmp_path / "ws"
+    (ws / "episodes").mkdir(parents=True)
+    w = EpisodeWriter(tmp_path / "live.mcap", EpisodeInfo(kind="teleop", embodiment="aloha-right",
+                                                           task="mug-in-bin", seed=9), small_chunk_steps=2)
+    for _ in range(4):
+        w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0)
+    shutil.copy(tmp_path / "live.mcap", ws / "episodes" / "live.mcap")  # the bytes on disk mid-recording
+    w.close()
+    index_workspace(ws)
+    with Catalog(ws) as cat:
+        row = cat.episodes().row(0, named=True)
+        assert cat.steps().height == 0
+    assert row["status"] == "incomplete" and row["task"] == "mug-in-bin" and row["seed"] == 9
+    assert row["num_steps"] == 0 and "never closed" in row["reason"] and "ghost logs recover" in row["reason"]

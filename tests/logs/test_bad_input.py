@@ -19,6 +19,8 @@ def _make_inputs(tmp: Path, episode: Path) -> dict[str, tuple[Path, str]]:
     truncated.write_bytes(data[: len(data) // 2])
     tail_cut = tmp / "tail_cut.mcap"
     tail_cut.write_bytes(data[:-20])
+    head_only = tmp / "head_only.mcap"  # cut inside the first records: not even the start record survives
+    head_only.write_bytes(data[:40])
     empty = tmp / "empty.mcap"
     empty.write_bytes(b"")
     rnd = tmp / "random.mcap"
@@ -32,8 +34,9 @@ def _make_inputs(tmp: Path, episode: Path) -> dict[str, tuple[Path, str]]:
         w.add_message(cid, 1, b"{}", 1)
         w.finish()
     return {
-        "truncated": (truncated, "truncated or its writer was killed"),
-        "tail_cut": (tail_cut, "truncated or its writer was killed"),
+        "truncated": (truncated, "never closed"),
+        "tail_cut": (tail_cut, "never closed"),
+        "head_only": (head_only, "truncated or its writer was killed"),
         "empty": (empty, "empty"),
         "random": (rnd, "not an MCAP file"),
         "foreign": (foreign, "not a GHOST episode"),
@@ -49,7 +52,7 @@ def bad_inputs(tmp_path, episode):
     return _make_inputs(d, episode)
 
 
-@pytest.mark.parametrize("name", ["truncated", "tail_cut", "empty", "random", "foreign", "missing", "directory"])
+@pytest.mark.parametrize("name", ["truncated", "tail_cut", "head_only", "empty", "random", "foreign", "missing", "directory"])
 def test_reader_raises_one_clear_error(bad_inputs, name):
     path, message = bad_inputs[name]
     with pytest.raises(LogFormatError, match=message) as err:
