@@ -22,7 +22,7 @@ import numpy as np
 import yaml
 
 from ghost_logs.errors import GhostError, IngestError
-from ghost_logs.records import CameraSpec, SubGoal
+from ghost_logs.records import MOUNT_FRAMES, CameraSpec, SubGoal
 
 # Namespace of the deterministic episode ids of imported episodes (uuid5 over source and segment),
 # so importing the same bag twice gives the same ids and the catalog sees a duplicate, not a twin.
@@ -129,7 +129,8 @@ def action_from_pose(T_world_ee: np.ndarray, opening_m: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- calibration
-CAMERA_KEYS = {"K", "D", "width", "height", "T_world_optical", "color_format", "has_depth"}
+CAMERA_KEYS = {"K", "D", "width", "height", "T_world_optical", "color_format", "has_depth", "parent_frame",
+               "T_parent_optical"}
 
 
 def camera_spec_from_dict(name: str, d: Mapping[str, Any], where: str, **defaults: Any) -> CameraSpec:
@@ -141,11 +142,17 @@ def camera_spec_from_dict(name: str, d: Mapping[str, Any], where: str, **default
     what = f"{where}: camera {name!r}"
     check_keys(d, CAMERA_KEYS, what)
     merged = {**defaults, **{k: v for k, v in d.items() if v is not None}}
-    missing = [k for k in ("K", "width", "height", "T_world_optical") if k not in merged]
+    # A wrist camera moves with the gripper: it is calibrated by its mount on `ee`, not a world pose.
+    parent = str(merged.get("parent_frame", "world"))
+    if parent not in MOUNT_FRAMES:
+        raise IngestError(f"{what}: parent_frame {parent!r} is not one of {', '.join(MOUNT_FRAMES)}")
+    extrinsics = "T_world_optical" if parent == "world" else "T_parent_optical"
+    missing = [k for k in ("K", "width", "height", extrinsics) if k not in merged]
     if missing:
         raise IngestError(
             f"{what} has no calibration ({', '.join(missing)} missing); give K (3x3), D, width, height and "
-            "T_world_optical (4x4, optical frame -> world) in the calibration, or record camera_info and /tf_static"
+            "T_world_optical (4x4, optical frame -> world) — or, for a wrist camera, parent_frame: ee and "
+            "T_parent_optical (4x4, optical frame -> gripper) — in the calibration, or record camera_info and /tf_static"
         )
     try:
         width, height = int(merged["width"]), int(merged["height"])
@@ -155,7 +162,9 @@ def camera_spec_from_dict(name: str, d: Mapping[str, Any], where: str, **default
     try:
         return CameraSpec(
             name=name, K=as_array(merged["K"], (3, 3), f"{what} K"), width=width, height=height,
-            T_world_optical=parse_transform(merged["T_world_optical"], f"{what} T_world_optical"),
+            T_world_optical=parse_transform(merged["T_world_optical"], f"{what} T_world_optical") if parent == "world" else None,
+            parent_frame=parent,
+            T_parent_optical=parse_transform(merged["T_parent_optical"], f"{what} T_parent_optical") if parent == "ee" else None,
             D=D, has_depth=bool(merged.get("has_depth", True)), color_format=str(merged.get("color_format", "jpeg")),
         )
     except GhostError as exc:

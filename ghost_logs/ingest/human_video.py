@@ -135,6 +135,9 @@ def _inspect(folder: Path, calibration: Path | None, keypoints: Path | None, sub
         fmt = "jpeg" if color[cam][0].suffix.lower() in (".jpg", ".jpeg") else "png"
         spec = camera_spec_from_dict(cam, {"color_format": fmt, **calib[cam], "has_depth": cam in depth},
                                      f"calibration {calib_path}")
+        if not spec.fixed:
+            raise IngestError(f"human video {folder}: camera {cam!r} is mounted on the gripper (parent_frame: ee), "
+                              "but a human demo has no gripper pose; calibrate it in world (T_world_optical)")
         rgb = read_image_file(color[cam][0], f"camera {cam!r} colour", depth=False)
         if rgb.shape[:2] != (spec.height, spec.width):
             raise IngestError(f"human video {folder}: camera {cam!r} frames are {rgb.shape[1]}x{rgb.shape[0]}, the "

@@ -628,6 +628,10 @@ def _plan(scan: _Scan, m: RosbagMapping, seg: _Segment) -> _Plan:
         signal = np.array([a[9] for a in action])  # type: ignore[index]
     subgoals = gripper_subgoals(signal, keypoints, m.gripper.closed_below_m, m.gripper.open_above_m,
                                 f"bag {scan.bag}: episode {seg.name}")
+    mounted = [c.name for c in scan.cameras if not c.fixed]
+    if mounted and ee_pose is None:
+        raise IngestError(f"bag {scan.bag}: camera(s) {', '.join(mounted)} are mounted on the gripper (parent_frame: ee), "
+                          "so every step needs the end-effector pose; map ee_pose (a pose topic or tf frame)")
     return _Plan(seg, times, image_sel, keypoints, opening, closed, ee_pose, action, joints, subgoals)
 
 

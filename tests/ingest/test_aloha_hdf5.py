@@ -211,3 +211,27 @@ def test_subgoals_follow_the_leaders_gripper_command(tmp_path, monkeypatch):
     np.testing.assert_allclose(seen["opening"], np.where(idx < 8, 0.08, 0.0))
     with EpisodeReader(p) as r:
         assert [(g.step, g.label) for g in r.subgoals()] == [(2, "grasp")]
+
+
+def test_wrist_camera_is_calibrated_by_its_mount(tmp_path):
+    """ALOHA's wrist cameras move with the gripper: calibrated by parent_frame ee + T_parent_optical."""
+    from ghost_logs.check import check_file
+
+    h5 = write_h5(tmp_path / "e.hdf5", cams=("cam_high", "cam_right_wrist"), depth=False)
+    calib = yaml.safe_load(write_calib(tmp_path, cams=("cam_high",)).read_text())
+    mount = [[0, 0, 1, -0.02], [-1, 0, 0, 0.0], [0, -1, 0, 0.05], [0, 0, 0, 1]]
+    calib["cameras"]["cam_right_wrist"] = {"K": K, "width": W, "height": H, "parent_frame": "ee",
+                                           "T_parent_optical": mount}
+    (tmp_path / "calib.yaml").write_text(yaml.safe_dump(calib))
+    p = ingest_aloha_hdf5([h5], tmp_path / "calib.yaml", "t", tmp_path / "ws", fps=50, progress=False)[0]
+    assert check_file(p) == []
+    with EpisodeReader(p) as r:
+        cam = r.cameras["cam_right_wrist"]
+        assert cam.parent_frame == "ee" and cam.T_world_optical is None
+        s = r.step(7)
+        np.testing.assert_allclose(s.camera_poses["cam_right_wrist"], s.ee_pose @ np.asarray(mount), atol=1e-9)
+    calib["cameras"]["cam_right_wrist"].pop("T_parent_optical")
+    (tmp_path / "calib.yaml").write_text(yaml.safe_dump(calib))
+    with pytest.raises(IngestError, match="T_parent_optical"):
+        ingest_aloha_hdf5([h5], tmp_path / "calib.yaml", "t", tmp_path / "ws2", progress=False)
+    assert files_in(tmp_path / "ws2") == []
