@@ -125,3 +125,33 @@ def test_scale_intrinsics_consistent_with_resize(camera):
     uv, _ = g.project_points(p, K, T)
     uv2, _ = g.project_points(p, g.scale_intrinsics(K, 0.25, 0.25), T)
     np.testing.assert_allclose(uv2, (uv + 0.5) * 0.25 - 0.5, atol=1e-9)
+
+
+def test_quaternion_round_trip_on_random_rotations():
+    rng = np.random.default_rng(4)
+    # random rotations, plus half turns about each axis, which take the trace <= 0 branches
+    Rs = [random_rotation(rng) for _ in range(200)] + [np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
+                                                        np.diag([-1.0, -1.0, 1.0])]
+    for R in Rs:
+        q = g.quat_xyzw_from_matrix(R)
+        assert q.shape == (4,) and np.isclose(np.linalg.norm(q), 1.0)
+        np.testing.assert_allclose(g.matrix_from_quat_xyzw(q), R, atol=1e-12)
+
+
+def test_quaternion_from_matrix_has_w_nonnegative():
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        assert g.quat_xyzw_from_matrix(random_rotation(rng))[3] >= 0
+    np.testing.assert_allclose(g.quat_xyzw_from_matrix(np.eye(3)), [0, 0, 0, 1])
+    # 90 degrees about z: (0, 0, sin 45, cos 45), the w >= 0 one of the two
+    Rz = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(g.quat_xyzw_from_matrix(Rz), [0, 0, np.sqrt(0.5), np.sqrt(0.5)], atol=1e-12)
+
+
+def test_matrix_from_quaternion_normalises_a_scaled_quaternion():
+    rng = np.random.default_rng(6)
+    R = random_rotation(rng)
+    q = g.quat_xyzw_from_matrix(R)
+    for scale in (1e-3, 0.9, 3.0):
+        np.testing.assert_allclose(g.matrix_from_quat_xyzw(scale * q), R, atol=1e-12)
+    np.testing.assert_allclose(g.matrix_from_quat_xyzw(-2.0 * q), R, atol=1e-12)  # q and -q: one rotation
