@@ -22,6 +22,7 @@ from mcap.records import Channel, Message, Schema
 
 from ghost_logs import messages as m
 from ghost_logs.errors import LogFormatError
+from ghost_logs.geometry import matrix_from_quat_xyzw
 from ghost_logs.records import (
     EPISODE_METADATA,
     EPISODE_START_METADATA,
@@ -100,20 +101,10 @@ def points_array(points: list[object]) -> np.ndarray:
     return np.array([[p.x, p.y, p.z] for p in points], dtype=np.float64).reshape(-1, 3)
 
 
-def quat_to_matrix(q: object) -> np.ndarray:
-    x, y, z, w = q.x, q.y, q.z, q.w
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def transform_to_matrix(tf: object) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3] = quat_to_matrix(tf.transform.rotation)
+    q = tf.transform.rotation
+    T[:3, :3] = matrix_from_quat_xyzw(np.array([q.x, q.y, q.z, q.w]))
     tr = tf.transform.translation
     T[:3, 3] = [tr.x, tr.y, tr.z]
     return T

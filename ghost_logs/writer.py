@@ -30,6 +30,7 @@ from mcap.writer import Writer as McapWriter
 
 from ghost_logs import messages as m
 from ghost_logs.errors import WriterError
+from ghost_logs.geometry import quat_xyzw_from_matrix
 from ghost_logs.records import (
     EPISODE_METADATA,
     EPISODE_START_METADATA,
@@ -77,37 +78,15 @@ def points_msg(points: np.ndarray) -> list[object]:
 
 def transform_msg(T: np.ndarray, t_ns: int, parent: str, child: str) -> object:
     ts = m.typestore().types
-    q = _quat_from_matrix(T[:3, :3])
+    x, y, z, w = (float(c) for c in quat_xyzw_from_matrix(T[:3, :3]))
     return ts["geometry_msgs/msg/TransformStamped"](
         header=header(t_ns, parent),
         child_frame_id=child,
         transform=ts["geometry_msgs/msg/Transform"](
             translation=ts["geometry_msgs/msg/Vector3"](x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
-            rotation=ts["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+            rotation=ts["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
         ),
     )
-
-
-def _quat_from_matrix(R: np.ndarray) -> tuple[float, float, float, float]:
-    """(3, 3) rotation -> unit quaternion (x, y, z, w), w >= 0."""
-    tr = np.trace(R)
-    if tr > 0:
-        s = np.sqrt(tr + 1.0) * 2
-        w, x, y, z = 0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
-        w, x, y, z = (R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
-    elif R[1, 1] > R[2, 2]:
-        s = np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
-        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s
-    else:
-        s = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
-        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s
-    q = np.array([x, y, z, w], dtype=np.float64)
-    q /= np.linalg.norm(q)
-    if q[3] < 0:
-        q = -q
-    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
 
 
 def camera_info_msg(cam: CameraSpec, t_ns: int) -> object:

@@ -22,6 +22,7 @@ import numpy as np
 import yaml
 
 from ghost_logs.errors import GhostError, IngestError
+from ghost_logs.geometry import matrix_from_quat_xyzw
 from ghost_logs.records import CameraSpec, SubGoal
 
 # Namespace of the deterministic episode ids of imported episodes (uuid5 over source and segment),
@@ -82,21 +83,9 @@ def as_array(value: object, shape: tuple[int, ...], what: str) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- rotations, poses
-def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) -> rotation (3, 3). Normalises, so slightly off inputs are fine."""
-    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def pose_matrix(position_m: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3] = quat_xyzw_to_matrix(quat_xyzw)
+    T[:3, :3] = matrix_from_quat_xyzw(quat_xyzw)
     T[:3, 3] = position_m
     return T
 
