@@ -15,10 +15,11 @@ from typing import Any
 import numpy as np
 
 from ghost_logs.errors import SimError
+from ghost_logs.geometry import make_transform
 from ghost_logs.records import CameraSpec, EpisodeInfo, EpisodeOutcome, StepOutcome, SubGoal
 from ghost_logs.subgoals import extract_subgoals
 from sim.expert import Command, ExpertConfig, Planner, robot_action
-from sim.geometry import make_transform, top_down_rotation
+from sim.geometry import top_down_rotation
 from sim.scene import EMBODIMENTS, AlohaScene, SceneConfig
 from sim.tasks import Task, get_task
 

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ghost_logs.errors import SimError
-from sim.geometry import rotation_6d, slerp_rotation, top_down_rotation
+from ghost_logs.geometry import rotation_6d_from_matrix
+from sim.geometry import slerp_rotation, top_down_rotation
 from sim.objects import PROPS
 from sim.scene import GRASP_CENTRE_X, GRIPPER_BASE_X, MAX_OPENING_M, AlohaScene
 
@@ -203,4 +204,4 @@ def _small_rotation(rng: np.random.Generator, std_rad: float) -> np.ndarray:
 def robot_action(cmd: Command) -> np.ndarray:
     """Command -> 10-D absolute ``ee`` action: the ``ee`` origin sits behind the grasp centre along x."""
     ee = cmd.grasp_centre - cmd.R[:, 0] * (GRASP_CENTRE_X - GRIPPER_BASE_X)
-    return np.concatenate([ee, rotation_6d(cmd.R), [cmd.opening_m]])
+    return np.concatenate([ee, rotation_6d_from_matrix(cmd.R), [cmd.opening_m]])

@@ -15,16 +15,10 @@ import mujoco
 import numpy as np
 
 from ghost_logs.errors import SimError
+from ghost_logs.geometry import intrinsics_from_fovy, make_transform, matrix_from_rotation_6d
 from ghost_logs.records import CameraSpec, JointState
 from sim.assets import aloha_assets_dir
-from sim.geometry import (
-    MJCAM_TO_OPTICAL,
-    intrinsics_from_fovy,
-    look_at_xyaxes,
-    make_transform,
-    matrix_from_rotation_6d,
-    quat_from_matrix,
-)
+from sim.geometry import MJCAM_TO_OPTICAL, look_at_xyaxes, quat_wxyz_from_matrix
 from sim.objects import PROPS, RECEPTACLES, Prop, Receptacle
 from sim.render import RgbdRenderer
 
@@ -201,7 +195,7 @@ def build_model(layout: Layout, embodiment: str, cfg: SceneConfig) -> mujoco.MjM
         y = np.cross(x, d)
         R = np.stack([x, y, np.cross(x, y)], axis=1)
         spec.body("vx300s_right/gripper_link").add_camera(
-            name=WRIST_CAMERA, pos=WRIST_CAM_POS.tolist(), quat=quat_from_matrix(R).tolist(), fovy=cfg.wrist_fovy_deg
+            name=WRIST_CAMERA, pos=WRIST_CAM_POS.tolist(), quat=quat_wxyz_from_matrix(R).tolist(), fovy=cfg.wrist_fovy_deg
         )
     for light in spec.lights:
         light.castshadow = False
@@ -295,7 +289,7 @@ class AlohaScene:
         d = self.data
         R = matrix_from_rotation_6d(a[3:9])
         d.mocap_pos[self._mocap_r] = a[:3] - R[:, 0] * GRIPPER_BASE_X
-        d.mocap_quat[self._mocap_r] = quat_from_matrix(R)
+        d.mocap_quat[self._mocap_r] = quat_wxyz_from_matrix(R)
         q = np.clip(a[9] / 2 + FINGER_INNER_Y, *FINGER_Q_RANGE)
         d.ctrl[2], d.ctrl[3] = q, -q
 
@@ -378,14 +372,14 @@ class AlohaScene:
         self.hand_aperture_m = float(aperture_m)
         tb, ib, tt, it = self._finger_points(aperture_m)
         d.mocap_pos[self._mocap_palm] = p
-        d.mocap_quat[self._mocap_palm] = quat_from_matrix(R)
+        d.mocap_quat[self._mocap_palm] = quat_wxyz_from_matrix(R)
         for mid, base, tip in ((self._mocap_thumb, tb, tt), (self._mocap_index, ib, it)):
             x = (tip - base) / np.linalg.norm(tip - base)
             z = np.array([0.0, 0.0, 1.0])
             y = np.cross(z, x)
             Rf = R @ np.stack([x, y, np.cross(x, y)], axis=1)
             d.mocap_pos[mid] = p + R @ base
-            d.mocap_quat[mid] = quat_from_matrix(Rf)
+            d.mocap_quat[mid] = quat_wxyz_from_matrix(Rf)
 
     def attach(self, prop: str | None) -> None:
         """Human: hold ``prop`` rigidly in the hand from now on (None releases)."""
@@ -403,7 +397,7 @@ class AlohaScene:
         R2, p2 = d.xmat[b2].reshape(3, 3), d.xpos[b2]
         m.eq_data[eq, 0:3] = 0.0
         m.eq_data[eq, 3:6] = R1.T @ (p2 - p1)
-        m.eq_data[eq, 6:10] = quat_from_matrix(R1.T @ R2)
+        m.eq_data[eq, 6:10] = quat_wxyz_from_matrix(R1.T @ R2)
         m.eq_data[eq, 10] = 1.0
         d.eq_active[eq] = 1
 

@@ -10,12 +10,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from ghost_logs.geometry import project_points, unproject_pixels
+from ghost_logs.geometry import project_points, rotation_6d_from_matrix, unproject_pixels
 from ghost_logs.reader import EpisodeReader
 from ghost_logs.records import EpisodeInfo
 from ghost_logs.writer import EpisodeWriter
 from sim.episode import EpisodeConfig, run_episode
-from sim.geometry import rotation_6d, top_down_rotation
+from sim.geometry import top_down_rotation
 from sim.scene import AlohaScene, Layout, SceneConfig
 
 FINGERS = ("vx300s_right/10_left_gripper_finger", "vx300s_right/10_right_gripper_finger")
@@ -33,7 +33,7 @@ def posed(tmp_path_factory: pytest.TempPathFactory) -> tuple[AlohaScene, Path]:
     sc = AlohaScene(lay, "robot", SceneConfig(width=160, height=120))
     R = top_down_rotation(-np.pi / 2 + 0.4)
     for _ in range(25):  # gripper over the middle of the table, visible from both workspace cameras
-        sc.apply_action(np.concatenate([[0.08, 0.5, 0.22], rotation_6d(R), [0.05]]))
+        sc.apply_action(np.concatenate([[0.08, 0.5, 0.22], rotation_6d_from_matrix(R), [0.05]]))
         sc.step_physics()
     color, depth = sc.render()
     path = tmp_path_factory.mktemp("calib") / "calib.mcap"

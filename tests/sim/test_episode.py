@@ -8,10 +8,10 @@ import pytest
 from ghost_logs.check import check_file
 from ghost_logs.cli import main
 from ghost_logs.errors import SimError
+from ghost_logs.geometry import matrix_from_rotation_6d
 from ghost_logs.reader import EpisodeReader
 from ghost_logs.subgoals import extract_subgoals
 from sim.episode import EpisodeConfig, EpisodeResult, run_episode
-from sim.geometry import matrix_from_rotation_6d
 from sim.record import episode_seeds, record_episodes
 from sim.scene import SceneConfig
 
