@@ -16,6 +16,9 @@ DEFAULT_CLOSE_BELOW_M = 0.010
 DEFAULT_OPEN_ABOVE_M = 0.015
 DEFAULT_MIN_HOLD_STEPS = 2
 
+# What a gripper event means as a sub-goal.
+EVENT_LABELS = {"close": "grasp", "open": "release"}
+
 
 def gripper_transitions(
     gripper_opening_m: np.ndarray,
@@ -78,8 +81,31 @@ def extract_subgoals(
         raise GhostError(f"gripper_opening_m has {len(g)} steps but keypoints has {len(kp)}")
     if len(g) == 0:
         return []
-    label = {"close": "grasp", "open": "release"}
-    steps = [(t, label[e]) for t, e in gripper_transitions(g, close_below_m, open_above_m, min_hold_steps)]
-    if not steps or steps[-1][0] != len(g) - 1:
-        steps.append((len(g) - 1, "final"))
-    return [SubGoal(index=i, step=t, label=lab, keypoints=kp[t], source="gripper") for i, (t, lab) in enumerate(steps)]
+    return subgoals_from_events(gripper_transitions(g, close_below_m, open_above_m, min_hold_steps), kp, "gripper")
+
+
+def subgoals_from_events(events: list[tuple[int, str]], keypoints: np.ndarray, source: str) -> list[SubGoal]:
+    """Sub-goals from gripper events ``[(step, "close" | "open"), ...]`` in time order, however they
+    were found (:func:`gripper_transitions`, a simulated human's script, an annotator).
+
+    A close is a "grasp", an open a "release", and the last frame is a "final" sub-goal unless an
+    event already falls on it. ``keypoints`` (T, 4, 3) world metres; ``source`` is the
+    :class:`~ghost_logs.records.SubGoal` source (``"gripper"``, ``"annotation"``). No steps, no
+    sub-goals.
+    """
+    kp = np.asarray(keypoints, dtype=np.float64)
+    if kp.ndim != 3 or kp.shape[1:] != (4, 3):
+        raise GhostError(f"keypoints must have shape (T, 4, 3), got {kp.shape}")
+    T = len(kp)
+    if T == 0:
+        return []
+    steps: list[tuple[int, str]] = []
+    for t, e in events:
+        if e not in EVENT_LABELS:
+            raise GhostError(f"gripper event {e!r} at step {t} is not one of {', '.join(EVENT_LABELS)}")
+        if not 0 <= t < T:
+            raise GhostError(f"gripper event {e!r} at step {t} is outside the episode's {T} steps")
+        steps.append((int(t), EVENT_LABELS[e]))
+    if not steps or steps[-1][0] != T - 1:
+        steps.append((T - 1, "final"))
+    return [SubGoal(index=i, step=t, label=lab, keypoints=kp[t], source=source) for i, (t, lab) in enumerate(steps)]

@@ -17,7 +17,7 @@ import numpy as np
 from ghost_logs.errors import SimError
 from ghost_logs.geometry import make_transform
 from ghost_logs.records import CameraSpec, EpisodeInfo, EpisodeOutcome, StepOutcome, SubGoal
-from ghost_logs.subgoals import extract_subgoals
+from ghost_logs.subgoals import extract_subgoals, subgoals_from_events
 from sim.expert import Command, ExpertConfig, Planner, robot_action
 from sim.geometry import top_down_rotation
 from sim.scene import EMBODIMENTS, AlohaScene, SceneConfig
@@ -276,9 +276,7 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
         kp_arr = np.array(kps)
         events = [(s, e) for s, e in planner.events if s < T]
         if human:  # annotated, as a person would mark where each sub-goal ends
-            label = {"close": "grasp", "open": "release"}
-            marks = [(s, label[e]) for s, e in events] + ([(T - 1, "final")] if not events or events[-1][0] != T - 1 else [])
-            subgoals = [SubGoal(i, s, lab, kp_arr[s], source="annotation") for i, (s, lab) in enumerate(marks)]
+            subgoals = subgoals_from_events(events, kp_arr, source="annotation")
         else:
             subgoals = extract_subgoals(np.array(cmd_open), kp_arr)
         if writer is not None:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from ghost_logs.errors import GhostError
-from ghost_logs.subgoals import extract_subgoals, gripper_transitions
+from ghost_logs.subgoals import extract_subgoals, gripper_transitions, subgoals_from_events
 
 
 def _kp(T: int) -> np.ndarray:
@@ -63,3 +63,37 @@ def test_no_transitions_gives_only_the_final_frame() -> None:
 def test_bad_input_is_refused(g: np.ndarray, kp: np.ndarray, kwargs: dict, match: str) -> None:
     with pytest.raises(GhostError, match=match):
         extract_subgoals(g, kp, **kwargs)
+
+
+def test_subgoals_from_events_labels_and_final() -> None:
+    sg = subgoals_from_events([(3, "close"), (7, "open")], _kp(12), source="annotation")
+    assert [(s.index, s.step, s.label) for s in sg] == [(0, 3, "grasp"), (1, 7, "release"), (2, 11, "final")]
+    assert all(s.source == "annotation" for s in sg)
+    np.testing.assert_array_equal(sg[1].keypoints, np.full((4, 3), 7.0))
+    # an event on the last frame is the last sub-goal: no duplicate "final"
+    assert [(s.step, s.label) for s in subgoals_from_events([(2, "close"), (5, "open")], _kp(6), "gripper")] == [
+        (2, "grasp"), (5, "release")]
+    assert [(s.step, s.label) for s in subgoals_from_events([], _kp(4), "annotation")] == [(3, "final")]
+    assert subgoals_from_events([], np.zeros((0, 4, 3)), "gripper") == []
+
+
+def test_extract_subgoals_is_subgoals_from_events_of_the_transitions() -> None:
+    g = np.r_[np.full(6, 0.05), np.zeros(9), np.full(5, 0.05)]
+    kp = _kp(len(g))
+    a, b = extract_subgoals(g, kp), subgoals_from_events(gripper_transitions(g), kp, "gripper")
+    assert [(s.index, s.step, s.label, s.source) for s in a] == [(s.index, s.step, s.label, s.source) for s in b]
+    assert [(s.step, s.label) for s in a] == [(6, "grasp"), (15, "release"), (19, "final")]
+
+
+@pytest.mark.parametrize(
+    "events, kp, match",
+    [
+        ([(2, "squeeze")], _kp(5), "squeeze"),
+        ([(5, "close")], _kp(5), "outside"),
+        ([(-1, "open")], _kp(5), "outside"),
+        ([], np.zeros((5, 3, 3)), r"\(T, 4, 3\)"),
+    ],
+)
+def test_subgoals_from_events_refuses_bad_input(events: list, kp: np.ndarray, match: str) -> None:
+    with pytest.raises(GhostError, match=match):
+        subgoals_from_events(events, kp, "gripper")
