@@ -50,7 +50,6 @@ from ghost_logs.ingest.common import (
     safe_name,
     source_fingerprint,
     step_times,
-    subgoals_available,
     to_rgb8,
 )
 from ghost_logs.records import CameraSpec, EpisodeInfo, EpisodeOutcome, JointState
@@ -327,7 +326,7 @@ def ingest_aloha_hdf5(
                 extra={"ingested_from": str(src.path), "ingest_format": "aloha-hdf5",
                        "ingest_calibration": str(calib_path), "source_fps": repr(s.source_fps),
                        "keypoints_from": "fk callable" if fk else s.ee_pose,
-                       "subgoals": "gripper" if subgoals_available() else "not extracted (ghost_logs.subgoals missing)"},
+                       "subgoals": "gripper"},
             )
             # ACT files carry no capture time; the file's modification time is the best anchor left.
             start_ns = src.path.stat().st_mtime_ns

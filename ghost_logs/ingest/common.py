@@ -24,6 +24,7 @@ import yaml
 from ghost_logs.errors import GhostError, IngestError
 from ghost_logs.geometry import matrix_from_quat_xyzw
 from ghost_logs.records import CameraSpec, SubGoal
+from ghost_logs.subgoals import extract_subgoals
 
 # Namespace of the deterministic episode ids of imported episodes (uuid5 over source and segment),
 # so importing the same bag twice gives the same ids and the catalog sees a duplicate, not a twin.
@@ -265,29 +266,15 @@ def gripper_model_from_dict(d: Mapping[str, Any] | None, where: str) -> GripperK
 SUBGOAL_HYSTERESIS_M = 0.005  # re-open threshold above the close threshold, so jitter is not a transition
 
 
-def subgoals_available() -> bool:
-    try:
-        import ghost_logs.subgoals  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def gripper_subgoals(
     opening_m: np.ndarray, keypoints: np.ndarray, close_below_m: float, open_above_m: float | None = None,
     where: str = "",
 ) -> list[SubGoal]:
     """Sub-goals at gripper close/open transitions of ``opening_m`` (T,) m, keypoints (T, 4, 3) world.
 
-    The one call site of ``ghost_logs.subgoals.extract_subgoals`` (the sim engineer's), so sim and
-    real robot data are cut by the same rule. Returns ``[]`` while that module is not installed;
-    the episode's ``extra["subgoals"]`` says so. Called before the writer opens, so a refusal
-    leaves nothing behind.
+    The importers' one call site of ``ghost_logs.subgoals.extract_subgoals``, the rule sim data is
+    cut by too. Called before the writer opens, so a refusal leaves nothing behind.
     """
-    try:
-        from ghost_logs.subgoals import extract_subgoals  # type: ignore[import-not-found,unused-ignore]
-    except ImportError:
-        return []
     try:
         return list(extract_subgoals(
             np.asarray(opening_m, dtype=np.float64), np.asarray(keypoints, dtype=np.float64),

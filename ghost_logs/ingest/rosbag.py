@@ -40,7 +40,6 @@ from ghost_logs.ingest.common import (
     safe_name,
     source_fingerprint,
     step_times,
-    subgoals_available,
     to_rgb8,
 )
 from ghost_logs.ingest.mapping import CameraMapping, RosbagMapping, load_mapping
@@ -644,7 +643,7 @@ def _write_episode(reader: Any, scan: _Scan, m: RosbagMapping, plan: _Plan, path
             "ingested_from": ",".join(map(str, scan.parts)), "ingest_format": "rosbag2" if scan.ros2 else "rosbag1",
             "ingest_mapping": m.source_path, "ingest_time_source": m.time,
             "ingest_segment_s": f"{(plan.times_ns[0] - scan.first_ns) / 1e9:.3f}-{(plan.times_ns[-1] - scan.first_ns) / 1e9:.3f}",
-            "subgoals": "gripper" if subgoals_available() else "not extracted (ghost_logs.subgoals missing)",
+            "subgoals": "gripper",
         },
     )
     # message index -> steps that show it, per image topic

@@ -1,7 +1,5 @@
 from __future__ import annotations
 
-import sys
-import types
 from pathlib import Path
 
 import cv2
@@ -13,6 +11,7 @@ import yaml
 from ghost_logs.cli import main
 from ghost_logs.errors import IngestError
 from ghost_logs.geometry import keypoints_from_gripper_pose
+from ghost_logs.ingest import common
 from ghost_logs.ingest.aloha_hdf5 import ALOHA_JOINT_NAMES, ingest_aloha_hdf5
 from ghost_logs.ingest.common import pose_matrix
 from ghost_logs.reader import EpisodeReader
@@ -202,7 +201,7 @@ def test_subgoals_follow_the_leaders_gripper_command(tmp_path, monkeypatch):
         seen["opening"] = np.array(gripper_opening_m)
         return [SubGoal(index=0, step=2, label="grasp", keypoints=keypoints[2], source="gripper")]
 
-    monkeypatch.setitem(sys.modules, "ghost_logs.subgoals", types.SimpleNamespace(extract_subgoals=extract_subgoals))
+    monkeypatch.setattr(common, "extract_subgoals", extract_subgoals)
     h5 = write_h5(tmp_path / "ep.hdf5")
     with h5py.File(h5, "a") as f:
         f["action"][:, 13] = np.where(np.arange(T) < 8, 1.0, 0.0)  # the leader closes before the follower does

@@ -1,6 +1,5 @@
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +9,7 @@ import yaml
 from ghost_logs.cli import main
 from ghost_logs.errors import IngestError
 from ghost_logs.geometry import keypoints_from_gripper_pose, rotation_6d_from_matrix
+from ghost_logs.ingest import common
 from ghost_logs.ingest.rosbag import ingest_rosbag
 from ghost_logs.reader import EpisodeReader
 from ghost_logs.records import SubGoal
@@ -336,7 +336,7 @@ def test_cli_rosbag(tmp_path, capsys):
 
 # --------------------------------------------------------------------------- sub-goals
 class _RecordingExtractor:
-    """Stands in for ghost_logs.subgoals to check what the importer hands it and writes back."""
+    """Stands in for ghost_logs.subgoals.extract_subgoals to check what the importer hands it and writes back."""
 
     def __init__(self) -> None:
         self.calls: list[dict] = []
@@ -349,7 +349,7 @@ class _RecordingExtractor:
 
 def test_gripper_subgoals_call_site(tmp_path, monkeypatch):
     fake = _RecordingExtractor()
-    monkeypatch.setitem(sys.modules, "ghost_logs.subgoals", fake)
+    monkeypatch.setattr(common, "extract_subgoals", fake.extract_subgoals)
     bag = write_bag(bag_path(tmp_path, True), BagSpec(duration_s=1.0))
     p = ingest_rosbag(bag, write_mapping(tmp_path), tmp_path / "ws", progress=False)[0]
     (call,) = fake.calls
@@ -365,7 +365,6 @@ def test_gripper_subgoals_call_site(tmp_path, monkeypatch):
 
 
 def test_gripper_subgoals_with_the_real_extractor(tmp_path):
-    pytest.importorskip("ghost_logs.subgoals", reason="ghost_logs.subgoals (sim branch) has not landed yet")
     bag = write_bag(bag_path(tmp_path, True), BagSpec(duration_s=1.0))
     p = ingest_rosbag(bag, write_mapping(tmp_path), tmp_path / "ws", progress=False)[0]
     with EpisodeReader(p) as r:
