@@ -44,12 +44,11 @@ def check_file(path: str | Path, *, deep: bool = False) -> list[str]:
             if want and info.type != want:
                 problems.append(f"topic {topic} has type {info.type}, expected {want}")
         # calibration: every camera that carries images must have camera_info and extrinsics
-        image_cams = {_camera_of(t) for t in reader.topics if t.endswith("/image") and _camera_of(t)}
         info_cams = {_camera_of(t) for t in reader.topics if t.endswith("/camera_info")}
-        for cam in sorted(image_cams):
+        for cam in reader.uncalibrated_cameras():
             if cam not in info_cams:
                 problems.append(f"camera `{cam}` has images but no camera_info")
-            elif cam not in reader.cameras:
+            else:
                 problems.append(
                     f"camera `{cam}` has no extrinsics on /tf_static (world -> {m.optical_frame(cam)}, "
                     f"or ee -> {m.optical_frame(cam)} for a wrist camera)"

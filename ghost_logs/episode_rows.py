@@ -173,11 +173,11 @@ def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
     with EpisodeReader(st.path) as r:
         rec = r.record
         cams = r.cameras
-        topics = dict(r.topics)
         traj = r.trajectory()
         file_subgoals = r.subgoals()
         outcomes = r.outcomes()
         goals = r.goal_predictions()
+        uncalibrated = r.uncalibrated_cameras()
     eid = rec.episode_id
     t = traj["log_time_ns"]
     n = len(t)
@@ -188,10 +188,6 @@ def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
 
     status, reason = ("ok", "") if rec.status == "complete" else (
         "incomplete", f"{st.path}: the record says '{rec.status}' (recovered from an unclosed recording)")
-    uncalibrated = sorted(
-        tp.split("/")[2] for tp in topics if tp.startswith("/cameras/") and tp.split("/")[2] not in cams
-        and tp.endswith("/image")
-    )
     if uncalibrated:
         return invalid_rows(
             st, f"{st.path}: images from camera(s) {', '.join(uncalibrated)} but no calibration (camera_info and "

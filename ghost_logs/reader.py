@@ -299,6 +299,12 @@ class EpisodeReader:
     def num_steps(self) -> int:
         return len(self.step_times_ns)
 
+    def uncalibrated_cameras(self) -> list[str]:
+        """Cameras that carry images but have no usable calibration (camera_info and extrinsics):
+        such a file is invalid. Sorted, each camera once."""
+        with_images = {t.split("/")[2] for t in self.topics if t.startswith("/cameras/") and t.endswith("/image")}
+        return sorted(with_images - set(self.cameras))
+
     @property
     def bytes_read(self) -> int:
         """Bytes read from the file so far (opening included)."""
