@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ghost_logs.errors import GhostError
-from ghost_logs.records import SubGoal
+from ghost_logs.log.records import SubGoal
 
 DEFAULT_CLOSE_BELOW_M = 0.010
 DEFAULT_OPEN_ABOVE_M = 0.015
@@ -71,7 +71,7 @@ def extract_subgoals(
     open ("release") transition, and at the final frame ("final").
 
     ``gripper_opening_m`` (T,) metres; ``keypoints`` (T, 4, 3) world metres. Returns
-    :class:`~ghost_logs.records.SubGoal` with ``source="gripper"``, indexed in time order.
+    :class:`~ghost_logs.log.records.SubGoal` with ``source="gripper"``, indexed in time order.
     """
     g = np.asarray(gripper_opening_m, dtype=np.float64).reshape(-1)
     kp = np.asarray(keypoints, dtype=np.float64)
@@ -90,7 +90,7 @@ def subgoals_from_events(events: list[tuple[int, str]], keypoints: np.ndarray, s
 
     A close is a "grasp", an open a "release", and the last frame is a "final" sub-goal unless an
     event already falls on it. ``keypoints`` (T, 4, 3) world metres; ``source`` is the
-    :class:`~ghost_logs.records.SubGoal` source (``"gripper"``, ``"annotation"``). No steps, no
+    :class:`~ghost_logs.log.records.SubGoal` source (``"gripper"``, ``"annotation"``). No steps, no
     sub-goals.
     """
     kp = np.asarray(keypoints, dtype=np.float64)

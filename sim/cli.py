@@ -17,7 +17,7 @@ def _tasks(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from ghost_logs.reader import EpisodeReader
+    from ghost_logs.log.reader import EpisodeReader
     from sim.record import record_episodes
 
     paths = record_episodes(

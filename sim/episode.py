@@ -16,7 +16,7 @@ import numpy as np
 
 from ghost_logs.errors import SimError
 from ghost_logs.geometry import make_transform
-from ghost_logs.records import CameraSpec, EpisodeInfo, EpisodeOutcome, StepOutcome, SubGoal
+from ghost_logs.log.records import CameraSpec, EpisodeInfo, EpisodeOutcome, StepOutcome, SubGoal
 from ghost_logs.subgoals import extract_subgoals, subgoals_from_events
 from sim.expert import Command, ExpertConfig, Planner, robot_action
 from sim.geometry import top_down_rotation
@@ -153,7 +153,7 @@ def run_episode(
     ``cfg.scene.render``). Failed demonstrations are kept and logged with their outcome.
 
     ``render_unlogged`` renders every step even without ``path`` and drops the images: the bare
-    loop that ``sim.bench`` compares recording against.
+    loop that ``bench.sim`` compares recording against.
     """
     cfg = cfg or EpisodeConfig()
     seed = check_seed(seed)
@@ -200,7 +200,7 @@ def _run(task: Task, seed: int, embodiment: str, cfg: EpisodeConfig, scene: Aloh
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="episode-writer")
     pending: Future | None = None
     if path is not None:
-        from ghost_logs.writer import EpisodeWriter
+        from ghost_logs.log.writer import EpisodeWriter
 
         cams: list[CameraSpec] = scene.camera_specs()
         writer = EpisodeWriter(path, info, cameras=cams if cfg.scene.render else [], start_time_ns=start_time_ns,

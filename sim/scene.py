@@ -16,7 +16,7 @@ import numpy as np
 
 from ghost_logs.errors import SimError
 from ghost_logs.geometry import intrinsics_from_fovy, make_transform, matrix_from_rotation_6d
-from ghost_logs.records import CameraSpec, JointState
+from ghost_logs.log.records import CameraSpec, JointState
 from sim.assets import aloha_assets_dir
 from sim.geometry import MJCAM_TO_OPTICAL, look_at_xyaxes, quat_wxyz_from_matrix
 from sim.objects import PROPS, RECEPTACLES, Prop, Receptacle

@@ -52,7 +52,7 @@ from ghost_logs.ingest.common import (
     step_times,
     to_rgb8,
 )
-from ghost_logs.records import CameraSpec, EpisodeInfo, EpisodeOutcome, JointState
+from ghost_logs.log.records import CameraSpec, EpisodeInfo, EpisodeOutcome, JointState
 
 ALOHA_ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate", "gripper")
 ALOHA_JOINT_NAMES = tuple(f"{side}_{j}" for side in ("left", "right") for j in ALOHA_ARM_JOINTS)
@@ -234,7 +234,7 @@ def _write(src: _Source, s: AlohaSettings, info: EpisodeInfo, fps: float, path: 
            progress: bool) -> None:
     import h5py
 
-    from ghost_logs.writer import EpisodeWriter
+    from ghost_logs.log.writer import EpisodeWriter
 
     times = step_times(0, round((src.T - 1) * 1e9 / s.source_fps), fps)
     src_times = np.round(np.arange(src.T) * 1e9 / s.source_fps).astype(np.int64)

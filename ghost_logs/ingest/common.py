@@ -23,7 +23,7 @@ import yaml
 
 from ghost_logs.errors import GhostError, IngestError
 from ghost_logs.geometry import matrix_from_quat_xyzw
-from ghost_logs.records import MOUNT_FRAMES, CameraSpec, SubGoal
+from ghost_logs.log.records import MOUNT_FRAMES, CameraSpec, SubGoal
 from ghost_logs.subgoals import extract_subgoals
 
 # Namespace of the deterministic episode ids of imported episodes (uuid5 over source and segment),

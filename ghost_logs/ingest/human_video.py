@@ -42,7 +42,7 @@ from ghost_logs.ingest.common import (
     source_fingerprint,
     step_times,
 )
-from ghost_logs.records import CameraSpec, EpisodeInfo, EpisodeOutcome, SubGoal
+from ghost_logs.log.records import CameraSpec, EpisodeInfo, EpisodeOutcome, SubGoal
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
@@ -298,7 +298,7 @@ def ingest_human_video(
     out_name = safe_name(name or folder.name)
     batch = OutputBatch(Path(workspace) / "episodes", overwrite=overwrite)
     batch.check_free([out_name])
-    from ghost_logs.writer import EpisodeWriter
+    from ghost_logs.log.writer import EpisodeWriter
 
     with batch, EpisodeWriter(batch.reserve(out_name), info, cameras=demo.cameras, start_time_ns=start_ns) as w:
         for k in tqdm(range(len(idx)), desc=f"write {out_name}", unit="step", disable=None if progress else True,

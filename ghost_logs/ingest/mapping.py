@@ -19,7 +19,7 @@ from ghost_logs.ingest.common import (
     load_structured,
     require_mapping,
 )
-from ghost_logs.records import KINDS
+from ghost_logs.log.records import KINDS
 
 
 @dataclass

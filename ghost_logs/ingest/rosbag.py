@@ -43,7 +43,7 @@ from ghost_logs.ingest.common import (
     to_rgb8,
 )
 from ghost_logs.ingest.mapping import CameraMapping, RosbagMapping, load_mapping
-from ghost_logs.records import CameraSpec, EpisodeInfo, EpisodeOutcome, JointState, SubGoal
+from ghost_logs.log.records import CameraSpec, EpisodeInfo, EpisodeOutcome, JointState, SubGoal
 
 log = logging.getLogger(__name__)
 
@@ -636,7 +636,7 @@ def _plan(scan: _Scan, m: RosbagMapping, seg: _Segment) -> _Plan:
 
 # --------------------------------------------------------------------------- pass 2
 def _write_episode(reader: Any, scan: _Scan, m: RosbagMapping, plan: _Plan, path: Path, progress: bool) -> None:
-    from ghost_logs.writer import EpisodeWriter
+    from ghost_logs.log.writer import EpisodeWriter
 
     seg = plan.seg
     info = EpisodeInfo(

@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ghost_logs.records import EpisodeInfo, EpisodeOutcome, GoalPrediction, StepOutcome, SubGoal
-from ghost_logs.synthetic import default_cameras, write_synthetic_episode
-from ghost_logs.writer import EpisodeWriter
+from ghost_logs.log.records import EpisodeInfo, EpisodeOutcome, GoalPrediction, StepOutcome, SubGoal
+from ghost_logs.log.writer import EpisodeWriter
+from ghost_logs.testing.episodes import default_cameras, write_synthetic_episode
 
 TASKS = ("mug-in-bin", "plate-on-table", "plate-in-bin")
 
@@ -60,7 +60,7 @@ def template_200(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def template_200_indexed(template_200, tmp_path_factory) -> Path:
-    from ghost_logs.indexer import index_workspace
+    from ghost_logs.catalog.indexer import index_workspace
 
     root = copy_workspace(template_200, tmp_path_factory.mktemp("t200i") / "ws")
     (root / "episodes" / "broken.mcap").write_bytes(b"garbage")

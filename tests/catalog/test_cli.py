@@ -2,8 +2,8 @@ from __future__ import annotations
 
 import json
 
-from ghost_logs.cli import main
-from ghost_logs.cli_catalog import parse_params
+from ghost_logs.cli.catalog import parse_params
+from ghost_logs.cli.main import main
 
 
 def test_index_episodes_split_annotate_from_the_command_line(ws, capsys):

@@ -8,14 +8,14 @@ import sys
 import textwrap
 from pathlib import Path
 
-from ghost_logs.indexer import index_workspace
-from ghost_logs.synthetic import write_synthetic_episode
+from ghost_logs.catalog.indexer import index_workspace
+from ghost_logs.testing.episodes import write_synthetic_episode
 
 READER = textwrap.dedent(
     """
     import json, sys, time
     from pathlib import Path
-    from ghost_logs.catalog import Catalog
+    from ghost_logs.catalog.catalog import Catalog
     cat = Catalog(sys.argv[1])
     stop = Path(sys.argv[2])
     counts, errors = [], []
@@ -46,7 +46,7 @@ def test_reader_process_sees_whole_snapshots_while_index_writes(tmp_path: Path):
     for i in range(1, 11):  # each run adds one episode in another process; run 9 also compacts the
         # step generations and deletes files the reader may have attached
         write_synthetic_episode(ws / "episodes" / f"e{i:03d}.mcap", num_steps=10, seed=i, with_images=False)
-        subprocess.run([sys.executable, "-m", "ghost_logs.cli", "index", "--workspace", str(ws)], check=True,
+        subprocess.run([sys.executable, "-m", "ghost_logs.cli.main", "index", "--workspace", str(ws)], check=True,
                        capture_output=True, cwd=Path(__file__).parents[2])
     (tmp_path / "stop").touch()
     out, _ = reader.communicate(timeout=60)
@@ -65,7 +65,7 @@ def test_two_index_processes_at_once_do_not_corrupt(tmp_path: Path):
     (ws / "episodes").mkdir(parents=True)
     for i in range(30):
         write_synthetic_episode(ws / "episodes" / f"e{i:03d}.mcap", num_steps=10, seed=i, with_images=False)
-    cmd = [sys.executable, "-m", "ghost_logs.cli", "index", "--workspace", str(ws), "--wait", "120"]
+    cmd = [sys.executable, "-m", "ghost_logs.cli.main", "index", "--workspace", str(ws), "--wait", "120"]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                               cwd=Path(__file__).parents[2]) for _ in range(2)]
     outs = [p.communicate(timeout=120) for p in procs]
@@ -73,7 +73,7 @@ def test_two_index_processes_at_once_do_not_corrupt(tmp_path: Path):
     summaries = sorted(o[0].strip().splitlines()[-1] for o in outs)
     # One did the work; the other waited for the lock and then found nothing to do.
     assert any("30 added" in s for s in summaries) and any("30 unchanged" in s for s in summaries)
-    from ghost_logs.catalog import Catalog
+    from ghost_logs.catalog.catalog import Catalog
 
     with Catalog(ws) as cat:
         assert cat.episodes().height == 30 and cat.steps().height == 300

@@ -4,11 +4,11 @@ import duckdb
 import polars as pl
 import pytest
 
-from ghost_logs.catalog import Catalog
-from ghost_logs.catalog_export import export_parquet
-from ghost_logs.cli import main
+from ghost_logs.catalog.catalog import Catalog
+from ghost_logs.catalog.export import export_parquet
+from ghost_logs.catalog.indexer import index_workspace
+from ghost_logs.cli.main import main
 from ghost_logs.errors import CatalogError
-from ghost_logs.indexer import index_workspace
 
 
 def test_partitioned_parquet_export_reads_back_in_place(ws, tmp_path):

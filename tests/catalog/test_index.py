@@ -8,14 +8,14 @@ import numpy as np
 import polars as pl
 import pytest
 
-import ghost_logs.indexer as indexer
-from ghost_logs.catalog import Catalog
+import ghost_logs.catalog.indexer as indexer
+from ghost_logs.catalog.catalog import Catalog
+from ghost_logs.catalog.indexer import index_workspace, writer_lock
+from ghost_logs.catalog.workspace import Workspace
 from ghost_logs.errors import CatalogError
-from ghost_logs.indexer import index_workspace, writer_lock
-from ghost_logs.reader import EpisodeReader
-from ghost_logs.recover import recover
-from ghost_logs.synthetic import write_synthetic_episode
-from ghost_logs.workspace import Workspace
+from ghost_logs.log.reader import EpisodeReader
+from ghost_logs.log.recover import recover
+from ghost_logs.testing.episodes import write_synthetic_episode
 
 from .conftest import write_rollout
 
@@ -269,9 +269,9 @@ def test_index_in_a_process_that_holds_a_catalog_open_sees_fresh_state(ws):
 
 def test_wrist_camera_is_stored_with_its_mount(ws):
     from ghost_logs.geometry import make_transform
-    from ghost_logs.records import CameraSpec, EpisodeInfo
-    from ghost_logs.synthetic import default_cameras
-    from ghost_logs.writer import EpisodeWriter
+    from ghost_logs.log.records import CameraSpec, EpisodeInfo
+    from ghost_logs.log.writer import EpisodeWriter
+    from ghost_logs.testing.episodes import default_cameras
 
     mount = make_transform(np.eye(3), np.array([0.0, 0.0, 0.05]))
     wrist = CameraSpec("wrist", np.array([[20.0, 0, 15.5], [0, 20.0, 11.5], [0, 0, 1]]), 32, 24,
@@ -299,9 +299,9 @@ def test_an_unclosed_recording_is_listed_incomplete_with_its_record(tmp_path):
 
     import numpy as np
 
-    from ghost_logs.catalog import Catalog
-    from ghost_logs.records import EpisodeInfo
-    from ghost_logs.writer import EpisodeWriter
+    from ghost_logs.catalog.catalog import Catalog
+    from ghost_logs.log.records import EpisodeInfo
+    from ghost_logs.log.writer import EpisodeWriter
 
     ws = tmp_path / "ws"
     (ws / "episodes").mkdir(parents=True)

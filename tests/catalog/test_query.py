@@ -6,10 +6,10 @@ import duckdb
 import numpy as np
 import pytest
 
-from ghost_logs.catalog import Catalog
-from ghost_logs.catalog_synthetic import synthetic_catalog
+from ghost_logs.catalog.catalog import Catalog
+from ghost_logs.catalog.query import check_predicate, sandboxed_connect
 from ghost_logs.errors import QueryError
-from ghost_logs.query import check_predicate, sandboxed_connect
+from ghost_logs.testing.catalog import synthetic_catalog
 
 SECRET = "the-launch-code-is-0000"
 
@@ -135,7 +135,7 @@ def test_check_predicate_returns_one_select(cat):
 
 
 def test_rich_legal_predicates_over_real_rows(ws):
-    from ghost_logs.indexer import index_workspace
+    from ghost_logs.catalog.indexer import index_workspace
 
     index_workspace(ws)
     with Catalog(ws) as c:

@@ -5,13 +5,20 @@ import os
 
 import pytest
 
-import ghost_logs.splits as splits_mod
-from ghost_logs.annotations import annotate
-from ghost_logs.catalog_schema import SCHEMA_VERSION
+import ghost_logs.catalog.splits as splits_mod
+from ghost_logs.catalog.annotations import annotate
+from ghost_logs.catalog.indexer import index_workspace
+from ghost_logs.catalog.schema import SCHEMA_VERSION
+from ghost_logs.catalog.splits import (
+    assign,
+    check_split,
+    create_split,
+    list_splits,
+    load_split,
+    require_split,
+)
 from ghost_logs.errors import CatalogError, QueryError
-from ghost_logs.indexer import index_workspace
-from ghost_logs.splits import assign, check_split, create_split, list_splits, load_split, require_split
-from ghost_logs.synthetic import write_synthetic_episode
+from ghost_logs.testing.episodes import write_synthetic_episode
 
 
 @pytest.fixture
@@ -149,7 +156,7 @@ def test_load_missing_or_foreign_split(indexed):
 
 
 def test_index_mirrors_splits_into_the_catalog(indexed):
-    from ghost_logs.catalog import Catalog
+    from ghost_logs.catalog.catalog import Catalog
 
     create_split(indexed, "s", "true", val_frac=0.5)
     index_workspace(indexed)

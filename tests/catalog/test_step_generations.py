@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import polars as pl
 
-from ghost_logs.catalog import Catalog
-from ghost_logs.catalog_steps import MAX_GENERATIONS
-from ghost_logs.indexer import index_workspace
-from ghost_logs.synthetic import write_synthetic_episode
+from ghost_logs.catalog.catalog import Catalog
+from ghost_logs.catalog.indexer import index_workspace
+from ghost_logs.catalog.steps import MAX_GENERATIONS
+from ghost_logs.testing.episodes import write_synthetic_episode
 
 
 def _gens(ws):
@@ -81,7 +81,7 @@ def test_a_reader_with_collected_generations_attached_keeps_reading(ws):
 def test_open_retries_when_a_generation_vanished_under_it(ws, monkeypatch):
     import duckdb
 
-    import ghost_logs.query as query
+    import ghost_logs.catalog.query as query
 
     index_workspace(ws)
     real = query.attach_steps_view

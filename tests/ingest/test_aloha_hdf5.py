@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 import yaml
 
-from ghost_logs.cli import main
+from ghost_logs.cli.main import main
 from ghost_logs.errors import IngestError
 from ghost_logs.geometry import keypoints_from_gripper_pose
 from ghost_logs.ingest import common
 from ghost_logs.ingest.aloha_hdf5 import ALOHA_JOINT_NAMES, ingest_aloha_hdf5
 from ghost_logs.ingest.common import pose_matrix
-from ghost_logs.reader import EpisodeReader
-from ghost_logs.records import SubGoal
+from ghost_logs.log.reader import EpisodeReader
+from ghost_logs.log.records import SubGoal
 
 W, H, T = 32, 24, 25
 K = [[30.0, 0.0, 15.5], [0.0, 30.0, 11.5], [0.0, 0.0, 1.0]]
@@ -214,7 +214,7 @@ def test_subgoals_follow_the_leaders_gripper_command(tmp_path, monkeypatch):
 
 def test_wrist_camera_is_calibrated_by_its_mount(tmp_path):
     """ALOHA's wrist cameras move with the gripper: calibrated by parent_frame ee + T_parent_optical."""
-    from ghost_logs.check import check_file
+    from ghost_logs.log.check import check_file
 
     h5 = write_h5(tmp_path / "e.hdf5", cams=("cam_high", "cam_right_wrist"), depth=False)
     calib = yaml.safe_load(write_calib(tmp_path, cams=("cam_high",)).read_text())

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import yaml
 
-from ghost_logs.cli import main
+from ghost_logs.cli.main import main
 from ghost_logs.errors import IngestError
 from ghost_logs.ingest.human_video import ingest_human_video
-from ghost_logs.reader import EpisodeReader
+from ghost_logs.log.reader import EpisodeReader
 
 W, H, N = 32, 24, 20
 K = [[30.0, 0.0, 15.5], [0.0, 30.0, 11.5], [0.0, 0.0, 1.0]]

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import yaml
 
-from ghost_logs.cli import main
+from ghost_logs.cli.main import main
 from ghost_logs.errors import IngestError
 from ghost_logs.geometry import keypoints_from_gripper_pose, rotation_6d_from_matrix
 from ghost_logs.ingest import common
 from ghost_logs.ingest.rosbag import ingest_rosbag
-from ghost_logs.reader import EpisodeReader
-from ghost_logs.records import SubGoal
+from ghost_logs.log.reader import EpisodeReader
+from ghost_logs.log.records import SubGoal
 from tests.ingest import bags
 from tests.ingest.bags import BagSpec, mapping_dict, write_bag
 

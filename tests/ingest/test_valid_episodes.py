@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import yaml
 
-from ghost_logs.check import check_file
 from ghost_logs.ingest import ingest_aloha_hdf5, ingest_human_video, ingest_rosbag
+from ghost_logs.log.check import check_file
 from tests.ingest.bags import BagSpec, mapping_dict, write_bag
 from tests.ingest.test_aloha_hdf5 import write_calib, write_h5
 from tests.ingest.test_human_video import make_demo

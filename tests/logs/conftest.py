@@ -3,8 +3,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ghost_logs.records import CameraSpec, EpisodeInfo
-from ghost_logs.synthetic import look_at, write_synthetic_episode
+from ghost_logs.log.records import CameraSpec, EpisodeInfo
+from ghost_logs.testing.episodes import look_at, write_synthetic_episode
 
 
 def make_camera(name: str, fmt: str = "png", w: int = 32, h: int = 24, depth: bool = True) -> CameraSpec:

@@ -6,9 +6,9 @@ import sys
 
 import numpy as np
 
-from ghost_logs.records import EpisodeInfo
-from ghost_logs.synthetic import default_cameras
-from ghost_logs.writer import EpisodeWriter
+from ghost_logs.log.records import EpisodeInfo
+from ghost_logs.log.writer import EpisodeWriter
+from ghost_logs.testing.episodes import default_cameras
 
 path = sys.argv[1]
 cams = default_cameras(64, 48)

@@ -63,7 +63,7 @@ def test_reader_raises_one_clear_error(bad_inputs, name):
 @pytest.mark.parametrize("command", ["info", "check"])
 def test_cli_prints_one_line_and_no_traceback(bad_inputs, command):
     for name, (path, message) in bad_inputs.items():
-        out = subprocess.run([sys.executable, "-m", "ghost_logs.cli", "logs", command, str(path)],
+        out = subprocess.run([sys.executable, "-m", "ghost_logs.cli.main", "logs", command, str(path)],
                              capture_output=True, text=True, timeout=60)
         assert out.returncode != 0, name
         text = out.stdout + out.stderr
@@ -77,10 +77,10 @@ def test_check_names_a_camera_without_calibration(tmp_path):
     import numpy as np
     from mcap.writer import Writer as McapWriter
 
-    from ghost_logs import messages as m
-    from ghost_logs.check import check_file
-    from ghost_logs.synthetic import write_synthetic_episode
-    from ghost_logs.writer import header
+    from ghost_logs.log import messages as m
+    from ghost_logs.log.check import check_file
+    from ghost_logs.log.writer import header
+    from ghost_logs.testing.episodes import write_synthetic_episode
 
     src = write_synthetic_episode(tmp_path / "src.mcap", num_steps=3, seed=0)
     # Re-write the file with one extra image stream, for a camera `wrist` that has no calibration.

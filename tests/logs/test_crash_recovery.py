@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from ghost_logs import EpisodeReader, LogFormatError
-from ghost_logs.check import check_file
-from ghost_logs.cli import main
-from ghost_logs.recover import recover
+from ghost_logs.cli.main import main
+from ghost_logs.log.check import check_file
+from ghost_logs.log.recover import recover
 
 
 def test_sigkill_mid_episode_then_recover(tmp_path, capsys):
@@ -63,9 +63,9 @@ def test_recover_refuses_garbage(tmp_path):
 
 def test_recover_with_no_complete_step_keeps_only_calibration(tmp_path):
     """Killed before the first small chunk: the result is valid, with 0 steps and its calibration."""
-    from ghost_logs.records import EpisodeInfo
-    from ghost_logs.synthetic import default_cameras
-    from ghost_logs.writer import EpisodeWriter
+    from ghost_logs.log.records import EpisodeInfo
+    from ghost_logs.log.writer import EpisodeWriter
+    from ghost_logs.testing.episodes import default_cameras
 
     path = tmp_path / "early.mcap"
     cams = default_cameras(32, 24)

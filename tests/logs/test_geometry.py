@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from ghost_logs import geometry as g
-from ghost_logs.synthetic import look_at
+from ghost_logs.testing.episodes import look_at
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:

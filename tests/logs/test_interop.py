@@ -14,8 +14,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_types_from_msg, get_typestore
 from rosbags.typesys.stores import Stores
 
-from ghost_logs.records import GoalPrediction
-from ghost_logs.synthetic import write_synthetic_episode
+from ghost_logs.log.records import GoalPrediction
+from ghost_logs.testing.episodes import write_synthetic_episode
 
 RERUN = Path(sys.executable).with_name("rerun")
 
@@ -73,8 +73,8 @@ def _deps(text: str) -> dict:
 def test_goal_predictions_decode_with_mcap_ros2(tmp_path):
     import numpy as np
 
-    from ghost_logs.records import EpisodeInfo
-    from ghost_logs.writer import EpisodeWriter
+    from ghost_logs.log.records import EpisodeInfo
+    from ghost_logs.log.writer import EpisodeWriter
 
     path = tmp_path / "rollout.mcap"
     info = EpisodeInfo(kind="rollout", embodiment="aloha-right", task="mug-in-bin", policy="ghost", checkpoint="c1")

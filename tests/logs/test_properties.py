@@ -9,7 +9,7 @@ from hypothesis.extra.numpy import arrays
 
 from ghost_logs import EpisodeReader, EpisodeWriter
 from ghost_logs.geometry import matrix_from_rotation_6d, rotation_6d_from_matrix
-from ghost_logs.records import EpisodeInfo
+from ghost_logs.log.records import EpisodeInfo
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 

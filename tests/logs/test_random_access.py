@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 
 from ghost_logs import EpisodeReader
-from ghost_logs.synthetic import default_cameras, write_synthetic_episode
+from ghost_logs.testing.episodes import default_cameras, write_synthetic_episode
 
 
 def test_step_k_of_a_long_episode_reads_a_small_part_of_the_file(tmp_path):

@@ -5,7 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from ghost_logs.cli import main
+from ghost_logs.cli.main import main
 
 RERUN = Path(sys.executable).with_name("rerun")
 ENV = {**os.environ, "RERUN_ANALYTICS": "false"}

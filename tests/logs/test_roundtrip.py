@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from ghost_logs import EpisodeReader, EpisodeWriter, WriterError
-from ghost_logs.records import EpisodeOutcome, GoalPrediction, JointState, StepOutcome, SubGoal
+from ghost_logs.log.records import EpisodeOutcome, GoalPrediction, JointState, StepOutcome, SubGoal
 
 from .conftest import make_camera
 
@@ -162,7 +162,7 @@ def test_existing_file_is_not_overwritten(tmp_path, info, episode):
 
 
 def test_bad_records_are_refused():
-    from ghost_logs.records import EpisodeInfo
+    from ghost_logs.log.records import EpisodeInfo
     with pytest.raises(WriterError, match="kind 'demo' is not one of"):
         EpisodeInfo(kind="demo", embodiment="aloha-right", task="t")
     with pytest.raises(WriterError, match="rotation is not orthonormal"):
@@ -174,8 +174,8 @@ def test_bad_records_are_refused():
 
 
 def test_same_input_gives_same_digest_and_different_input_does_not(tmp_path):
-    from ghost_logs.digest import episode_digest
-    from ghost_logs.synthetic import write_synthetic_episode
+    from ghost_logs.log.digest import episode_digest
+    from ghost_logs.testing.episodes import write_synthetic_episode
 
     a = write_synthetic_episode(tmp_path / "a.mcap", num_steps=12, seed=5)
     b = write_synthetic_episode(tmp_path / "b.mcap", num_steps=12, seed=5)
@@ -186,9 +186,9 @@ def test_same_input_gives_same_digest_and_different_input_does_not(tmp_path):
 
 
 def test_wrist_camera_moves_with_the_gripper(tmp_path, info):
-    from ghost_logs.check import check_file
     from ghost_logs.geometry import make_transform
-    from ghost_logs.records import CameraSpec
+    from ghost_logs.log.check import check_file
+    from ghost_logs.log.records import CameraSpec
 
     mount = make_transform(np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]]), np.array([-0.02, 0.0, 0.05]))
     wrist = CameraSpec("wrist", np.array([[20.0, 0, 15.5], [0, 20.0, 11.5], [0, 0, 1]]), 32, 24,

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from ghost_logs.geometry import project_points, rotation_6d_from_matrix, unproject_pixels
-from ghost_logs.reader import EpisodeReader
-from ghost_logs.records import EpisodeInfo
-from ghost_logs.writer import EpisodeWriter
+from ghost_logs.log.reader import EpisodeReader
+from ghost_logs.log.records import EpisodeInfo
+from ghost_logs.log.writer import EpisodeWriter
 from sim.episode import EpisodeConfig, run_episode
 from sim.geometry import top_down_rotation
 from sim.scene import AlohaScene, Layout, SceneConfig

@@ -5,11 +5,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ghost_logs.check import check_file
-from ghost_logs.cli import main
+from ghost_logs.cli.main import main
 from ghost_logs.errors import SimError
 from ghost_logs.geometry import matrix_from_rotation_6d
-from ghost_logs.reader import EpisodeReader
+from ghost_logs.log.check import check_file
+from ghost_logs.log.reader import EpisodeReader
 from ghost_logs.subgoals import extract_subgoals
 from sim.episode import EpisodeConfig, EpisodeResult, run_episode
 from sim.record import episode_seeds, record_episodes

@@ -19,16 +19,16 @@ Register = Callable[[argparse._SubParsersAction], None]
 
 
 # Modules of this package that add commands; each has ``register(subparsers)``.
-_COMMAND_MODULES = ("cli_logs", "cli_catalog", "cli_ingest")
+_COMMAND_MODULES = ("logs", "catalog", "ingest")
 
 
 def _builtin_registrars() -> list[Register]:
     regs: list[Register] = []
     for name in _COMMAND_MODULES:
         try:
-            module = importlib.import_module(f"ghost_logs.{name}")
+            module = importlib.import_module(f"ghost_logs.cli.{name}")
         except ModuleNotFoundError as exc:
-            if exc.name != f"ghost_logs.{name}":
+            if exc.name != f"ghost_logs.cli.{name}":
                 raise
             continue
         regs.append(module.register)

@@ -1,7 +1,7 @@
 """``Catalog``: the one read API over ``<workspace>/catalog.duckdb`` — training and dashboards use it.
 
 Every method takes an optional untrusted ``where`` predicate with bound ``params`` and returns a
-Polars frame. Reads go through one sandboxed read-only connection (see :mod:`ghost_logs.query`),
+Polars frame. Reads go through one sandboxed read-only connection (see :mod:`ghost_logs.catalog.query`),
 kept open because opening one costs ~40 ms. ``ghost index`` replaces the catalog file atomically;
 before each query the catalog checks the file's identity (inode, mtime) and reopens when it was
 replaced, so a long-lived dashboard sees every finished index run and never a half-written one.
@@ -20,10 +20,10 @@ from typing import Any
 import duckdb
 import polars as pl
 
-from ghost_logs.catalog_schema import QUERYABLE_TABLES
+from ghost_logs.catalog.query import run_predicate, sandboxed_connect
+from ghost_logs.catalog.schema import QUERYABLE_TABLES
+from ghost_logs.catalog.workspace import Workspace
 from ghost_logs.errors import CatalogError
-from ghost_logs.query import run_predicate, sandboxed_connect
-from ghost_logs.workspace import Workspace
 
 _ORDER = {
     "episodes": "path",

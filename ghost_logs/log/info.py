@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ghost_logs.reader import EpisodeReader
+from ghost_logs.log.reader import EpisodeReader
 
 
 def episode_info(path: str | Path) -> dict[str, object]:

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ghost_logs import messages as m
 from ghost_logs.errors import LogFormatError
-from ghost_logs.reader import EpisodeReader, decode_color, decode_depth
+from ghost_logs.log import messages as m
+from ghost_logs.log.reader import EpisodeReader, decode_color, decode_depth
 
 _EXPECTED_TYPES = {
     m.TOPIC_TF_STATIC: m.T_TF, m.TOPIC_TF: m.T_TF, m.TOPIC_JOINTS: m.T_JOINT_STATE, m.TOPIC_KEYPOINTS: m.T_KEYPOINTS,

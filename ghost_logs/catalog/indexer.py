@@ -38,8 +38,10 @@ from typing import Any
 import duckdb
 import polars as pl
 
-from ghost_logs.catalog_schema import DDL, EPISODE_TABLES, INDEXES, MAIN_EPISODE_TABLES, SCHEMA_VERSION
-from ghost_logs.catalog_steps import (
+from ghost_logs.catalog.query import sandboxed_connect
+from ghost_logs.catalog.rows import EpisodeRows, FileStat, frame, invalid_rows, read_episode_rows, sha256_file
+from ghost_logs.catalog.schema import DDL, EPISODE_TABLES, INDEXES, MAIN_EPISODE_TABLES, SCHEMA_VERSION
+from ghost_logs.catalog.steps import (
     MAX_GARBAGE_FRACTION,
     MAX_GENERATIONS,
     create_generation,
@@ -47,10 +49,8 @@ from ghost_logs.catalog_steps import (
     literal,
     steps_dir,
 )
-from ghost_logs.episode_rows import EpisodeRows, FileStat, frame, invalid_rows, read_episode_rows, sha256_file
+from ghost_logs.catalog.workspace import Workspace, annotations_path, find_episode_files
 from ghost_logs.errors import CatalogError
-from ghost_logs.query import sandboxed_connect
-from ghost_logs.workspace import Workspace, annotations_path, find_episode_files
 
 HASH_THREADS = 2
 BATCH_FILES = 128  # files per write transaction: bounded memory, one transaction per file group

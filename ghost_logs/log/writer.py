@@ -28,10 +28,10 @@ import numpy as np
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 
-from ghost_logs import messages as m
 from ghost_logs.errors import WriterError
 from ghost_logs.geometry import quat_xyzw_from_matrix
-from ghost_logs.records import (
+from ghost_logs.log import messages as m
+from ghost_logs.log.records import (
     EPISODE_METADATA,
     EPISODE_START_METADATA,
     KEYPOINT_SOURCES,

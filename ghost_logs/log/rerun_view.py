@@ -13,7 +13,7 @@ import numpy as np
 import rerun as rr
 from tqdm import tqdm
 
-from ghost_logs.reader import EpisodeReader
+from ghost_logs.log.reader import EpisodeReader
 
 KEYPOINT_COLORS = np.array([[230, 60, 60], [60, 200, 60], [60, 120, 230], [240, 200, 40]], dtype=np.uint8)
 

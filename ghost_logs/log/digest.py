@@ -8,7 +8,7 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from ghost_logs.records import EPISODE_METADATA, EPISODE_START_METADATA
+from ghost_logs.log.records import EPISODE_METADATA, EPISODE_START_METADATA
 
 # Record fields that say *when* or *which copy*, not *what*.
 WALL_CLOCK_FIELDS = ("recorded_at", "episode_id", "software_version")

@@ -128,7 +128,7 @@ DDL: dict[str, str] = {
         )""",
     # Where each episode's step rows live: steps are ~90% of the catalog's bytes, so they are kept
     # in immutable generation files (catalog.steps/steps-<generation>-<id>.duckdb), one written per
-    # index run; the main file, copied on every run, stays small. See ghost_logs/catalog_steps.py.
+    # index run; the main file, copied on every run, stays small. See ghost_logs/catalog/steps.py.
     "step_generations": """
         CREATE TABLE step_generations (
             generation INTEGER PRIMARY KEY,

@@ -21,12 +21,12 @@ from typing import Any
 import numpy as np
 
 from ghost_logs.atomic import atomic_write_text
-from ghost_logs.catalog import Catalog
-from ghost_logs.catalog_schema import SCHEMA_VERSION
-from ghost_logs.episode_rows import sha256_file
+from ghost_logs.catalog.catalog import Catalog
+from ghost_logs.catalog.query import check_predicate
+from ghost_logs.catalog.rows import sha256_file
+from ghost_logs.catalog.schema import SCHEMA_VERSION
+from ghost_logs.catalog.workspace import Workspace, annotations_path
 from ghost_logs.errors import CatalogError
-from ghost_logs.query import check_predicate
-from ghost_logs.workspace import Workspace, annotations_path
 
 FORMAT = "ghost.split/1"
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")

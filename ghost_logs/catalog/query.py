@@ -25,8 +25,8 @@ from typing import Any
 import duckdb
 import polars as pl
 
-from ghost_logs.catalog_schema import QUERYABLE_TABLES
-from ghost_logs.catalog_steps import attach_steps_view, literal
+from ghost_logs.catalog.schema import QUERYABLE_TABLES
+from ghost_logs.catalog.steps import attach_steps_view, literal
 from ghost_logs.errors import QueryError
 
 MAX_PREDICATE_CHARS = 10_000

@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from ghost_logs.annotations import read_annotations
+from ghost_logs.catalog.annotations import read_annotations
 from ghost_logs.errors import GhostError
-from ghost_logs.records import EpisodeRecord
+from ghost_logs.log.records import EpisodeRecord
 
 KP = pl.Array(pl.Float64, (4, 3))
 
@@ -151,7 +151,7 @@ def _kp_or_none(a: np.ndarray) -> list[list[float]] | None:
 
 def read_episode_rows(st: FileStat, now: _dt.datetime | None = None) -> EpisodeRows:
     """Read one file. Never raises for a bad file: it becomes an ``invalid`` row with the reason."""
-    from ghost_logs.reader import UnclosedEpisodeError
+    from ghost_logs.log.reader import UnclosedEpisodeError
 
     now = now or _dt.datetime.now(_dt.UTC)
     try:
@@ -168,7 +168,7 @@ def read_episode_rows(st: FileStat, now: _dt.datetime | None = None) -> EpisodeR
 
 
 def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
-    from ghost_logs.reader import EpisodeReader  # heavy import (cv2); only the indexer needs it
+    from ghost_logs.log.reader import EpisodeReader  # heavy import (cv2); only the indexer needs it
 
     with EpisodeReader(st.path) as r:
         rec = r.record

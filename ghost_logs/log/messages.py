@@ -56,7 +56,7 @@ def optical_frame(cam: str) -> str:
 
 def msg_definitions() -> dict[str, str]:
     """``{type name: .msg text}`` of the platform's own message types."""
-    folder = resources.files("ghost_logs") / "msg"
+    folder = resources.files("ghost_logs.log") / "msg"
     return {
         f"{GHOST_PACKAGE}/msg/{name}": (folder / f"{name}.msg").read_text(encoding="utf-8")
         for name in GHOST_TYPES

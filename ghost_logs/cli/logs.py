@@ -6,9 +6,9 @@ import argparse
 import json
 import sys
 
-from ghost_logs.check import check_file
-from ghost_logs.inspect import episode_info, format_info
-from ghost_logs.recover import recover
+from ghost_logs.log.check import check_file
+from ghost_logs.log.info import episode_info, format_info
+from ghost_logs.log.recover import recover
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -41,7 +41,7 @@ def _recover(args: argparse.Namespace) -> int:
 def _view(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ghost_logs.rerun_view import export_rrd
+    from ghost_logs.log.rerun_view import export_rrd
 
     out = Path(args.rrd) if args.rrd else Path(args.file).with_suffix(".rrd")
     export_rrd(args.file, out, images=not args.no_images, every=args.every)
@@ -54,7 +54,7 @@ def _synth(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from ghost_logs.synthetic import write_synthetic_episode
+    from ghost_logs.testing.episodes import write_synthetic_episode
 
     out = Path(args.workspace) / "episodes"
     for i in tqdm(range(args.episodes), desc="synthetic episodes", unit="ep"):

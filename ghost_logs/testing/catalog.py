@@ -9,10 +9,10 @@ import duckdb
 import numpy as np
 import polars as pl
 
-from ghost_logs.catalog_schema import DDL, INDEXES, SCHEMA_VERSION
-from ghost_logs.catalog_steps import create_generation, steps_dir
-from ghost_logs.episode_rows import SCHEMAS
-from ghost_logs.workspace import Workspace
+from ghost_logs.catalog.rows import SCHEMAS
+from ghost_logs.catalog.schema import DDL, INDEXES, SCHEMA_VERSION
+from ghost_logs.catalog.steps import create_generation, steps_dir
+from ghost_logs.catalog.workspace import Workspace
 
 TASKS = ("mug-in-bin", "plate-on-table", "plate-in-bin", "mug-on-table")
 EMBODIMENTS = ("aloha-right", "human-hand")

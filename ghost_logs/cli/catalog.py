@@ -9,8 +9,8 @@ from typing import Any
 
 import polars as pl
 
+from ghost_logs.catalog.workspace import DEFAULT_WORKSPACE
 from ghost_logs.errors import CatalogError
-from ghost_logs.workspace import DEFAULT_WORKSPACE
 
 
 def parse_params(items: list[str] | None) -> dict[str, Any]:
@@ -56,7 +56,7 @@ def format_table(df: pl.DataFrame, max_width: int = 60) -> str:
 
 
 def _index(args: argparse.Namespace) -> int:
-    from ghost_logs.indexer import index_workspace
+    from ghost_logs.catalog.indexer import index_workspace
 
     def progress(i: int, n: int, key: str) -> None:
         if n >= 20 and (i % 50 == 0 or i == n):
@@ -71,7 +71,7 @@ def _index(args: argparse.Namespace) -> int:
 
 
 def _episodes(args: argparse.Namespace) -> int:
-    from ghost_logs.catalog import Catalog
+    from ghost_logs.catalog.catalog import Catalog
 
     with Catalog(args.workspace) as cat:
         cols = args.columns.split(",") if args.columns else None
@@ -83,7 +83,7 @@ def _episodes(args: argparse.Namespace) -> int:
 
 
 def _split_create(args: argparse.Namespace) -> int:
-    from ghost_logs.splits import create_split
+    from ghost_logs.catalog.splits import create_split
 
     s = create_split(args.workspace, args.name, args.where, parse_params(args.param), val_frac=args.val_frac,
                      seed=args.seed, stratify=None if args.stratify == "none" else args.stratify,
@@ -94,7 +94,7 @@ def _split_create(args: argparse.Namespace) -> int:
 
 
 def _split_list(args: argparse.Namespace) -> int:
-    from ghost_logs.splits import list_splits, load_split
+    from ghost_logs.catalog.splits import list_splits, load_split
 
     for name in list_splits(args.workspace):
         d = load_split(args.workspace, name).data
@@ -104,7 +104,7 @@ def _split_list(args: argparse.Namespace) -> int:
 
 
 def _split_show(args: argparse.Namespace) -> int:
-    from ghost_logs.splits import load_split
+    from ghost_logs.catalog.splits import load_split
 
     d = load_split(args.workspace, args.name).data
     if args.json:
@@ -122,7 +122,7 @@ def _split_show(args: argparse.Namespace) -> int:
 
 
 def _split_check(args: argparse.Namespace) -> int:
-    from ghost_logs.splits import check_split
+    from ghost_logs.catalog.splits import check_split
 
     result = check_split(args.workspace, args.name, full=args.full)
     print(result.summary())
@@ -130,11 +130,11 @@ def _split_check(args: argparse.Namespace) -> int:
 
 
 def _annotate(args: argparse.Namespace) -> int:
-    from ghost_logs.annotations import annotate
+    from ghost_logs.catalog.annotations import annotate
 
     episode = args.episode
     if not episode.endswith(".mcap"):  # an episode id: find its file through the catalog
-        from ghost_logs.catalog import Catalog
+        from ghost_logs.catalog.catalog import Catalog
 
         with Catalog(args.workspace) as cat:
             hits = cat.episodes("episode_id = $id", {"id": episode}, columns=["path"])
@@ -147,7 +147,7 @@ def _annotate(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from ghost_logs.catalog_export import export_parquet
+    from ghost_logs.catalog.export import export_parquet
 
     part = None if args.partition_by == "none" else args.partition_by
     counts = export_parquet(args.workspace, args.out, partition_by=part, overwrite=args.overwrite)

@@ -22,10 +22,10 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from ghost_logs import messages as m
 from ghost_logs.errors import LogFormatError
 from ghost_logs.geometry import matrix_from_quat_xyzw
-from ghost_logs.records import (
+from ghost_logs.log import messages as m
+from ghost_logs.log.records import (
     EPISODE_METADATA,
     EPISODE_START_METADATA,
     MOUNT_FRAMES,

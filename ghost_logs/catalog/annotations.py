@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from ghost_logs.atomic import atomic_write_text
+from ghost_logs.catalog.workspace import annotations_path
 from ghost_logs.errors import CatalogError
-from ghost_logs.workspace import annotations_path
 
 FORMAT = "ghost.annotations/1"
 
@@ -89,7 +89,9 @@ def annotate(
     Returns the sidecar path. The episode file is opened only to learn its id, step count and
     recorded annotations. The next ``ghost index`` re-reads this episode's sub-goals.
     """
-    from ghost_logs.reader import EpisodeReader  # the reader pulls in cv2; keep `import` of this module light
+    from ghost_logs.log.reader import (
+        EpisodeReader,  # the reader pulls in cv2; keep `import` of this module light
+    )
 
     ep = Path(episode)
     with EpisodeReader(ep) as r:

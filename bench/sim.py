@@ -1,8 +1,8 @@
 """Recording speed: steps/s of a recorded episode vs the bare loop (same MuJoCo steps and renders,
-nothing logged). ``python -m sim.bench [--task T] [--seed S] [--repeats N] [--width W --height H]``.
+nothing logged). ``python -m bench.sim [--task T] [--seed S] [--repeats N] [--width W --height H]``.
 
 Both runs execute the identical episode (same seed, so the same commands, physics and renders);
-the only difference is the :class:`~ghost_logs.writer.EpisodeWriter` (JPEG/PNG encoding, CDR
+the only difference is the :class:`~ghost_logs.log.writer.EpisodeWriter` (JPEG/PNG encoding, CDR
 serialisation, zstd chunks, disk), run on a background thread (the default) or inline. Each
 variant runs ``repeats`` times, interleaved, and the best time of each is kept so that one busy
 spell of a shared machine does not decide the ratio. ``--profile`` prints where the inline
@@ -40,7 +40,7 @@ def bench(task: str = "mug-in-bin", seed: int = 0, repeats: int = 5, width: int 
     prof = cProfile.Profile() if profile else None
     # Time spent inside EpisodeWriter.write_step on the inline runs: a load-independent measure of
     # what logging costs per step (the wall-clock ratio swings +-10 % on a shared 2-core machine).
-    from ghost_logs.writer import EpisodeWriter
+    from ghost_logs.log.writer import EpisodeWriter
 
     original = EpisodeWriter.write_step
     write_s = [0.0]

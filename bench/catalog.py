@@ -1,4 +1,4 @@
-"""Catalog benchmarks: ``python -m ghost_logs.bench_catalog [--episodes 200] [--catalog-rows 100000]``.
+"""Catalog benchmarks: ``python -m bench.catalog [--episodes 200] [--catalog-rows 100000]``.
 
 Prints timings and ratios (never asserts on them):
 
@@ -21,7 +21,7 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from ghost_logs import messages as m
+from ghost_logs.log import messages as m
 
 SMALL_TOPICS = [m.TOPIC_KEYPOINTS, m.TOPIC_ACTION, m.TOPIC_SUBGOALS, m.TOPIC_EVENTS, m.TOPIC_GOAL, m.TOPIC_TF_STATIC]
 
@@ -47,9 +47,9 @@ def read_small_topics_directly(path: Path, decode: bool) -> int:
 
 
 def bench_index(num_episodes: int, steps: int, add: int, image_size: tuple[int, int] = (64, 48)) -> None:
-    from ghost_logs.episode_rows import sha256_file
-    from ghost_logs.indexer import index_workspace
-    from ghost_logs.synthetic import default_cameras, write_synthetic_episode
+    from ghost_logs.catalog.indexer import index_workspace
+    from ghost_logs.catalog.rows import sha256_file
+    from ghost_logs.testing.episodes import default_cameras, write_synthetic_episode
 
     cams = default_cameras(*image_size)
 
@@ -131,9 +131,9 @@ def bench_index(num_episodes: int, steps: int, add: int, image_size: tuple[int, 
 
 
 def bench_split_query(rows: int, repeats: int) -> None:
-    from ghost_logs.catalog import Catalog
-    from ghost_logs.catalog_synthetic import synthetic_catalog
-    from ghost_logs.splits import _SPLIT_COLUMNS, create_split
+    from ghost_logs.catalog.catalog import Catalog
+    from ghost_logs.catalog.splits import _SPLIT_COLUMNS, create_split
+    from ghost_logs.testing.catalog import synthetic_catalog
 
     root = Path(tempfile.mkdtemp(prefix="ghost-bench-split-"))
     try:
@@ -168,9 +168,9 @@ def bench_split_query(rows: int, repeats: int) -> None:
 
 
 def bench_steps_scale(rows: int, steps_per_episode: int, repeats: int) -> None:
-    from ghost_logs.catalog import Catalog
-    from ghost_logs.catalog_steps import steps_dir
-    from ghost_logs.catalog_synthetic import synthetic_catalog
+    from ghost_logs.catalog.catalog import Catalog
+    from ghost_logs.catalog.steps import steps_dir
+    from ghost_logs.testing.catalog import synthetic_catalog
 
     root = Path(tempfile.mkdtemp(prefix="ghost-bench-steps-"))
     try:

@@ -17,7 +17,7 @@ from ghost_logs.geometry import (
     project_points,
     rotation_6d_from_matrix,
 )
-from ghost_logs.records import (
+from ghost_logs.log.records import (
     CameraSpec,
     EpisodeInfo,
     EpisodeOutcome,
@@ -25,7 +25,7 @@ from ghost_logs.records import (
     StepOutcome,
     SubGoal,
 )
-from ghost_logs.writer import EpisodeWriter
+from ghost_logs.log.writer import EpisodeWriter
 
 OPEN_M, CLOSED_M = 0.08, 0.02
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import duckdb
 
-from ghost_logs.catalog_schema import STEPS_DDL
+from ghost_logs.catalog.schema import STEPS_DDL
 
 STEPS_DIRNAME = "catalog.steps"
 MAX_GENERATIONS = 8

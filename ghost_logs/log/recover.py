@@ -20,11 +20,11 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 
-from ghost_logs import messages as m
 from ghost_logs.errors import LogFormatError
-from ghost_logs.reader import EpisodeReader
-from ghost_logs.records import EPISODE_METADATA, EPISODE_START_METADATA, STEP_TIMES_ATTACHMENT
-from ghost_logs.writer import PROFILE
+from ghost_logs.log import messages as m
+from ghost_logs.log.reader import EpisodeReader
+from ghost_logs.log.records import EPISODE_METADATA, EPISODE_START_METADATA, STEP_TIMES_ATTACHMENT
+from ghost_logs.log.writer import PROFILE
 
 STATIC_TOPICS = (m.TOPIC_TF_STATIC, m.TOPIC_LANGUAGE)
 
