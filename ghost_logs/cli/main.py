@@ -43,7 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
     for register in _builtin_registrars():
         register(sub)
     for ep in sorted(entry_points(group="ghost.commands"), key=lambda e: e.name):
-        ep.load()(sub)
+        try:
+            ep.load()(sub)
+        except Exception as exc:  # a broken plugin must not take the other commands down with it
+            print(f"ghost: warning: command group {ep.name!r} ({ep.value}) failed to load: {exc}", file=sys.stderr)
     return parser
 
 
