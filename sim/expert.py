@@ -17,8 +17,9 @@ import numpy as np
 from ghost_logs.errors import SimError
 from ghost_logs.geometry import rotation_6d_from_matrix
 from sim.geometry import slerp_rotation, top_down_rotation
-from sim.objects import PROPS
-from sim.scene import GRASP_CENTRE_X, GRIPPER_BASE_X, MAX_OPENING_M, AlohaScene
+from sim.model import GRASP_CENTRE_X, GRIPPER_BASE_X, MAX_OPENING_M
+from sim.objects import PROPS, Receptacle
+from sim.scene import AlohaScene
 
 ROBOT_BASE_XY = np.array([0.469, 0.5])  # right arm base; plates are pinched at the rim facing it
 
@@ -144,6 +145,10 @@ class Planner:
         p[:2] += self.rng.normal(0, self.cfg.aim_noise_m, 2)
         return p, yaw, prop.grasp_width_m
 
+    def target_receptacle(self) -> Receptacle:
+        """Where the demonstrator believes the object goes (the task's receptacle, as placed)."""
+        return self.scene.receptacle
+
     def run(self, start_pos: np.ndarray, start_R: np.ndarray) -> Iterator[Command]:
         cfg, rng, sc = self.cfg, self.rng, self.scene
         self.pos, self.R = start_pos.copy(), start_R.copy()
@@ -166,13 +171,14 @@ class Planner:
             yield from self.move(noisy, R_grasp, pre_open)
             yield from self.move(hover, min_steps=3)
         yield from self.move(g, min_steps=int(rng.integers(8, 13)))
-        yield from self.gripper(0.0 if not self.human else max(width - 0.004, 0.0), True)
+        yield from self.gripper(0.0, True)  # the hand's fingers stop at the object (AlohaScene.close_hand)
         # lift to a carry height that clears the receptacle with the object hanging below
-        rec = sc.receptacle
+        rec = self.target_receptacle()
         prop = PROPS[sc.layout.target]
         obj = sc.prop_pos(prop.name)
         hang = self.pos[2] - obj[2]  # grasp centre above the object's bottom, as held
-        carry_z = max(0.17, rec.wall_top_z_m + hang + 0.05)
+        walls = max([rec.wall_top_z_m] + [r.wall_top_z_m for r in sc.receptacles.values()])
+        carry_z = max(0.17, walls + hang + 0.05)
         yield from self.move(np.array([self.pos[0], self.pos[1], carry_z]), min_steps=int(rng.integers(8, 12)))
         # transport above the place point
         in_hand = self.pos[:2] - sc.prop_pos(prop.name)[:2]

@@ -1,15 +1,12 @@
-"""The simulated ALOHA scene: gym-aloha ViperX arms and table, props, cameras, hand.
+"""The simulated ALOHA scene at run time: state, controls, forward kinematics, cameras, hand.
 
-One :class:`AlohaScene` per episode. Robot embodiment: the right arm is driven through a mocap
-weld by absolute end-effector poses, the left arm is parked (welded to a fixed mocap). Human
-embodiment: the arms are not in the model at all (so they are neither rendered nor in the way)
-and a floating, skin-coloured hand of capsules is moved by mocap; it holds an object through a
-weld equality switched on at the grasp, as a stand-in for a human pinch.
+One :class:`AlohaScene` per episode, compiled from :func:`sim.model.build_model`. The human hand
+holds an object through a weld equality that :meth:`AlohaScene.close_hand` switches on only when
+the object is actually between thumb and index (:data:`sim.hand.PINCH_TOLERANCE_M` of the pinch
+centre); otherwise the pinch closes on air and nothing is held.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -17,192 +14,29 @@ import numpy as np
 from ghost_logs.errors import SimError
 from ghost_logs.geometry import intrinsics_from_fovy, make_transform, matrix_from_rotation_6d
 from ghost_logs.log.records import CameraSpec, JointState
-from sim.assets import aloha_assets_dir
-from sim.geometry import MJCAM_TO_OPTICAL, look_at_xyaxes, quat_wxyz_from_matrix
-from sim.objects import PROPS, RECEPTACLES, Prop, Receptacle
+from sim.geometry import MJCAM_TO_OPTICAL, quat_wxyz_from_matrix
+from sim.hand import PINCH_TOLERANCE_M, TOUCH_M, finger_points, hand_keypoints
+from sim.model import (  # noqa: F401 - re-exported: the scene's public names
+    ARM_HOME,
+    ARM_JOINTS,
+    EMBODIMENTS,
+    FINGER_INNER_Y,
+    FINGER_LINK_X,
+    FINGER_Q_RANGE,
+    FINGER_TIP_X,
+    GRASP_CENTRE_X,
+    GRIPPER_BASE_X,
+    MAX_OPENING_M,
+    WORKSPACE_CAMERAS,
+    WRIST_CAMERA,
+    Layout,
+    SceneConfig,
+    build_model,
+)
+from sim.objects import PROPS, Prop, Receptacle
 from sim.render import RgbdRenderer
 
-EMBODIMENTS = ("robot", "human")
-MIN_RESOLUTION, MAX_RESOLUTION = 32, 1280
-
-# Right ViperX gripper geometry, measured from the finger meshes (gripper_link frame: x towards
-# the fingertips). The finger links slide along y; q = finger joint position in [0.021, 0.057].
-FINGER_Q_RANGE = (0.021, 0.057)
-FINGER_INNER_Y = 0.02245      # inner pad face, |y| in the finger-link frame
-FINGER_TIP_X = 0.0803         # a point 5 mm behind the tip, finger-link frame
-FINGER_LINK_X = 0.0687        # finger-link origin in the gripper_link frame
-GRIPPER_BASE_X = 0.064        # back of the fingers, gripper_link frame
-GRASP_CENTRE_X = 0.135        # between the finger pads, gripper_link frame
-MAX_OPENING_M = 2 * (FINGER_Q_RANGE[1] - FINGER_INNER_Y)
-# Finger position gain: gym-aloha uses 200; the active arm squeezes harder so a plate held by its
-# rim does not swing out of the pinch.
-FINGER_KP = 1000
-# ... but not so hard that a tall, light mug is squeezed out sideways: cap the pinch force.
-FINGER_FORCE_N = 14.0
-
-# Home pose of each arm (gym-aloha START_ARM_POSE), joints waist..wrist_rotate.
-ARM_HOME = np.array([0.0, -0.96, 1.16, 0.0, -0.3, 0.0])
-ARM_FRICTIONLOSS = 1.0  # N m, active arm (see build_model)
-ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
-
-# Workspace cameras: in front of the table on either side, like two tripod Kinects.
-WORKSPACE_CAMERAS = {
-    "left": (np.array([-0.20, 0.08, 0.46]), np.array([0.08, 0.54, 0.03])),
-    "right": (np.array([0.36, 0.06, 0.46]), np.array([0.06, 0.55, 0.03])),
-}
-WRIST_CAMERA = "wrist"
-# Wrist camera on the gripper, above the fingers looking along them (gripper_link frame).
-WRIST_CAM_POS = np.array([-0.02, 0.0, 0.09])
-WRIST_CAM_TARGET = np.array([0.26, 0.0, 0.0])
-
-NEAR_PLANE_M = 0.01
-SKIN_RGBA = "0.87 0.68 0.56 1"
-# Hand geometry (hand frame, same convention as the gripper: x towards the fingertips, y across the pinch).
-HAND_FINGER_BASE_Y = 0.018
-HAND_FINGER_LEN = 0.07
-HAND_FINGER_BASE_X = 0.03
-HAND_GRASP_BACK = 0.012       # grasp centre sits this far behind the tip midpoint
-
-
-@dataclass
-class SceneConfig:
-    """Scene and rendering settings. Defaults are sized for software OpenGL on a laptop CPU."""
-
-    width: int = 160                 # pixels, all cameras
-    height: int = 120
-    control_hz: float = 15.0
-    substeps: int = 30               # physics steps per control step -> timestep 1/450 s
-    render: bool = True
-    workspace_fovy_deg: float = 58.0  # Azure Kinect colour, vertical
-    wrist_fovy_deg: float = 58.0      # RealSense D405-like
-    depth_far_m: float = 3.0          # depth beyond this is logged as 0 (invalid/far)
-    jpeg_quality: int = 90
-
-    def __post_init__(self) -> None:
-        for what, v in (("width", self.width), ("height", self.height)):
-            if not isinstance(v, int | np.integer) or not MIN_RESOLUTION <= v <= MAX_RESOLUTION:
-                raise SimError(
-                    f"camera {what} {v!r} is not valid: use an integer from {MIN_RESOLUTION} to {MAX_RESOLUTION} "
-                    f"pixels (default {SceneConfig.width}x{SceneConfig.height})"
-                )
-        if not self.control_hz > 0:
-            raise SimError(f"control_hz must be positive, got {self.control_hz}")
-        if self.substeps < 1:
-            raise SimError(f"substeps must be >= 1, got {self.substeps}")
-        if not 0 < self.workspace_fovy_deg < 170 or not 0 < self.wrist_fovy_deg < 170:
-            raise SimError("camera fovy must lie in (0, 170) degrees")
-
-    @property
-    def timestep_s(self) -> float:
-        return 1.0 / (self.control_hz * self.substeps)
-
-
-@dataclass
-class Layout:
-    """Where the props are at the start of an episode: ``{name: (x, y, yaw_rad)}``."""
-
-    props: dict[str, tuple[float, float, float]]
-    receptacle: str
-    target: str
-    extra: dict[str, float] = field(default_factory=dict)
-
-
-def _fmt(v: np.ndarray) -> str:
-    return " ".join(f"{x:.6f}" for x in np.asarray(v, float).ravel())
-
-
-def _scene_xml(layout: Layout, embodiment: str, cfg: SceneConfig) -> str:
-    A = aloha_assets_dir()
-    props = "\n    ".join(PROPS[n].body_xml(np.array(p[:2]), p[2]) for n, p in layout.props.items())
-    rec = RECEPTACLES[layout.receptacle].body_xml()
-    cams = []
-    for name, (pos, target) in WORKSPACE_CAMERAS.items():
-        xy = look_at_xyaxes(pos, target, np.array([0.0, 0.0, 1.0]))
-        cams.append(f'<camera name="{name}" pos="{_fmt(pos)}" xyaxes="{_fmt(xy)}" fovy="{cfg.workspace_fovy_deg}"/>')
-    cams_xml = "\n    ".join(cams)
-    if embodiment == "robot":
-        robot_assets = f'<include file="{A}/vx300s_dependencies.xml"/>'
-        robot = f"""<include file="{A}/vx300s_left.xml"/>
-    <include file="{A}/vx300s_right.xml"/>
-    <body mocap="true" name="mocap_left" pos="-0.2 0.5 0.3"/>
-    <body mocap="true" name="mocap_right" pos="0.2 0.5 0.3"/>"""
-        # relpose given explicitly: the mocap pose *is* the gripper_link pose target.
-        equality = """<weld body1="mocap_left" body2="vx300s_left/gripper_link" relpose="0 0 0 1 0 0 0" solref="0.01 1" solimp="0.9 0.95 0.001"/>
-    <weld body1="mocap_right" body2="vx300s_right/gripper_link" relpose="0 0 0 1 0 0 0" solref="0.01 1" solimp="0.9 0.95 0.001"/>"""
-        actuators = f"""<position ctrllimited="true" ctrlrange="0.021 0.057" joint="vx300s_left/left_finger" kp="200"/>
-    <position ctrllimited="true" ctrlrange="-0.057 -0.021" joint="vx300s_left/right_finger" kp="200"/>
-    <position ctrllimited="true" ctrlrange="0.021 0.057" joint="vx300s_right/left_finger" kp="{FINGER_KP}" forcelimited="true" forcerange="-{FINGER_FORCE_N} {FINGER_FORCE_N}"/>
-    <position ctrllimited="true" ctrlrange="-0.057 -0.021" joint="vx300s_right/right_finger" kp="{FINGER_KP}" forcelimited="true" forcerange="-{FINGER_FORCE_N} {FINGER_FORCE_N}"/>"""
-    else:
-        robot_assets = ""
-        # Visual-only capsules (no contacts): the hand holds objects through the welds below.
-        vis = f'contype="0" conaffinity="0" rgba="{SKIN_RGBA}"'
-        robot = f"""<body mocap="true" name="hand_palm" pos="0.2 0.45 0.3">
-      <geom name="hand/palm" type="box" size="0.012 0.03 0.04" pos="0 0 -0.01" {vis}/>
-      <geom name="hand/forearm" type="capsule" size="0.024" fromto="-0.03 0 -0.02 -0.3 0 -0.12" {vis}/>
-    </body>
-    <body mocap="true" name="hand_thumb" pos="0.2 0.45 0.3">
-      <geom name="hand/thumb" type="capsule" size="0.009" fromto="0 0 0 {HAND_FINGER_LEN} 0 0" {vis}/>
-    </body>
-    <body mocap="true" name="hand_index" pos="0.2 0.45 0.3">
-      <geom name="hand/index" type="capsule" size="0.008" fromto="0 0 0 {HAND_FINGER_LEN} 0 0" {vis}/>
-    </body>"""
-        equality = "\n    ".join(
-            f'<weld name="attach_{n}" body1="hand_palm" body2="{n}" active="false" solref="0.005 1"/>' for n in layout.props
-        )
-        actuators = ""
-    return f"""<mujoco model="ghost_aloha_{embodiment}">
-  <compiler meshdir="{A}" angle="radian"/>
-  <option timestep="{cfg.timestep_s:.8f}"/>
-  <include file="{A}/scene.xml"/>
-  {robot_assets}
-  <visual><quality shadowsize="0" offsamples="0"/><global offwidth="{max(cfg.width, 640)}" offheight="{max(cfg.height, 480)}"/></visual>
-  <worldbody>
-    {robot}
-    {rec}
-    {props}
-    {cams_xml}
-  </worldbody>
-  <equality>
-    {equality}
-  </equality>
-  <actuator>
-    {actuators}
-  </actuator>
-</mujoco>"""
-
-
-def build_model(layout: Layout, embodiment: str, cfg: SceneConfig) -> mujoco.MjModel:
-    """Compose the MJCF (gym-aloha files included from the installed package) and compile it."""
-    if embodiment not in EMBODIMENTS:
-        raise SimError(f"embodiment {embodiment!r} is not valid; choose one of {', '.join(EMBODIMENTS)}")
-    spec = mujoco.MjSpec.from_string(_scene_xml(layout, embodiment, cfg))
-    # gym-aloha's own cameras are not used (and some target arm bodies the human scene lacks).
-    for cam in list(spec.cameras):
-        if cam.name not in WORKSPACE_CAMERAS:
-            spec.delete(cam)
-    if embodiment == "robot":
-        # gym-aloha's joint friction (30-60 N m) is tuned for its joint-space position control;
-        # against a mocap weld it makes the gripper lag and tilt by ~15 deg in transport, which
-        # swings held mugs out of line. A servo-driven follower holds its pose: keep it small.
-        for j in ARM_JOINTS:
-            spec.joint(f"vx300s_right/{j}").frictionloss = ARM_FRICTIONLOSS
-        d = WRIST_CAM_TARGET - WRIST_CAM_POS
-        d /= np.linalg.norm(d)
-        up = np.array([0.0, 0.0, 1.0])
-        x = np.cross(d, up)
-        x /= np.linalg.norm(x)
-        y = np.cross(x, d)
-        R = np.stack([x, y, np.cross(x, y)], axis=1)
-        spec.body("vx300s_right/gripper_link").add_camera(
-            name=WRIST_CAMERA, pos=WRIST_CAM_POS.tolist(), quat=quat_wxyz_from_matrix(R).tolist(), fovy=cfg.wrist_fovy_deg
-        )
-    for light in spec.lights:
-        light.castshadow = False
-    model = spec.compile()
-    # gym-aloha's near plane is 0.1 x extent (~0.2 m): it clips the fingers out of the wrist view.
-    model.vis.map.znear = NEAR_PLANE_M / model.stat.extent
-    return model
+HAND_OPEN_M = 0.08
 
 
 class AlohaScene:
@@ -220,7 +54,8 @@ class AlohaScene:
         self.camera_names = list(WORKSPACE_CAMERAS) + ([WRIST_CAMERA] if embodiment == "robot" else [])
         self._renderer: mujoco.Renderer | None = None
         self._rgbd: RgbdRenderer | None = None
-        self.hand_aperture_m = 0.08
+        self.hand_aperture_m = self.commanded_aperture_m = HAND_OPEN_M
+        self.held_aperture_m = 0.0
         self.attached: str | None = None
         if embodiment == "robot":
             self._mocap_r = m.body("mocap_right").mocapid[0]
@@ -239,6 +74,9 @@ class AlohaScene:
             self._mocap_palm = m.body("hand_palm").mocapid[0]
             self._mocap_thumb = m.body("hand_thumb").mocapid[0]
             self._mocap_index = m.body("hand_index").mocapid[0]
+            self._mocap_pinch = m.body("hand_pinch").mocapid[0]
+            self._pinch_geom = m.geom("hand/pinch").id
+            self._thumb_geom, self._index_geom = m.geom("hand/thumb").id, m.geom("hand/index").id
             self._attach_eq = {n: m.equality(f"attach_{n}").id for n in layout.props}
             self.hand_pose = np.eye(4)
         self.reset()
@@ -261,6 +99,8 @@ class AlohaScene:
             d.ctrl[:] = [0.05, -0.05, 0.05, -0.05]
         else:
             self.attached = None
+            self.held_aperture_m = 0.0
+            self.hand_aperture_m = self.commanded_aperture_m = HAND_OPEN_M
             for eq in self._attach_eq.values():
                 d.eq_active[eq] = 0
         mujoco.mj_forward(m, d)
@@ -314,7 +154,7 @@ class AlohaScene:
         Human: palm, thumb tip, index tip, grasp centre (ground truth, before tracker noise)."""
         d = self.data
         if self.embodiment == "human":
-            return self._hand_keypoints(self.hand_pose, self.hand_aperture_m)
+            return hand_keypoints(self.hand_pose, self.hand_aperture_m)
         Rg, pg = d.xmat[self._gripper].reshape(3, 3), d.xpos[self._gripper]
         Rl, pl = d.xmat[self._lfinger].reshape(3, 3), d.xpos[self._lfinger]
         Rr, pr = d.xmat[self._rfinger].reshape(3, 3), d.xpos[self._rfinger]
@@ -346,31 +186,16 @@ class AlohaScene:
         return left, right
 
     # ------------------------------------------------------------------ human hand
-    @staticmethod
-    def _hand_keypoints(T: np.ndarray, aperture_m: float) -> np.ndarray:
-        R, p = T[:3, :3], T[:3, 3]
-        thumb_base, index_base, thumb_tip, index_tip = AlohaScene._finger_points(aperture_m)
-        thumb = p + R @ thumb_tip
-        index = p + R @ index_tip
-        palm = p + R @ np.array([0.0, 0.0, 0.0])
-        centre = 0.5 * (thumb + index) - R[:, 0] * HAND_GRASP_BACK
-        return np.stack([palm, thumb, index, centre])
-
-    @staticmethod
-    def _finger_points(aperture_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        s = np.clip((aperture_m / 2 - HAND_FINGER_BASE_Y) / HAND_FINGER_LEN, -0.5, 0.9)
-        c = np.sqrt(1 - s * s)
-        tb = np.array([HAND_FINGER_BASE_X, -HAND_FINGER_BASE_Y, 0.0])
-        ib = np.array([HAND_FINGER_BASE_X, HAND_FINGER_BASE_Y, 0.0])
-        return tb, ib, tb + HAND_FINGER_LEN * np.array([c, -s, 0.0]), ib + HAND_FINGER_LEN * np.array([c, s, 0.0])
-
     def set_hand(self, T_world_hand: np.ndarray, aperture_m: float) -> None:
-        """Human: place the hand (x towards the fingertips, y across the pinch) with a thumb-index aperture."""
+        """Human: place the hand (x towards the fingertips, y across the pinch) with a commanded
+        thumb-index aperture. Holding an object, the fingers stop at its surface."""
         d = self.data
         R, p = T_world_hand[:3, :3], T_world_hand[:3, 3]
         self.hand_pose = np.array(T_world_hand, float)
-        self.hand_aperture_m = float(aperture_m)
-        tb, ib, tt, it = self._finger_points(aperture_m)
+        self.commanded_aperture_m = float(aperture_m)
+        shown = max(float(aperture_m), self.held_aperture_m) if self.attached else float(aperture_m)
+        self.hand_aperture_m = shown
+        tb, ib, tt, it = finger_points(shown)
         d.mocap_pos[self._mocap_palm] = p
         d.mocap_quat[self._mocap_palm] = quat_wxyz_from_matrix(R)
         for mid, base, tip in ((self._mocap_thumb, tb, tt), (self._mocap_index, ib, it)):
@@ -380,6 +205,37 @@ class AlohaScene:
             Rf = R @ np.stack([x, y, np.cross(x, y)], axis=1)
             d.mocap_pos[mid] = p + R @ base
             d.mocap_quat[mid] = quat_wxyz_from_matrix(Rf)
+        d.mocap_pos[self._mocap_pinch] = hand_keypoints(self.hand_pose, shown)[3]
+
+    def _distance(self, geom: int, prop: str, distmax: float = 0.05) -> float:
+        """Smallest signed distance (m) from ``geom`` to any geom of ``prop``, capped at ``distmax``."""
+        return min(mujoco.mj_geomDistance(self.model, self.data, geom, g, distmax, None) for g in self.prop_geoms[prop])
+
+    def pinch_distance_m(self, prop: str) -> float:
+        """Distance from the pinch centre to ``prop``'s surface (negative: inside it)."""
+        mujoco.mj_kinematics(self.model, self.data)
+        return self._distance(self._pinch_geom, prop)
+
+    def hand_contacts(self, prop: str) -> tuple[bool, bool]:
+        """Whether the thumb / index capsule touches ``prop`` (within :data:`TOUCH_M`)."""
+        mujoco.mj_kinematics(self.model, self.data)
+        return (self._distance(self._thumb_geom, prop) <= TOUCH_M, self._distance(self._index_geom, prop) <= TOUCH_M)
+
+    def close_hand(self) -> str | None:
+        """Human: the pinch closes. Attaches the prop whose surface is within
+        :data:`PINCH_TOLERANCE_M` of the pinch centre (the nearest, if several) and returns its
+        name; with nothing between thumb and index the fingers close on air and it returns None."""
+        mujoco.mj_kinematics(self.model, self.data)
+        near = sorted((self._distance(self._pinch_geom, n), n) for n in self.prop_body)
+        if not near or near[0][0] > PINCH_TOLERANCE_M:
+            self.attach(None)
+            return None
+        prop = near[0][1]
+        # The fingers close until both rest on the object (the hand, not the object, gives way).
+        gap = self._distance(self._thumb_geom, prop) + self._distance(self._index_geom, prop)
+        self.held_aperture_m = float(np.clip(self.hand_aperture_m - gap, 0.0, self.hand_aperture_m))
+        self.attach(prop)
+        return prop
 
     def attach(self, prop: str | None) -> None:
         """Human: hold ``prop`` rigidly in the hand from now on (None releases)."""
@@ -416,7 +272,13 @@ class AlohaScene:
 
     @property
     def receptacle(self) -> Receptacle:
-        return RECEPTACLES[self.layout.receptacle]
+        """The task's receptacle, where this layout placed it."""
+        return self.layout.placed_receptacle(self.layout.receptacle)
+
+    @property
+    def receptacles(self) -> dict[str, Receptacle]:
+        """Every receptacle in the scene, where this layout placed it."""
+        return {n: self.layout.placed_receptacle(n) for n in self.layout.receptacles}
 
     @property
     def target(self) -> Prop:

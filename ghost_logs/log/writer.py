@@ -135,6 +135,7 @@ class EpisodeWriter:
         small_chunk_steps: int = 15,
         jpeg_quality: int = 90,
         overwrite: bool = False,
+        recorded_at: str | None = None,
     ) -> None:
         self.path = Path(path)
         if self.path.exists() and not overwrite:
@@ -157,7 +158,9 @@ class EpisodeWriter:
         self._schemas: dict[str, int] = {}
         self._keypoint_names = list(keypoint_names_for(info.embodiment))
         self._mounted_cameras = [c.name for c in cameras if not c.fixed]
-        self._recorded_at = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+        # Wall-clock date of the recording (ISO 8601; default now, to the second). A simulator
+        # passes just the date so that re-recording a seed the same day gives the same bytes.
+        self._recorded_at = recorded_at or _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
         self._closed = False
 
         self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -37,7 +37,7 @@ class Task:
     def instruction(self, variant: str) -> str:
         raise NotImplementedError
 
-    def sample_layout(self, rng: np.random.Generator, variant: str | None = None) -> Layout:
+    def sample_layout(self, rng: np.random.Generator, variant: str | None = None, layout: str = "default") -> Layout:
         raise NotImplementedError
 
     def check_step(self, index: int, scene: AlohaScene) -> tuple[bool, str]:

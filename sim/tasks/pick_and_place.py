@@ -37,7 +37,7 @@ class PickAndPlace(Task):
         where = "in the bin" if self.receptacle == "bin" else "on the table"
         return f"put the {PROPS[variant].colour} {self.kind} {where}"
 
-    def sample_layout(self, rng: np.random.Generator, variant: str | None = None) -> Layout:
+    def sample_layout(self, rng: np.random.Generator, variant: str | None = None, layout: str = "paper") -> Layout:
         """Target drawn uniformly from the variants; all three props placed without overlap,
         the target first so its distribution does not depend on the others."""
         if variant is None:
@@ -62,7 +62,7 @@ class PickAndPlace(Task):
                 break
         else:  # pragma: no cover - the region fits three props with room to spare
             raise SimError(f"task {self.name}: could not place {', '.join(order)} without overlap")
-        return Layout(props=placed, receptacle=self.receptacle, target=variant)
+        return Layout(props=placed, receptacle=self.receptacle, target=variant, name="paper")
 
     def check_step(self, index: int, scene: AlohaScene) -> tuple[bool, str]:
         s = prop_state(scene, scene.layout.target)
