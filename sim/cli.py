@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from sim.scene import EMBODIMENTS, SceneConfig
+from sim.config import LAYOUTS
+from sim.model import EMBODIMENTS, SceneConfig
 
 
 def _tasks(args: argparse.Namespace) -> int:
@@ -22,7 +23,8 @@ def _record(args: argparse.Namespace) -> int:
 
     paths = record_episodes(
         args.task, args.embodiment, args.episodes, args.seed, args.workspace, args.workers,
-        width=args.width, height=args.height, overwrite=args.overwrite,
+        width=args.width, height=args.height, overwrite=args.overwrite, layout=args.layout,
+        progress=not args.quiet,
     )
     ok = 0
     for p in paths:
@@ -39,12 +41,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.set_defaults(func=_tasks)
     r = simsub.add_parser("record", help="record scripted teleop or simulated human demonstrations")
     r.add_argument("--task", required=True, help="task name (see `ghost sim tasks`)")
-    r.add_argument("--embodiment", choices=EMBODIMENTS, default="robot")
-    r.add_argument("--episodes", type=int, default=1)
+    r.add_argument("--embodiment", choices=EMBODIMENTS, default="robot",
+                   help="robot: the scripted teleoperator on the ALOHA arm; human: the simulated hand")
+    r.add_argument("--episodes", type=int, default=1, help="number of episodes to record")
     r.add_argument("--seed", type=int, default=0, help="command seed; episode seeds derive from it")
     r.add_argument("--workspace", required=True, help="folder; episodes go to WORKSPACE/episodes/")
     r.add_argument("--workers", type=int, default=1, help="processes recording in parallel")
     r.add_argument("--width", type=int, default=SceneConfig.width, help="camera width, pixels")
     r.add_argument("--height", type=int, default=SceneConfig.height, help="camera height, pixels")
+    r.add_argument("--layout", choices=LAYOUTS, default="default",
+                   help="default: bin and toy table both in the scene, mugs and plates; "
+                        "paper: the paper's single receptacle at the centre-back")
     r.add_argument("--overwrite", action="store_true", help="replace existing episode files")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_record)

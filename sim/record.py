@@ -2,9 +2,10 @@
 
 Episode seeds derive from the command's ``seed``: episode ``i`` gets
 ``np.random.SeedSequence(seed).spawn(N)[i].generate_state(1)[0]`` (a uint32), so the same command
-writes the same episodes, and asking for more episodes keeps the first ones unchanged. The
-episode id is a uuid5 of (task, embodiment, episode seed); only wall-clock fields (start time,
-recorded_at) differ between two runs.
+writes the same episodes, and asking for more episodes keeps the first ones unchanged. Log time
+is simulation time and the record keeps only the date, so the same command writes the same bytes
+(on the same day); the episode id is a uuid5 of the task, embodiment, seed and every setting that
+changes the data (``sim.info``).
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ import numpy as np
 from tqdm import tqdm
 
 from ghost_logs.errors import SimError
-from sim.episode import EpisodeConfig, check_seed, run_episode
-from sim.scene import EMBODIMENTS, SceneConfig
+from sim.config import EpisodeConfig, check_seed
+from sim.episode import run_episode
+from sim.model import EMBODIMENTS, SceneConfig
 from sim.tasks import get_task
 
 
@@ -69,10 +71,12 @@ def record_episodes(
     height: int | None = None,
     config: EpisodeConfig | None = None,
     overwrite: bool = False,
+    layout: str | None = None,
     progress: bool = True,
 ) -> list[Path]:
     """Record ``episodes`` demonstrations of ``task`` into ``workspace/episodes/``; returns the paths
-    in episode order. ``workers`` > 1 records in a process pool."""
+    in episode order. ``workers`` > 1 records in a process pool. ``layout`` overrides the config's
+    (``default`` | ``paper``)."""
     get_task(task)  # validates the name, listing the valid ones
     if embodiment not in EMBODIMENTS:
         raise SimError(f"embodiment {embodiment!r} is not valid; choose one of {', '.join(EMBODIMENTS)}")
@@ -81,6 +85,8 @@ def record_episodes(
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise SimError(f"workers must be a positive integer, got {workers!r}")
     cfg = config or EpisodeConfig()
+    if layout is not None:
+        cfg = replace(cfg, layout=layout)  # validated by EpisodeConfig
     if width is not None or height is not None:
         cfg = replace(cfg, scene=SceneConfig(**{**cfg.scene.__dict__, "width": width or cfg.scene.width,
                                                  "height": height or cfg.scene.height}))

@@ -173,16 +173,34 @@ def test_bad_records_are_refused():
         SubGoal(0, 1, "grasp", np.zeros((5, 3)))
 
 
-def test_same_input_gives_same_digest_and_different_input_does_not(tmp_path):
+def test_digest_sees_content_and_log_time_but_not_the_wall_clock(tmp_path, monkeypatch):
+    import datetime as real_dt
+    import types
+
+    import ghost_logs.log.writer as writer_mod
     from ghost_logs.log.digest import episode_digest
     from ghost_logs.testing.episodes import write_synthetic_episode
 
-    a = write_synthetic_episode(tmp_path / "a.mcap", num_steps=12, seed=5)
-    b = write_synthetic_episode(tmp_path / "b.mcap", num_steps=12, seed=5)
-    c = write_synthetic_episode(tmp_path / "c.mcap", num_steps=12, seed=6)
+    t0 = 1_700_000_000_000_000_000
+    a = write_synthetic_episode(tmp_path / "a.mcap", num_steps=12, seed=5, start_time_ns=t0)
+
+    class OtherDay(real_dt.datetime):  # the same episode written on another day
+        @classmethod
+        def now(cls, tz=None):
+            return real_dt.datetime(2031, 5, 6, 7, 8, 9, tzinfo=tz)
+
+    monkeypatch.setattr(writer_mod, "_dt", types.SimpleNamespace(datetime=OtherDay, UTC=real_dt.UTC))
+    b = write_synthetic_episode(tmp_path / "b.mcap", num_steps=12, seed=5, start_time_ns=t0)
+    monkeypatch.undo()
+    later = write_synthetic_episode(tmp_path / "later.mcap", num_steps=12, seed=5, start_time_ns=t0 + 3_600 * 10**9)
+    other = write_synthetic_episode(tmp_path / "other.mcap", num_steps=12, seed=6, start_time_ns=t0)
+    with EpisodeReader(a) as ra, EpisodeReader(b) as rb:
+        assert ra.record.recorded_at != rb.record.recorded_at and rb.record.recorded_at.startswith("2031-05-06")
     assert a.read_bytes() != b.read_bytes()  # episode ids and wall-clock fields differ ...
     assert episode_digest(a) == episode_digest(b)  # ... but nothing else does
-    assert episode_digest(a) != episode_digest(c)
+    # log time is content: the same steps an hour later are another log (two different start times)
+    assert episode_digest(a) != episode_digest(later)
+    assert episode_digest(a) != episode_digest(other)
 
 
 def test_wrist_camera_moves_with_the_gripper(tmp_path, info):
