@@ -1,5 +1,11 @@
 """Pick-and-place (paper, appendix "Task Descriptions"): a mug or plate, randomly placed on the
-front of the table, goes into the bin or onto the toy table fixed at the centre-back."""
+front of the table, goes into the bin or onto the toy table.
+
+Two layouts. ``default``: both receptacles stand at the back, one left and one right of the
+centre (which side is which drawn per episode, a few centimetres of jitter), and besides the three
+props of the task's kind there is one of the other kind, so only the instruction says what goes
+where. ``paper``: the paper's single receptacle at the centre-back and only the task's kind.
+"""
 
 from __future__ import annotations
 
@@ -7,14 +13,53 @@ import numpy as np
 
 from ghost_logs.errors import SimError
 from sim.checks import check_grasped, check_placed, prop_state
-from sim.objects import MUGS, PLATES, PROPS
+from sim.config import LAYOUTS
+from sim.objects import MUGS, PLATES, PROPS, RECEPTACLES
 from sim.scene import AlohaScene, Layout
 from sim.tasks.base import Task, TaskStep, register
 
-# Where props start: in front of the receptacle, within the right arm's comfortable reach.
+# Where props start: in front of the receptacles, within the right arm's comfortable reach.
 # Plates are pinched at the rim facing the robot (+x), so their centres may sit further left.
 REGION = {"mug": ((0.0, 0.22), (0.30, 0.52)), "plate": ((-0.08, 0.20), (0.28, 0.54))}
 MIN_GAP_M = 0.035  # clearance between props' footprints (room for a finger)
+# Default layout: receptacle centres left-back and right-back of the centre, each jittered
+# uniformly by up to RECEPTACLE_JITTER_M per axis (the two never touch: >= 18 mm apart).
+BACK_LEFT, BACK_RIGHT = (-0.02, 0.68), (0.24, 0.68)
+RECEPTACLE_JITTER_M = 0.015
+DISTRACTORS_OF_OTHER_KIND = 1
+
+
+def _receptacles(rng: np.random.Generator) -> dict[str, tuple[float, float]]:
+    """Bin and toy table at the back, the side of each drawn per episode (50/50)."""
+    sides = [BACK_LEFT, BACK_RIGHT]
+    if rng.random() < 0.5:
+        sides.reverse()
+    out = {}
+    for name, (x, y) in zip(("bin", "toy_table"), sides, strict=True):
+        j = rng.uniform(-RECEPTACLE_JITTER_M, RECEPTACLE_JITTER_M, 2)
+        out[name] = (round(float(x + j[0]), 5), round(float(y + j[1]), 5))
+    return out
+
+
+def _place_props(order: list[str], rng: np.random.Generator, task: str) -> dict[str, tuple[float, float, float]]:
+    """Positions and yaws without overlap, in ``order`` (the target first, so its distribution
+    does not depend on the others); the whole set is redrawn when one does not fit."""
+    for _ in range(200):
+        placed: dict[str, tuple[float, float, float]] = {}
+        for name in order:
+            rx, ry = REGION[PROPS[name].kind]
+            r = PROPS[name].radius_m
+            for _ in range(50):
+                x, y = rng.uniform(*rx), rng.uniform(*ry)
+                if all(np.hypot(x - px, y - py) > r + PROPS[o].radius_m + MIN_GAP_M
+                       for o, (px, py, _) in placed.items()):
+                    placed[name] = (float(x), float(y), float(rng.uniform(-np.pi, np.pi)))
+                    break
+            else:
+                break
+        if len(placed) == len(order):
+            return placed
+    raise SimError(f"task {task}: could not place {', '.join(order)} without overlap")  # pragma: no cover
 
 
 class PickAndPlace(Task):
@@ -37,38 +82,40 @@ class PickAndPlace(Task):
         where = "in the bin" if self.receptacle == "bin" else "on the table"
         return f"put the {PROPS[variant].colour} {self.kind} {where}"
 
-    def sample_layout(self, rng: np.random.Generator, variant: str | None = None, layout: str = "paper") -> Layout:
-        """Target drawn uniformly from the variants; all three props placed without overlap,
-        the target first so its distribution does not depend on the others."""
+    def sample_layout(self, rng: np.random.Generator, variant: str | None = None, layout: str = "default") -> Layout:
+        """Target drawn uniformly from the variants, then the receptacles (default layout), then
+        the props: the target first, the other two of its kind, and (default layout) one of the other kind."""
+        if layout not in LAYOUTS:
+            raise SimError(f"layout {layout!r} is not valid; choose one of {', '.join(LAYOUTS)}")
         if variant is None:
             variant = self.variants[int(rng.integers(len(self.variants)))]
         elif variant not in self.variants:
             raise SimError(f"task {self.name}: unknown object {variant!r}; valid: {', '.join(self.variants)}")
         order = [variant] + [v for v in self.variants if v != variant]
-        rx, ry = REGION[self.kind]
-        for _ in range(200):  # redraw the whole layout when the props do not fit
-            placed: dict[str, tuple[float, float, float]] = {}
-            for name in order:
-                r = PROPS[name].radius_m
-                for _ in range(50):
-                    x, y = rng.uniform(*rx), rng.uniform(*ry)
-                    if all(np.hypot(x - px, y - py) > r + PROPS[o].radius_m + MIN_GAP_M
-                           for o, (px, py, _) in placed.items()):
-                        placed[name] = (float(x), float(y), float(rng.uniform(-np.pi, np.pi)))
-                        break
-                else:
-                    break
-            if len(placed) == len(order):
-                break
-        else:  # pragma: no cover - the region fits three props with room to spare
-            raise SimError(f"task {self.name}: could not place {', '.join(order)} without overlap")
-        return Layout(props=placed, receptacle=self.receptacle, target=variant, name="paper")
+        if layout == "paper":
+            receptacles = {self.receptacle: RECEPTACLES[self.receptacle].pos}
+        else:
+            receptacles = _receptacles(rng)
+            others = list(PLATES if self.kind == "mug" else MUGS)
+            pick = rng.choice(len(others), DISTRACTORS_OF_OTHER_KIND, replace=False)
+            order += [others[int(i)] for i in sorted(pick)]
+        return Layout(props=_place_props(order, rng, self.name), receptacle=self.receptacle, target=variant,
+                      receptacles=receptacles, name=layout)
 
     def check_step(self, index: int, scene: AlohaScene) -> tuple[bool, str]:
         s = prop_state(scene, scene.layout.target)
         if self.steps[index].label == "grasp":
             return check_grasped(s)
-        return check_placed(s, scene.receptacle)
+        ok, why = check_placed(s, scene.receptacle)
+        if not ok:  # resting in/on the other receptacle is its own failure
+            for name, rec in scene.receptacles.items():
+                if name != self.receptacle and check_placed(s, rec)[0]:
+                    return False, f"wrong receptacle: placed {_where(name)}, not {_where(self.receptacle)}"
+        return ok, why
+
+
+def _where(receptacle: str) -> str:
+    return "in the bin" if receptacle == "bin" else "on the toy table"
 
 
 register(PickAndPlace("mug-in-bin", "mug", "bin"))
