@@ -9,6 +9,7 @@ import numpy as np
 
 from ghost_logs.errors import SimError
 from sim.expert import ExpertConfig
+from sim.human import HumanConfig
 from sim.model import SceneConfig
 
 MAX_SEED = 2**32 - 1
@@ -43,6 +44,7 @@ class EpisodeConfig:
 
     scene: SceneConfig = field(default_factory=SceneConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
+    human: HumanConfig = field(default_factory=HumanConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     settle_steps: int = 20           # control steps before the first observation (arm reaches its start pose)
     max_steps: int = 400

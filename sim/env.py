@@ -285,8 +285,10 @@ class SimEnv:
     # ------------------------------------------------------------------ oracle and calibration
     def expert(self) -> Expert:
         """The scripted demonstrator of this embodiment (teleoperator / human) as a policy. Call after reset()."""
-        cls = HumanPlanner if self.human else Planner
-        return Expert(self, cls(self.scene, self._rng("demonstrator"), self.cfg.expert))
+        rng = self._rng("demonstrator")
+        if self.human:
+            return Expert(self, HumanPlanner(self.scene, rng, self.cfg.expert, self.cfg.human))
+        return Expert(self, Planner(self.scene, rng, self.cfg.expert))
 
     def true_subgoals(self) -> list[SubGoal]:
         """The sub-goals of the expert's demonstration of this very seed and layout (the oracle):

@@ -77,9 +77,9 @@ def _jaw_yaw(theta: float) -> float:
 class Planner:
     """Plans and streams :class:`Command`s for one pick-and-place episode."""
 
-    def __init__(self, scene: AlohaScene, rng: np.random.Generator, cfg: ExpertConfig, human: bool = False) -> None:
-        self.scene, self.rng, self.cfg, self.human = scene, rng, cfg, human
-        self.speed = float(rng.uniform(*cfg.speed_mps)) * (1.25 if human else 1.0)  # people move faster
+    def __init__(self, scene: AlohaScene, rng: np.random.Generator, cfg: ExpertConfig) -> None:
+        self.scene, self.rng, self.cfg = scene, rng, cfg
+        self.speed = float(rng.uniform(*cfg.speed_mps))
         self.pos = np.zeros(3)
         self.R = np.eye(3)
         self.opening = MAX_OPENING_M
@@ -101,11 +101,15 @@ class Planner:
         ang = np.arccos(np.clip((np.trace(R0.T @ R1) - 1) / 2, -1, 1))
         n = self._n_steps(float(np.linalg.norm(target - p0)) + 0.05 * ang, min_steps)
         for i in range(1, n + 1):
-            s = _min_jerk(i / n)
+            s = self.profile(i / n)
             self.pos = p0 + s * (target - p0)
             self.R = slerp_rotation(R0, R1, s)
             self.opening = o0 + s * (o1 - o0)
             yield self._cmd()
+
+    def profile(self, t: float) -> float:
+        """Progress along a segment at normalised time ``t`` in [0, 1]: minimum jerk."""
+        return _min_jerk(t)
 
     def hold(self, n: int, event: str = "") -> Iterator[Command]:
         for i in range(n):
@@ -154,9 +158,7 @@ class Planner:
         self.pos, self.R = start_pos.copy(), start_R.copy()
         g, yaw, width = self.grasp_target()
         R_grasp = top_down_rotation(yaw)
-        if self.human:  # a hand tilts its pinch a little, differently every time
-            R_grasp = R_grasp @ _small_rotation(rng, 0.12)
-        pre_open = min(width + (0.03 if self.human else 0.02), MAX_OPENING_M)
+        pre_open = min(width + 0.02, MAX_OPENING_M)
         hover = g + np.array([0.0, 0.0, cfg.hover_m])
         # approach, maybe with a missed aim that is corrected
         if rng.random() < cfg.correction_prob:
@@ -171,7 +173,7 @@ class Planner:
             yield from self.move(noisy, R_grasp, pre_open)
             yield from self.move(hover, min_steps=3)
         yield from self.move(g, min_steps=int(rng.integers(8, 13)))
-        yield from self.gripper(0.0, True)  # the hand's fingers stop at the object (AlohaScene.close_hand)
+        yield from self.gripper(0.0, True)
         # lift to a carry height that clears the receptacle with the object hanging below
         rec = self.target_receptacle()
         prop = PROPS[sc.layout.target]
@@ -196,15 +198,6 @@ class Planner:
         # retreat straight up, then settle
         yield from self.move(self.pos + np.array([0.0, 0.0, rng.uniform(0.08, 0.12)]), min_steps=int(rng.integers(6, 10)))
         yield from self.hold(int(rng.integers(cfg.settle_steps[0], cfg.settle_steps[1] + 1)))
-
-
-def _small_rotation(rng: np.random.Generator, std_rad: float) -> np.ndarray:
-    """A random tilt of the hand about its pinch axis (y) and its palm normal (z); the pinch
-    direction itself (a rotation about x, the pointing axis) stays aligned with the object."""
-    a, b = rng.normal(0, std_rad, 2)
-    Ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    Rz = np.array([[np.cos(b), -np.sin(b), 0], [np.sin(b), np.cos(b), 0], [0, 0, 1]])
-    return Ry @ Rz
 
 
 def robot_action(cmd: Command) -> np.ndarray:

@@ -37,6 +37,7 @@ def data_settings(embodiment: str, cfg: EpisodeConfig, variant: str | None) -> d
     }
     if embodiment == "human":
         d["tracker"] = asdict(cfg.tracker)
+        d["human"] = asdict(cfg.human)
     return d
 
 

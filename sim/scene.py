@@ -37,6 +37,7 @@ from sim.objects import PROPS, Prop, Receptacle
 from sim.render import RgbdRenderer
 
 HAND_OPEN_M = 0.08
+HAND_WIDEST_M = 0.12
 
 
 class AlohaScene:
@@ -56,6 +57,8 @@ class AlohaScene:
         self._rgbd: RgbdRenderer | None = None
         self.hand_aperture_m = self.commanded_aperture_m = HAND_OPEN_M
         self.held_aperture_m = 0.0
+        self.hand_shift_m = 0.0  # holding: the hand's offset along its pinch axis, centred on the object
+        self.hand_pose_commanded = np.eye(4)
         self.attached: str | None = None
         if embodiment == "robot":
             self._mocap_r = m.body("mocap_right").mocapid[0]
@@ -99,7 +102,7 @@ class AlohaScene:
             d.ctrl[:] = [0.05, -0.05, 0.05, -0.05]
         else:
             self.attached = None
-            self.held_aperture_m = 0.0
+            self.held_aperture_m = self.hand_shift_m = 0.0
             self.hand_aperture_m = self.commanded_aperture_m = HAND_OPEN_M
             for eq in self._attach_eq.values():
                 d.eq_active[eq] = 0
@@ -190,8 +193,10 @@ class AlohaScene:
         """Human: place the hand (x towards the fingertips, y across the pinch) with a commanded
         thumb-index aperture. Holding an object, the fingers stop at its surface."""
         d = self.data
-        R, p = T_world_hand[:3, :3], T_world_hand[:3, 3]
-        self.hand_pose = np.array(T_world_hand, float)
+        self.hand_pose_commanded = np.array(T_world_hand, float)
+        R = T_world_hand[:3, :3]
+        p = T_world_hand[:3, 3] + (R[:, 1] * self.hand_shift_m if self.attached else 0.0)
+        self.hand_pose = make_transform(R, p)
         self.commanded_aperture_m = float(aperture_m)
         shown = max(float(aperture_m), self.held_aperture_m) if self.attached else float(aperture_m)
         self.hand_aperture_m = shown
@@ -217,23 +222,36 @@ class AlohaScene:
         return self._distance(self._pinch_geom, prop)
 
     def hand_contacts(self, prop: str) -> tuple[bool, bool]:
-        """Whether the thumb / index capsule touches ``prop`` (within :data:`TOUCH_M`)."""
+        """Whether the thumb / index capsule touches ``prop``: its surface within :data:`TOUCH_M`
+        of the object's, outside or in (the capsules do not collide, so a finger can pass through)."""
         mujoco.mj_kinematics(self.model, self.data)
-        return (self._distance(self._thumb_geom, prop) <= TOUCH_M, self._distance(self._index_geom, prop) <= TOUCH_M)
+        return (abs(self._distance(self._thumb_geom, prop)) <= TOUCH_M,
+                abs(self._distance(self._index_geom, prop)) <= TOUCH_M)
 
     def close_hand(self) -> str | None:
         """Human: the pinch closes. Attaches the prop whose surface is within
         :data:`PINCH_TOLERANCE_M` of the pinch centre (the nearest, if several) and returns its
-        name; with nothing between thumb and index the fingers close on air and it returns None."""
+        name; with nothing between thumb and index the fingers close on air and it returns None.
+
+        Holding, the fingers rest on the object's surface: the hand closes and centres itself on it
+        (the hand gives way, not the object) until thumb and index both touch.
+        """
         mujoco.mj_kinematics(self.model, self.data)
         near = sorted((self._distance(self._pinch_geom, n), n) for n in self.prop_body)
         if not near or near[0][0] > PINCH_TOLERANCE_M:
             self.attach(None)
             return None
         prop = near[0][1]
-        # The fingers close until both rest on the object (the hand, not the object, gives way).
-        gap = self._distance(self._thumb_geom, prop) + self._distance(self._index_geom, prop)
-        self.held_aperture_m = float(np.clip(self.hand_aperture_m - gap, 0.0, self.hand_aperture_m))
+        self.attached = prop  # so that set_hand shows the held aperture
+        aperture = self.hand_aperture_m
+        for _ in range(4):
+            d_thumb, d_index = self._distance(self._thumb_geom, prop), self._distance(self._index_geom, prop)
+            # thumb at -y, index at +y: shift towards the farther finger, close by both gaps
+            self.hand_shift_m += 0.5 * (d_thumb - d_index)
+            aperture = float(np.clip(aperture - d_thumb - d_index, 0.0, HAND_WIDEST_M))
+            self.held_aperture_m = aperture
+            self.set_hand(self.hand_pose_commanded, aperture)
+            mujoco.mj_kinematics(self.model, self.data)
         self.attach(prop)
         return prop
 
@@ -244,6 +262,7 @@ class AlohaScene:
             d.eq_active[eq] = 0
         self.attached = prop
         if prop is None:
+            self.hand_shift_m = 0.0
             return
         mujoco.mj_forward(m, d)
         eq = self._attach_eq[prop]

@@ -1,6 +1,8 @@
-"""Each scripted expert succeeds on >= 95 % of 40 seeds per task (physics only, no rendering).
-
-The measured rates are written to docs/sim.md; seeds 0-39 of ``run_episode`` (not derived seeds).
+"""Measured success rates of the two demonstrators on seeds 0-39 per task (physics only), default
+layout. The robot's scripted teleoperator must succeed on >= 95 %; the simulated human, whose
+pinch holds only what lies between thumb and index, must succeed on >= 85 % per task and must
+not be perfect over all tasks (a rate measured, not built in). The figures are in docs/sim.md:
+``python -m pytest -q -s tests/sim/test_success_rates.py`` prints them.
 """
 
 from __future__ import annotations
@@ -16,19 +18,31 @@ from sim.tasks import task_names
 SEEDS = range(40)
 
 
-def _rate(args: tuple[str, str]) -> tuple[str, str, list[int]]:
-    task, embodiment = args
-    cfg = EpisodeConfig(scene=SceneConfig(render=False))
-    failed = [s for s in SEEDS if not run_episode(task, s, embodiment, cfg).outcome.success]
-    return task, embodiment, failed
+def _rate(args: tuple[str, str, str]) -> tuple[str, str, str, dict[int, str]]:
+    task, embodiment, layout = args
+    cfg = EpisodeConfig(scene=SceneConfig(render=False), layout=layout)
+    failed = {}
+    for s in SEEDS:
+        o = run_episode(task, s, embodiment, cfg).outcome
+        if not o.success:
+            failed[s] = o.failure_reason
+    return task, embodiment, layout, failed
 
 
 @pytest.mark.slow
-def test_expert_success_rate_per_task() -> None:
-    jobs = [(t, "robot") for t in task_names()] + [(t, "human") for t in task_names()]
+def test_demonstrator_success_rates_per_task() -> None:
+    jobs = [(t, e, "default") for e in ("robot", "human") for t in task_names()]
     with ProcessPoolExecutor(max_workers=2) as pool:
         results = list(pool.map(_rate, jobs))
-    report = {f"{t}/{e}": f"{len(SEEDS) - len(f)}/{len(SEEDS)} failed seeds {f}" for t, e, f in results}
-    print(report)
-    for t, e, failed in results:
-        assert len(failed) <= 2, (t, e, report[f"{t}/{e}"])  # >= 38/40 = 95 %
+    n = len(SEEDS)
+    for t, e, layout, failed in results:
+        print(f"{layout:8s} {e:6s} {t:15s} {n - len(failed)}/{n}  failed: {failed}")
+    human_failures = 0
+    for t, e, _, failed in results:
+        if e == "robot":
+            assert len(failed) <= 2, (t, failed)  # >= 38/40 = 95 %
+        else:
+            assert len(failed) <= 6, (t, failed)  # >= 34/40 = 85 %
+            assert all(r.startswith("grasp: ") or r.startswith("place: ") for r in failed.values())
+            human_failures += len(failed)
+    assert human_failures > 0  # the human can and does fail under its default noise
