@@ -12,10 +12,18 @@ File layout, chosen so that a crash loses little and a reader touches little:
 
 Validation happens before anything of the call is written, so a refused call leaves the file as
 it was, and the writer can go on.
+
+Nothing recorded is deleted by an error: leaving the ``with`` block by an exception (a refused
+call, Ctrl-C, a bug in the caller) closes the file as a valid **incomplete** episode holding every
+step written so far, with the failure in the record's ``failure_reason``. Only :meth:`discard`
+removes a file. A step is committed with SIGINT held off (main thread), so Ctrl-C never tears a
+step in half. When the file system itself fails (disk full), the file is left unclosed for
+``ghost logs recover``, which keeps every complete chunk.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import io
 import os
@@ -23,18 +31,15 @@ import time
 from pathlib import Path
 from types import TracebackType
 
-import cv2
 import numpy as np
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 
 from ghost_logs.errors import WriterError
-from ghost_logs.geometry import quat_xyzw_from_matrix
 from ghost_logs.log import messages as m
 from ghost_logs.log.records import (
     EPISODE_METADATA,
     EPISODE_START_METADATA,
-    KEYPOINT_SOURCES,
     STEP_TIMES_ATTACHMENT,
     CameraSpec,
     EpisodeInfo,
@@ -43,81 +48,19 @@ from ghost_logs.log.records import (
     JointState,
     StepOutcome,
     SubGoal,
-    as_finite,
-    as_keypoints,
     encode_record,
     keypoint_names_for,
 )
+from ghost_logs.log.ros import LATCHED_QOS, camera_info_msg, encode_color, header, points_msg, transform_msg
+from ghost_logs.log.step_input import StepInput, sigint_held, validate_step
 from ghost_logs.version import SOFTWARE_VERSION
 
+__all__ = ["EpisodeWriter", "camera_info_msg", "encode_color", "header", "points_msg", "transform_msg"]
+
 PROFILE = "ros2"
-# When the caller does not say, a gripper narrower than this counts as closed (ViperX: 0-0.07 m).
-CLOSED_BELOW_M = 0.01
-# Static topics are latched (transient local) so `ros2 bag play` republishes them to late joiners.
-_LATCHED_QOS = (
-    "- history: 1\n  depth: 1\n  reliability: 1\n  durability: 1\n"
-    "  deadline:\n    sec: 2147483647\n    nsec: 4294967295\n"
-    "  lifespan:\n    sec: 2147483647\n    nsec: 4294967295\n"
-    "  liveliness: 1\n  liveliness_lease_duration:\n    sec: 2147483647\n    nsec: 4294967295\n"
-    "  avoid_ros_namespace_conventions: false\n"
-)
-
-
-def _stamp(t_ns: int) -> object:
-    Time = m.typestore().types["builtin_interfaces/msg/Time"]
-    return Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
-
-
-def header(t_ns: int, frame_id: str) -> object:
-    Header = m.typestore().types["std_msgs/msg/Header"]
-    return Header(stamp=_stamp(t_ns), frame_id=frame_id)
-
-
-def points_msg(points: np.ndarray) -> list[object]:
-    Point = m.typestore().types["geometry_msgs/msg/Point"]
-    return [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in np.asarray(points).reshape(-1, 3)]
-
-
-def transform_msg(T: np.ndarray, t_ns: int, parent: str, child: str) -> object:
-    ts = m.typestore().types
-    x, y, z, w = (float(c) for c in quat_xyzw_from_matrix(T[:3, :3]))
-    return ts["geometry_msgs/msg/TransformStamped"](
-        header=header(t_ns, parent),
-        child_frame_id=child,
-        transform=ts["geometry_msgs/msg/Transform"](
-            translation=ts["geometry_msgs/msg/Vector3"](x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
-            rotation=ts["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
-        ),
-    )
-
-
-def camera_info_msg(cam: CameraSpec, t_ns: int) -> object:
-    R = np.eye(3)
-    return m.typestore().types[m.T_CAMERA_INFO](
-        header=header(t_ns, m.optical_frame(cam.name)),
-        height=cam.height, width=cam.width, distortion_model="plumb_bob",
-        d=np.asarray(cam.D, dtype=np.float64), k=cam.K.reshape(9).astype(np.float64),
-        r=R.reshape(9), p=cam.P.reshape(12).astype(np.float64), binning_x=0, binning_y=0,
-        roi=m.typestore().types["sensor_msgs/msg/RegionOfInterest"](
-            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
-        ),
-    )
-
-
-def encode_color(rgb: np.ndarray, fmt: str, jpeg_quality: int) -> bytes:
-    """RGB (H, W, 3) uint8 -> jpeg/png bytes (OpenCV encodes BGR)."""
-    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-    if fmt == "png":
-        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    else:
-        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
-    if not ok:  # pragma: no cover - OpenCV refuses only broken arrays, which validation catches
-        raise WriterError(f"could not encode a {rgb.shape} image as {fmt}")
-    return buf.tobytes()
-
-
 class EpisodeWriter:
-    """Write one episode. Use as a context manager; an exception inside the block removes the file.
+    """Write one episode. Use as a context manager; an exception inside the block closes the file as
+    an ``incomplete`` episode (the steps so far, the failure in the record); :meth:`discard` removes it.
 
     >>> with EpisodeWriter(path, info, cameras=[cam]) as w:      # doctest: +SKIP
     ...     w.write_step(keypoints=kp, gripper_opening_m=0.04, color={"left": rgb}, depth_mm={"left": d})
@@ -159,6 +102,9 @@ class EpisodeWriter:
         self._mounted_cameras = [c.name for c in cameras if not c.fixed]
         self._recorded_at = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
         self._closed = False
+        self._broken: BaseException | None = None  # the file system failed: leave the file for `recover`
+        self.status = "recording"  # -> complete | incomplete | unclosed | discarded
+        self.kept_path: Path | None = None  # where an interrupted recording was kept
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # Replacing an episode writes beside it and swaps at close, so a failed re-recording keeps the old one.
@@ -172,12 +118,13 @@ class EpisodeWriter:
             self._mcap = McapWriter(
                 self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
                 index_types=IndexType.ALL, use_chunking=True, use_statistics=True, use_summary_offsets=True,
+                enable_crcs=True, enable_data_crcs=True,  # chunk, summary and data-section CRCs: readers verify all
             )
             self._mcap.start(profile=PROFILE, library=f"ghost-platform {SOFTWARE_VERSION}")
             self._mcap.add_metadata(EPISODE_START_METADATA, self._record("recording"))
             self._write_static()
         except BaseException:
-            self.abort()
+            self.discard()  # nothing of the user's is in it yet
             raise
 
     # ----------------------------------------------------------------- channels and low level
@@ -188,7 +135,7 @@ class EpisodeWriter:
             if sid is None:
                 sid = self._mcap.register_schema(typename, "ros2msg", m.schema_text(typename))
                 self._schemas[typename] = sid
-            meta = {"offered_qos_profiles": _LATCHED_QOS} if latched else {}
+            meta = {"offered_qos_profiles": LATCHED_QOS} if latched else {}
             cid = self._mcap.register_channel(topic, "cdr", sid, meta)
             self._channels[topic] = cid
         return cid
@@ -221,15 +168,23 @@ class EpisodeWriter:
             self._write_now(m.TOPIC_LANGUAGE, m.T_STRING, String(data=self.info.instruction), t0, True)
         self._mcap.flush()
 
-    def _record(self, status: str) -> dict[str, str]:
+    def _record(self, status: str, failure: str = "") -> dict[str, str]:
+        outcome = self.outcome
+        if failure:
+            base = outcome or EpisodeOutcome()
+            reason = f"{base.failure_reason}; {failure}" if base.failure_reason else failure
+            outcome = EpisodeOutcome(base.success, base.steps_completed, base.steps_total, base.score, reason)
         return encode_record(
-            self.info, self.outcome, status=status, num_steps=len(self._step_times),
+            self.info, outcome, status=status, num_steps=len(self._step_times),
             start_time_ns=self.start_time_ns,
             end_time_ns=self._step_times[-1] if self._step_times else self.start_time_ns,
             cameras=list(self.cameras), recorded_at=self._recorded_at, software_version=SOFTWARE_VERSION,
         )
 
     def _check_open(self) -> None:
+        if self._broken is not None:
+            raise WriterError(f"{self.path}: an earlier write failed ({self._broken}); the recording is left "
+                              f"for `ghost logs recover {self._write_path} OUT.mcap`")
         if self._closed:
             raise WriterError(f"{self.path}: the writer is closed; open a new EpisodeWriter")
 
@@ -266,101 +221,81 @@ class EpisodeWriter:
         defaults to ``start_time_ns + round(k * 1e9 / fps)`` and must increase step to step.
         """
         self._check_open()
-        k = len(self._step_times)
-        where = f"{self.path.name} step {k}"
-        color, depth_mm = color or {}, depth_mm or {}
-        # --- validate everything first
-        kp = as_keypoints(keypoints, where)
-        if keypoint_source not in KEYPOINT_SOURCES:
-            raise WriterError(f"{where}: keypoint_source {keypoint_source!r} is not one of {', '.join(KEYPOINT_SOURCES)}")
-        conf = np.ones(4) if keypoint_confidence is None else as_finite(keypoint_confidence, f"{where} confidence", (4,))
-        if np.any((conf < 0) | (conf > 1)):
-            raise WriterError(f"{where}: keypoint confidence must lie in [0, 1], got {conf.tolist()}")
-        opening = float(gripper_opening_m)
-        if not np.isfinite(opening):
-            raise WriterError(f"{where}: gripper_opening_m is {opening}")
-        closed = bool(gripper_closed) if gripper_closed is not None else opening < CLOSED_BELOW_M
-        t_ns = self.start_time_ns + round(k * self._period_ns) if log_time_ns is None else int(log_time_ns)
-        if self._step_times and t_ns <= self._step_times[-1]:
-            raise WriterError(
-                f"{where}: log time {t_ns} ns is not after the previous step's {self._step_times[-1]} ns; "
-                "step times must increase"
-            )
-        if t_ns < self.start_time_ns:
-            raise WriterError(f"{where}: log time {t_ns} ns is before the episode start {self.start_time_ns} ns")
-        for kind, images, dtype, ndim in (("colour", color, np.uint8, 3), ("depth", depth_mm, np.uint16, 2)):
-            for cam, img in images.items():
-                spec = self.cameras.get(cam)
-                if spec is None:
-                    raise WriterError(
-                        f"{where}: {kind} image for camera {cam!r}, which has no calibration; "
-                        f"pass a CameraSpec for it when opening the writer (calibrated: {sorted(self.cameras) or 'none'})"
-                    )
-                img = np.asarray(img)
-                want = (spec.height, spec.width, 3) if ndim == 3 else (spec.height, spec.width)
-                if img.dtype != dtype or img.shape != want:
-                    raise WriterError(
-                        f"{where}: {kind} image for {cam!r} must be {np.dtype(dtype).name} of shape {want}, "
-                        f"got {img.dtype} {img.shape}"
-                    )
-                if ndim == 2 and not spec.has_depth:
-                    raise WriterError(f"{where}: camera {cam!r} was declared without depth (has_depth=False)")
-        if action is not None:
-            action = as_finite(action, f"{where} action", (10,))
-        if ee_pose is not None:
-            ee_pose = as_finite(ee_pose, f"{where} ee_pose", (4, 4))
-        elif self._mounted_cameras:
-            raise WriterError(
-                f"{where}: cameras {self._mounted_cameras} are mounted on the gripper, so every step needs ee_pose"
-            )
-        if joints is not None:
-            pos = as_finite(joints.position, f"{where} joint positions").reshape(-1)
-            if len(pos) != len(joints.names):
-                raise WriterError(f"{where}: {len(joints.names)} joint names but {len(pos)} positions")
+        step = validate_step(
+            self.path.name, len(self._step_times), self._step_times[-1] if self._step_times else None,
+            start_time_ns=self.start_time_ns, period_ns=self._period_ns, cameras=self.cameras,
+            mounted_cameras=self._mounted_cameras, keypoints=keypoints, gripper_opening_m=gripper_opening_m, gripper_closed=gripper_closed,
+            keypoint_source=keypoint_source, keypoint_confidence=keypoint_confidence, color=color or {},
+            depth_mm=depth_mm or {}, joints=joints, action=action, ee_pose=ee_pose, log_time_ns=log_time_ns,
+        )
+        images, small = self._step_messages(step)
+        with sigint_held():
+            self._commit_step(step.t_ns, images, small)
+        return step.index
 
-        # --- then write: images now (image chunks), the rest buffered for the small chunk
+    def _step_messages(self, s: StepInput) -> tuple[list[tuple[int, int, bytes]], list[tuple[int, int, bytes]]]:
+        """The step's serialised messages: images (written at once, image chunks) and small topics
+        (buffered for the small chunk, keypoints last: they mark the step complete)."""
         ts = m.typestore().types
-        for cam, rgb in color.items():
+        t_ns = s.t_ns
+        images: list[tuple[int, int, bytes]] = []
+        small: list[tuple[int, int, bytes]] = []
+
+        def add(out: list[tuple[int, int, bytes]], topic: str, typename: str, msg: object) -> None:
+            out.append((self._channel(topic, typename), t_ns, m.serialize(msg, typename)))
+
+        for cam, rgb in s.color.items():
             spec = self.cameras[cam]
-            msg = ts[m.T_COMPRESSED_IMAGE](
-                header=header(t_ns, m.optical_frame(cam)), format=spec.color_format,
-                data=np.frombuffer(encode_color(np.ascontiguousarray(rgb), spec.color_format, self._jpeg_quality), np.uint8),
-            )
-            self._write_now(m.color_topic(cam), m.T_COMPRESSED_IMAGE, msg, t_ns)
-        for cam, depth in depth_mm.items():
+            data = encode_color(np.ascontiguousarray(rgb), spec.color_format, self._jpeg_quality)
+            add(images, m.color_topic(cam), m.T_COMPRESSED_IMAGE, ts[m.T_COMPRESSED_IMAGE](
+                header=header(t_ns, m.optical_frame(cam)), format=spec.color_format, data=np.frombuffer(data, np.uint8)))
+        for cam, depth in s.depth_mm.items():
             depth = np.ascontiguousarray(depth, dtype="<u2")
-            msg = ts[m.T_IMAGE](
+            add(images, m.depth_topic(cam), m.T_IMAGE, ts[m.T_IMAGE](
                 header=header(t_ns, m.optical_frame(cam)), height=depth.shape[0], width=depth.shape[1],
-                encoding="16UC1", is_bigendian=0, step=depth.shape[1] * 2, data=depth.view(np.uint8).reshape(-1),
-            )
-            self._write_now(m.depth_topic(cam), m.T_IMAGE, msg, t_ns)
-        if joints is not None:
+                encoding="16UC1", is_bigendian=0, step=depth.shape[1] * 2, data=depth.view(np.uint8).reshape(-1)))
+        if s.joints is not None:
             def arr(x: np.ndarray | None) -> np.ndarray:
                 return np.zeros(0) if x is None else np.asarray(x, dtype=np.float64).reshape(-1)
-            msg = ts[m.T_JOINT_STATE](
-                header=header(t_ns, ""), name=list(joints.names), position=arr(joints.position),
-                velocity=arr(joints.velocity), effort=arr(joints.effort),
-            )
-            self._queue_small(m.TOPIC_JOINTS, m.T_JOINT_STATE, msg, t_ns)
-        if action is not None:
-            msg = ts[m.T_ACTION](
-                header=header(t_ns, "world"), position_m=action[0:3].copy(), rotation_6d=action[3:9].copy(),
-                gripper_opening_m=float(action[9]),
-            )
-            self._queue_small(m.TOPIC_ACTION, m.T_ACTION, msg, t_ns)
-        if ee_pose is not None:
-            tf = ts[m.T_TF](transforms=[transform_msg(ee_pose, t_ns, "world", "ee")])
-            self._queue_small(m.TOPIC_TF, m.T_TF, tf, t_ns)
-        kp_msg = ts[m.T_KEYPOINTS](
-            header=header(t_ns, "world"), embodiment=self.info.embodiment, source=keypoint_source,
-            names=self._keypoint_names, points=points_msg(kp), confidence=conf.astype(np.float32),
-            gripper_opening_m=opening, gripper_closed=closed,
-        )
-        self._queue_small(m.TOPIC_KEYPOINTS, m.T_KEYPOINTS, kp_msg, t_ns)  # last: marks the step complete
-        self._step_times.append(t_ns)
-        if len(self._step_times) % self._small_chunk_steps == 0:
-            self._flush_small()
-        return k
+            add(small, m.TOPIC_JOINTS, m.T_JOINT_STATE, ts[m.T_JOINT_STATE](
+                header=header(t_ns, ""), name=list(s.joints.names), position=arr(s.joints.position),
+                velocity=arr(s.joints.velocity), effort=arr(s.joints.effort)))
+        if s.action is not None:
+            a = s.action
+            add(small, m.TOPIC_ACTION, m.T_ACTION, ts[m.T_ACTION](
+                header=header(t_ns, "world"), position_m=a[0:3].copy(), rotation_6d=a[3:9].copy(),
+                gripper_opening_m=float(a[9])))
+        if s.ee_pose is not None:
+            add(small, m.TOPIC_TF, m.T_TF, ts[m.T_TF](transforms=[transform_msg(s.ee_pose, t_ns, "world", "ee")]))
+        add(small, m.TOPIC_KEYPOINTS, m.T_KEYPOINTS, ts[m.T_KEYPOINTS](
+            header=header(t_ns, "world"), embodiment=self.info.embodiment, source=s.source,
+            names=self._keypoint_names, points=points_msg(s.keypoints), confidence=s.confidence.astype(np.float32),
+            gripper_opening_m=s.opening_m, gripper_closed=s.closed))
+        return images, small
+
+    def _commit_step(self, t_ns: int, images: list[tuple[int, int, bytes]], small: list[tuple[int, int, bytes]]) -> None:
+        """Hand the step to the file. An OSError here (disk full) leaves the file for ``recover``."""
+        try:
+            for cid, t, data in images:
+                self._mcap.add_message(cid, t, data, t)
+            self._small.extend(small)
+            self._step_times.append(t_ns)
+            if len(self._step_times) % self._small_chunk_steps == 0:
+                self._flush_small()
+        except OSError as exc:
+            self._fail(exc, f"writing step {len(self._step_times)}")
+
+    def _fail(self, exc: OSError, what: str) -> None:
+        self._broken = exc
+        self.status = "unclosed"
+        self.kept_path = self._write_path
+        with contextlib.suppress(OSError):
+            self._file.close()
+        raise WriterError(
+            f"{self.path}: {what} failed ({exc.strerror or exc}); the recording is kept unclosed at "
+            f"{self._write_path}: free space, then `ghost logs recover {self._write_path} OUT.mcap` "
+            "keeps every complete chunk"
+        ) from exc
 
     def _time_of(self, step: int, log_time_ns: int | None, what: str) -> int:
         if log_time_ns is not None:
@@ -409,8 +344,27 @@ class EpisodeWriter:
 
     def close(self) -> Path:
         """Write the remaining messages, step times, the ``ghost.episode`` record and the summary."""
-        if self._closed:
+        if self._closed or self._broken is not None:
             return self.path
+        with sigint_held():
+            self._finish("complete")
+        return self.path
+
+    def close_incomplete(self, failure: str) -> Path | None:
+        """Close as a valid ``incomplete`` episode with the steps so far and ``failure`` in the record.
+
+        Returns where the episode now is (``None`` when the file system failed too; the file is
+        then left unclosed for ``ghost logs recover``)."""
+        if self._closed or self._broken is not None:
+            return self.kept_path
+        with sigint_held():
+            try:
+                self._finish("incomplete", failure)
+            except WriterError:
+                return self.kept_path
+        return self.kept_path
+
+    def _finish(self, status: str, failure: str = "") -> None:
         try:
             self._flush_small()
             times = np.asarray(self._step_times, dtype="<i8")
@@ -418,24 +372,32 @@ class EpisodeWriter:
                 create_time=self.start_time_ns, log_time=self.start_time_ns, name=STEP_TIMES_ATTACHMENT,
                 media_type="application/octet-stream", data=times.tobytes(),
             )
-            self._mcap.add_metadata(EPISODE_METADATA, self._record("complete"))
+            self._mcap.add_metadata(EPISODE_METADATA, self._record(status, failure))
             self._mcap.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
             self._file.close()
-            if self._write_path != self.path:
-                os.replace(self._write_path, self.path)
-        except BaseException:
-            self.abort()
-            raise
+        except OSError as exc:
+            self._fail(exc, "closing the episode")
         self._closed = True
-        return self.path
+        self.status = status
+        if self._write_path == self.path:
+            self.kept_path = self.path
+        elif status == "complete":
+            os.replace(self._write_path, self.path)
+            self.kept_path = self.path
+        else:  # an interrupted re-recording: the old episode stays, the take is kept beside it
+            stem = self.path.name.removesuffix(".mcap")
+            self.kept_path = self.path.with_name(f"{stem}.interrupted.mcap")
+            os.replace(self._write_path, self.kept_path)
 
-    def abort(self) -> None:
-        """Stop and remove the file: nothing half-written is left behind."""
+    def discard(self) -> None:
+        """Stop and remove the file. The only way a recording is deleted: call it explicitly."""
         self._closed = True
-        try:
+        self.status = "discarded"
+        self.kept_path = None
+        with contextlib.suppress(OSError):
             self._file.close()
-        except Exception:  # pragma: no cover - closing a broken stream is best effort
-            pass
         self._write_path.unlink(missing_ok=True)
 
     def __enter__(self) -> EpisodeWriter:
@@ -446,5 +408,8 @@ class EpisodeWriter:
     ) -> None:
         if exc_type is None:
             self.close()
-        else:
-            self.abort()
+            return
+        what = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{exc_type.__name__}: {exc}"
+        kept = self.close_incomplete(f"recording ended by an error: {what}".splitlines()[0][:500])
+        if exc is not None and kept is not None:
+            exc.add_note(f"the {self.num_steps} steps recorded so far are kept as an incomplete episode in {kept}")

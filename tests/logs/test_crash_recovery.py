@@ -81,7 +81,7 @@ def test_recover_with_no_complete_step_keeps_only_calibration(tmp_path):
     with EpisodeReader(out) as r:
         assert r.num_steps == 0 and set(r.cameras) == {c.name for c in cams}
         assert r.topics["/cameras/left/color/image"].count == 0
-    w.abort()
+    w.discard()
 
 
 def test_cli_prints_os_errors_in_one_line(tmp_path, capsys, episode):

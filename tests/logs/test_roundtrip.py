@@ -147,13 +147,23 @@ def test_non_increasing_time_is_refused(tmp_path, info):
         assert r.step_times_ns.tolist() == [5000, 7000]
 
 
-def test_exception_inside_block_leaves_no_file(tmp_path, info):
+def test_exception_inside_block_keeps_an_incomplete_episode(tmp_path, info):
     path = tmp_path / "e.mcap"
     with pytest.raises(RuntimeError):
         with EpisodeWriter(path, info) as w:
             w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0)
             raise RuntimeError("sim crashed")
-    assert not path.exists()
+    with EpisodeReader(path) as r:
+        assert r.num_steps == 1 and r.record.status == "incomplete"
+        assert "sim crashed" in r.record.outcome.failure_reason
+
+
+def test_discard_removes_the_file(tmp_path, info):
+    path = tmp_path / "e.mcap"
+    w = EpisodeWriter(path, info)
+    w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0)
+    w.discard()
+    assert not path.exists() and w.status == "discarded"
 
 
 def test_existing_file_is_not_overwritten(tmp_path, info, episode):
@@ -239,6 +249,10 @@ def test_overwrite_keeps_the_old_episode_until_the_new_one_is_closed(tmp_path, i
             w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0)
             raise RuntimeError("re-recording failed")
     assert episode.read_bytes() == before and list(episode.parent.glob(".*partial")) == []
+    take = episode.with_name(episode.name.removesuffix(".mcap") + ".interrupted.mcap")
+    with EpisodeReader(take) as r:  # the interrupted take is kept beside the old episode
+        assert r.num_steps == 1 and r.record.status == "incomplete"
+    take.unlink()
     with EpisodeWriter(episode, info, overwrite=True) as w:
         w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0)
     with EpisodeReader(episode) as r:
