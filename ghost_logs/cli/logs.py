@@ -1,14 +1,43 @@
-"""``ghost logs info|check|recover``."""
+"""``ghost logs info|check|recover``.
+
+Exit status of ``info``, ``check`` and ``recover``: 0 ok; 1 a file was refused (invalid, damaged,
+nothing to recover); 2 a usage error; 3 the command crashed (a bug: reported on one line, never a
+traceback, and ``check`` still checks the remaining files).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from collections.abc import Callable
 
+from ghost_logs.errors import LogFormatError
 from ghost_logs.log.check import check_file
 from ghost_logs.log.info import episode_info, format_info
-from ghost_logs.log.recover import recover
+from ghost_logs.log.recover import ORIGINAL_SUFFIX, recover
+
+EXIT_INVALID, EXIT_CRASH = 1, 3
+
+
+def _crash_line(what: str, exc: BaseException) -> str:
+    return f"ghost: internal error while {what}: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+
+
+def _guarded(what: str, func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """A refused file exits 1 with its reason, a crash exits 3; both on one line."""
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return func(args)
+        except LogFormatError as exc:
+            print(f"ghost: error: {exc}", file=sys.stderr)
+            return EXIT_INVALID
+        except (KeyboardInterrupt, BrokenPipeError, OSError):
+            raise  # the CLI's own one-line handling
+        except Exception as exc:  # noqa: BLE001 - a bug must still be one line and a distinct status
+            print(_crash_line(what, exc), file=sys.stderr)
+            return EXIT_CRASH
+    return run
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -18,9 +47,16 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    bad = 0
+    bad = crashed = 0
     for path in args.files:
-        problems = check_file(path, deep=args.deep)
+        try:
+            problems = check_file(path, deep=args.deep)
+        except (KeyboardInterrupt, BrokenPipeError):
+            raise
+        except Exception as exc:  # noqa: BLE001 - report it and go on with the other files
+            crashed += 1
+            print(f"{path}: {_crash_line('checking it', exc)}")
+            continue
         if problems:
             bad += 1
             for p in problems:
@@ -29,12 +65,16 @@ def _check(args: argparse.Namespace) -> int:
             print(f"{path}: ok")
     if bad:
         print(f"{bad} of {len(args.files)} files invalid", file=sys.stderr)
-    return 1 if bad else 0
+    if crashed:
+        print(f"{crashed} of {len(args.files)} files could not be checked (internal error)", file=sys.stderr)
+    return EXIT_CRASH if crashed else EXIT_INVALID if bad else 0
 
 
 def _recover(args: argparse.Namespace) -> int:
-    n = recover(args.input, args.output, overwrite=args.overwrite)
+    n = recover(args.input, args.output, overwrite=args.overwrite, set_aside=not args.keep_original)
     print(f"recovered {n} complete steps into {args.output} (status: incomplete)")
+    if not args.keep_original:
+        print(f"the original is kept as {args.input}{ORIGINAL_SUFFIX}; delete it once you trust the recovered file")
     return 0
 
 
@@ -72,19 +112,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = lsub.add_parser("info", help="topics, counts, duration, cameras and the episode record of a file")
     p.add_argument("file")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
-    p.set_defaults(func=_info)
+    p.set_defaults(func=_guarded("reading the file", _info))
 
     p = lsub.add_parser("check", help="validate episode files; exit 1 if any is invalid")
     p.add_argument("files", nargs="+")
     p.add_argument("--deep", action="store_true", help="decode every image, not only the first of each stream")
     p.add_argument("--quiet", "-q", action="store_true", help="print only problems")
-    p.set_defaults(func=_check)
+    p.set_defaults(func=_guarded("checking", _check))
 
     p = lsub.add_parser("recover", help="rebuild a valid (incomplete) episode from a file whose writer died")
     p.add_argument("input")
     p.add_argument("output")
-    p.add_argument("--overwrite", action="store_true")
-    p.set_defaults(func=_recover)
+    p.add_argument("--overwrite", action="store_true", help="replace OUTPUT if it exists")
+    p.add_argument("--keep-original", action="store_true",
+                   help="leave INPUT where it is (default: rename it to INPUT.orig so the catalog does not "
+                        "list it beside its recovered copy)")
+    p.set_defaults(func=_guarded("recovering", _recover))
 
     p = lsub.add_parser("view", help="export an episode to a Rerun recording (.rrd) for 3D replay")
     p.add_argument("file")

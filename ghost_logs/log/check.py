@@ -25,7 +25,8 @@ def _camera_of(topic: str) -> str | None:
 def check_file(path: str | Path, *, deep: bool = False) -> list[str]:
     """Problems that make ``path`` an invalid episode; empty when valid.
 
-    Every message is decoded; with ``deep`` every image too (otherwise the first of each stream).
+    Every byte is CRC-checked (data section, summary, every chunk) and every message decoded;
+    with ``deep`` every image too (otherwise the first of each stream).
     """
     try:
         reader = EpisodeReader(path)
@@ -33,6 +34,10 @@ def check_file(path: str | Path, *, deep: bool = False) -> list[str]:
         return [str(exc)]
     problems: list[str] = []
     with reader:
+        try:
+            reader.verify(chunks=False)  # the chunks are CRC-checked as the messages below are read
+        except LogFormatError as exc:
+            problems.append(str(exc))
         rec = reader.record
         n = reader.num_steps
         if rec.num_steps != n:

@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 from ghost_logs.log.records import EPISODE_METADATA, EPISODE_START_METADATA
 
 # Record fields that say *when* or *which copy*, not *what*.
-WALL_CLOCK_FIELDS = ("recorded_at", "episode_id", "software_version")
+WALL_CLOCK_FIELDS = ("recorded_at", "episode_id", "software_version", "record_crc32")
 
 
 def episode_digest(path: str | Path, ignore: tuple[str, ...] = WALL_CLOCK_FIELDS) -> str:

@@ -9,22 +9,32 @@ from __future__ import annotations
 
 import io
 import os
-import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 
-import cv2
 import numpy as np
-from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from ghost_logs.errors import LogFormatError
-from ghost_logs.geometry import matrix_from_quat_xyzw
+from ghost_logs.log import integrity
 from ghost_logs.log import messages as m
+from ghost_logs.log.decode import (
+    action_of,
+    decode_color,
+    decode_depth,
+    fill_step,
+    goal_from_msg,
+    keypoints_of,
+    outcome_from_msg,
+    points_array,
+    subgoal_from_msg,
+    transform_to_matrix,
+)
+from ghost_logs.log.integrity import DAMAGE_ERRORS
 from ghost_logs.log.records import (
     EPISODE_METADATA,
     EPISODE_START_METADATA,
@@ -33,12 +43,14 @@ from ghost_logs.log.records import (
     CameraSpec,
     EpisodeRecord,
     GoalPrediction,
-    JointState,
     Step,
     StepOutcome,
     SubGoal,
     decode_record,
 )
+
+__all__ = ["EpisodeReader", "UnclosedEpisodeError", "decode_color", "decode_depth", "points_array",
+           "transform_to_matrix"]
 
 SMALL_TOPICS = (m.TOPIC_KEYPOINTS, m.TOPIC_ACTION, m.TOPIC_JOINTS, m.TOPIC_TF)
 
@@ -87,6 +99,9 @@ class CountingReader:
     def close(self) -> None:
         self._raw.close()
 
+    def fileno(self) -> int:
+        return self._raw.fileno()
+
 
 @dataclass
 class SmallTopics:
@@ -106,64 +121,6 @@ class TopicInfo:
     count: int
 
 
-def points_array(points: list[object]) -> np.ndarray:
-    """ROS ``geometry_msgs/Point[]`` -> (N, 3) float64."""
-    return np.array([[p.x, p.y, p.z] for p in points], dtype=np.float64).reshape(-1, 3)
-
-
-def transform_to_matrix(tf: object) -> np.ndarray:
-    T = np.eye(4)
-    q = tf.transform.rotation
-    T[:3, :3] = matrix_from_quat_xyzw(np.array([q.x, q.y, q.z, q.w]))
-    tr = tf.transform.translation
-    T[:3, 3] = [tr.x, tr.y, tr.z]
-    return T
-
-
-def decode_color(msg: object) -> np.ndarray:
-    """CompressedImage -> (H, W, 3) uint8 RGB."""
-    bgr = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise LogFormatError(f"a colour image ({msg.format}) at {msg.header.stamp.sec}s could not be decoded")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-
-
-def decode_depth(msg: object) -> np.ndarray:
-    """sensor_msgs/Image 16UC1 -> (H, W) uint16 millimetres."""
-    if msg.encoding != "16UC1":
-        raise LogFormatError(f"depth image has encoding {msg.encoding!r}; the format requires 16UC1 millimetres")
-    dtype = ">u2" if msg.is_bigendian else "<u2"
-    data = np.frombuffer(bytes(msg.data), np.uint8)
-    if msg.step < msg.width * 2 or data.size != msg.height * msg.step:
-        raise LogFormatError(
-            f"depth image of {msg.width}x{msg.height} (step {msg.step}) carries {data.size} bytes; it is malformed"
-        )
-    rows = data.reshape(msg.height, msg.step)
-    return rows[:, : msg.width * 2].copy().view(dtype).reshape(msg.height, msg.width).astype(np.uint16)
-
-
-def subgoal_from_msg(msg: object, t_ns: int) -> SubGoal:
-    return SubGoal(index=msg.index, step=msg.step, label=msg.label, keypoints=points_array(msg.keypoints),
-                   source=msg.source, log_time_ns=t_ns)
-
-
-def outcome_from_msg(msg: object, t_ns: int) -> StepOutcome:
-    return StepOutcome(subgoal_index=msg.subgoal_index, label=msg.label, step=msg.step, success=msg.success,
-                       failure_reason=msg.failure_reason, log_time_ns=t_ns)
-
-
-def goal_from_msg(msg: object, t_ns: int) -> GoalPrediction:
-    w = np.asarray(msg.weights, dtype=np.float64)
-    if len(msg.means) != 4 * len(w) or len(msg.sampled) != 4:
-        raise LogFormatError(f"goal prediction at step {msg.step}: {len(msg.means)} means for {len(w)} weights")
-    return GoalPrediction(
-        step=msg.step, subgoal_index=msg.subgoal_index, weights=w,
-        means=points_array(msg.means).reshape(len(w), 4, 3), sampled=points_array(msg.sampled),
-        target=points_array(msg.target) if len(msg.target) else None, sigma_m=float(msg.sigma_m),
-        nll=float(msg.nll), policy=msg.policy, log_time_ns=t_ns,
-    )
-
-
 class EpisodeReader:
     """Read a GHOST episode file. Use as a context manager (or call :meth:`close`)."""
 
@@ -175,6 +132,8 @@ class EpisodeReader:
             raise LogFormatError(f"{self.path}: no such file") from None
         except IsADirectoryError:
             raise LogFormatError(f"{self.path}: is a directory, not an .mcap episode file") from None
+        except OSError as exc:
+            raise LogFormatError(f"{self.path}: cannot be opened ({exc.strerror or exc})") from None
         self._stream = CountingReader(raw)
         self._small: SmallTopics | None = None
         try:
@@ -182,22 +141,20 @@ class EpisodeReader:
         except LogFormatError:
             self.close()
             raise
-        except (McapError, ValueError, KeyError, EOFError, OSError, AssertionError, IndexError, struct.error) as exc:
+        except (*DAMAGE_ERRORS, OSError) as exc:
             self.close()
             raise LogFormatError(f"{self.path}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
 
     # ------------------------------------------------------------------ opening
     def _open(self) -> None:
-        size = os.path.getsize(self.path)
+        self._size = size = os.fstat(self._stream.fileno()).st_size
         if size == 0:
             raise LogFormatError(f"{self.path}: the file is empty (0 bytes)")
-        if self._stream.read(8)[:5] != b"\x89MCAP":
+        if self._stream.read(8) != integrity.MAGIC:
             raise LogFormatError(f"{self.path}: not an MCAP file (bad magic bytes)")
-        self._stream.seek(0)
-        self._reader = SeekingReader(self._stream, record_size_limit=1 << 31)
         try:
-            summary = self._reader.get_summary()
-        except (McapError, ValueError, EOFError, AssertionError, IndexError, struct.error) as exc:
+            footer = integrity.read_footer(self._stream, size, self.path)
+        except LogFormatError as exc:
             start = self._start_record()
             if start is not None:
                 raise UnclosedEpisodeError(
@@ -205,13 +162,29 @@ class EpisodeReader:
                     f"recover the complete chunks with `ghost logs recover {self.path} OUT.mcap`", start
                 ) from None
             raise LogFormatError(
-                f"{self.path}: the file has no valid footer/summary ({exc}); it is truncated or its writer was "
-                f"killed. Recover the complete chunks with `ghost logs recover {self.path} OUT.mcap`"
+                f"{exc}; it is truncated or its writer was killed. Recover the complete chunks with "
+                f"`ghost logs recover {self.path} OUT.mcap`"
             ) from None
+        integrity.verify_summary_crc(self._stream, footer, self.path)
+        self._stream.seek(0)
+        self._reader = SeekingReader(self._stream, record_size_limit=size)
+        summary = self._reader.get_summary()
         if summary is None or summary.statistics is None:
             raise LogFormatError(f"{self.path}: the MCAP file has no summary section; rewrite it with indexes")
         self._summary = summary
-        metas = {md.name: md.metadata for md in self._reader.iter_metadata()}
+        self._read_record()
+        self._channels: dict[int, Channel] = dict(summary.channels)
+        self._schemas: dict[int, Schema] = dict(summary.schemas)
+        self._topic_ids: dict[str, int] = {ch.topic: cid for cid, ch in self._channels.items()}
+        counts = summary.statistics.channel_message_counts
+        self.topics: dict[str, TopicInfo] = {
+            ch.topic: TopicInfo(ch.topic, self._schemas[ch.schema_id].name if ch.schema_id else "", counts.get(cid, 0))
+            for cid, ch in sorted(self._channels.items())
+        }
+        self.cameras: dict[str, CameraSpec] = self._read_cameras()
+
+    def _read_record(self) -> None:
+        metas = {md.name: md.metadata for md in integrity.read_metadata(self._stream, self._summary, self._size, self.path)}
         if EPISODE_METADATA not in metas:
             if EPISODE_START_METADATA in metas:
                 raise LogFormatError(f"{self.path}: the episode was never closed; run `ghost logs recover`")
@@ -221,34 +194,29 @@ class EpisodeReader:
             )
         try:
             self.record: EpisodeRecord = decode_record(metas[EPISODE_METADATA])
-        except (KeyError, ValueError) as exc:
+        except DAMAGE_ERRORS as exc:
             raise LogFormatError(f"{self.path}: the '{EPISODE_METADATA}' record is malformed ({exc})") from None
         times = None
-        for att in self._reader.iter_attachments():
+        for att in integrity.read_attachments(self._stream, self._summary, self._size, self.path):
             if att.name == STEP_TIMES_ATTACHMENT:
+                if len(att.data) % 8:
+                    raise LogFormatError(f"{self.path}: the step clock holds {len(att.data)} bytes, not whole int64s")
                 times = np.frombuffer(att.data, dtype="<i8").astype(np.int64)
         if times is None:
             raise LogFormatError(f"{self.path}: the '{STEP_TIMES_ATTACHMENT}' attachment (step clock) is missing")
         self.step_times_ns: np.ndarray = times
-        self._channels: dict[int, Channel] = dict(summary.channels)
-        self._schemas: dict[int, Schema] = dict(summary.schemas)
-        counts = summary.statistics.channel_message_counts
-        self.topics: dict[str, TopicInfo] = {
-            ch.topic: TopicInfo(ch.topic, self._schemas[ch.schema_id].name if ch.schema_id else "", counts.get(cid, 0))
-            for cid, ch in sorted(self._channels.items())
-        }
-        self.cameras: dict[str, CameraSpec] = self._read_cameras()
 
     def _start_record(self) -> EpisodeRecord | None:
         """The ``ghost.episode_start`` record at the head of an unclosed file (written before any chunk)."""
         self._stream.seek(0)
         try:
-            for i, rec in enumerate(StreamReader(self._stream, skip_magic=False, record_size_limit=1 << 31).records):
+            records = StreamReader(self._stream, skip_magic=False, record_size_limit=max(self._size, 1)).records
+            for i, rec in enumerate(records):
                 if isinstance(rec, Metadata) and rec.name == EPISODE_START_METADATA:
                     return decode_record(dict(rec.metadata))
                 if i > 8 or isinstance(rec, Chunk):
                     return None
-        except (McapError, ValueError, KeyError, EOFError, AssertionError, IndexError, struct.error):
+        except DAMAGE_ERRORS:
             return None
         return None
 
@@ -263,12 +231,27 @@ class EpisodeReader:
     def _messages(
         self, topics: list[str] | None = None, start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[tuple[str, int, object]]:
-        """(topic, log_time_ns, decoded message) in log-time order; end is exclusive."""
+        """(topic, log_time_ns, decoded message) in log-time order; end is exclusive. Every chunk
+        read is CRC-checked; damage is a LogFormatError naming the chunk and its time range."""
+        ids = None if topics is None else {self._topic_ids[t] for t in topics if t in self._topic_ids}
+        if ids is not None and not ids:
+            return
         try:
-            for schema, channel, message in self._reader.iter_messages(topics=topics, starting_at=start_ns, ending_before=end_ns):
+            for channel, message in integrity.iter_messages(self._stream, self._summary, self._size, self.path,
+                                                            ids, start_ns, end_ns):
+                schema = self._schemas.get(channel.schema_id) if channel.schema_id else None
                 yield channel.topic, message.log_time, self._decode(schema, channel, message)
-        except (McapError, ValueError, EOFError, AssertionError, IndexError, struct.error) as exc:
-            raise LogFormatError(f"{self.path}: a chunk could not be read ({exc})") from None
+        except DAMAGE_ERRORS as exc:
+            raise LogFormatError(f"{self.path}: a chunk could not be read ({type(exc).__name__}: {exc})") from None
+
+    def verify(self, *, chunks: bool = True) -> None:
+        """Check every byte: the data-section CRC over the whole file (streamed), then (``chunks``)
+        every chunk's own CRC, one chunk in memory at a time."""
+        _, problem = integrity.file_digest(self.path)
+        if problem:
+            raise LogFormatError(problem)
+        for idx in self._summary.chunk_indexes if chunks else ():
+            integrity.read_chunk(self._stream, idx, self._size, self.path)
 
     def _read_cameras(self) -> dict[str, CameraSpec]:
         info_topics = [t for t in self.topics if t.startswith("/cameras/") and t.endswith("/camera_info")]
@@ -319,31 +302,13 @@ class EpisodeReader:
         return self.record.info.instruction
 
     def _fill(self, step: Step, topic: str, msg: object) -> None:
-        parts = topic.split("/")
-        if topic.startswith("/cameras/") and topic.endswith("/color/image"):
-            step.color[parts[2]] = decode_color(msg)
-        elif topic.startswith("/cameras/") and topic.endswith("/depth/image"):
-            step.depth_mm[parts[2]] = decode_depth(msg)
-        elif topic == m.TOPIC_KEYPOINTS:
-            step.keypoints = points_array(msg.points)
-            step.keypoint_confidence = np.asarray(msg.confidence, dtype=np.float64)
-            step.keypoint_source = msg.source
-            step.gripper_opening_m = float(msg.gripper_opening_m)
-            step.gripper_closed = bool(msg.gripper_closed)
-        elif topic == m.TOPIC_ACTION:
-            step.action = np.concatenate([msg.position_m, msg.rotation_6d, [msg.gripper_opening_m]]).astype(np.float64)
-        elif topic == m.TOPIC_JOINTS:
-            step.joints = JointState(names=list(msg.name), position=np.asarray(msg.position, dtype=np.float64),
-                                     velocity=np.asarray(msg.velocity, dtype=np.float64),
-                                     effort=np.asarray(msg.effort, dtype=np.float64))
-        elif topic == m.TOPIC_TF:
-            for tf in msg.transforms:
-                if tf.child_frame_id == "ee":
-                    step.ee_pose = transform_to_matrix(tf)
-        elif topic == m.TOPIC_GOAL:
-            step.goal_predictions.append(goal_from_msg(msg, step.log_time_ns))
-        elif topic == m.TOPIC_EVENTS:
-            step.events.append(outcome_from_msg(msg, step.log_time_ns))
+        try:
+            fill_step(step, topic, msg)
+        except LogFormatError as exc:
+            raise LogFormatError(f"{self.path}: {topic} at {step.log_time_ns} ns: {exc}") from None
+        except Exception as exc:  # a message that decoded but holds nonsense
+            raise LogFormatError(f"{self.path}: {topic} at {step.log_time_ns} ns is malformed "
+                                 f"({type(exc).__name__}: {exc})") from None
 
     def _check_step(self, k: int) -> int:
         if not -self.num_steps <= k < self.num_steps:
@@ -404,23 +369,25 @@ class EpisodeReader:
         small = SmallTopics(trajectory={})
         topics = [m.TOPIC_KEYPOINTS, m.TOPIC_ACTION, m.TOPIC_SUBGOALS, m.TOPIC_EVENTS, m.TOPIC_GOAL, m.TOPIC_LANGUAGE]
         for topic, t, msg in self._messages(topics):
-            if topic == m.TOPIC_SUBGOALS:
-                small.subgoals.append(subgoal_from_msg(msg, t))
-            elif topic == m.TOPIC_EVENTS:
-                small.outcomes.append(outcome_from_msg(msg, t))
-            elif topic == m.TOPIC_GOAL:
-                small.goal_predictions.append(goal_from_msg(msg, t))
-            elif topic == m.TOPIC_LANGUAGE:
-                small.language.append((t, msg.data))
-            elif (k := index.get(t)) is None:
-                continue
-            elif topic == m.TOPIC_KEYPOINTS:
-                kp[k] = points_array(msg.points)
-                conf[k] = msg.confidence
-                grip[k] = msg.gripper_opening_m
-                closed[k] = msg.gripper_closed
-            elif action is not None:
-                action[k] = np.concatenate([msg.position_m, msg.rotation_6d, [msg.gripper_opening_m]])
+            try:
+                if topic == m.TOPIC_SUBGOALS:
+                    small.subgoals.append(subgoal_from_msg(msg, t))
+                elif topic == m.TOPIC_EVENTS:
+                    small.outcomes.append(outcome_from_msg(msg, t))
+                elif topic == m.TOPIC_GOAL:
+                    small.goal_predictions.append(goal_from_msg(msg, t))
+                elif topic == m.TOPIC_LANGUAGE:
+                    small.language.append((t, msg.data))
+                elif (k := index.get(t)) is None:
+                    continue
+                elif topic == m.TOPIC_KEYPOINTS:
+                    kp[k], conf[k] = keypoints_of(msg)
+                    grip[k] = msg.gripper_opening_m
+                    closed[k] = msg.gripper_closed
+                elif action is not None:
+                    action[k] = action_of(msg)
+            except LogFormatError as exc:
+                raise LogFormatError(f"{self.path}: {topic} at {t} ns: {exc}") from None
         small.subgoals.sort(key=lambda sg: (sg.index, sg.step))
         small.trajectory = {"log_time_ns": self.step_times_ns.copy(), "keypoints": kp, "keypoint_confidence": conf,
                             "gripper_opening_m": grip, "gripper_closed": closed, "action": action}

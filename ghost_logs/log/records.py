@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import uuid
+import zlib
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -19,6 +20,9 @@ FORMAT_VERSION = "1.0"
 EPISODE_METADATA = "ghost.episode"          # written at close, holds the outcome
 EPISODE_START_METADATA = "ghost.episode_start"  # written at open; lets `recover` rebuild the record
 STEP_TIMES_ATTACHMENT = "ghost.step_times_ns"   # little-endian int64 array, one per step
+# MCAP metadata records carry no CRC, so the episode records carry their own: CRC32 (8 hex digits)
+# of the canonical JSON of every other key and value.
+RECORD_CRC_KEY = "record_crc32"
 
 KINDS = ("teleop", "human", "rollout")
 SOURCES = ("sim", "real")
@@ -203,7 +207,28 @@ def encode_record(
         format_version=FORMAT_VERSION,
         software_version=software_version,
     )
+    return seal_record(out)
+
+
+def _record_crc(meta: dict[str, str]) -> str:
+    body = json.dumps(sorted((k, v) for k, v in meta.items() if k != RECORD_CRC_KEY), separators=(",", ":"))
+    return f"{zlib.crc32(body.encode()):08x}"
+
+
+def seal_record(meta: dict[str, str]) -> dict[str, str]:
+    """``meta`` with its ``record_crc32``: call after the last change to a record."""
+    out = {k: v for k, v in meta.items() if k != RECORD_CRC_KEY}
+    out[RECORD_CRC_KEY] = _record_crc(out)
     return out
+
+
+def verify_record(meta: dict[str, str]) -> None:
+    """Raise ``ValueError`` unless the record's CRC matches its keys and values."""
+    want = meta.get(RECORD_CRC_KEY)
+    if want is None:
+        raise ValueError(f"it has no {RECORD_CRC_KEY} (written by a version without record checksums, or damaged)")
+    if want != _record_crc(meta):
+        raise ValueError("its CRC does not match its content; the record is damaged")
 
 
 @dataclass
@@ -240,7 +265,8 @@ class EpisodeRecord:
 
 
 def decode_record(meta: dict[str, str]) -> EpisodeRecord:
-    """Inverse of :func:`encode_record`. Raises ``KeyError``/``ValueError`` on a malformed map."""
+    """Inverse of :func:`encode_record`. Raises ``KeyError``/``ValueError`` on a malformed or damaged map."""
+    verify_record(meta)
     def opt_int(s: str) -> int | None:
         return None if s == "" else int(s)
 
