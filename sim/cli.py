@@ -19,13 +19,18 @@ def _tasks(args: argparse.Namespace) -> int:
 
 def _record(args: argparse.Namespace) -> int:
     from ghost_logs.log.reader import EpisodeReader
-    from sim.record import record_episodes
+    from sim.record import RecordingInterrupted, record_episodes
 
-    paths = record_episodes(
-        args.task, args.embodiment, args.episodes, args.seed, args.workspace, args.workers,
-        width=args.width, height=args.height, overwrite=args.overwrite, layout=args.layout,
-        progress=not args.quiet,
-    )
+    try:
+        paths = record_episodes(
+            args.task, args.embodiment, args.episodes, args.seed, args.workspace, args.workers,
+            width=args.width, height=args.height, overwrite=args.overwrite, layout=args.layout,
+            progress=not args.quiet,
+        )
+    except RecordingInterrupted as stop:
+        print(f"interrupted: kept {len(stop.finished)} finished episode(s) in {args.workspace}/episodes"
+              + "".join(f"\n  incomplete (the steps recorded so far): {p}" for p in stop.incomplete))
+        return 130
     ok = 0
     for p in paths:
         with EpisodeReader(p) as r:

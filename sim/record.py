@@ -11,7 +11,7 @@ changes the data (``sim.info``).
 from __future__ import annotations
 
 import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -102,16 +102,58 @@ def record_episodes(
     bar = tqdm(total=episodes, desc=f"{task} ({embodiment})", unit="ep", disable=not progress)
     done: list[RecordedEpisode] = []
     try:
-        if workers == 1:
-            for job in jobs:
-                done.append(_star(job))
-                bar.update()
-        else:
-            # spawn, not fork: each worker makes its own OpenGL context.
-            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-                for rec in pool.map(_star, jobs):
-                    done.append(rec)
-                    bar.update()
+        _run_jobs(jobs, workers, done, bar)
+    except KeyboardInterrupt:
+        bar.close()
+        finished = {r.path for r in done}
+        raise RecordingInterrupted(sorted(finished), _incomplete(paths, finished)) from None
     finally:
         bar.close()
-    return [r.path for r in done]
+    return [r.path for r in sorted(done, key=lambda r: paths.index(r.path))]
+
+
+def _run_jobs(jobs: list[tuple], workers: int, done: list[RecordedEpisode], bar: tqdm) -> None:
+    if workers == 1:
+        for job in jobs:
+            done.append(_star(job))
+            bar.update()
+        return
+    # spawn, not fork: each worker makes its own OpenGL context.
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    try:
+        futures = [pool.submit(_star, job) for job in jobs]
+        for f in as_completed(futures):
+            done.append(f.result())
+            bar.update()
+    finally:
+        # On Ctrl-C the queued episodes are cancelled; the running ones end (a worker that got the
+        # interrupt too closes its file as incomplete) before the pool is gone.
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+class RecordingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`record_episodes`: what was kept. ``finished``: complete episodes
+    written by this call; ``incomplete``: the episodes in progress, closed with their steps so far."""
+
+    def __init__(self, finished: list[Path], incomplete: list[Path]) -> None:
+        super().__init__(f"interrupted: kept {len(finished)} finished and {len(incomplete)} incomplete episodes")
+        self.finished, self.incomplete = finished, incomplete
+
+
+def _incomplete(paths: list[Path], finished: set[Path]) -> list[Path]:
+    """The episodes of ``paths`` left incomplete (an interrupted re-recording sits beside the old file)."""
+    from ghost_logs.errors import GhostError
+    from ghost_logs.log.reader import EpisodeReader
+
+    out = []
+    for p in paths:
+        for q in (p, p.with_name(f"{p.name.removesuffix('.mcap')}.interrupted.mcap")):
+            if q in finished or not q.exists():
+                continue
+            try:
+                with EpisodeReader(q) as r:
+                    if r.record.status == "incomplete":
+                        out.append(q)
+            except GhostError:  # unreadable: reported by `ghost logs check`, not claimed here
+                continue
+    return out

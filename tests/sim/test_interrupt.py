@@ -1,0 +1,86 @@
+"""Ctrl-C during recording keeps every finished episode, keeps the one in progress as an
+incomplete episode with its steps so far, and says what it kept."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from ghost_logs.cli.main import main
+from ghost_logs.log.reader import EpisodeReader
+from sim import env as sim_env
+from sim.episode import EpisodeConfig
+from sim.record import RecordingInterrupted, episode_seeds, record_episodes
+from sim.scene import SceneConfig
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = EpisodeConfig(scene=SceneConfig(width=32, height=32))
+
+
+@pytest.fixture
+def interrupt_second_episode(monkeypatch: pytest.MonkeyPatch) -> int:
+    """Ctrl-C at step 20 of the second episode of `--seed 3`."""
+    second = episode_seeds(3, 3)[1]
+    step = sim_env.SimEnv.step
+
+    def step_or_interrupt(self, action):  # noqa: ANN001, ANN202
+        if self.seed == second and self.step_index == 20:
+            raise KeyboardInterrupt
+        return step(self, action)
+
+    monkeypatch.setattr(sim_env.SimEnv, "step", step_or_interrupt)
+    return 20
+
+
+def test_ctrl_c_keeps_finished_and_in_progress_episodes(tmp_path: Path, interrupt_second_episode: int) -> None:
+    with pytest.raises(RecordingInterrupted) as stop:
+        record_episodes("mug-in-bin", "robot", 3, 3, tmp_path, config=TINY, progress=False)
+    files = sorted((tmp_path / "episodes").glob("*.mcap"))
+    assert len(files) == 2  # the third never started
+    first, second = files
+    assert stop.value.finished == [first] and stop.value.incomplete == [second]
+    with EpisodeReader(first) as r:
+        assert r.record.status == "complete" and r.record.outcome.success
+    with EpisodeReader(second) as r:
+        assert r.record.status == "incomplete"
+        assert r.num_steps == interrupt_second_episode + 1  # every observed step up to the interrupt
+        assert "Ctrl-C" in r.record.outcome.failure_reason
+        r.step(interrupt_second_episode)  # the last kept step reads back whole
+
+
+def test_the_command_says_what_it_kept(tmp_path: Path, interrupt_second_episode: int,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["sim", "record", "--task", "mug-in-bin", "--episodes", "3", "--seed", "3", "--workspace",
+               str(tmp_path), "--width", "32", "--height", "32", "-q"])
+    out = capsys.readouterr().out
+    assert rc == 130
+    assert "kept 1 finished episode(s)" in out and "incomplete (the steps recorded so far)" in out
+    assert "mug-in-bin_robot_s3_0001.mcap" in out
+
+
+@pytest.mark.slow
+def test_a_real_sigint_to_the_command(tmp_path: Path) -> None:
+    cmd = [sys.executable, "-c", "import sys; from ghost_logs.cli.main import main; sys.exit(main(sys.argv[1:]))",
+           "sim", "record", "--task", "plate-in-bin", "--episodes", "4", "--seed", "1", "--workspace", str(tmp_path),
+           "--width", "32", "--height", "32", "-q"]
+    proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE, text=True)
+    second = tmp_path / "episodes" / "plate-in-bin_robot_s1_0001.mcap"
+    deadline = time.monotonic() + 240
+    while not second.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    time.sleep(0.5)  # some steps into the second episode
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, out
+    assert "kept 1 finished episode(s)" in out
+    with EpisodeReader(tmp_path / "episodes" / "plate-in-bin_robot_s1_0000.mcap") as r:
+        assert r.record.status == "complete"
+    with EpisodeReader(second) as r:
+        assert r.record.status == "incomplete"
+    assert not (tmp_path / "episodes" / "plate-in-bin_robot_s1_0002.mcap").exists()
