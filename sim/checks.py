@@ -31,6 +31,7 @@ class PropState:
     held_left: bool            # touching the left finger pad / thumb
     held_right: bool           # touching the right finger pad / index finger
     footprint_m: float         # radius of the footprint
+    fingers: tuple[str, str] = ("left", "right")  # what the two are called (a hand: thumb, index)
 
 
 def prop_state(scene, name: str) -> PropState:  # noqa: ANN001 - AlohaScene, imported lazily by callers
@@ -43,6 +44,7 @@ def prop_state(scene, name: str) -> PropState:  # noqa: ANN001 - AlohaScene, imp
     return PropState(
         pos=scene.prop_pos(name), initial_pos=scene.initial_prop_pos[name], up_z=float(scene.prop_rot(name)[2, 2]),
         speed_mps=scene.prop_speed(name), held_left=left, held_right=right, footprint_m=PROPS[name].radius_m,
+        fingers=("left", "right") if scene.embodiment == "robot" else ("thumb", "index"),
     )
 
 
@@ -50,8 +52,8 @@ def check_grasped(s: PropState, lift_min_m: float = LIFT_MIN_M) -> tuple[bool, s
     """Grasped: lifted off its resting place and held between the two fingers."""
     lift = float(s.pos[2] - s.initial_pos[2])
     if not (s.held_left and s.held_right):
-        which = [n for n, h in (("left", s.held_left), ("right", s.held_right)) if not h]
-        return False, f"not held between the fingers ({' and '.join(which)} finger not touching)"
+        which = [n for n, h in zip(s.fingers, (s.held_left, s.held_right), strict=True) if not h]
+        return False, f"not held between the fingers ({' and '.join(which)} not touching)"
     if lift < lift_min_m:
         return False, f"not lifted: {lift * 100:.1f} cm above its start, need {lift_min_m * 100:.0f} cm"
     return True, ""

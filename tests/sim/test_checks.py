@@ -24,7 +24,7 @@ def test_grasped_needs_lift_and_both_fingers() -> None:
     ok, why = check_grasped(state((0.1, 0.4, 0.01), held=(True, True)))
     assert not ok and "not lifted" in why
     ok, why = check_grasped(state((0.1, 0.4, 0.05), held=(True, False)))
-    assert not ok and "right finger" in why
+    assert not ok and "(right not touching)" in why
     assert not check_grasped(state((0.1, 0.4, 0.05)))[0]  # flying, not held
 
 
