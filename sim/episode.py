@@ -120,8 +120,9 @@ def _open_writer(env: SimEnv, path: str | Path, overwrite: bool) -> Any:
                          overwrite=overwrite, recorded_at=today)
 
 
-def _demonstrate(env: SimEnv, max_steps: int, sink: _StepSink) -> _Trace:
-    """The one step loop: observe, ask the expert, log, step."""
+def _demonstrate(env: SimEnv, max_steps: int, sink: _StepSink) -> tuple[_Trace, list[tuple[int, str]]]:
+    """The one step loop: observe, ask the expert, log, step. Returns the trace and the
+    demonstrator's own record of when it closed and opened."""
     trace = _Trace()
     obs = env.reset()
     expert = env.expert()
@@ -132,7 +133,7 @@ def _demonstrate(env: SimEnv, max_steps: int, sink: _StepSink) -> _Trace:
         sink.put(obs, action)
         trace.add(obs, action)
         obs = env.step(action)
-    return trace
+    return trace, expert.events
 
 
 def _subgoals(env: SimEnv, trace: _Trace, events: list[tuple[int, str]]) -> list[SubGoal]:
@@ -188,9 +189,9 @@ def run_episode(
     with SimEnv(task_name, seed, embodiment, cfg, variant, render=path is not None or render_unlogged) as env:
         sink = _StepSink(_open_writer(env, path, overwrite) if path is not None else None, cfg.background_writer)
         try:
-            trace = _demonstrate(env, cfg.max_steps, sink)
+            trace, planned = _demonstrate(env, cfg.max_steps, sink)
             T = len(trace.kp)
-            events = [(s, e) for s, e in env.events if s < T]
+            events = [(s, e) for s, e in planned if s < T]
             subgoals = _subgoals(env, trace, events)
             # decided on the state after the last logged step: reported at that step
             outcomes = [replace(o, step=min(o.step, T - 1)) for o in env.step_status()]

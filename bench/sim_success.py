@@ -1,0 +1,45 @@
+"""Success rates of the sim's demonstrators per task (physics only, no rendering).
+``python -m bench.sim_success [--layout default|paper] [--seeds 40] [--workers 2]``; the figures
+are in docs/sim.md."""
+
+from __future__ import annotations
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+
+from sim.config import LAYOUTS, EpisodeConfig
+from sim.episode import run_episode
+from sim.model import SceneConfig
+from sim.tasks import task_names
+
+
+def failures(task: str, embodiment: str, layout: str, seeds: int) -> dict[int, str]:
+    """``{seed: failure_reason}`` of seeds 0..seeds-1 that failed."""
+    cfg = EpisodeConfig(scene=SceneConfig(render=False), layout=layout)
+    out = {}
+    for s in range(seeds):
+        o = run_episode(task, s, embodiment, cfg).outcome
+        if not o.success:
+            out[s] = o.failure_reason
+    return out
+
+
+def _job(args: tuple[str, str, str, int]) -> tuple[str, str, dict[int, str]]:
+    task, embodiment, layout, seeds = args
+    return task, embodiment, failures(task, embodiment, layout, seeds)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--layout", choices=LAYOUTS, default="default", help="scene layout")
+    p.add_argument("--seeds", type=int, default=40, help="seeds 0..N-1 per task and embodiment")
+    p.add_argument("--workers", type=int, default=2, help="processes")
+    a = p.parse_args()
+    jobs = [(t, e, a.layout, a.seeds) for e in ("robot", "human") for t in task_names()]
+    with ProcessPoolExecutor(max_workers=a.workers) as pool:
+        for task, emb, failed in pool.map(_job, jobs):
+            print(f"{a.layout} {emb:6s} {task:15s} {a.seeds - len(failed)}/{a.seeds}  failed: {failed}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
