@@ -37,6 +37,11 @@ def outputs(ws: Path) -> list[str]:
     return sorted(p.name for p in d.iterdir()) if d.exists() else []
 
 
+def errors(stderr: str) -> str:
+    """stderr without the warnings of plugin command groups that are not installed here."""
+    return "".join(ln + "\n" for ln in stderr.splitlines() if not ln.startswith("ghost: warning: command group"))
+
+
 def expected_steps(start_ns: int, end_ns: int, fps: float) -> list[int]:
     out, k = [], 0
     while (t := start_ns + round(k * 1e9 / fps)) <= end_ns:
@@ -291,10 +296,16 @@ def test_existing_output_is_not_overwritten_unless_asked(tmp_path):
 
 
 @pytest.mark.parametrize("over,message", [
-    ({"cameras": {"left": {"colour": "/left/color"}}}, r"unknown key\(s\) \['colour'\]"),
-    ({"fps": 0}, "'fps' must be a positive"),
-    ({"end_effector": {}}, "keypoints need a source"),
-    ({"episodes": {"split": "marker"}}, "needs marker_topic"),
+    ({"cameras": {"left": {"colour": "/left/color"}}}, r"cameras\.left\.colour: unknown key"),
+    ({"fps": 0}, r": fps: Input should be greater than 0"),
+    ({"end_effector": {}}, "end_effector: keypoints need a source"),
+    ({"end_effector": {"pose_topic": "/ee_pose", "gripper_geometry": {"T_pose_ee": [[1, 0], [0, 1]]}}},
+     r"end_effector\.gripper_geometry\.T_pose_ee: .*shape \(4, 4\)"),
+    ({"episodes": {"split": "ranges", "ranges": [{"start_s": 0.5, "end_s": 0.1}]}},
+     r"episodes\.ranges\.0: end_s \(0\.1\) must be after start_s"),
+    ({"episodes": {"split": "marker"}}, "episodes: split: marker needs marker_topic"),
+    ({"outcome": {"success": "maybe"}}, r"outcome\.success: Input should be a valid boolean"),
+    ({"end_effector": {"fk": "vx300s"}, "joints": {"topic": "/joint_states"}}, "needs joints.names"),
     ({"task": None}, "no 'task' given"),
 ])
 def test_bad_mappings_are_refused_by_name(tmp_path, over, message):
@@ -330,7 +341,7 @@ def test_cli_rosbag(tmp_path, capsys):
     assert "wrote 1 episode" in capsys.readouterr().out
     assert outputs(tmp_path / "ws") == ["demo.mcap"]
     rc = main(["ingest", "rosbag", str(bag), "--mapping", str(tmp_path / "nope.yaml"), "-w", str(tmp_path / "ws")])
-    err = capsys.readouterr().err
+    err = errors(capsys.readouterr().err)
     assert rc == 2 and err.startswith("ghost: error: mapping") and "file not found" in err and err.count("\n") == 1
 
 
