@@ -142,6 +142,26 @@ class Catalog:
     def splits(self, where: str | None = None, params: Mapping[str, Any] | None = None, **kw: Any) -> pl.DataFrame:
         return self.query("splits", where, params, **kw)
 
+    def summary(
+        self, by: str | list[str] = "task", where: str | None = None, params: Mapping[str, Any] | None = None,
+        *, table: str = "episodes",
+    ) -> pl.DataFrame:
+        """Counts per value of ``by`` (episodes, ok, successes, success rate, steps, hours), under the
+        same sandbox as every query; see :mod:`ghost_logs.catalog.summary`."""
+        from ghost_logs.catalog.summary import summarize
+
+        if table not in QUERYABLE_TABLES:
+            raise CatalogError(f"unknown catalog table {table!r}; tables are {', '.join(QUERYABLE_TABLES)}")
+        with self._lock:
+            return summarize(self._connection(), table, [by] if isinstance(by, str) else by, where, params)
+
+    def columns(self, table: str) -> list[str]:
+        """The columns of ``table``."""
+        from ghost_logs.catalog.summary import table_columns
+
+        with self._lock:
+            return table_columns(self._connection(), table)
+
     def meta(self) -> dict[str, str]:
         """``catalog_meta``: schema and software version, last update time."""
         with self._lock:

@@ -1,7 +1,8 @@
 """Export the catalog as hive-partitioned Parquet that DuckDB, Polars, Spark or Trino read in place.
 
 ``OUT/<table>/<partition>=<value>/*.parquet`` for every catalog table; child tables get the
-partition column joined in from ``episodes`` so all tables partition alike. The export is
+partition column joined in from ``episodes`` so all tables partition alike. An empty table is one
+empty ``OUT/<table>/data_0.parquet`` with the table's columns, so every table reads back. The export is
 written beside ``OUT`` and renamed into place, so a reader never sees half an export.
 """
 
@@ -64,9 +65,11 @@ def export_parquet(
                 select = f"SELECT * FROM {table}"
             counts[table] = con.execute(f"SELECT count(*) FROM ({select})").fetchone()[0]
             target = tmp / table
-            if partition_by and (table == "episodes" or table in EPISODE_TABLES):
+            if partition_by and counts[table] and (table == "episodes" or table in EPISODE_TABLES):
                 con.execute(f"COPY ({select}) TO {_literal(target)} (FORMAT parquet, PARTITION_BY ({partition_by}))")
             else:
+                # an empty table still gets one (empty) file with its columns: a partitioned COPY of no
+                # rows writes nothing, and `read_parquet('OUT/t/**/*.parquet')` fails on an empty folder
                 target.mkdir()
                 con.execute(f"COPY ({select}) TO {_literal(target / 'data_0.parquet')} (FORMAT parquet)")
     except BaseException:

@@ -41,6 +41,7 @@ import polars as pl
 from ghost_logs.catalog.query import sandboxed_connect
 from ghost_logs.catalog.rows import EpisodeRows, FileStat, frame, invalid_rows, read_episode_rows, sha256_file
 from ghost_logs.catalog.schema import DDL, EPISODE_TABLES, INDEXES, MAIN_EPISODE_TABLES, SCHEMA_VERSION
+from ghost_logs.catalog.sidecars import orphaned_sidecars, sidecar_digest
 from ghost_logs.catalog.steps import (
     MAX_GARBAGE_FRACTION,
     MAX_GENERATIONS,
@@ -68,6 +69,7 @@ class IndexReport:
     unchanged: int = 0
     invalid: list[tuple[str, str]] = field(default_factory=list)   # (path, reason) of files read this run
     invalid_total: int = 0   # invalid rows in the catalog after this run (read now or earlier)
+    orphaned: list[str] = field(default_factory=list)  # sidecars whose episode file is gone
     hashed: int = 0
     files_read: int = 0
     wrote: bool = False
@@ -80,6 +82,10 @@ class IndexReport:
         if self.invalid_total:
             s += (f"; {self.invalid_total} invalid file(s) in the catalog: "
                   "ghost episodes --where \"status = 'invalid'\"")
+        if self.orphaned:
+            s += (f"; {len(self.orphaned)} sidecar(s) without their episode (renamed or deleted by hand?): "
+                  f"{', '.join(self.orphaned[:5])} — move them beside their episode, or delete them; "
+                  "`ghost episodes mv|rm` keeps them together")
         return s
 
 
@@ -134,10 +140,9 @@ def _known_state(catalog: Path) -> tuple[dict[str, dict[str, Any]], dict[str, tu
 
 
 def _sidecar(path: Path) -> tuple[Path | None, str | None]:
+    """The annotation sidecar (if any) and one hash over all sidecars (annotations, metadata)."""
     side = annotations_path(path)
-    if not side.is_file():
-        return None, None
-    return side, sha256_file(side)
+    return (side if side.is_file() else None), sidecar_digest(path)
 
 
 def _split_files(ws: Workspace) -> dict[str, tuple[Path, int, int]]:
@@ -169,16 +174,19 @@ def index_workspace(
     if not ws.root.is_dir():
         raise CatalogError(f"{ws.root}: workspace folder does not exist; create it with an episodes/ folder inside")
     report = IndexReport(ws.root)
+    report.orphaned = [ws.key(p) for p in orphaned_sidecars(ws)]
     with writer_lock(ws, wait_s):
-        state = None if full else _known_state(ws.catalog_path)
+        prior = _known_state(ws.catalog_path)
+        state = None if full else prior
         rebuild = state is None
         known, known_splits = state if state is not None else ({}, {})
 
         files = {ws.key(p): p for p in find_episode_files(ws, paths)}
-        for key in known:  # files indexed from extra paths stay while they exist
+        before = prior[0] if prior is not None else {}
+        for key in before:  # files indexed from extra paths stay while they exist, --full or not
             if key not in files and ws.resolve(key).is_file():
                 files[key] = ws.resolve(key)
-        report.removed = sorted(k for k in known if k not in files)
+        report.removed = sorted(k for k in before if k not in files)
 
         to_read: list[FileStat] = []
         touched: list[FileStat] = []

@@ -19,6 +19,7 @@ import numpy as np
 import polars as pl
 
 from ghost_logs.catalog.annotations import read_annotations
+from ghost_logs.catalog.metadata import episode_overrides
 from ghost_logs.errors import GhostError
 from ghost_logs.log.records import EpisodeRecord
 
@@ -289,5 +290,9 @@ def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
         _record_fields(rec), status=status, reason=reason, num_steps=n, cameras=sorted(cams),
         num_subgoals=len(subgoal_rows), num_outcomes=len(outcome_rows), num_goal_predictions=len(goal_rows),
     )
+    try:  # outcome and metadata corrections from the episode's `.meta.json` sidecar
+        row.update(episode_overrides(st.path, eid))
+    except GhostError as exc:
+        return invalid_rows(st, str(exc), now, episode_id=eid)
     return EpisodeRows(row, {"cameras": camera_rows, "subgoals": subgoal_rows, "outcomes": outcome_rows,
                              "goal_predictions": goal_rows}, steps)

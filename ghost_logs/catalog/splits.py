@@ -13,7 +13,7 @@ import json
 import os
 import re
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +25,8 @@ from ghost_logs.catalog.catalog import Catalog
 from ghost_logs.catalog.query import check_predicate
 from ghost_logs.catalog.rows import sha256_file
 from ghost_logs.catalog.schema import SCHEMA_VERSION
-from ghost_logs.catalog.workspace import Workspace, annotations_path
+from ghost_logs.catalog.sidecars import sidecar_digest
+from ghost_logs.catalog.workspace import Workspace
 from ghost_logs.errors import CatalogError
 
 FORMAT = "ghost.split/1"
@@ -79,20 +80,23 @@ class SplitCheck:
     checked: int
     changed: list[tuple[str, str]] = field(default_factory=list)   # (path, what changed)
     missing: list[str] = field(default_factory=list)
+    moved: dict[str, str] = field(default_factory=dict)   # missing path -> where the same file is now
 
     def summary(self) -> str:
         if self.ok:
             return f"split {self.name}: all {self.checked} episode files unchanged"
-        parts = [f"{p}: {why}" for p, why in self.changed] + [f"{p}: missing" for p in self.missing]
+        parts = [f"{p}: {why}" for p, why in self.changed] + [
+            f"{p}: moved to {self.moved[p]}" if p in self.moved else f"{p}: missing" for p in self.missing]
         return f"split {self.name}: {len(self.changed)} changed, {len(self.missing)} missing: " + "; ".join(parts[:10])
 
 
 def assign(
     ids: list[str], strata: list[str], val_frac: float, seed: int
 ) -> dict[str, str]:
-    """Seeded, stratified train/val assignment: within each stratum (sorted), episode ids are sorted,
-    permuted by ``np.random.default_rng(seed)``, and the first ``round(val_frac * n)`` go to val.
-    The result depends only on the set of ids, their strata, ``val_frac`` and ``seed``.
+    """Seeded, stratified train/val assignment: each stratum (sorted) gets its validation count from
+    :func:`_val_counts`; its episode ids are sorted, permuted by ``np.random.default_rng(seed)``, and
+    the first that many go to val. The result depends only on the set of ids, their strata,
+    ``val_frac`` and ``seed``.
     """
     if not 0.0 <= val_frac < 1.0:
         raise CatalogError(f"--val-frac must be in [0, 1), got {val_frac}")
@@ -111,21 +115,26 @@ def assign(
 
 
 def _val_counts(sizes: dict[str, int], val_frac: float) -> dict[str, int]:
-    """Validation episodes per stratum: ``round(val_frac * total)`` overall, shared out by largest
-    remainder, so small strata don't each round down to none (8 episodes at 0.1 give 1, not 0)."""
+    """Validation episodes per stratum: ``round(val_frac * total)`` overall (at least 1 of 2 or more),
+    shared out by largest remainder, so small strata don't each round down to none (8 episodes at
+    0.1 give 1, not 0). Strata keep a training episode where they can; when only single-episode
+    strata are left to give (ten tasks of one episode each), they give whole, so the split still
+    has its validation share."""
     total = sum(sizes.values())
     want = int(np.floor(val_frac * total + 0.5))
     if val_frac > 0 and total >= 2:
         want = max(want, 1)
+    want = min(want, total - 1) if total else 0  # the split keeps a training episode
     exact = {s: val_frac * n for s, n in sizes.items()}
     counts = {s: int(np.floor(x)) for s, x in exact.items()}
     # leftover val episodes go to the strata with the largest remainders (ties: larger, then by name)
     order = sorted(sizes, key=lambda s: (-(exact[s] - counts[s]), -sizes[s], s))
-    for s in order:
-        if sum(counts.values()) >= want:
-            break
-        if counts[s] < sizes[s] - 1:  # every stratum keeps a training episode
-            counts[s] += 1
+    for keep_train in (1, 0):
+        for s in order:
+            if sum(counts.values()) >= want:
+                return counts
+            if counts[s] < sizes[s] - keep_train:
+                counts[s] += 1
     return counts
 
 
@@ -149,26 +158,40 @@ def create_split(
     stratify: str | None = "task",
     overwrite: bool = False,
     catalog: Catalog | None = None,
+    reindex: bool = False,
+    notify: Callable[[str], None] | None = None,
 ) -> Split:
-    """Freeze the ``ok`` episodes matching ``where`` into ``splits/<name>.json`` (atomic write)."""
+    """Freeze the ``ok`` episodes matching ``where`` into ``splits/<name>.json`` (atomic write).
+
+    The split pins what the catalog says about each file (size, mtime, hashes), so the catalog must
+    be current for them: when a matching file (or its sidecars) changed or vanished since the last
+    ``ghost index``, this refuses — or, with ``reindex``, indexes the workspace first and says so
+    through ``notify`` — so that a fresh split always passes :func:`check_split`.
+    """
     ws = Workspace.of(workspace)
     path = split_path(ws, name)
     if path.exists() and not overwrite:
         raise CatalogError(f"{path}: split {name!r} exists; splits are frozen — pick a new name or pass --overwrite")
     if stratify is not None and stratify not in STRATIFY_COLUMNS:
         raise CatalogError(f"--stratify {stratify!r} is not one of {', '.join(STRATIFY_COLUMNS)} (or omit it)")
-    cat = catalog or Catalog(ws)
-    try:
-        # Only complete, valid episodes go into a split; the user predicate is ANDed in, sandboxed.
-        # Checked alone first: a predicate that closes the wrapper's bracket must not escape the filter.
-        if where and where.strip():
-            check_predicate(where, "episodes")
-        pred = f"status = 'ok' AND ({where})" if where and where.strip() else "status = 'ok'"
-        df = cat.episodes(pred, params, columns=_SPLIT_COLUMNS)
-        meta = cat.meta()
-    finally:
-        if catalog is None:
-            cat.close()
+    # Only complete, valid episodes go into a split; the user predicate is ANDed in, sandboxed.
+    # Checked alone first: a predicate that closes the wrapper's bracket must not escape the filter.
+    if where and where.strip():
+        check_predicate(where, "episodes")
+    pred = f"status = 'ok' AND ({where})" if where and where.strip() else "status = 'ok'"
+    df, meta = _matching(ws, catalog, pred, params)
+    stale = _stale(ws, df)
+    if stale and not reindex:
+        raise CatalogError(
+            f"split {name!r}: the catalog is stale for {len(stale)} of the files it would freeze "
+            f"({'; '.join(stale[:3])}); run `ghost index --workspace {ws.root}` first (the CLI does it for you)")
+    if stale:
+        from ghost_logs.catalog.indexer import index_workspace
+
+        if notify:
+            notify(f"catalog was stale for {len(stale)} file(s) ({stale[0]}); re-indexing {ws.root} first")
+        index_workspace(ws)
+        df, meta = _matching(ws, catalog, pred, params)
     if df.height == 0:
         raise CatalogError(f"split {name!r}: no ok episode matches {where!r} with {dict(params or {})}; check the predicate with `ghost episodes --where`")
     rows = df.sort("episode_id").to_dicts()
@@ -209,6 +232,32 @@ def create_split(
     return Split(name, data, path)
 
 
+def _matching(ws: Workspace, catalog: Catalog | None, pred: str, params: Mapping[str, Any] | None) -> tuple[Any, dict[str, str]]:
+    cat = catalog or Catalog(ws)
+    try:
+        return cat.episodes(pred, params, columns=_SPLIT_COLUMNS), cat.meta()
+    finally:
+        if catalog is None:
+            cat.close()
+
+
+def _stale(ws: Workspace, df: Any) -> list[str]:
+    """Rows whose file or sidecars differ from what the catalog recorded: ``"path: why"``."""
+    out = []
+    for r in df.select("path", "size_bytes", "mtime_ns", "annotations_sha256").iter_rows(named=True):
+        p = ws.resolve(r["path"])
+        try:
+            st = p.stat()
+        except FileNotFoundError:
+            out.append(f"{r['path']}: gone")
+            continue
+        if (st.st_size, st.st_mtime_ns) != (r["size_bytes"], r["mtime_ns"]):
+            out.append(f"{r['path']}: changed")
+        elif sidecar_digest(p) != r["annotations_sha256"]:
+            out.append(f"{r['path']}: sidecars changed")
+    return out
+
+
 def load_split(workspace: str | os.PathLike[str] | Workspace, name: str) -> Split:
     path = split_path(workspace, name)
     try:
@@ -224,7 +273,10 @@ def load_split(workspace: str | os.PathLike[str] | Workspace, name: str) -> Spli
 
 
 def list_splits(workspace: str | os.PathLike[str] | Workspace) -> list[str]:
-    d = Workspace.of(workspace).splits_dir
+    ws = Workspace.of(workspace)
+    if not ws.root.is_dir():
+        raise CatalogError(f"{ws.root}: workspace folder does not exist; pass --workspace DIR (or set GHOST_WORKSPACE)")
+    d = ws.splits_dir
     return sorted(p.stem for p in d.glob("*.json") if NAME_RE.match(p.stem)) if d.is_dir() else []
 
 
@@ -250,12 +302,26 @@ def check_split(
             if st.st_size != e["size_bytes"] or sha256_file(p) != e["sha256"]:
                 result.changed.append((e["path"], "content changed (sha256 differs)"))
                 continue
-        side = annotations_path(p)
-        side_hash = sha256_file(side) if side.is_file() else None
-        if side_hash != e.get("annotations_sha256"):
-            result.changed.append((e["path"], "sub-goal annotations changed"))
+        if sidecar_digest(p) != e.get("annotations_sha256"):
+            result.changed.append((e["path"], "sidecars changed (sub-goal annotations or outcome/metadata)"))
+    result.moved = _moved(ws, split, result.missing)
     result.ok = not (result.changed or result.missing)
     return result
+
+
+def _moved(ws: Workspace, split: Split, missing: list[str]) -> dict[str, str]:
+    """``{frozen path: path now}`` for missing files the catalog knows elsewhere by the same content hash."""
+    if not missing or not ws.catalog_path.exists():
+        return {}
+    want = {e["path"]: e["sha256"] for e in split.episodes if e["path"] in missing}
+    try:
+        with Catalog(ws) as cat:
+            df = cat.episodes("sha256 IN (SELECT unnest($h))", {"h": sorted(set(want.values()))},
+                              columns=["path", "sha256"])
+    except CatalogError:
+        return {}
+    now = {h: p for p, h in df.iter_rows() if ws.resolve(p).is_file()}
+    return {p: now[h] for p, h in want.items() if h in now}
 
 
 def require_split(workspace: str | os.PathLike[str] | Workspace, name: str) -> Split:

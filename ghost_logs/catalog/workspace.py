@@ -16,11 +16,13 @@ from ghost_logs.errors import CatalogError
 
 EPISODE_SUFFIX = ".mcap"
 ANNOTATIONS_SUFFIX = ".annotations.json"
+META_SUFFIX = ".meta.json"
 DEFAULT_WORKSPACE = "ghost_workspace"
 
 
 def default_workspace() -> Path:
-    return Path(os.environ.get("GHOST_WORKSPACE", DEFAULT_WORKSPACE))
+    """``$GHOST_WORKSPACE`` when set, else ``./ghost_workspace``."""
+    return Path(os.environ.get("GHOST_WORKSPACE") or DEFAULT_WORKSPACE)
 
 
 @dataclass(frozen=True)
@@ -62,10 +64,19 @@ class Workspace:
         return p if p.is_absolute() else self.root / p
 
 
+def episode_stem(episode: Path) -> str:
+    """``ep.mcap`` -> ``ep``: the name its sidecars and exports share."""
+    return episode.name[: -len(EPISODE_SUFFIX)] if episode.name.endswith(EPISODE_SUFFIX) else episode.name
+
+
 def annotations_path(episode: Path) -> Path:
     """``ep.mcap`` -> ``ep.annotations.json`` beside it."""
-    name = episode.name[: -len(EPISODE_SUFFIX)] if episode.name.endswith(EPISODE_SUFFIX) else episode.name
-    return episode.with_name(name + ANNOTATIONS_SUFFIX)
+    return episode.with_name(episode_stem(episode) + ANNOTATIONS_SUFFIX)
+
+
+def meta_path(episode: Path) -> Path:
+    """``ep.mcap`` -> ``ep.meta.json`` beside it (outcome and metadata corrections)."""
+    return episode.with_name(episode_stem(episode) + META_SUFFIX)
 
 
 def find_episode_files(ws: Workspace, extra: Iterable[str | os.PathLike[str]] = ()) -> list[Path]:

@@ -1,4 +1,5 @@
-"""``ghost index | episodes | split | annotate`` — thin wrappers over the catalog functions."""
+"""``ghost index | episodes [rm|mv|set] | stats | catalog export | annotate`` — thin wrappers over the
+catalog functions (splits: :mod:`ghost_logs.cli.splits`)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,12 @@ from typing import Any
 
 import polars as pl
 
-from ghost_logs.catalog.workspace import DEFAULT_WORKSPACE
-from ghost_logs.errors import CatalogError
+from ghost_logs.cli.common import add_quiet, add_workspace, existing_workspace, resolve_episode
+from ghost_logs.errors import CatalogError, QueryError
+
+TABLES = ("episodes", "cameras", "subgoals", "steps", "outcomes", "goal_predictions", "runs", "splits")
+# What `ghost episodes` shows in table format when no --columns are given (other tables: every column).
+SUMMARY_COLUMNS = ["path", "episode_id", "status", "kind", "embodiment", "task", "num_steps", "success", "reason"]
 
 
 def parse_params(items: list[str] | None) -> dict[str, Any]:
@@ -59,89 +64,110 @@ def _index(args: argparse.Namespace) -> int:
     from ghost_logs.catalog.indexer import index_workspace
 
     def progress(i: int, n: int, key: str) -> None:
-        if n >= 20 and (i % 50 == 0 or i == n):
+        if not args.quiet and n >= 20 and (i % 50 == 0 or i == n):
             print(f"  reading {i}/{n} {key}", file=sys.stderr)
 
     report = index_workspace(args.workspace, args.paths, full=args.full, wait_s=args.wait, progress=progress,
                              jobs=args.jobs)
     for path, reason in report.invalid:
         print(f"INVALID {path}: {reason}")
+    for path in report.orphaned:
+        print(f"ORPHANED {path}: its episode file is gone")
     print(report.summary())
     return 0
+
+
+def _columns(cat: object, table: str, wanted: list[str] | None) -> list[str] | None:
+    """Check ``--columns`` against the table, listing the valid ones when one is unknown."""
+    from ghost_logs.catalog.summary import check_columns
+
+    if wanted is None:
+        return None
+    check_columns(wanted, cat.columns(table), table)  # type: ignore[attr-defined]
+    return wanted
+
+
+def _with_columns_hint(exc: QueryError, cat: object, table: str) -> QueryError:
+    """DuckDB's "column not found" plus the table's columns, so a typo is fixed in one go."""
+    if "not found" in str(exc) or "does not have a column" in str(exc):
+        return QueryError(f"{exc}; the columns of {table!r} are: {', '.join(cat.columns(table))}")  # type: ignore[attr-defined]
+    return exc
 
 
 def _episodes(args: argparse.Namespace) -> int:
     from ghost_logs.catalog.catalog import Catalog
 
+    existing_workspace(args.workspace)
     with Catalog(args.workspace) as cat:
-        cols = args.columns.split(",") if args.columns else None
-        if cols is None and args.format == "table":
-            cols = ["path", "episode_id", "status", "kind", "embodiment", "task", "num_steps", "success", "reason"]
-        df = cat.query(args.table, args.where, parse_params(args.param), columns=cols, limit=args.limit)
+        cols = _columns(cat, args.table, [c.strip() for c in args.columns.split(",")] if args.columns else None)
+        if cols is None and args.format == "table" and args.table == "episodes":
+            cols = SUMMARY_COLUMNS
+        try:
+            df = cat.query(args.table, args.where, parse_params(args.param), columns=cols, limit=args.limit)
+        except QueryError as exc:
+            raise _with_columns_hint(exc, cat, args.table) from None
     print_frame(df, args.format)
     return 0
 
 
-def _split_create(args: argparse.Namespace) -> int:
-    from ghost_logs.catalog.splits import create_split
+def _stats(args: argparse.Namespace) -> int:
+    from ghost_logs.catalog.catalog import Catalog
 
-    s = create_split(args.workspace, args.name, args.where, parse_params(args.param), val_frac=args.val_frac,
-                     seed=args.seed, stratify=None if args.stratify == "none" else args.stratify,
-                     overwrite=args.overwrite)
-    c = s.data["counts"]
-    print(f"wrote {s.path}: {c['total']} episodes ({c['train']} train, {c['val']} val)")
+    existing_workspace(args.workspace)
+    by = [c.strip() for c in args.by.split(",") if c.strip()] if args.by else []
+    with Catalog(args.workspace) as cat:
+        try:
+            df = cat.summary(by, args.where, parse_params(args.param), table=args.table)
+        except QueryError as exc:
+            raise _with_columns_hint(exc, cat, args.table) from None
+    if "success_rate" in df.columns and args.format == "table":
+        df = df.with_columns(pl.col("success_rate").round(3))
+    print_frame(df, args.format)
     return 0
 
 
-def _split_list(args: argparse.Namespace) -> int:
-    from ghost_logs.catalog.splits import list_splits, load_split
+def _rm(args: argparse.Namespace) -> int:
+    from ghost_logs.catalog.files import remove_episode
 
-    for name in list_splits(args.workspace):
-        d = load_split(args.workspace, name).data
-        c = d["counts"]
-        print(f"{name}\t{c['total']} episodes\t{c['train']} train\t{c['val']} val\t{d['created_at']}\t{d['predicate']}")
+    for episode in args.episodes:
+        for p in remove_episode(resolve_episode(args.workspace, episode)):
+            print(f"removed {p}")
+    print("run `ghost index` to update the catalog")
     return 0
 
 
-def _split_show(args: argparse.Namespace) -> int:
-    from ghost_logs.catalog.splits import load_split
+def _mv(args: argparse.Namespace) -> int:
+    from ghost_logs.catalog.files import move_episode
 
-    d = load_split(args.workspace, args.name).data
-    if args.json:
-        print(json.dumps(d, indent=1))
-        return 0
-    print(f"split {d['name']} (created {d['created_at']}, software {d['software_version']})")
-    print(f"  predicate: {d['predicate']}   params: {json.dumps(d['params'])}")
-    print(f"  val_frac {d['val_frac']}, seed {d['seed']}, stratify {d['stratify']}")
-    c = d["counts"]
-    print(f"  {c['total']} episodes: {c['train']} train, {c['val']} val")
-    for key in ("by_task", "by_embodiment"):
-        for k, v in c[key].items():
-            print(f"    {key[3:]:<10} {k:<24} train {v['train']:>6}  val {v['val']:>6}")
+    for a, b in move_episode(resolve_episode(args.workspace, args.episode), args.dest):
+        print(f"moved {a} -> {b}")
+    print("run `ghost index` to update the catalog (splits that froze the old path report it as moved)")
     return 0
 
 
-def _split_check(args: argparse.Namespace) -> int:
-    from ghost_logs.catalog.splits import check_split
+def _set(args: argparse.Namespace) -> int:
+    from ghost_logs.catalog.metadata import set_episode_meta
 
-    result = check_split(args.workspace, args.name, full=args.full)
-    print(result.summary())
-    return 0 if result.ok else 1
+    outcome = {k: v for k, v in (("success", args.success), ("score", args.score),
+                                 ("steps_completed", args.steps_completed), ("steps_total", args.steps_total),
+                                 ("failure_reason", args.failure_reason)) if v is not None}
+    if args.unknown_outcome:
+        outcome["success"] = None
+    metadata = {k: v for k, v in (("task", args.task), ("instruction", args.instruction), ("operator", args.operator),
+                                  ("variant", args.variant)) if v is not None}
+    if args.objects is not None:
+        metadata["objects"] = [o.strip() for o in args.objects.split(",") if o.strip()]
+    side = set_episode_meta(resolve_episode(args.workspace, args.episode), outcome=outcome, metadata=metadata,
+                            clear=args.clear, editor=args.editor)
+    print(f"wrote {side}; run `ghost index` to update the catalog")
+    return 0
 
 
 def _annotate(args: argparse.Namespace) -> int:
     from ghost_logs.catalog.annotations import annotate
 
-    episode = args.episode
-    if not episode.endswith(".mcap"):  # an episode id: find its file through the catalog
-        from ghost_logs.catalog.catalog import Catalog
-
-        with Catalog(args.workspace) as cat:
-            hits = cat.episodes("episode_id = $id", {"id": episode}, columns=["path"])
-        if hits.height != 1:
-            raise CatalogError(f"episode {episode!r}: {hits.height} catalog rows match; give the .mcap path instead")
-        episode = str(cat.episode_path(hits["path"][0]))
-    side = annotate(episode, args.step, args.label, remove=args.remove, move_to=args.move_to, annotator=args.annotator)
+    side = annotate(resolve_episode(args.workspace, args.episode), args.step, args.label, remove=args.remove,
+                    move_to=args.move_to, annotator=args.annotator)
     print(f"wrote {side}; run `ghost index` to update the catalog")
     return 0
 
@@ -155,75 +181,96 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
-def _workspace_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--workspace", "-w", default=DEFAULT_WORKSPACE,
-                   help=f"workspace folder holding episodes/ and catalog.duckdb (default: {DEFAULT_WORKSPACE})")
-
-
-def _query_args(p: argparse.ArgumentParser) -> None:
+def query_args(p: argparse.ArgumentParser, what: str = "the table's") -> None:
     p.add_argument("--where", default=None,
-                   help="one SQL expression over the table's columns, e.g. \"task = $task AND success\"")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE", help="bind $NAME (repeatable)")
+                   help=f"one SQL expression over {what} columns, e.g. \"task = $task AND success\"")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="bind $NAME in --where to VALUE (JSON when it parses, else text); repeatable")
+
+
+def _register_episodes(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("episodes", help="list catalog rows matching a predicate; rm, mv or correct an episode",
+                       description="List catalog rows (any table), or with a sub-command remove, move or correct "
+                       "an episode together with its sidecars.")
+    add_workspace(p)
+    query_args(p)
+    p.add_argument("--table", default="episodes", choices=TABLES, help="catalog table to list (default episodes)")
+    p.add_argument("--columns", help="comma-separated columns (default: a summary of episodes in table format, "
+                   "all columns otherwise)")
+    p.add_argument("--limit", type=int, default=None, help="at most this many rows")
+    p.add_argument("--format", choices=["table", "csv", "json"], default="table", help="output format (default table)")
+    p.set_defaults(func=_episodes)
+    esub = p.add_subparsers(dest="episodes_command", metavar="COMMAND", required=False)
+
+    r = esub.add_parser("rm", help="delete episode files with their sidecars and .rrd exports")
+    r.add_argument("episodes", nargs="+", metavar="EPISODE", help="a .mcap path, or an episode id from the catalog")
+    add_workspace(r, inherited=True)
+    r.set_defaults(func=_rm)
+
+    m = esub.add_parser("mv", help="move or rename an episode file with its sidecars and .rrd export")
+    m.add_argument("episode", help="a .mcap path, or an episode id from the catalog")
+    m.add_argument("dest", help="the new .mcap path, or an existing folder")
+    add_workspace(m, inherited=True)
+    m.set_defaults(func=_mv)
+
+    s = esub.add_parser("set", help="set or correct an episode's outcome and metadata (a sidecar that survives "
+                        "re-indexing; the .mcap is never rewritten)")
+    s.add_argument("episode", help="a .mcap path, or an episode id from the catalog")
+    add_workspace(s, inherited=True)
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--success", dest="success", action="store_const", const=True, default=None,
+                   help="the episode succeeded")
+    g.add_argument("--failure", dest="success", action="store_const", const=False, help="the episode failed")
+    g.add_argument("--unknown-outcome", action="store_true", help="success unknown (NULL in the catalog)")
+    s.add_argument("--score", type=float, help="score in [0, 1]")
+    s.add_argument("--steps-completed", type=int, help="sub-goal steps achieved")
+    s.add_argument("--steps-total", type=int, help="sub-goal steps of the task")
+    s.add_argument("--failure-reason", help="why it failed, e.g. 'mug dropped'")
+    s.add_argument("--task", help="correct the task name")
+    s.add_argument("--instruction", help="correct the language instruction")
+    s.add_argument("--operator", help="correct the operator")
+    s.add_argument("--variant", help="correct the variant")
+    s.add_argument("--objects", help="correct the objects, comma-separated")
+    s.add_argument("--clear", action="store_true", help="drop earlier corrections before applying these")
+    s.add_argument("--editor", default="", help="who made the correction (stored in the sidecar)")
+    s.set_defaults(func=_set)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("index", help="build or refresh the workspace catalog from its episode files")
-    _workspace_arg(p)
+    add_workspace(p)
     p.add_argument("paths", nargs="*", help="extra .mcap files or folders (besides WORKSPACE/episodes)")
     p.add_argument("--full", action="store_true", help="rebuild from scratch, re-reading every file")
-    p.add_argument("--wait", type=float, default=60.0, help="seconds to wait for another running index")
+    p.add_argument("--wait", type=float, default=60.0, help="seconds to wait for another running index (default 60)")
     p.add_argument("--jobs", "-j", type=int, default=None,
                    help="processes reading changed files (default 1; pays off for thousands of files on many cores)")
+    add_quiet(p)
     p.set_defaults(func=_index)
 
-    p = sub.add_parser("episodes", help="list catalog rows matching a predicate")
-    _workspace_arg(p)
-    _query_args(p)
-    p.add_argument("--table", default="episodes",
-                   choices=["episodes", "cameras", "subgoals", "steps", "outcomes", "goal_predictions", "runs", "splits"])
-    p.add_argument("--columns", help="comma-separated columns (default: a summary for table output, all otherwise)")
-    p.add_argument("--limit", type=int, default=None)
-    p.add_argument("--format", choices=["table", "csv", "json"], default="table")
-    p.set_defaults(func=_episodes)
+    _register_episodes(sub)
 
-    sp = sub.add_parser("split", help="create, list, show and check frozen training splits")
-    ssub = sp.add_subparsers(dest="split_command", metavar="COMMAND", required=True)
-    p = ssub.add_parser("create", help="freeze the ok episodes matching --where into splits/NAME.json")
-    p.add_argument("name")
-    _workspace_arg(p)
-    p.add_argument("--where", required=True, help="one SQL expression over episodes columns")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE", help="bind $NAME (repeatable)")
-    p.add_argument("--val-frac", type=float, default=0.1)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--stratify", default="task", help="episodes column to stratify by (task, embodiment, kind, ...) or none")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing split of that name")
-    p.set_defaults(func=_split_create)
-    p = ssub.add_parser("list", help="the workspace's splits")
-    _workspace_arg(p)
-    p.set_defaults(func=_split_list)
-    p = ssub.add_parser("show", help="a split's predicate, counts and assignment")
-    p.add_argument("name")
-    _workspace_arg(p)
-    p.add_argument("--json", action="store_true", help="print the whole split file")
-    p.set_defaults(func=_split_show)
-    p = ssub.add_parser("check", help="exit 1 if any file of the split changed or vanished")
-    p.add_argument("name")
-    _workspace_arg(p)
-    p.add_argument("--full", action="store_true", help="hash every file, even when size and mtime match")
-    p.set_defaults(func=_split_check)
+    p = sub.add_parser("stats", help="count episodes, outcomes and success rate per task (or any columns)",
+                       description="Counts per group, under the same sandbox as every query.")
+    add_workspace(p)
+    p.add_argument("--by", default="task", help="comma-separated columns to group by (default task; '' for one "
+                   "total row)")
+    p.add_argument("--table", default="episodes", choices=TABLES, help="catalog table to count (default episodes)")
+    query_args(p)
+    p.add_argument("--format", choices=["table", "csv", "json"], default="table", help="output format (default table)")
+    p.set_defaults(func=_stats)
 
     cp = sub.add_parser("catalog", help="catalog maintenance: export")
     csub = cp.add_subparsers(dest="catalog_command", metavar="COMMAND", required=True)
     p = csub.add_parser("export", help="write every table as hive-partitioned Parquet (DuckDB/Spark/Trino read it)")
     p.add_argument("out", help="output folder")
-    _workspace_arg(p)
-    p.add_argument("--partition-by", default="task", help="task, embodiment, kind, source or none")
-    p.add_argument("--overwrite", action="store_true")
+    add_workspace(p)
+    p.add_argument("--partition-by", default="task", help="task, embodiment, kind, source or none (default task)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing export folder")
     p.set_defaults(func=_export)
 
     p = sub.add_parser("annotate", help="add, relabel, move or remove a human sub-goal annotation")
     p.add_argument("episode", help="an episode .mcap path, or an episode id looked up in the catalog")
-    _workspace_arg(p)
+    add_workspace(p)
     p.add_argument("--step", type=int, required=True, help="the step the sub-goal is reached at")
     p.add_argument("--label", help="sub-goal label, e.g. grasp")
     p.add_argument("--remove", action="store_true", help="remove the annotation at --step")

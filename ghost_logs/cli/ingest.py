@@ -3,16 +3,48 @@
 from __future__ import annotations
 
 import argparse
+import logging
+from importlib.metadata import entry_points
 from pathlib import Path
 
-from ghost_logs.errors import IngestError
+from ghost_logs.cli.common import add_quiet, add_workspace
+from ghost_logs.errors import GhostError, IngestError
 
-DEFAULT_WORKSPACE = "ghost_workspace"
+log = logging.getLogger("ghost_logs.ingest")
 
 
-def _report(paths: list[Path]) -> int:
+def known_tasks(workspace: str) -> set[str]:
+    """Task names in use: the workspace catalog's, and the simulator's (``ghost.tasks`` entry points)."""
+    names: set[str] = set()
+    for ep in entry_points(group="ghost.tasks"):
+        try:
+            names.update(ep.load()())
+        except Exception:  # a broken plugin must not stop an import; it only narrows the check
+            continue
+    if (Path(workspace) / "catalog.duckdb").exists():
+        from ghost_logs.catalog.catalog import Catalog
+
+        try:
+            with Catalog(workspace) as cat:
+                names.update(t for t in cat.summary("task")["task"].to_list() if t)
+        except GhostError:
+            pass
+    return names
+
+
+def _report(paths: list[Path], workspace: str, known: set[str]) -> int:
+    from ghost_logs.log.reader import EpisodeReader
+
+    tasks = set()
     for p in paths:
         print(p)
+        with EpisodeReader(p) as r:
+            tasks.add(r.record.info.task)
+    new = sorted(tasks - known)
+    if new and known:
+        log.warning("task %s is not used by any episode in the catalog or any sim task (known: %s); if that is a "
+                    "typo, fix it with `ghost episodes set EPISODE --task NAME`", ", ".join(map(repr, new)),
+                    ", ".join(sorted(known)))
     print(f"wrote {len(paths)} episode{'s' if len(paths) != 1 else ''}")
     return 0
 
@@ -29,36 +61,40 @@ def _rosbag(args: argparse.Namespace) -> int:
     if not args.mapping:
         raise IngestError("ghost ingest rosbag needs --mapping M.yaml (see docs/ingest.md; --list-topics shows "
                           "the bag's topics)")
+    known = known_tasks(args.workspace)
     return _report(ingest_rosbag(args.bag, args.mapping, args.workspace, task=args.task, name=args.name,
-                                 overwrite=args.overwrite, progress=not args.quiet))
+                                 overwrite=args.overwrite, progress=not args.quiet), args.workspace, known)
 
 
 def _aloha(args: argparse.Namespace) -> int:
     from ghost_logs.ingest.aloha_hdf5 import ingest_aloha_hdf5
 
+    known = known_tasks(args.workspace)
     return _report(ingest_aloha_hdf5(
         args.files, args.calibration, args.task, args.workspace, instruction=args.instruction, fps=args.fps,
         source_fps=args.source_fps, ee_pose_dataset=args.ee_pose_dataset, cameras=args.camera or None,
-        embodiment=args.embodiment, operator=args.operator, overwrite=args.overwrite, progress=not args.quiet,
-    ))
+        embodiment=args.embodiment, operator=args.operator, name=args.name, overwrite=args.overwrite,
+        progress=not args.quiet,
+    ), args.workspace, known)
 
 
 def _human(args: argparse.Namespace) -> int:
     from ghost_logs.ingest.human_video import ingest_human_video
 
+    known = known_tasks(args.workspace)
     return _report([ingest_human_video(
         args.folder, args.workspace, task=args.task, instruction=args.instruction, fps=args.fps,
         source_fps=args.source_fps, calibration=args.calibration, keypoints=args.keypoints, subgoals=args.subgoals,
         name=args.name, operator=args.operator, closed_below_m=args.closed_below_m, overwrite=args.overwrite,
         progress=not args.quiet,
-    )])
+    )], args.workspace, known)
 
 
-def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--workspace", "-w", default=DEFAULT_WORKSPACE,
-                   help=f"workspace folder; episodes go to WORKSPACE/episodes/ (default: {DEFAULT_WORKSPACE})")
+def _common(p: argparse.ArgumentParser, name_help: str) -> None:
+    p.add_argument("--name", help=f"{name_help}; an existing episode of that name is refused unless --overwrite")
+    add_workspace(p, "; episodes go to WORKSPACE/episodes/")
     p.add_argument("--overwrite", action="store_true", help="replace episodes of the same name")
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
+    add_quiet(p)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -72,27 +108,28 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mapping", "-m", help="YAML mapping of topics, calibration and episode cutting (required)")
     p.add_argument("--list-topics", action="store_true", help="print the bag's topics, types and counts, and exit")
     p.add_argument("--task", help="override the mapping's task")
-    p.add_argument("--name", help="output name (prefix when the bag is cut into several episodes)")
-    _common(p)
+    _common(p, "output name (default: the mapping's name, else the bag's); a prefix NAME_000, NAME_001, ... when "
+               "the bag is cut into several episodes")
     p.set_defaults(func=_rosbag)
 
     p = isub.add_parser("aloha-hdf5", help="ALOHA / ACT episode files (one episode per file)")
-    p.add_argument("files", nargs="+", metavar="FILE")
+    p.add_argument("files", nargs="+", metavar="FILE", help="ACT episode files (.hdf5)")
     p.add_argument("--calibration", "-c", required=True, help="YAML/JSON: cameras {K, D, width, height, "
-                   "T_world_optical}, optional aloha: settings")
-    p.add_argument("--task", required=True)
-    p.add_argument("--instruction", default="")
+                   "T_world_optical}, optional aloha: settings (fk: vx300s and T_world_base for joint-only files)")
+    p.add_argument("--task", required=True, help="task name, e.g. mug-in-bin")
+    p.add_argument("--instruction", default="", help="language instruction of the episodes")
     p.add_argument("--fps", type=float, default=15.0, help="output step rate (default 15)")
     p.add_argument("--source-fps", type=float, help="recording rate (default: calibration aloha.source_fps, 50)")
     p.add_argument("--ee-pose-dataset", help="HDF5 dataset of end-effector poses (default /observations/ee_pose)")
     p.add_argument("--camera", action="append", help="import only this camera (repeatable)")
-    p.add_argument("--embodiment", help="default aloha-<arm>")
-    p.add_argument("--operator", default="")
-    _common(p)
+    p.add_argument("--embodiment", help="embodiment name (default aloha-<arm>)")
+    p.add_argument("--operator", default="", help="who teleoperated")
+    _common(p, "output name for one file; for several, a prefix: NAME_<file stem> (ACT names every file "
+               "episode_N, so a second dataset needs one)")
     p.set_defaults(func=_aloha)
 
     p = isub.add_parser("human-video", help="a folder of RGB-D frames, hand keypoints and sub-goal annotations")
-    p.add_argument("folder")
+    p.add_argument("folder", help="the demonstration folder (see docs/ingest.md for its layout)")
     p.add_argument("--task", help="default: meta.yaml task")
     p.add_argument("--instruction", help="default: meta.yaml instruction")
     p.add_argument("--fps", type=float, help="output step rate (default: the frames' rate)")
@@ -100,9 +137,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--calibration", help="default FOLDER/calibration.yaml|json")
     p.add_argument("--keypoints", help="default FOLDER/keypoints.npz|json")
     p.add_argument("--subgoals", help="default FOLDER/subgoals.yaml|json")
-    p.add_argument("--name", help="output name (default: the folder's name)")
-    p.add_argument("--operator")
+    p.add_argument("--operator", help="who demonstrated (default: meta.yaml operator)")
     p.add_argument("--closed-below-m", type=float, default=0.03,
                    help="hand counts as closed when thumb-index distance is below this (m; default 0.03)")
-    _common(p)
+    _common(p, "output name (default: the folder's name)")
     p.set_defaults(func=_human)

@@ -5,7 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
+from ghost_logs.cli.common import add_quiet, add_workspace
+from ghost_logs.errors import LogFormatError
 from ghost_logs.log.check import check_file
 from ghost_logs.log.info import episode_info, format_info
 from ghost_logs.log.recover import recover
@@ -17,9 +20,24 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _episode_files(paths: list[str]) -> list[str]:
+    """Files as given; a folder stands for every ``.mcap`` under it (recursively)."""
+    out: list[str] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(str(q) for q in p.rglob("*.mcap") if q.is_file())
+            if not found:
+                raise LogFormatError(f"{p}: folder holds no .mcap episode files")
+            out += found
+        else:
+            out.append(str(p))
+    return out
+
+
 def _check(args: argparse.Namespace) -> int:
     bad = 0
-    for path in args.files:
+    files = _episode_files(args.files)
+    for path in files:
         problems = check_file(path, deep=args.deep)
         if problems:
             bad += 1
@@ -28,7 +46,7 @@ def _check(args: argparse.Namespace) -> int:
         elif not args.quiet:
             print(f"{path}: ok")
     if bad:
-        print(f"{bad} of {len(args.files)} files invalid", file=sys.stderr)
+        print(f"{bad} of {len(files)} files invalid", file=sys.stderr)
     return 1 if bad else 0
 
 
@@ -38,26 +56,36 @@ def _recover(args: argparse.Namespace) -> int:
     return 0
 
 
-def _view(args: argparse.Namespace) -> int:
-    from pathlib import Path
+def view_output(episode: str, rrd: str | None) -> Path:
+    """Where ``ghost logs view`` may write: a ``.rrd`` path in an existing folder, never the input."""
+    src = Path(episode)
+    out = Path(rrd) if rrd else src.with_suffix(".rrd")
+    if out.suffix != ".rrd":
+        raise LogFormatError(f"--rrd {out}: a Rerun recording must end in .rrd (this command never writes over "
+                             "an episode or any other file type)")
+    if out.exists() and src.exists() and out.resolve() == src.resolve():
+        raise LogFormatError(f"--rrd {out} is the input episode itself; choose another output path")
+    if not out.parent.is_dir():
+        raise LogFormatError(f"--rrd {out}: folder {out.parent} does not exist; create it first")
+    return out
 
+
+def _view(args: argparse.Namespace) -> int:
     from ghost_logs.log.rerun_view import export_rrd
 
-    out = Path(args.rrd) if args.rrd else Path(args.file).with_suffix(".rrd")
+    out = view_output(args.file, args.rrd)
     export_rrd(args.file, out, images=not args.no_images, every=args.every)
     print(f"wrote {out}; open it with `rerun {out}`")
     return 0
 
 
 def _synth(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from tqdm import tqdm
 
     from ghost_logs.testing.episodes import write_synthetic_episode
 
     out = Path(args.workspace) / "episodes"
-    for i in tqdm(range(args.episodes), desc="synthetic episodes", unit="ep"):
+    for i in tqdm(range(args.episodes), desc="synthetic episodes", unit="ep", disable=args.quiet or None):
         seed = args.seed + i
         path = write_synthetic_episode(out / f"synthetic-{seed:05d}.mcap", num_steps=args.steps, seed=seed,
                                        success=i % 4 != 3)
@@ -65,37 +93,48 @@ def _synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     logs = sub.add_parser("logs", help="inspect, validate and repair episode files")
     lsub = logs.add_subparsers(dest="logs_command", metavar="COMMAND", required=True)
 
     p = lsub.add_parser("info", help="topics, counts, duration, cameras and the episode record of a file")
-    p.add_argument("file")
+    p.add_argument("file", help="an episode .mcap")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.set_defaults(func=_info)
 
     p = lsub.add_parser("check", help="validate episode files; exit 1 if any is invalid")
-    p.add_argument("files", nargs="+")
+    p.add_argument("files", nargs="+", metavar="PATH", help="episode .mcap files, or folders (every .mcap under them)")
     p.add_argument("--deep", action="store_true", help="decode every image, not only the first of each stream")
-    p.add_argument("--quiet", "-q", action="store_true", help="print only problems")
+    add_quiet(p)
     p.set_defaults(func=_check)
 
     p = lsub.add_parser("recover", help="rebuild a valid (incomplete) episode from a file whose writer died")
-    p.add_argument("input")
-    p.add_argument("output")
-    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("input", help="the damaged .mcap (never modified)")
+    p.add_argument("output", help="where to write the recovered episode")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.set_defaults(func=_recover)
 
     p = lsub.add_parser("view", help="export an episode to a Rerun recording (.rrd) for 3D replay")
-    p.add_argument("file")
-    p.add_argument("--rrd", help="output path (default: FILE with .rrd suffix)")
+    p.add_argument("file", help="an episode .mcap (only read)")
+    p.add_argument("--rrd", help="output .rrd path in an existing folder (default: FILE with .rrd suffix)")
     p.add_argument("--no-images", action="store_true", help="keypoints, sub-goals and cameras only")
-    p.add_argument("--every", type=int, default=1, help="log every N-th step")
+    p.add_argument("--every", type=_positive_int, default=1, help="log every N-th step (N >= 1, default 1)")
     p.set_defaults(func=_view)
 
     p = lsub.add_parser("synth", help="write small synthetic episodes (try the tools without a simulator)")
-    p.add_argument("--workspace", required=True)
-    p.add_argument("--episodes", type=int, default=3)
-    p.add_argument("--steps", type=int, default=45)
-    p.add_argument("--seed", type=int, default=0)
+    add_workspace(p, "; episodes go to WORKSPACE/episodes/")
+    p.add_argument("--episodes", type=_positive_int, default=3, help="how many episodes (default 3)")
+    p.add_argument("--steps", type=_positive_int, default=45, help="steps per episode (default 45)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode; the next ones count up")
+    add_quiet(p)
     p.set_defaults(func=_synth)

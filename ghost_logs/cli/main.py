@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
 from collections.abc import Callable, Sequence
 from importlib.metadata import entry_points
@@ -19,7 +20,7 @@ Register = Callable[[argparse._SubParsersAction], None]
 
 
 # Modules of this package that add commands; each has ``register(subparsers)``.
-_COMMAND_MODULES = ("logs", "catalog", "ingest")
+_COMMAND_MODULES = ("logs", "catalog", "splits", "ingest")
 
 
 def _builtin_registrars() -> list[Register]:
@@ -36,9 +37,13 @@ def _builtin_registrars() -> list[Register]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from ghost_logs.version import SOFTWARE_VERSION
+
     parser = argparse.ArgumentParser(
         prog="ghost", description="GHOST robot-learning data platform: log, index, slice, train, evaluate, look."
     )
+    parser.add_argument("--version", action="version", version=f"ghost {SOFTWARE_VERSION}",
+                        help="print the software version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for register in _builtin_registrars():
         register(sub)
@@ -50,8 +55,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _StderrWarnings(logging.Handler):
+    """The library's warnings as ``ghost: warning: ...`` lines on (the current) stderr."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        print(f"ghost: warning: {record.getMessage()}", file=sys.stderr)
+
+
+def _log_warnings() -> None:
+    root = logging.getLogger("ghost_logs")
+    if not any(isinstance(h, _StderrWarnings) for h in root.handlers):
+        root.addHandler(_StderrWarnings(logging.WARNING))
+        root.setLevel(logging.WARNING)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run a ``ghost`` command; a :class:`GhostError` is printed on one line, exit status 2."""
+    _log_warnings()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

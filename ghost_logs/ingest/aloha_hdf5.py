@@ -22,12 +22,13 @@ end-effector actions; they stay in the source file).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import cv2
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, ValidationError
 from tqdm import tqdm
 
 from ghost_logs.errors import IngestError
@@ -39,12 +40,10 @@ from ghost_logs.ingest.common import (
     check_keys,
     depth_m_to_mm,
     episode_id_for,
-    gripper_model_from_dict,
     gripper_subgoals,
     load_calibration,
     load_structured,
     nearest_previous,
-    parse_transform,
     pose_matrix,
     require_mapping,
     safe_name,
@@ -52,7 +51,10 @@ from ghost_logs.ingest.common import (
     step_times,
     to_rgb8,
 )
+from ghost_logs.ingest.mapping import GripperGeometryMapping, Transform
 from ghost_logs.log.records import CameraSpec, EpisodeInfo, EpisodeOutcome, JointState
+from ghost_logs.metadata import OUTCOME_KEYS, parse_outcome, validation_message
+from ghost_logs.robots.fk import ARM_MODELS, VX300S_JOINTS
 
 ALOHA_ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate", "gripper")
 ALOHA_JOINT_NAMES = tuple(f"{side}_{j}" for side in ("left", "right") for j in ALOHA_ARM_JOINTS)
@@ -60,52 +62,37 @@ GRIPPER_INDEX = {"left": 6, "right": 13}
 ARM_INDEX = {"left": 0, "right": 1}
 
 FK = Callable[[np.ndarray], np.ndarray]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
-@dataclass
-class AlohaSettings:
+class AlohaSettings(BaseModel):
     """The ``aloha:`` section of the calibration file (all optional)."""
 
-    arm: str = "right"                   # the active arm: its gripper and pose are the end-effector
-    source_fps: float = 50.0             # ALOHA records at 50 Hz
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+
+    arm: Literal["left", "right"] = "right"  # the active arm: its gripper and pose are the end-effector
+    source_fps: PositiveFloat = 50.0     # ALOHA records at 50 Hz
     ee_pose: str = "/observations/ee_pose"
-    T_world_pose: np.ndarray = field(default_factory=lambda: np.eye(4))  # pose dataset frame -> world
+    T_world_pose: Transform = Field(default_factory=lambda: np.eye(4))  # pose dataset frame -> world
+    fk: Literal[ARM_MODELS] | None = None  # type: ignore[valid-type]  # qpos -> gripper pose by the arm model
+    T_world_base: Transform = Field(default_factory=lambda: np.eye(4))  # the arm's base in the world (fk)
     gripper_normalized: bool = True      # ACT stores gripper position normalised to [0, 1], 1 = open
-    gripper_open_m: float = 0.08         # opening at normalised 1 (or scale for raw values)
-    gripper_closed_m: float = 0.0        # opening at normalised 0
-    closed_below_m: float = 0.04
-    color_order: str = "rgb"             # channel order of the stored frames
-    gripper: GripperKeypointModel = field(default_factory=GripperKeypointModel)
+    gripper_open_m: Finite = 0.08        # opening at normalised 1 (or scale for raw values)
+    gripper_closed_m: Finite = 0.0       # opening at normalised 0
+    closed_below_m: Finite = 0.04
+    color_order: Literal["rgb", "bgr"] = "rgb"  # channel order of the stored frames
+    gripper_geometry: GripperGeometryMapping = Field(default_factory=GripperGeometryMapping)
+
+    @property
+    def gripper(self) -> GripperKeypointModel:
+        return self.gripper_geometry.model()
 
 
 def _settings(d: dict[str, Any], where: str) -> AlohaSettings:
-    check_keys(d, {"arm", "source_fps", "ee_pose", "T_world_pose", "gripper_normalized", "gripper_open_m",
-                   "gripper_closed_m", "closed_below_m", "color_order", "gripper_geometry"}, where)
-    s = AlohaSettings()
-    if "arm" in d:
-        if d["arm"] not in ARM_INDEX:
-            raise IngestError(f"{where}: arm must be left or right, got {d['arm']!r}")
-        s.arm = d["arm"]
-    for key in ("source_fps", "gripper_open_m", "gripper_closed_m", "closed_below_m"):
-        if key in d:
-            try:
-                setattr(s, key, float(d[key]))
-            except (TypeError, ValueError):
-                raise IngestError(f"{where}: {key} must be a number, got {d[key]!r}") from None
-    if s.source_fps <= 0:
-        raise IngestError(f"{where}: source_fps must be positive")
-    if "ee_pose" in d:
-        s.ee_pose = str(d["ee_pose"])
-    if "T_world_pose" in d:
-        s.T_world_pose = parse_transform(d["T_world_pose"], f"{where}: T_world_pose")
-    if "gripper_normalized" in d:
-        s.gripper_normalized = bool(d["gripper_normalized"])
-    if "color_order" in d:
-        if d["color_order"] not in ("rgb", "bgr"):
-            raise IngestError(f"{where}: color_order must be rgb or bgr, got {d['color_order']!r}")
-        s.color_order = d["color_order"]
-    s.gripper = gripper_model_from_dict(d.get("gripper_geometry"), where)
-    return s
+    try:
+        return AlohaSettings.model_validate(d)
+    except ValidationError as exc:
+        raise IngestError(validation_message(exc, where)) from None
 
 
 @dataclass
@@ -121,6 +108,7 @@ class _Source:
     image_keys: dict[str, str]          # camera -> dataset
     depth_keys: dict[str, str]
     compressed: bool
+    outcome: EpisodeOutcome             # from the file's attributes; unknown (success None) if none
 
 
 def _poses_from_dataset(arr: np.ndarray, arm: str, where: str) -> np.ndarray:
@@ -135,6 +123,40 @@ def _poses_from_dataset(arr: np.ndarray, arm: str, where: str) -> np.ndarray:
         return np.stack([pose_matrix(r[:3], r[3:7]) for r in v.astype(np.float64)])
     raise IngestError(f"{where}: end-effector pose dataset has shape {arr.shape}; expected (T, 4, 4), (T, 7) "
                       "xyz + quaternion xyzw, or per arm (T, 2, 4, 4) / (T, 14)")
+
+
+def _poses(f: Any, qpos: np.ndarray, s: AlohaSettings, fk: FK | None, where: str) -> np.ndarray:
+    """(T, 4, 4) T_world_ee of the active arm: a Python ``fk``, the arm model (``aloha.fk``), or a pose dataset."""
+    T = len(qpos)
+    if fk is not None:
+        poses = np.stack([np.asarray(fk(q), dtype=np.float64) for q in qpos])
+        if poses.shape != (T, 4, 4):
+            raise IngestError(f"{where}: fk returned shape {poses.shape[1:]} per step; expected (4, 4)")
+        return poses
+    if s.fk:
+        from ghost_logs.robots import arm_fk
+
+        a = 7 * ARM_INDEX[s.arm]  # ACT's qpos per arm: the six joints, then the gripper
+        return arm_fk(s.fk, s.T_world_base)(qpos[:, a: a + len(VX300S_JOINTS)])
+    if s.ee_pose.lstrip("/") in f:
+        poses = s.T_world_pose @ _poses_from_dataset(np.asarray(f[s.ee_pose.lstrip("/")]), s.arm, f"{where}: {s.ee_pose}")
+        if len(poses) != T:
+            raise IngestError(f"{where}: {s.ee_pose} has {len(poses)} poses, qpos has {T} steps")
+        return poses
+    raise IngestError(
+        f"{where}: no end-effector pose ({s.ee_pose} is missing). ACT files hold joint angles only, and "
+        "keypoints need the gripper pose in the calibrated world frame. Give the arm model in the calibration "
+        "file (aloha: {fk: vx300s, T_world_base: {translation: [...], quaternion_xyzw: [...]}}), or an "
+        "end-effector pose dataset ((T, 4, 4) or (T, 7) xyz + quaternion xyzw, named with aloha.ee_pose / "
+        "--ee-pose-dataset)"
+    )
+
+
+def _file_outcome(f: Any, where: str) -> EpisodeOutcome:
+    """The outcome an HDF5 file's root attributes state (``success``, ``score``, ...), if any."""
+    attrs = {k: f.attrs[k] for k in OUTCOME_KEYS if k in f.attrs}
+    attrs = {k: v.item() if hasattr(v, "item") else (v.decode() if isinstance(v, bytes) else v) for k, v in attrs.items()}
+    return parse_outcome(attrs, f"{where}: attributes", IngestError)
 
 
 def _inspect(path: Path, calib: dict[str, dict[str, Any]], s: AlohaSettings, cameras_wanted: Sequence[str] | None,
@@ -199,26 +221,11 @@ def _inspect(path: Path, calib: dict[str, dict[str, Any]], s: AlohaSettings, cam
             cams.append(spec)
             image_keys[c] = f"observations/images/{c}"
 
-        if fk is not None:
-            poses = np.stack([np.asarray(fk(q), dtype=np.float64) for q in qpos])
-            if poses.shape != (T, 4, 4):
-                raise IngestError(f"{where}: fk returned shape {poses.shape[1:]} per step; expected (4, 4)")
-        elif s.ee_pose.lstrip("/") in f:
-            raw = np.asarray(f[s.ee_pose.lstrip("/")])
-            poses = s.T_world_pose @ _poses_from_dataset(raw, s.arm, f"{where}: {s.ee_pose}")
-            if len(poses) != T:
-                raise IngestError(f"{where}: {s.ee_pose} has {len(poses)} poses, qpos has {T} steps")
-        else:
-            raise IngestError(
-                f"{where}: no end-effector pose ({s.ee_pose} is missing). ACT files hold joint angles only, and "
-                "keypoints need the gripper pose in the calibrated world frame. Add an end-effector pose dataset "
-                "((T, 4, 4) or (T, 7) xyz + quaternion xyzw, world frame or with aloha.T_world_pose) and name it "
-                "with aloha.ee_pose in the calibration file / --ee-pose-dataset, or call "
-                "ghost_logs.ingest.aloha_hdf5.ingest_aloha_hdf5(..., fk=...) with the arm's forward kinematics"
-            )
+        poses = _poses(f, qpos, s, fk, where)
         if not np.all(np.isfinite(poses)):
             raise IngestError(f"{where}: the end-effector poses contain NaN or inf")
-    return _Source(path, T, qpos, qvel, effort, action, poses, cams, image_keys, depth_keys, compressed)
+        outcome = _file_outcome(f, where)
+    return _Source(path, T, qpos, qvel, effort, action, poses, cams, image_keys, depth_keys, compressed, outcome)
 
 
 def _frame(ds: Any, i: int, compressed: bool, order: str, what: str) -> np.ndarray:
@@ -272,7 +279,7 @@ def _write(src: _Source, s: AlohaSettings, info: EpisodeInfo, fps: float, path: 
                          log_time_ns=start_ns + int(times[k]))
         for sg in subgoals:
             w.write_subgoal(sg)
-        w.outcome = EpisodeOutcome(success=None)
+        w.outcome = src.outcome
 
 
 def ingest_aloha_hdf5(
@@ -288,13 +295,17 @@ def ingest_aloha_hdf5(
     cameras: Sequence[str] | None = None,
     embodiment: str | None = None,
     operator: str = "",
+    name: str | None = None,
     overwrite: bool = False,
     progress: bool = True,
     fk: FK | None = None,
 ) -> list[Path]:
     """Import ALOHA/ACT HDF5 episodes (one per file) into ``<workspace>/episodes/<file stem>.mcap``.
 
-    Every file is checked before the first is written; one bad file writes nothing.
+    ACT names every file ``episode_N.hdf5``, so two datasets collide: ``name`` names the episode
+    of a single file, or prefixes ``<name>_<file stem>`` for several. An existing file of that name
+    is refused (nothing written) unless ``overwrite``. Every file is checked before the first is
+    written; one bad file writes nothing.
     """
     if not files:
         raise IngestError("no HDF5 files given")
@@ -314,7 +325,7 @@ def ingest_aloha_hdf5(
         s.ee_pose = ee_pose_dataset
     paths = [Path(p) for p in files]
     sources = [_inspect(p, calib, s, cameras, fk) for p in paths]
-    names = [safe_name(p.stem) for p in paths]
+    names = [safe_name(p.stem if not name else name if len(paths) == 1 else f"{name}_{p.stem}") for p in paths]
     batch = OutputBatch(Path(workspace) / "episodes", overwrite=overwrite)
     batch.check_free(names)
     with batch:
@@ -325,7 +336,7 @@ def ingest_aloha_hdf5(
                 episode_id=episode_id_for("aloha-hdf5", source_fingerprint(src.path), fps),
                 extra={"ingested_from": str(src.path), "ingest_format": "aloha-hdf5",
                        "ingest_calibration": str(calib_path), "source_fps": repr(s.source_fps),
-                       "keypoints_from": "fk callable" if fk else s.ee_pose,
+                       "keypoints_from": "fk callable" if fk else f"fk {s.fk}" if s.fk else s.ee_pose,
                        "subgoals": "gripper"},
             )
             # ACT files carry no capture time; the file's modification time is the best anchor left.

@@ -255,22 +255,6 @@ class GripperKeypointModel:
         return keypoints_from_gripper_pose(T_world_ee, opening_m, GripperGeometry(**given)), T_world_ee
 
 
-def gripper_model_from_dict(d: Mapping[str, Any] | None, where: str) -> GripperKeypointModel:
-    d = require_mapping(d, f"{where}: gripper_geometry")
-    check_keys(d, {"finger_length_m", "grasp_center_back_m", "T_pose_ee"}, f"{where}: gripper_geometry")
-
-    def length(key: str) -> float | None:
-        if key not in d:
-            return None
-        v = float(d[key])
-        if not (np.isfinite(v) and v >= 0):
-            raise IngestError(f"{where}: gripper_geometry.{key} must be a length >= 0 in metres, got {d[key]!r}")
-        return v
-
-    T = parse_transform(d["T_pose_ee"], f"{where}: gripper_geometry.T_pose_ee") if "T_pose_ee" in d else np.eye(4)
-    return GripperKeypointModel(length("finger_length_m"), length("grasp_center_back_m"), T)
-
-
 # --------------------------------------------------------------------------- sub-goals
 SUBGOAL_HYSTERESIS_M = 0.005  # re-open threshold above the close threshold, so jitter is not a transition
 

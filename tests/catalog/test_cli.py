@@ -30,7 +30,7 @@ def test_index_episodes_split_annotate_from_the_command_line(ws, capsys):
     ep = json.loads((ws / "splits" / "t1.json").read_text())["episodes"][0]
     assert main(["annotate", ep["episode_id"], "-w", w, "--step", "2", "--label", "reach"]) == 0
     assert "annotations.json" in capsys.readouterr().out
-    assert main(["split", "check", "t1", "-w", w]) == 1 and "annotations changed" in capsys.readouterr().out
+    assert main(["split", "check", "t1", "-w", w]) == 1 and "sidecars changed" in capsys.readouterr().out
 
 
 def test_errors_are_one_line_with_status_2(ws, capsys):

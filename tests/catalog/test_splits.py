@@ -115,7 +115,7 @@ def test_check_fails_when_a_file_changed_vanished_or_was_reannotated(indexed):
     r = check_split(indexed, "s")
     assert not r.ok and r.missing == [s.episodes[2]["path"]]
     assert dict(r.changed) == {s.episodes[1]["path"]: "content changed (sha256 differs)",
-                               s.episodes[3]["path"]: "sub-goal annotations changed"}
+                               s.episodes[3]["path"]: "sidecars changed (sub-goal annotations or outcome/metadata)"}
     with pytest.raises(CatalogError, match="1 missing"):
         require_split(indexed, "s")
 

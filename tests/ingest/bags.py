@@ -42,6 +42,14 @@ def ee_position(j: int) -> np.ndarray:
     return np.array([0.2 + 0.001 * j, 0.05, 0.15])
 
 
+ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
+
+
+def arm_q(j: int) -> np.ndarray:
+    """ViperX joint angles (rad) of pose sample ``j``: every joint moving, within its limits."""
+    return np.array([0.3, -0.6, 0.9, 0.2, -0.4, 0.5]) + 0.004 * j * np.array([1, 0.5, -0.5, 1, 0.7, -1])
+
+
 def opening_m(j: int, n: int) -> float:
     return 0.08 if j < n // 2 else 0.02
 
@@ -77,6 +85,7 @@ class BagSpec:
     jitter_ns: int = 0                               # extra random receive delay, up to this (seeded)
     window_s: tuple[float, float] | None = None      # keep only messages received in [a, b) s: a split part
     distortion_model: str = "plumb_bob"
+    arm_joints: bool = False                         # /joint_states: the six ViperX joints + gripper
 
 
 def _time(store, t_ns: int):
@@ -187,9 +196,11 @@ def write_bag(path: Path, spec: BagSpec) -> Path:
                 position=ty["geometry_msgs/msg/Point"](x=float(q[0]), y=float(q[1]), z=float(q[2])),
                 orientation=ty["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)) for q in kp_base]))
         add("/gripper", "std_msgs/msg/Float64", t, ty["std_msgs/msg/Float64"](data=opening_m(j, n_poses)))
+        names, pos = (["waist", "shoulder", "gripper"], [0.01 * j, -0.5]) if not spec.arm_joints else (
+            [*ARM_JOINTS[::-1], "gripper"], list(arm_q(j)[::-1]))  # reversed: the mapping's names pick the order
         add("/joint_states", "sensor_msgs/msg/JointState", t, ty["sensor_msgs/msg/JointState"](
-            header=_header(store, t, "", ros2), name=["waist", "shoulder", "gripper"],
-            position=np.array([0.01 * j, -0.5, opening_m(j, n_poses)]), velocity=np.zeros(0), effort=np.zeros(0)))
+            header=_header(store, t, "", ros2), name=names,
+            position=np.array([*pos, opening_m(j, n_poses)]), velocity=np.zeros(0), effort=np.zeros(0)))
     if spec.tf_static:
         add("/tf_static", "tf2_msgs/msg/TFMessage", T0_NS - 1_000_000, ty["tf2_msgs/msg/TFMessage"](transforms=[
             _tf(store, T_WORLD_BASE, T0_NS, "world", "base", ros2),

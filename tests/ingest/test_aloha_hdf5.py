@@ -11,11 +11,9 @@ import yaml
 from ghost_logs.cli.main import main
 from ghost_logs.errors import IngestError
 from ghost_logs.geometry import keypoints_from_gripper_pose
-from ghost_logs.ingest import common
 from ghost_logs.ingest.aloha_hdf5 import ALOHA_JOINT_NAMES, ingest_aloha_hdf5
 from ghost_logs.ingest.common import pose_matrix
 from ghost_logs.log.reader import EpisodeReader
-from ghost_logs.log.records import SubGoal
 
 W, H, T = 32, 24, 25
 K = [[30.0, 0.0, 15.5], [0.0, 30.0, 11.5], [0.0, 0.0, 1.0]]
@@ -142,7 +140,7 @@ def test_hdf5_without_images_is_refused(tmp_path):
 
 def test_missing_pose_explains_what_is_needed(tmp_path):
     h5 = write_h5(tmp_path / "ep.hdf5", ee=False)
-    with pytest.raises(IngestError, match=r"no end-effector pose .*joint angles only.*fk=") as e:
+    with pytest.raises(IngestError, match=r"no end-effector pose .*joint angles only.*fk: vx300s") as e:
         ingest_aloha_hdf5([h5], write_calib(tmp_path), "t", tmp_path / "ws", progress=False)
     assert "--ee-pose-dataset" in str(e.value)
     assert files_in(tmp_path / "ws") == []
@@ -194,22 +192,77 @@ def test_cli_aloha(tmp_path, capsys):
     assert rc == 2 and "nope.hdf5: file not found" in capsys.readouterr().err
 
 
-def test_subgoals_follow_the_leaders_gripper_command(tmp_path, monkeypatch):
-    seen = {}
-
-    def extract_subgoals(gripper_opening_m, keypoints, close_below_m, open_above_m, min_hold_steps=2):
-        seen["opening"] = np.array(gripper_opening_m)
-        return [SubGoal(index=0, step=2, label="grasp", keypoints=keypoints[2], source="gripper")]
-
-    monkeypatch.setattr(common, "extract_subgoals", extract_subgoals)
+def test_subgoals_follow_the_leaders_gripper_command(tmp_path):
+    """Unmocked, on a file with known gripper transitions: the leader (ACT /action) closes at source
+    step 8 and opens at 17, while the follower's measured gripper (qpos) stalls half open on the
+    object and never drops below the threshold — the sub-goals must follow the leader."""
     h5 = write_h5(tmp_path / "ep.hdf5")
     with h5py.File(h5, "a") as f:
-        f["action"][:, 13] = np.where(np.arange(T) < 8, 1.0, 0.0)  # the leader closes before the follower does
-    p = ingest_aloha_hdf5([h5], write_calib(tmp_path), "t", tmp_path / "ws", progress=False)[0]
-    idx = np.floor(np.arange(8) * 50 / 15 + 1e-9).astype(int)
-    np.testing.assert_allclose(seen["opening"], np.where(idx < 8, 0.08, 0.0))
+        f["action"][:, 13] = np.where((np.arange(T) >= 8) & (np.arange(T) < 17), 0.0, 1.0)
+        f["observations/qpos"][:, 13] = np.where((np.arange(T) >= 8) & (np.arange(T) < 17), 0.6, 1.0)
+    p = ingest_aloha_hdf5([h5], write_calib(tmp_path), "t", tmp_path / "ws", fps=50, progress=False)[0]
     with EpisodeReader(p) as r:
-        assert [(g.step, g.label) for g in r.subgoals()] == [(2, "grasp")]
+        got = [(g.step, g.label, g.source) for g in r.subgoals()]
+        kp = [s.keypoints for s in r.iter_steps(images=False)]
+        subgoals = r.subgoals()
+    # at 50 Hz output step k is source step k: grasp reached when the gripper closes, release when it opens
+    assert got[:2] == [(8, "grasp", "gripper"), (17, "release", "gripper")], got
+    np.testing.assert_allclose(subgoals[0].keypoints, kp[8])
+
+
+def test_joint_angles_only_through_the_arm_model(tmp_path):
+    """An ACT file with qpos only (no pose): aloha.fk places the gripper; the simulator's own gripper
+    pose for the same right-arm joints agrees within 1 mm."""
+    import mujoco
+
+    from sim.scene import AlohaScene, Layout, SceneConfig
+
+    h5 = write_h5(tmp_path / "ep.hdf5", ee=False)
+    base = {"translation": [0.469, 0.5, 0.0], "quaternion_xyzw": [0.0, 0.0, float(np.sin(1.5708)), float(np.cos(1.5708))]}
+    p = ingest_aloha_hdf5([h5], write_calib(tmp_path, aloha={"fk": "vx300s", "T_world_base": base}), "t",
+                          tmp_path / "ws", fps=50, progress=False)[0]
+    sc = AlohaScene(Layout(props={"red_mug": (0.15, 0.33, 0.0)}, receptacle="bin", target="red_mug"), "robot",
+                    SceneConfig(render=False))
+    joints = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
+    with EpisodeReader(p) as r:
+        assert r.record.info.extra["keypoints_from"] == "fk vx300s"
+        for k in (0, 12, T - 1):
+            for j, q in zip(joints, qpos()[k, 7:13], strict=True):
+                sc.data.qpos[sc.model.joint(f"vx300s_right/{j}").qposadr[0]] = q
+            mujoco.mj_forward(sc.model, sc.data)
+            assert np.linalg.norm(r.step(k).ee_pose[:3, 3] - sc.ee_pose()[:3, 3]) < 1e-3
+
+
+def test_name_prefixes_datasets_that_share_file_names(tmp_path):
+    """ACT names every file episode_N.hdf5: a second dataset collides unless --name prefixes it."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    files_a = [write_h5(a / f"episode_{i}.hdf5") for i in range(2)]
+    files_b = [write_h5(b / f"episode_{i}.hdf5") for i in range(2)]
+    calib = write_calib(tmp_path)
+    ingest_aloha_hdf5(files_a, calib, "t", tmp_path / "ws", progress=False)
+    with pytest.raises(IngestError, match="episode_0.mcap already exists.*--name"):
+        ingest_aloha_hdf5(files_b, calib, "t", tmp_path / "ws", progress=False)
+    rc = main(["ingest", "aloha-hdf5", *map(str, files_b), "-c", str(calib), "--task", "t", "-w", str(tmp_path / "ws"),
+               "--name", "setB", "-q"])
+    assert rc == 0
+    assert files_in(tmp_path / "ws") == ["episode_0.mcap", "episode_1.mcap", "setB_episode_0.mcap",
+                                         "setB_episode_1.mcap"]
+
+
+def test_outcome_from_the_files_attributes(tmp_path):
+    h5 = write_h5(tmp_path / "ep.hdf5")
+    with h5py.File(h5, "a") as f:
+        f.attrs["success"] = True
+        f.attrs["score"] = 0.5
+    p = ingest_aloha_hdf5([h5], write_calib(tmp_path), "t", tmp_path / "ws", progress=False)[0]
+    with EpisodeReader(p) as r:
+        assert (r.record.outcome.success, r.record.outcome.score) == (True, 0.5)
+    with h5py.File(h5, "a") as f:
+        f.attrs["score"] = 3.0
+    with pytest.raises(IngestError, match=r"attributes: score: Input should be less than or equal to 1"):
+        ingest_aloha_hdf5([h5], write_calib(tmp_path), "t", tmp_path / "ws2", progress=False)
 
 
 def test_wrist_camera_is_calibrated_by_its_mount(tmp_path):

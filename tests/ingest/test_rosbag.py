@@ -390,3 +390,32 @@ def test_cli_list_topics(tmp_path, capsys):
     assert any(ln.split() == ["/left/color", "sensor_msgs/msg/Image", "6"] for ln in lines)
     assert main(["ingest", "rosbag", str(bag)]) == 2
     assert "needs --mapping" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- forward kinematics
+def test_joint_states_without_a_pose_through_the_arm_model(tmp_path):
+    """A bag with joint states and no pose: the gripper pose comes from the ViperX model, placed by
+    T_world_base, and agrees with the simulator's own gripper for the same joint angles."""
+    import mujoco
+
+    from sim.scene import AlohaScene, Layout, SceneConfig
+
+    bag = write_bag(bag_path(tmp_path, True), BagSpec(duration_s=0.4, arm_joints=True))
+    base = {"translation": [0.469, 0.5, 0.0], "quaternion_xyzw": [0.0, 0.0, float(np.sin(1.5708)), float(np.cos(1.5708))]}
+    m = write_mapping(tmp_path, end_effector={"fk": "vx300s", "T_world_base": base},
+                      joints={"topic": "/joint_states", "names": list(bags.ARM_JOINTS)})
+    p = ingest_rosbag(bag, m, tmp_path / "ws", progress=False)[0]
+    sc = AlohaScene(Layout(props={"red_mug": (0.15, 0.33, 0.0)}, receptacle="bin", target="red_mug"), "robot",
+                    SceneConfig(render=False))
+    pose_t = [bags.pose_time_ns(j) for j in range(40)]
+    with EpisodeReader(p) as r:
+        assert r.record.info.extra["keypoints_from"] == "fk vx300s"
+        for k, s in enumerate(r.iter_steps(images=False)):
+            j = latest(pose_t, int(r.step_times_ns[k]))
+            np.testing.assert_allclose(s.joints.position, bags.arm_q(j), atol=1e-12)
+            for name, q in zip(bags.ARM_JOINTS, bags.arm_q(j), strict=True):
+                sc.data.qpos[sc.model.joint(f"vx300s_right/{name}").qposadr[0]] = q
+            mujoco.mj_forward(sc.model, sc.data)
+            assert np.linalg.norm(s.ee_pose[:3, 3] - sc.ee_pose()[:3, 3]) < 1e-3
+            np.testing.assert_allclose(s.keypoints, keypoints_from_gripper_pose(s.ee_pose, s.gripper_opening_m),
+                                       atol=1e-9)

@@ -1,0 +1,112 @@
+"""Outcome and metadata corrections, kept in a JSON sidecar beside the episode: ``<ep>.meta.json``.
+
+An imported episode often has no outcome at recording time (who knew, while teleoperating, that
+the mug would slip?), and a task name can be wrong. The ``.mcap`` is never rewritten (its hash is
+what splits pin); this sidecar, like the annotation sidecar, says what to show instead, and the
+catalog is rebuilt *from* it, so a correction survives every re-index (``ghost index --full``
+included). Only the keys a user set are stored; the rest keep the recorded values.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from ghost_logs.atomic import atomic_write_text
+from ghost_logs.catalog.workspace import meta_path
+from ghost_logs.errors import CatalogError
+from ghost_logs.metadata import MetadataSpec, OutcomeSpec, validation_message
+
+FORMAT = "ghost.episode-meta/1"
+
+
+@dataclass
+class EpisodeMeta:
+    episode_id: str
+    outcome: dict[str, Any] = field(default_factory=dict)    # set keys of OutcomeSpec only
+    metadata: dict[str, Any] = field(default_factory=dict)   # set keys of MetadataSpec only
+    editor: str = ""
+    edited_at: str = ""
+
+    def overrides(self) -> dict[str, Any]:
+        """``episodes`` columns this sidecar replaces (outcome and metadata columns share their names)."""
+        return {**self.metadata, **self.outcome}
+
+    def to_json(self) -> dict[str, Any]:
+        return {"format": FORMAT, "episode_id": self.episode_id, "outcome": self.outcome, "metadata": self.metadata,
+                "editor": self.editor, "edited_at": self.edited_at}
+
+
+def _validated(data: Mapping[str, Any], where: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    try:
+        out = OutcomeSpec.model_validate(data.get("outcome") or {}).model_dump(exclude_unset=True)
+        meta = MetadataSpec.model_validate(data.get("metadata") or {}).model_dump(exclude_unset=True)
+    except ValidationError as exc:
+        raise CatalogError(validation_message(exc, where)) from None
+    return out, meta
+
+
+def read_episode_meta(path: Path) -> EpisodeMeta:
+    """Parse a sidecar; :class:`CatalogError` naming the file when it is not a valid one."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CatalogError(f"{path}: metadata sidecar is not readable JSON ({exc}); fix or delete it") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise CatalogError(f"{path}: not a GHOST metadata sidecar (format must be {FORMAT!r}); fix or delete it")
+    outcome, metadata = _validated(data, str(path))
+    return EpisodeMeta(str(data.get("episode_id", "")), outcome, metadata, str(data.get("editor", "")),
+                       str(data.get("edited_at", "")))
+
+
+def set_episode_meta(
+    episode: str | os.PathLike[str],
+    *,
+    outcome: Mapping[str, Any] | None = None,
+    metadata: Mapping[str, Any] | None = None,
+    clear: bool = False,
+    editor: str = "",
+) -> Path:
+    """Set (merge into the sidecar) an episode's outcome keys and metadata keys; returns the sidecar.
+
+    ``outcome`` keys: success, steps_completed, steps_total, score, failure_reason; ``metadata``
+    keys: task, instruction, operator, variant, objects. ``clear`` drops earlier corrections first.
+    The next ``ghost index`` shows them in the catalog.
+    """
+    from ghost_logs.log.reader import EpisodeReader  # cv2; keep importing this module light
+
+    ep = Path(episode)
+    with EpisodeReader(ep) as r:
+        episode_id = r.record.episode_id
+    side = meta_path(ep)
+    doc = read_episode_meta(side) if side.exists() and not clear else EpisodeMeta(episode_id)
+    if doc.episode_id and doc.episode_id != episode_id:
+        raise CatalogError(f"{side}: belongs to episode {doc.episode_id}, but {ep} is episode {episode_id}; "
+                           "move or delete the sidecar")
+    merged = {"outcome": {**doc.outcome, **(outcome or {})}, "metadata": {**doc.metadata, **(metadata or {})}}
+    if not (outcome or metadata or clear):
+        raise CatalogError("nothing to set; give an outcome (--success/--failure, --score, ...) or metadata "
+                           "(--task, --instruction, ...)")
+    out, meta = _validated(merged, f"{ep}")
+    doc = EpisodeMeta(episode_id, out, meta, editor, _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"))
+    atomic_write_text(side, json.dumps(doc.to_json(), indent=2) + "\n")
+    return side
+
+
+def episode_overrides(episode: Path, episode_id: str) -> dict[str, Any]:
+    """The ``episodes`` columns the episode's sidecar overrides (``{}`` without one)."""
+    side = meta_path(episode)
+    if not side.is_file():
+        return {}
+    doc = read_episode_meta(side)
+    if doc.episode_id and doc.episode_id != episode_id:
+        raise CatalogError(f"{side}: metadata is for episode {doc.episode_id}, not {episode_id}; move or delete "
+                           "the sidecar")
+    return doc.overrides()

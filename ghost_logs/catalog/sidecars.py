@@ -1,0 +1,62 @@
+"""The small files that travel with an episode: ``<ep>.annotations.json`` (sub-goal annotations)
+and ``<ep>.meta.json`` (outcome and metadata corrections), and the ``.rrd`` Rerun export.
+
+One list of what belongs to an episode, used by ``ghost episodes rm|mv`` (which carry them along),
+by the indexer (which hashes the sidecars and reports those whose episode is gone) and by
+``split check``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from ghost_logs.catalog.rows import sha256_file
+from ghost_logs.catalog.workspace import (
+    ANNOTATIONS_SUFFIX,
+    EPISODE_SUFFIX,
+    META_SUFFIX,
+    Workspace,
+    annotations_path,
+    episode_stem,
+    meta_path,
+)
+
+SIDECAR_SUFFIXES = (ANNOTATIONS_SUFFIX, META_SUFFIX)
+RRD_SUFFIX = ".rrd"
+
+
+def companions(episode: Path) -> list[Path]:
+    """The existing files that belong to ``episode``: its sidecars and its ``.rrd``."""
+    paths = [annotations_path(episode), meta_path(episode), episode.with_name(episode_stem(episode) + RRD_SUFFIX)]
+    return [p for p in paths if p.is_file()]
+
+
+def sidecar_digest(episode: Path) -> str | None:
+    """One hash over the episode's sidecars (``None`` without any); a change to either re-reads it.
+
+    With only an annotation sidecar it is that file's sha256, as catalogs and splits made before
+    the metadata sidecar recorded it.
+    """
+    ann, meta = annotations_path(episode), meta_path(episode)
+    have = [p for p in (ann, meta) if p.is_file()]
+    if not have:
+        return None
+    if have == [ann]:
+        return sha256_file(ann)
+    h = hashlib.sha256()
+    for p in have:
+        h.update(f"{p.name[len(episode_stem(episode)):]}:{sha256_file(p)}\n".encode())
+    return h.hexdigest()
+
+
+def orphaned_sidecars(ws: Workspace) -> list[Path]:
+    """Sidecars under ``ws/episodes`` whose episode file is gone (renamed or deleted by hand)."""
+    if not ws.episodes_dir.is_dir():
+        return []
+    out = []
+    for suffix in SIDECAR_SUFFIXES:
+        for side in ws.episodes_dir.rglob(f"*{suffix}"):
+            if not side.with_name(side.name[: -len(suffix)] + EPISODE_SUFFIX).exists():
+                out.append(side)
+    return sorted(out)
