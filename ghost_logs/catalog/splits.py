@@ -129,11 +129,11 @@ def _val_counts(sizes: dict[str, int], val_frac: float) -> dict[str, int]:
     counts = {s: int(np.floor(x)) for s, x in exact.items()}
     # leftover val episodes go to the strata with the largest remainders (ties: larger, then by name)
     order = sorted(sizes, key=lambda s: (-(exact[s] - counts[s]), -sizes[s], s))
-    for keep_train in (1, 0):
+    for singletons in (False, True):  # first keep a training episode per stratum; then singletons give whole
         for s in order:
             if sum(counts.values()) >= want:
                 return counts
-            if counts[s] < sizes[s] - keep_train:
+            if counts[s] < sizes[s] - 1 or (singletons and sizes[s] == 1 and counts[s] == 0):
                 counts[s] += 1
     return counts
 

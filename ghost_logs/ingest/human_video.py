@@ -10,7 +10,7 @@ Folder layout (see ``docs/ingest.md``)::
                            optional closed (T,) bool     (or keypoints.json with the same keys)
       subgoals.yaml        [{step: 41, label: grasp}, ...]  step = frame index   (or .json)
       meta.yaml            optional: task, instruction, fps (of the frames), operator, objects, variant,
-                           start_time_ns
+                           start_time_ns, outcome: {success, steps_completed, steps_total, score, failure_reason}
       timestamps.txt       optional: capture time of each frame, integer ns, one per line
 
 Keypoints are palm, thumb tip, index tip, grasp centre (``records.HUMAN_KEYPOINT_NAMES``). Frames
@@ -20,6 +20,7 @@ so the step clock stays regular and a consumer can weigh or skip them.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,9 @@ from ghost_logs.ingest.common import (
     step_times,
 )
 from ghost_logs.log.records import CameraSpec, EpisodeInfo, EpisodeOutcome, SubGoal
+from ghost_logs.metadata import parse_outcome
+
+log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
@@ -100,7 +104,10 @@ def _inspect(folder: Path, calibration: Path | None, keypoints: Path | None, sub
         raise IngestError(f"human video {folder}: not a folder")
     meta_path = _first(folder, "meta", (".yaml", ".yml", ".json"))
     meta = require_mapping(load_structured(meta_path, "meta") if meta_path else {}, f"meta {meta_path}")
-    check_keys(meta, {"task", "instruction", "fps", "operator", "objects", "variant", "start_time_ns"}, f"meta {meta_path}")
+    check_keys(meta, {"task", "instruction", "fps", "operator", "objects", "variant", "start_time_ns", "outcome"},
+               f"meta {meta_path}")
+    if "outcome" in meta:  # checked here, before anything is written
+        meta["outcome"] = parse_outcome(meta["outcome"], f"meta {meta_path}: outcome", IngestError)
 
     calib_path = calibration or _first(folder, "calibration", (".yaml", ".yml", ".json"))
     if calib_path is None:
@@ -198,7 +205,11 @@ def _inspect(folder: Path, calibration: Path | None, keypoints: Path | None, sub
 
     sg_path = subgoals or _first(folder, "subgoals", (".yaml", ".yml", ".json"))
     marks: list[tuple[int, str]] = []
-    if sg_path is not None:
+    if sg_path is None:
+        # Human demos get their sub-goals only from annotations; without them π_hi has nothing to learn.
+        log.warning("human video %s: no subgoals.yaml/.json, so the episode has no sub-goals; annotate it "
+                    "afterwards with `ghost annotate EPISODE --step N --label grasp`, or pass --subgoals", folder)
+    else:
         raw = load_structured(sg_path, "sub-goals")
         if isinstance(raw, dict) and "subgoals" in raw:
             raw = raw["subgoals"]
@@ -247,7 +258,9 @@ def ingest_human_video(
     overwrite: bool = False,
     progress: bool = True,
 ) -> Path:
-    """Import one human demonstration folder as a ``human`` episode (``embodiment="human-hand"``).
+    """Import one human demonstration folder as a ``human`` episode (``embodiment="human-hand"``),
+    named ``name`` (default: the folder's name); an existing episode of that name is refused unless
+    ``overwrite``.
 
     ``fps`` is the output step rate (default: the frames' rate, ``source_fps`` or meta ``fps``,
     default 15). Sub-goal ``step`` numbers are frame indices; each sub-goal keeps the keypoints of
@@ -313,5 +326,5 @@ def ingest_human_video(
             step = int(np.searchsorted(idx, frame, side="right")) - 1
             w.write_subgoal(SubGoal(index=n, step=max(step, 0), label=label, keypoints=demo.keypoints[frame],
                                     source="annotation"))
-        w.outcome = EpisodeOutcome(success=None)
+        w.outcome = meta.get("outcome") or EpisodeOutcome()
     return batch.written[0]

@@ -2,8 +2,21 @@ from __future__ import annotations
 
 import json
 
+import argparse
+import csv
+import io
+
+import duckdb
+import pytest
+
+from ghost_logs.catalog.schema import QUERYABLE_TABLES
 from ghost_logs.cli.catalog import parse_params
-from ghost_logs.cli.main import main
+from ghost_logs.cli.main import build_parser, main
+
+
+def errors(stderr: str) -> str:
+    """stderr without the warnings of plugin command groups that are not installed here."""
+    return "".join(ln + "\n" for ln in stderr.splitlines() if not ln.startswith("ghost: warning: command group"))
 
 
 def test_index_episodes_split_annotate_from_the_command_line(ws, capsys):
@@ -36,7 +49,7 @@ def test_index_episodes_split_annotate_from_the_command_line(ws, capsys):
 def test_errors_are_one_line_with_status_2(ws, capsys):
     w = str(ws)
     assert main(["episodes", "-w", w]) == 2
-    assert capsys.readouterr().err.strip().count("\n") == 0
+    assert errors(capsys.readouterr().err).strip().count("\n") == 0
     main(["index", "-w", w])
     capsys.readouterr()
     for argv in (
@@ -48,10 +61,208 @@ def test_errors_are_one_line_with_status_2(ws, capsys):
         ["episodes", "-w", w, "--where", "task = $t", "--param", "no-equals-sign"],
     ):
         assert main(argv) == 2, argv
-        err = capsys.readouterr().err
+        err = errors(capsys.readouterr().err)
         assert err.startswith("ghost: error: ") and err.strip().count("\n") == 0, err
 
 
 def test_param_values_are_json_when_they_parse():
     assert parse_params(["a=3", "b=0.5", "c=true", "d=mug-in-bin", 'e="7"']) == {
         "a": 3, "b": 0.5, "c": True, "d": "mug-in-bin", "e": "7"}
+
+
+# --------------------------------------------------------------------------- item 5: the CLI a user meets
+@pytest.fixture
+def indexed_ws(ws):
+    assert main(["index", "-w", str(ws), "-q"]) == 0
+    assert main(["split", "create", "all", "-w", str(ws), "--where", "true"]) == 0
+    assert main(["index", "-w", str(ws), "-q"]) == 0  # mirrors the split into the splits table
+    return ws
+
+
+@pytest.mark.parametrize("table", QUERYABLE_TABLES)
+def test_every_table_prints_in_every_format(indexed_ws, capsys, table):
+    w = str(indexed_ws)
+    capsys.readouterr()
+    con = duckdb.connect(str(indexed_ws / "catalog.duckdb"), read_only=True)
+    n = con.execute(f"SELECT count(*) FROM {table}" if table != "steps" else  # steps live in generation files
+                    "SELECT sum(num_steps) FROM episodes").fetchone()[0]
+    for fmt in ("table", "csv", "json"):
+        assert main(["episodes", "-w", w, "--table", table, "--format", fmt]) == 0, (table, fmt)
+        out = capsys.readouterr().out
+        if fmt == "table":
+            assert out.strip().endswith(f"({n} rows)")
+        elif fmt == "csv":
+            assert len(list(csv.reader(io.StringIO(out)))) == n + 1
+        else:
+            assert len(json.loads(out)) == n
+
+
+def test_ghost_workspace_is_honoured(ws, capsys, monkeypatch, tmp_path):
+    monkeypatch.setenv("GHOST_WORKSPACE", str(ws))
+    monkeypatch.chdir(tmp_path)
+    assert main(["index", "-q"]) == 0 and "9 added" in capsys.readouterr().out
+    assert main(["episodes", "--format", "json", "--columns", "path"]) == 0
+    assert len(json.loads(capsys.readouterr().out)) == 9
+    assert main(["stats"]) == 0 and "mug-in-bin" in capsys.readouterr().out
+    assert main(["logs", "synth", "--episodes", "1", "--steps", "5", "-q"]) == 0
+    assert (ws / "episodes" / "synthetic-00000.mcap").is_file()
+
+
+def _commands(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _commands(sub, (*path, name))
+
+
+def test_every_flag_has_help_and_workspace_commands_take_w_and_q():
+    progress = {("index",), ("logs", "check"), ("logs", "synth"), ("split", "list"), ("ingest", "rosbag"),
+                ("ingest", "aloha-hdf5"), ("ingest", "human-video")}
+    seen = set()
+    for path, p in _commands(build_parser()):
+        if path and path[0] not in ("logs", "index", "episodes", "stats", "split", "catalog", "annotate", "ingest"):
+            continue  # plugin groups are tested by their packages
+        flags = {s for a in p._actions for s in a.option_strings}
+        for a in p._actions:
+            if not isinstance(a, argparse._SubParsersAction | argparse._HelpAction):
+                assert a.help, (path, a.dest)
+        if "--workspace" in flags:
+            assert "-w" in flags, path
+        if path in progress:
+            assert {"-q", "--quiet"} <= flags, path
+        seen.add(path)
+    assert progress <= seen
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.startswith("ghost ")
+
+
+def test_unknown_column_lists_the_valid_ones(indexed_ws, capsys):
+    w = str(indexed_ws)
+    assert main(["episodes", "-w", w, "--columns", "path,tsak"]) == 2
+    err = errors(capsys.readouterr().err)
+    assert "'tsak'" in err and "task" in err and "num_steps" in err
+    assert main(["episodes", "-w", w, "--where", "tsak = 'x'"]) == 2
+    err = errors(capsys.readouterr().err)
+    assert "tsak" in err and "columns of 'episodes' are:" in err and "embodiment" in err
+
+
+def test_split_list_on_a_missing_workspace_is_an_error(tmp_path, capsys):
+    assert main(["split", "list", "-w", str(tmp_path / "nope")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- item 6
+def test_stats_counts_per_task_within_the_sandbox(indexed_ws, capsys):
+    w = str(indexed_ws)
+    assert main(["stats", "-w", w, "--format", "json", "--where", "kind = $k", "--param", "k=teleop"]) == 0
+    rows = {r["task"]: r for r in json.loads(capsys.readouterr().out)}
+    con = duckdb.connect(str(indexed_ws / "catalog.duckdb"), read_only=True)
+    ref = con.execute("SELECT task, count(*), count(success), sum(CASE WHEN success THEN 1 ELSE 0 END) "
+                      "FROM episodes WHERE kind = 'teleop' GROUP BY task").fetchall()
+    assert len(rows) == len(ref) > 1
+    for task, n, with_outcome, wins in ref:
+        r = rows[task]
+        assert (r["episodes"], r["with_outcome"], r["successes"]) == (n, with_outcome, wins)
+        assert r["success_rate"] == pytest.approx(wins / with_outcome)
+    for bad in (["--where", "true) GROUP BY task --"], ["--where", "x IN (SELECT * FROM read_csv('/etc/passwd'))"],
+                ["--by", "task; DROP TABLE episodes"]):
+        assert main(["stats", "-w", w, *bad]) == 2, bad
+        capsys.readouterr()
+
+
+def test_logs_view_never_destroys_its_input(indexed_ws, tmp_path, capsys):
+    ep = indexed_ws / "episodes" / "ep0001.mcap"
+    before = ep.read_bytes()
+    for argv in (["--rrd", str(ep)], ["--rrd", str(tmp_path / "no" / "such" / "x.rrd")], ["--every", "0"]):
+        with pytest.raises(SystemExit) if argv[0] == "--every" else _nothing():
+            assert main(["logs", "view", str(ep), *argv]) == 2, argv
+        assert ep.read_bytes() == before
+        err = errors(capsys.readouterr().err)
+        assert err.startswith(("ghost: error", "usage")) and "Traceback" not in err
+
+
+class _nothing:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_logs_check_on_a_folder(indexed_ws, capsys):
+    (indexed_ws / "episodes" / "sub").mkdir()
+    (indexed_ws / "episodes" / "sub" / "bad.mcap").write_bytes(b"junk")
+    assert main(["logs", "check", str(indexed_ws / "episodes"), "-q"]) == 1
+    out, err = capsys.readouterr()
+    assert "bad.mcap" in out and "1 of 10 files invalid" in err
+
+
+def test_rm_and_mv_carry_sidecars_and_index_reports_orphans(indexed_ws, capsys):
+    w, eps = str(indexed_ws), indexed_ws / "episodes"
+    assert main(["annotate", str(eps / "ep0001.mcap"), "-w", w, "--step", "3", "--label", "reach"]) == 0
+    assert main(["episodes", "set", str(eps / "ep0001.mcap"), "-w", w, "--failure", "--failure-reason", "slip"]) == 0
+    (eps / "ep0001.rrd").write_bytes(b"rrd")
+    (eps / "moved").mkdir()
+    assert main(["episodes", "mv", str(eps / "ep0001.mcap"), str(eps / "moved" / "renamed.mcap"), "-w", w]) == 0
+    assert sorted(p.name for p in (eps / "moved").iterdir()) == [
+        "renamed.annotations.json", "renamed.mcap", "renamed.meta.json", "renamed.rrd"]
+    assert not any(eps.glob("ep0001.*"))
+    capsys.readouterr()
+    assert main(["split", "check", "all", "-w", w]) == 1
+    assert main(["index", "-w", w, "-q"]) == 0
+    capsys.readouterr()
+    assert main(["split", "check", "all", "-w", w]) == 1
+    assert "ep0001.mcap: moved to episodes/moved/renamed.mcap" in capsys.readouterr().out
+    with duckdb.connect(str(indexed_ws / "catalog.duckdb"), read_only=True) as con:
+        row = con.execute("SELECT success, failure_reason, num_subgoals FROM episodes WHERE path LIKE '%renamed%'").fetchone()
+    assert row[:2] == (False, "slip")  # the sidecars came along
+
+    # deleting by hand orphans the sidecars: the indexer says so
+    assert main(["annotate", str(eps / "ep0002.mcap"), "-w", w, "--step", "3", "--label", "reach"]) == 0
+    (eps / "ep0002.mcap").unlink()
+    capsys.readouterr()
+    assert main(["index", "-w", w]) == 0
+    out = capsys.readouterr().out
+    assert "ORPHANED episodes/ep0002.annotations.json" in out and "1 sidecar(s) without their episode" in out
+    # `episodes rm` takes everything with it
+    (eps / "ep0003.rrd").write_bytes(b"rrd")
+    assert main(["annotate", str(eps / "ep0003.mcap"), "-w", w, "--step", "3", "--label", "reach"]) == 0
+    assert main(["episodes", "rm", str(eps / "ep0003.mcap"), "-w", w]) == 0
+    assert not any(eps.glob("ep0003.*"))
+
+
+def test_outcome_correction_survives_a_full_reindex(indexed_ws, capsys):
+    w, ep = str(indexed_ws), indexed_ws / "episodes" / "ep0004.mcap"
+    before = ep.read_bytes()
+    eid = json.loads((indexed_ws / "splits" / "all.json").read_text())["episodes"]
+    eid = next(e["episode_id"] for e in eid if e["path"].endswith("ep0004.mcap"))
+    assert main(["episodes", "-w", w, "set", eid, "--success", "--score", "0.75", "--task", "plate-in-bin",
+                 "--editor", "qa"]) == 0
+    assert ep.read_bytes() == before  # the recording is never rewritten
+    for full in ([], ["--full"]):
+        assert main(["index", "-w", w, "-q", *full]) == 0
+        with duckdb.connect(str(indexed_ws / "catalog.duckdb"), read_only=True) as con:
+            assert con.execute("SELECT success, score, task FROM episodes WHERE episode_id = ?", [eid]).fetchone() == (
+                True, 0.75, "plate-in-bin")
+    assert main(["episodes", "set", str(ep), "-w", w, "--score", "2"]) == 2
+    assert "score" in errors(capsys.readouterr().err)
+
+
+def test_full_reindex_reports_external_paths_it_drops(ws, tmp_path, capsys):
+    ext = tmp_path / "external"
+    ext.mkdir()
+    (ws / "episodes" / "ep0005.mcap").rename(ext / "ext.mcap")
+    w = str(ws)
+    assert main(["index", "-w", w, str(ext), "-q"]) == 0
+    assert main(["index", "-w", w, "--full", "-q"]) == 0  # a rebuild keeps externally indexed files
+    with duckdb.connect(str(ws / "catalog.duckdb"), read_only=True) as con:
+        assert con.execute("SELECT count(*) FROM episodes WHERE path LIKE '%ext.mcap'").fetchone()[0] == 1
+    (ext / "ext.mcap").unlink()
+    capsys.readouterr()
+    assert main(["index", "-w", w, "--full", "-q"]) == 0
+    assert "1 removed" in capsys.readouterr().out

@@ -68,6 +68,34 @@ def test_small_strata_do_not_all_round_to_an_empty_validation_set():
     assert assign(["only"], ["t"], 0.5, seed=0) == {"only": "train"}
 
 
+def test_singleton_strata_still_give_a_validation_share():
+    # ten tasks with one episode each (a real-robot collection of many small tasks): 0.2 of 10 is 2
+    ids = [f"id{i}" for i in range(10)]
+    a = assign(ids, [f"task{i}" for i in range(10)], 0.2, seed=3)
+    assert sum(v == "val" for v in a.values()) == 2
+    # mixed: the bigger strata give first and keep a training episode; singletons give only if needed
+    strata = ["a", "a", "a", "b", "c", "d", "e", "f"]
+    b = assign([f"x{i}" for i in range(8)], strata, 0.5, seed=0)
+    assert sum(v == "val" for v in b.values()) == 4
+    assert sorted(b[f"x{i}"] for i in range(3)) == ["train", "val", "val"]  # a keeps one for training
+
+
+def test_create_refuses_a_stale_catalog_and_the_cli_reindexes_saying_so(indexed, capsys):
+    from ghost_logs.cli.main import main
+
+    eps = sorted((indexed / "episodes").glob("ep00[0-9]*.mcap"))
+    write_synthetic_episode(eps[3], num_steps=20, seed=777, overwrite=True, task="mug-in-bin")
+    annotate(eps[6], 2, "reach")
+    with pytest.raises(CatalogError, match=r"stale for 2 of the files.*ghost index"):
+        create_split(indexed, "s", "task = 'mug-in-bin'")
+    assert list_splits(indexed) == []
+    capsys.readouterr()
+    assert main(["split", "create", "s", "-w", str(indexed), "--where", "task = 'mug-in-bin'"]) == 0
+    assert "catalog was stale for 2 file(s)" in capsys.readouterr().err
+    assert check_split(indexed, "s").ok  # a fresh split always passes its check
+    assert main(["split", "create", "s2", "-w", str(indexed), "--where", "true", "--no-reindex"]) == 0
+
+
 def test_a_predicate_cannot_close_the_status_filter(indexed):
     with pytest.raises(QueryError, match="unbalanced"):
         create_split(indexed, "escape", "task = 'nope') OR (TRUE")

@@ -178,3 +178,41 @@ def test_capture_timestamps_place_frames_with_drops(tmp_path):
     (demo / "timestamps.txt").write_text("1\n2\n")
     with pytest.raises(IngestError, match="2 times but 20 frames"):
         ingest_human_video(demo, tmp_path / "ws2", progress=False)
+
+
+def test_a_folder_without_subgoals_says_so(tmp_path, capsys):
+    demo = make_demo(tmp_path / "d")
+    (demo / "subgoals.yaml").unlink()
+    assert main(["ingest", "human-video", str(demo), "-w", str(tmp_path / "ws"), "-q"]) == 0
+    err = capsys.readouterr().err
+    assert "ghost: warning: human video" in err and "no subgoals.yaml" in err and "ghost annotate" in err
+    with EpisodeReader(tmp_path / "ws" / "episodes" / "d.mcap") as r:
+        assert r.subgoals() == [] and r.record.info.extra["subgoals"] == "none"
+
+
+def test_outcome_from_meta_yaml(tmp_path):
+    demo = make_demo(tmp_path / "d")
+    meta = yaml.safe_load((demo / "meta.yaml").read_text())
+    (demo / "meta.yaml").write_text(yaml.safe_dump({**meta, "outcome": {"success": False, "failure_reason": "slipped"}}))
+    p = ingest_human_video(demo, tmp_path / "ws", progress=False)
+    with EpisodeReader(p) as r:
+        assert (r.record.outcome.success, r.record.outcome.failure_reason) == (False, "slipped")
+    (demo / "meta.yaml").write_text(yaml.safe_dump({**meta, "outcome": {"sucess": True}}))
+    with pytest.raises(IngestError, match=r"outcome: sucess: unknown key"):
+        ingest_human_video(demo, tmp_path / "ws2", progress=False)
+    assert files_in(tmp_path / "ws2") == []
+
+
+def test_an_unknown_task_name_warns_listing_the_known_ones(tmp_path, capsys):
+    from ghost_logs.catalog.indexer import index_workspace
+
+    ws = tmp_path / "ws"
+    assert main(["ingest", "human-video", str(make_demo(tmp_path / "a")), "-w", str(ws), "-q"]) == 0
+    index_workspace(ws)
+    capsys.readouterr()
+    assert main(["ingest", "human-video", str(make_demo(tmp_path / "b")), "-w", str(ws), "-q",
+                 "--task", "mug-on-tabel"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: task 'mug-on-tabel' is not used" in err and "known: " in err and "mug-on-table" in err
+    assert main(["ingest", "human-video", str(make_demo(tmp_path / "c")), "-w", str(ws), "-q"]) == 0
+    assert "is not used" not in capsys.readouterr().err
