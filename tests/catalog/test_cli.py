@@ -1,10 +1,9 @@
 from __future__ import annotations
 
-import json
-
 import argparse
 import csv
 import io
+import json
 
 import duckdb
 import pytest
