@@ -63,6 +63,8 @@ def test_reader_raises_one_clear_error(bad_inputs, name):
 @pytest.mark.parametrize("command", ["info", "check"])
 def test_cli_prints_one_line_and_no_traceback(bad_inputs, command):
     for name, (path, message) in bad_inputs.items():
+        if command == "check" and name == "directory":
+            continue  # `logs check FOLDER` checks the files in it (tests/catalog/test_cli.py)
         out = subprocess.run([sys.executable, "-m", "ghost_logs.cli.main", "logs", command, str(path)],
                              capture_output=True, text=True, timeout=60)
         assert out.returncode != 0, name
