@@ -1,0 +1,229 @@
+"""Failure analysis over rollout episodes: k-step success with bootstrap CIs, goal-prediction errors.
+
+Everything here reads the catalog through :class:`~ghost_logs.catalog.catalog.Catalog` (the
+``episodes``, ``outcomes``, ``goal_predictions`` and ``subgoals`` tables) and returns Polars frames,
+so ``ghost report`` and the dashboard's failure-analysis page print the same numbers.
+
+Conventions: success rates are percentages; an episode's *k-step success* is 1 when its first
+``k`` task steps (outcomes with ``subgoal_index < k``) all succeeded — a step that never got an
+outcome (the rollout ended first) counts as failed. Goal errors are metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import polars as pl
+
+from ghost_logs.catalog.catalog import Catalog
+
+GROUP_COLUMNS = ("policy", "checkpoint", "task")
+ROLLOUTS = "kind = 'rollout' AND status = 'ok'"
+_IN_ROLLOUTS = f"episode_id IN (SELECT episode_id FROM episodes WHERE {ROLLOUTS})"
+KEYPOINT_NAMES = ("base", "left_tip", "right_tip", "center")
+# A goal this far (mean keypoint error, m) from the true sub-goal is "bad" when attributing failures.
+BAD_GOAL_M = 0.05
+
+
+@dataclass(frozen=True)
+class BootstrapCI:
+    """Mean success and its 95% percentile-bootstrap interval, in percent.
+
+    ``half_width_pct`` is half the percentile interval's width; ``low_pct``/``high_pct`` are
+    ``mean ± half_width`` clipped to [0, 100] (what the tables print as ``mean ± half_width``).
+    """
+
+    mean_pct: float
+    half_width_pct: float
+    low_pct: float
+    high_pct: float
+    n: int
+
+    def __str__(self) -> str:
+        return f"{self.mean_pct:.1f} ± {self.half_width_pct:.1f}"
+
+
+def bootstrap_ci(successes: object, n_boot: int = 2000, seed: int = 0, level: float = 0.95,
+                 chunk: int = 256) -> BootstrapCI:
+    """Percentile bootstrap of the mean of ``successes`` (N,) in {0, 1} (or [0, 1] scores).
+
+    Resamples are ``np.random.default_rng(seed).integers(0, N, size=(n_boot, N))`` (drawn ``chunk``
+    rows at a time, which is the same stream, to bound memory); the interval is the
+    ``(1 - level) / 2`` and ``(1 + level) / 2`` percentiles (numpy's linear rule) of the resample
+    means. Empty input gives NaNs.
+    """
+    x = np.asarray(successes, dtype=np.float64).reshape(-1)
+    if n_boot < 1 or not 0 < level < 1:
+        raise ValueError(f"bootstrap_ci: n_boot must be >= 1 and level in (0, 1), got {n_boot}, {level}")
+    n = len(x)
+    if n == 0:
+        nan = float("nan")
+        return BootstrapCI(nan, nan, nan, nan, 0)
+    rng = np.random.default_rng(seed)
+    means = np.empty(n_boot)
+    for start in range(0, n_boot, chunk):
+        rows = min(chunk, n_boot - start)
+        means[start:start + rows] = x[rng.integers(0, n, size=(rows, n))].mean(axis=1)
+    lo, hi = np.percentile(means, [50 * (1 - level), 50 * (1 + level)])
+    mean = 100.0 * float(x.mean())
+    half = 100.0 * float(hi - lo) / 2
+    return BootstrapCI(mean, half, max(0.0, mean - half), min(100.0, mean + half), n)
+
+
+# --------------------------------------------------------------------------- k-step success
+def rollout_episodes(catalog: Catalog) -> pl.DataFrame:
+    """The ok rollout episodes with their grouping columns (policy, checkpoint, task) and outcome."""
+    return catalog.episodes(ROLLOUTS, columns=["episode_id", "path", "policy", "checkpoint", "task", "seed",
+                                               "success", "steps_completed", "steps_total", "failure_reason",
+                                               "num_steps"])
+
+
+def kstep_table(catalog: Catalog) -> pl.DataFrame:
+    """One row per (rollout episode, k): ``success`` (bool) of the first k task steps, and the
+    ``failing_step`` (episode step of the first failed outcome, else the last step) to open."""
+    eps = rollout_episodes(catalog)
+    schema = {"episode_id": pl.Utf8, "path": pl.Utf8, **{c: pl.Utf8 for c in GROUP_COLUMNS}, "k": pl.Int32,
+              "success": pl.Boolean, "failing_step": pl.Int32, "failure_reason": pl.Utf8}
+    if eps.height == 0:
+        return pl.DataFrame(schema=schema)
+    outs = catalog.outcomes(_IN_ROLLOUTS, columns=["episode_id", "subgoal_index", "step", "success", "failure_reason"])
+    by_ep: dict[str, dict[int, tuple[bool, int, str]]] = {}
+    for r in outs.iter_rows(named=True):  # the first outcome of a task step decides it
+        by_ep.setdefault(r["episode_id"], {}).setdefault(r["subgoal_index"], (r["success"], r["step"],
+                                                                               r["failure_reason"]))
+    rows = []
+    for e in eps.iter_rows(named=True):
+        steps = by_ep.get(e["episode_id"], {})
+        total = max(int(e["steps_total"] or 0), max(steps, default=-1) + 1)
+        ok_so_far, fail_step, reason = True, max(int(e["num_steps"] or 1) - 1, 0), e["failure_reason"] or ""
+        for k in range(1, total + 1):
+            got = steps.get(k - 1)
+            if ok_so_far and (got is None or not got[0]):
+                ok_so_far = False
+                if got is not None:
+                    fail_step, reason = got[1], got[2] or reason
+                reason = reason or ("step never reached" if got is None else "failed")
+            rows.append({"episode_id": e["episode_id"], "path": e["path"],
+                         **{c: e[c] or "" for c in GROUP_COLUMNS}, "k": k, "success": ok_so_far,
+                         "failing_step": None if ok_so_far else fail_step,
+                         "failure_reason": "" if ok_so_far else reason})
+    return pl.DataFrame(rows, schema=schema, orient="row")
+
+
+def kstep_success(catalog: Catalog, by: tuple[str, ...] = ("policy", "task"), *, n_boot: int = 2000,
+                  seed: int = 0) -> pl.DataFrame:
+    """k-step success per group: ``n``, ``successes``, ``mean_pct``, ``half_width_pct``, ``low_pct``,
+    ``high_pct`` (95% percentile bootstrap, see :func:`bootstrap_ci`)."""
+    table = kstep_table(catalog)
+    cols = [*by, "k"]
+    out_schema = {**{c: pl.Utf8 for c in by}, "k": pl.Int32, "n": pl.Int64, "successes": pl.Int64,
+                  "mean_pct": pl.Float64, "half_width_pct": pl.Float64, "low_pct": pl.Float64, "high_pct": pl.Float64}
+    if table.height == 0:
+        return pl.DataFrame(schema=out_schema)
+    rows = []
+    for key, g in table.group_by(cols, maintain_order=True):
+        ci = bootstrap_ci(g["success"].to_numpy(), n_boot=n_boot, seed=seed)
+        rows.append({**dict(zip(cols, key, strict=True)), "n": ci.n, "successes": int(g["success"].sum()),
+                     "mean_pct": ci.mean_pct, "half_width_pct": ci.half_width_pct, "low_pct": ci.low_pct,
+                     "high_pct": ci.high_pct})
+    return pl.DataFrame(rows, schema=out_schema, orient="row").sort(cols)
+
+
+def failure_reasons(catalog: Catalog, by: tuple[str, ...] = ("policy",)) -> pl.DataFrame:
+    """Why rollouts failed: count of episodes per group and first failure reason (``count``)."""
+    table = kstep_table(catalog)
+    if table.height == 0:
+        return pl.DataFrame(schema={**{c: pl.Utf8 for c in by}, "failure_reason": pl.Utf8, "count": pl.UInt32})
+    first = (table.filter(~pl.col("success")).sort("k").group_by("episode_id", maintain_order=True).first())
+    return first.group_by([*by, "failure_reason"]).len("count").sort([*by, "count"], descending=[False] * len(by) + [True])
+
+
+def episodes_behind(catalog: Catalog, *, k: int | None = None, failed: bool = True,
+                    **group: str) -> pl.DataFrame:
+    """The rollouts behind a bar: those of ``group`` (e.g. ``policy='ghost', task='mug-in-bin'``)
+    whose k-step success is False (``failed``) or True, with the step to open (``failing_step``)."""
+    table = kstep_table(catalog)
+    k = int(table["k"].max() or 1) if k is None and table.height else (k or 1)
+    sel = table.filter(pl.col("k") == k)
+    for col, value in group.items():
+        if col not in GROUP_COLUMNS:
+            raise ValueError(f"episodes_behind: {col!r} is not one of {GROUP_COLUMNS}")
+        if value is not None:
+            sel = sel.filter(pl.col(col) == value)
+    return sel.filter(pl.col("success") != failed).sort("episode_id")
+
+
+# --------------------------------------------------------------------------- goal errors
+def goal_errors(catalog: Catalog) -> pl.DataFrame:
+    """One row per goal prediction of a rollout that has a true goal, with its group columns and:
+    ``mean_error_m`` (sampled goal, mean over keypoints), ``error_<keypoint>_m``,
+    ``chosen_component_error_m`` (the component nearest the sampled goal), ``best_component_error_m``,
+    ``time_to_subgoal_s`` (true sub-goal's time minus the prediction's; NaN without a gripper sub-goal)."""
+    eps = rollout_episodes(catalog).select("episode_id", "path", *GROUP_COLUMNS)
+    gp = catalog.goal_predictions(f"{_IN_ROLLOUTS} AND target_m IS NOT NULL",
+                                  columns=["episode_id", "step", "subgoal_index", "time_s", "weights", "means_m",
+                                           "sampled_m", "target_m", "error_m", "mean_error_m",
+                                           "best_component_error_m"])
+    cols = {"episode_id": pl.Utf8, "path": pl.Utf8, **{c: pl.Utf8 for c in GROUP_COLUMNS}, "step": pl.Int32,
+            "subgoal_index": pl.Int32, "time_s": pl.Float64, "mean_error_m": pl.Float64,
+            **{f"error_{n}_m": pl.Float64 for n in KEYPOINT_NAMES}, "chosen_component_error_m": pl.Float64,
+            "best_component_error_m": pl.Float64, "time_to_subgoal_s": pl.Float64}
+    if gp.height == 0:
+        return pl.DataFrame(schema=cols)
+    means = [np.asarray(m, dtype=np.float64).reshape(-1, 4, 3) for m in gp["means_m"].to_list()]
+    sampled = gp["sampled_m"].to_numpy().reshape(-1, 4, 3)
+    target = gp["target_m"].to_numpy().reshape(-1, 4, 3)
+    chosen = np.array([np.linalg.norm(mu[np.argmin(np.linalg.norm(mu - s, axis=2).mean(1))] - t, axis=1).mean()
+                       for mu, s, t in zip(means, sampled, target, strict=True)])
+    err = gp["error_m"].to_numpy().reshape(-1, 4)
+    sg = catalog.subgoals(f"source = 'gripper' AND {_IN_ROLLOUTS}", columns=["episode_id", "index", "time_s"])
+    sg = sg.rename({"index": "subgoal_index", "time_s": "subgoal_time_s"}).unique(["episode_id", "subgoal_index"])
+    df = gp.select("episode_id", "step", "subgoal_index", "time_s", "mean_error_m", "best_component_error_m").with_columns(
+        *(pl.Series(f"error_{n}_m", err[:, i]) for i, n in enumerate(KEYPOINT_NAMES)),
+        pl.Series("chosen_component_error_m", chosen),
+    )
+    df = df.join(eps, on="episode_id", how="inner").join(sg, on=["episode_id", "subgoal_index"], how="left")
+    df = df.with_columns((pl.col("subgoal_time_s") - pl.col("time_s")).fill_null(float("nan")).alias("time_to_subgoal_s"))
+    return df.select(list(cols)).cast(cols)  # type: ignore[arg-type]
+
+
+def goal_errors_long(errors: pl.DataFrame) -> pl.DataFrame:
+    """:func:`goal_errors` with one row per keypoint: ``keypoint``, ``error_m``."""
+    keep = [c for c in errors.columns if not (c.startswith("error_") and c.endswith("_m"))]
+    long = errors.unpivot([f"error_{n}_m" for n in KEYPOINT_NAMES], index=keep, variable_name="keypoint",
+                          value_name="error_m")
+    return long.with_columns(pl.col("keypoint").str.slice(6).str.strip_suffix("_m"))
+
+
+def goal_error_summary(errors: pl.DataFrame, by: tuple[str, ...] = ("policy", "checkpoint")) -> pl.DataFrame:
+    """Per group: predictions, median and mean error of the sampled goal, and of the chosen and best component (m)."""
+    return errors.group_by(list(by)).agg(
+        pl.len().alias("predictions"), pl.col("mean_error_m").median().alias("median_error_m"),
+        pl.col("mean_error_m").mean().alias("mean_error_m"),
+        pl.col("chosen_component_error_m").mean().alias("chosen_component_error_m"),
+        pl.col("best_component_error_m").mean().alias("best_component_error_m"),
+    ).sort(list(by))
+
+
+def success_vs_goal_error(catalog: Catalog, bad_goal_m: float = BAD_GOAL_M) -> pl.DataFrame:
+    """One row per (rollout, task step) that has both an outcome and goal predictions: ``success``,
+    ``goal_error_m`` (mean over that step's predictions), and ``attribution``: ``success``,
+    ``bad goal`` (failed after a goal worse than ``bad_goal_m``) or ``bad execution``."""
+    errors = goal_errors(catalog)
+    outs = catalog.outcomes(_IN_ROLLOUTS, columns=["episode_id", "subgoal_index", "step", "success"])
+    schema = {"episode_id": pl.Utf8, "path": pl.Utf8, **{c: pl.Utf8 for c in GROUP_COLUMNS},
+              "subgoal_index": pl.Int32, "step": pl.Int32, "success": pl.Boolean, "goal_error_m": pl.Float64,
+              "attribution": pl.Utf8}
+    if errors.height == 0 or outs.height == 0:
+        return pl.DataFrame(schema=schema)
+    per_step = errors.group_by(["episode_id", "path", *GROUP_COLUMNS, "subgoal_index"]).agg(
+        pl.col("mean_error_m").mean().alias("goal_error_m"))
+    outs = outs.unique(["episode_id", "subgoal_index"], keep="first", maintain_order=True)
+    df = per_step.join(outs, on=["episode_id", "subgoal_index"], how="inner")
+    df = df.with_columns(
+        pl.when(pl.col("success")).then(pl.lit("success"))
+        .when(pl.col("goal_error_m") > bad_goal_m).then(pl.lit("bad goal"))
+        .otherwise(pl.lit("bad execution")).alias("attribution")
+    )
+    return df.select(list(schema)).cast(schema).sort(["episode_id", "subgoal_index"])  # type: ignore[arg-type]

@@ -1,0 +1,63 @@
+"""A small workspace the dashboard tests share: teleop and human demos, rollouts with known outcomes
+and goal predictions, an episode without depth, one without sub-goals, a file deleted after indexing."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from ghost_logs.testing.episodes import default_cameras, write_synthetic_episode
+from ghost_logs.testing.rollouts import RolloutSpec, default_rollout_specs, write_rollouts
+
+TELEOP_TASKS = ("mug-in-bin", "plate-on-table", "plate-in-bin")
+NUM_TELEOP, NUM_HUMAN = 3, 2
+SPECS = default_rollout_specs()
+EXTRA_SPECS = [  # the bad-input cases, one rollout each
+    RolloutSpec(policy="oracle", checkpoint="", task="mug-in-bin", seed=900, with_depth=False, wrist_camera=True,
+                goal_offset_m=0.0),
+    RolloutSpec(policy="oracle", checkpoint="", task="mug-in-bin", seed=901, with_subgoals=False),
+]
+
+
+def build_workspace(root: Path) -> Path:
+    from ghost_logs.catalog.indexer import index_workspace
+
+    ep = root / "episodes"
+    ep.mkdir(parents=True)
+    for i in range(NUM_TELEOP):
+        write_synthetic_episode(ep / f"teleop{i}.mcap", num_steps=12, seed=i, task=TELEOP_TASKS[i],
+                                cameras=default_cameras(32, 24), success=i != 2)
+    for i in range(NUM_HUMAN):
+        write_synthetic_episode(ep / f"human{i}.mcap", num_steps=12, seed=10 + i, task="mug-on-table", kind="human",
+                                embodiment="human-hand", cameras=default_cameras(32, 24))
+    write_rollouts(ep, SPECS + EXTRA_SPECS)
+    write_synthetic_episode(ep / "deleted.mcap", num_steps=12, seed=50, task="plate-in-bin",
+                            cameras=default_cameras(32, 24))
+    index_workspace(root)
+    (ep / "deleted.mcap").unlink()  # indexed, then gone: the pages must say so
+    return root
+
+
+@pytest.fixture(scope="session")
+def template_ws(tmp_path_factory) -> Path:
+    return build_workspace(tmp_path_factory.mktemp("dash") / "ws")
+
+
+@pytest.fixture
+def ws(template_ws, tmp_path) -> Path:
+    """A private copy (pages may write splits and annotations)."""
+    dst = tmp_path / "ws"
+    shutil.copytree(template_ws, dst)
+    return dst
+
+
+@pytest.fixture
+def empty_ws(tmp_path) -> Path:
+    from ghost_logs.catalog.indexer import index_workspace
+
+    root = tmp_path / "empty"
+    (root / "episodes").mkdir(parents=True)
+    index_workspace(root)
+    return root
