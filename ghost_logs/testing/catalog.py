@@ -82,3 +82,22 @@ def synthetic_catalog(
     finally:
         con.close()
     return ws
+
+
+def insert_runs(workspace: str | os.PathLike[str] | Workspace, runs: list[dict], metrics: dict[str, pl.DataFrame]
+                | None = None) -> None:
+    """Add ``runs`` rows (dicts of the table's columns) to an existing catalog, and write each run's
+    ``runs/<run-id>/metrics.parquet`` from ``metrics`` — what a training run leaves for ``ghost index``."""
+    ws = Workspace.of(workspace)
+    for rid, df in (metrics or {}).items():
+        folder = ws.root / "runs" / rid
+        folder.mkdir(parents=True, exist_ok=True)
+        df.write_parquet(folder / "metrics.parquet")
+    cols = ["run_id", "name", "method", "split", "created_at", "status", "config_json", "checkpoint_path"]
+    con = duckdb.connect(str(ws.catalog_path))
+    try:
+        con.executemany(f"INSERT INTO runs ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
+                        [[r.get(c) for c in cols] for r in runs])
+        con.execute("CHECKPOINT")
+    finally:
+        con.close()

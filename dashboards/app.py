@@ -1,0 +1,17 @@
+"""The GHOST dashboard: ``ghost dashboard [-w W]`` serves this with Streamlit.
+
+One module per page under ``pages/``; every page reads the catalog through ``ghost_logs`` only.
+"""
+
+from __future__ import annotations
+
+import streamlit as st
+
+st.set_page_config(page_title="GHOST", layout="wide", page_icon="👻")
+PAGES = [
+    st.Page("pages/episodes.py", title="Episodes", icon="🎞️", default=True),
+    st.Page("pages/splits.py", title="Splits", icon="✂️"),
+    st.Page("pages/failures.py", title="Failure analysis", icon="🔍"),
+    st.Page("pages/runs.py", title="Runs", icon="📈"),
+]
+st.navigation(PAGES).run()

@@ -1,0 +1,68 @@
+"""``ghost dashboard``: serve the Streamlit app on a workspace (localhost only unless told otherwise)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from ghost_logs.catalog.workspace import Workspace
+from ghost_logs.errors import GhostError
+
+APP = Path(__file__).with_name("app.py")
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8501
+
+
+def server_command(workspace: str | os.PathLike[str] | None = None, *, port: int = DEFAULT_PORT,
+                   host: str = DEFAULT_HOST) -> list[str]:
+    """The ``streamlit run`` command line that serves the dashboard (headless, no telemetry)."""
+    ws = Workspace.of(workspace)
+    return [
+        sys.executable, "-m", "streamlit", "run", str(APP),
+        "--server.address", host, "--server.port", str(int(port)), "--server.headless", "true",
+        "--browser.gatherUsageStats", "false", "--server.fileWatcherType", "none",
+        "--global.developmentMode", "false", "--client.toolbarMode", "viewer",
+        "--", "--workspace", str(ws.root.resolve()),
+    ]
+
+
+def serve(workspace: str | os.PathLike[str] | None = None, *, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST,
+          wait: bool = True) -> subprocess.Popen | int:
+    """Serve the dashboard; blocks until it stops (``wait``), else returns the server process."""
+    ws = Workspace.of(workspace)
+    if not ws.root.is_dir():
+        raise GhostError(f"workspace {ws.root} does not exist; pass -w WORKSPACE (a folder with catalog.duckdb, "
+                         "made by `ghost index`)")
+    if not 0 < int(port) < 65536:
+        raise GhostError(f"--port {port} is not a TCP port (1..65535)")
+    env = {**os.environ, "STREAMLIT_BROWSER_GATHER_USAGE_STATS": "false"}
+    proc = subprocess.Popen(server_command(ws, port=port, host=host), env=env)
+    if not wait:
+        return proc
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        proc.terminate()
+        return proc.wait()
+
+
+def _run(args: argparse.Namespace) -> int:
+    print(f"ghost dashboard: serving {Workspace.of(args.workspace).root} at http://{args.host}:{args.port}"
+          + ("" if args.host in ("127.0.0.1", "localhost", "::1") else
+             "  (exposed beyond this machine: anyone who reaches it sees every episode and can write splits "
+             "and annotations)"), flush=True)
+    rc = serve(args.workspace, port=args.port, host=args.host)
+    return int(rc) if isinstance(rc, int) else 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("dashboard", help="serve the Streamlit dashboard (episodes, splits, failure analysis, runs)")
+    p.add_argument("-w", "--workspace", help="workspace folder (default: $GHOST_WORKSPACE or ./ghost_workspace)")
+    p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port to serve on (default {DEFAULT_PORT})")
+    p.add_argument("--host", default=DEFAULT_HOST,
+                   help="address to bind (default 127.0.0.1, this machine only; 0.0.0.0 exposes every episode and "
+                        "split/annotation writes to the network)")
+    p.set_defaults(func=_run)

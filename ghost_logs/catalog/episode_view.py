@@ -1,0 +1,234 @@
+"""One episode opened for viewing: its catalog rows, and any step's images with calibrated overlays.
+
+Per-episode tables (sub-goals with annotations, outcomes, goal predictions, the step timeline)
+come from the catalog; images come from the ``.mcap`` one step at a time
+(:meth:`EpisodeReader.step` reads only the chunks around it). Overlays are projected with the
+logged calibration through :mod:`ghost_logs.geometry` — fixed cameras with their extrinsics,
+wrist cameras through the step's ee pose — and the goal heatmaps are the training ones
+(:func:`ghost_logs.geometry.goal_heatmaps`).
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from ghost_logs.catalog.catalog import Catalog
+from ghost_logs.errors import CatalogError, GhostError
+from ghost_logs.geometry import goal_heatmaps, project_points, scale_intrinsics
+
+# RGB colours of the 4 keypoints (base, left tip, right tip, grasp centre), sub-goals, GMM.
+KEYPOINT_RGB = ((230, 60, 60), (60, 200, 60), (60, 120, 230), (240, 200, 40))
+SUBGOAL_RGB = (255, 0, 255)
+SAMPLED_RGB = (255, 140, 0)
+TRUE_RGB = (0, 255, 255)
+COMPONENT_RGB = (255, 255, 255)
+
+
+@dataclass
+class Overlays:
+    """What to draw on the images."""
+
+    keypoints: bool = True
+    subgoal: bool = True
+    heatmap: bool = False
+    gmm: bool = True
+    display_width_px: int = 320
+
+
+@dataclass
+class CameraFrame:
+    """One camera at one step, composed for display: ``rgb`` (H, W, 3) uint8, ``depth_rgb`` colour map or None."""
+
+    camera: str
+    rgb: np.ndarray
+    depth_rgb: np.ndarray | None
+    depth_range_mm: tuple[int, int] | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+class EpisodeView:
+    """An episode of ``catalog`` by id. Raises :class:`CatalogError` naming what is missing
+    (unknown id, invalid episode, file deleted after indexing)."""
+
+    def __init__(self, catalog: Catalog, episode_id: str) -> None:
+        rows = catalog.episodes("episode_id = $id", {"id": episode_id})
+        if rows.height == 0:
+            raise CatalogError(f"episode {episode_id} is not in the catalog {catalog.path}; re-run `ghost index`")
+        self.row = rows.row(0, named=True)
+        self.episode_id = episode_id
+        self.path: Path = catalog.episode_path(self.row["path"])
+        if self.row["status"] == "invalid":
+            raise CatalogError(f"{self.row['path']}: invalid episode ({self.row['reason']})")
+        if not self.path.exists():
+            raise CatalogError(f"{self.row['path']}: the file was indexed but is gone; restore it or re-run "
+                               f"`ghost index --workspace {catalog.workspace.root}` to drop it")
+        params = {"id": episode_id}
+        self.cameras = catalog.cameras("episode_id = $id", params)
+        self.subgoals = catalog.subgoals("episode_id = $id", params)
+        self.outcomes = catalog.outcomes("episode_id = $id", params)
+        self.goals = catalog.goal_predictions("episode_id = $id", params)
+        self.steps = catalog.steps("episode_id = $id", params, columns=[
+            "step", "time_s", "gripper_opening_m", "gripper_closed", "keypoint_confidence"])
+        self.num_steps = int(self.row["num_steps"] or 0)
+        self._reader = None
+        self._lock = threading.Lock()  # one reader, shared by the reruns of a dashboard session
+
+    # ------------------------------------------------------------------ catalog side
+    @property
+    def is_rollout(self) -> bool:
+        return self.row["kind"] == "rollout"
+
+    def missing(self) -> list[str]:
+        """What this episode lacks that the view would show (for a one-line notice each)."""
+        out = []
+        if self.num_steps == 0:
+            out.append("no steps (an incomplete recording); recover it with `ghost logs recover`")
+        if self.cameras.height == 0:
+            out.append("no calibrated camera: no images")
+        elif not self.cameras["has_depth"].any():
+            out.append("no depth stream on any camera")
+        if self.subgoals.height == 0:
+            out.append("no sub-goals (neither from the gripper nor annotated)")
+        if self.is_rollout and self.goals.height == 0:
+            out.append("no goal predictions logged")
+        return out
+
+    def next_subgoal(self, step: int, source: str | None = None) -> dict | None:
+        """The first sub-goal at or after ``step`` (gripper sub-goals win over annotations when both)."""
+        sg = self.subgoals if source is None else self.subgoals.filter(pl.col("source") == source)
+        ahead = sg.filter(pl.col("step") >= step).sort(["step", "source"])
+        return ahead.row(0, named=True) if ahead.height else None
+
+    def goal_at(self, step: int) -> dict | None:
+        """The latest goal prediction made at or before ``step``."""
+        before = self.goals.filter(pl.col("step") <= step).sort("step")
+        return before.row(-1, named=True) if before.height else None
+
+    def timeline(self) -> pl.DataFrame:
+        """Per step: time_s, gripper_opening_mm, gripper_closed, min_keypoint_confidence."""
+        s = self.steps
+        if s.height == 0:
+            return pl.DataFrame(schema={"step": pl.Int32, "time_s": pl.Float64, "gripper_opening_mm": pl.Float64,
+                                        "gripper_closed": pl.Boolean, "min_keypoint_confidence": pl.Float32})
+        return s.select("step", "time_s", (pl.col("gripper_opening_m") * 1000).alias("gripper_opening_mm"),
+                        "gripper_closed",
+                        pl.col("keypoint_confidence").arr.min().alias("min_keypoint_confidence"))
+
+    def goal_error_timeline(self) -> pl.DataFrame:
+        """Per goal prediction: step, subgoal_index, mean_error_m, best_component_error_m."""
+        return self.goals.select("step", "time_s", "subgoal_index", "mean_error_m", "best_component_error_m")
+
+    def failing_step(self) -> int | None:
+        failed = self.outcomes.filter(~pl.col("success")).sort("step")
+        return int(failed["step"][0]) if failed.height else None
+
+    # ------------------------------------------------------------------ images
+    def _open(self):  # noqa: ANN202 - EpisodeReader, imported lazily (cv2)
+        from ghost_logs.log.reader import EpisodeReader
+
+        if self._reader is None:
+            try:
+                self._reader = EpisodeReader(self.path)
+            except FileNotFoundError:
+                raise CatalogError(f"{self.row['path']}: the file was indexed but is gone") from None
+        return self._reader
+
+    def frames(self, step: int, overlays: Overlays | None = None) -> list[CameraFrame]:
+        """Every camera at ``step``, decoded (this step only) and composed with ``overlays``."""
+        ov = overlays or Overlays()
+        if not 0 <= step < max(self.num_steps, 1) or self.num_steps == 0:
+            raise CatalogError(f"{self.row['path']}: step {step} is out of range (0..{self.num_steps - 1})")
+        with self._lock:
+            try:
+                st = self._open().step(step)
+            except GhostError as exc:
+                raise CatalogError(f"{self.row['path']}: step {step} could not be read ({exc})") from None
+        sub = self.next_subgoal(step) if ov.subgoal or ov.heatmap else None
+        goal = self.goal_at(step) if ov.gmm else None
+        out = []
+        for cam in self.cameras.iter_rows(named=True):
+            name = cam["camera"]
+            rgb = st.color.get(name)
+            if rgb is None:
+                continue
+            out.append(self._compose(cam, rgb, st.depth_mm.get(name), st.camera_poses.get(name), st.keypoints,
+                                     sub, goal, ov))
+        return out
+
+    def _compose(self, cam: dict, rgb: np.ndarray, depth: np.ndarray | None, T_world_optical: np.ndarray | None,
+                 keypoints: np.ndarray | None, sub: dict | None, goal: dict | None, ov: Overlays) -> CameraFrame:
+        import cv2
+
+        h, w = rgb.shape[:2]
+        scale = max(ov.display_width_px / w, 1.0)
+        W, H = round(w * scale), round(h * scale)
+        img = cv2.resize(rgb, (W, H), interpolation=cv2.INTER_NEAREST)
+        K = scale_intrinsics(np.asarray(cam["K"], dtype=np.float64), W / w, H / h)
+        notes = []
+        if T_world_optical is None:
+            notes.append("no pose for this camera at this step (no ee pose logged): overlays skipped")
+        else:
+            def px(points: np.ndarray) -> np.ndarray:
+                uv, z = project_points(np.asarray(points, dtype=np.float64).reshape(-1, 3), K, T_world_optical)
+                uv[z <= 0] = np.nan
+                return uv
+
+            r = max(2, W // 80)
+            if ov.heatmap and sub is not None:
+                hm = goal_heatmaps(np.asarray(sub["keypoints_m"]), K, T_world_optical, H, W)
+                heat = (255 * (1 - hm.min(axis=0))).astype(np.uint8)  # 1 at the goal points, falling off
+                color = cv2.cvtColor(cv2.applyColorMap(heat, cv2.COLORMAP_INFERNO), cv2.COLOR_BGR2RGB)
+                img = cv2.addWeighted(img, 0.5, color, 0.5, 0)
+            if ov.subgoal and sub is not None:
+                _skeleton(img, px(sub["keypoints_m"]), SUBGOAL_RGB, r, filled=False)
+            if ov.gmm and goal is not None:
+                weights = np.asarray(goal["weights"], dtype=np.float64)
+                for wgt, mean in zip(weights, goal["means_m"], strict=True):
+                    c = px(np.asarray(mean)[3:4])[0]  # component by its grasp centre, size by weight
+                    if np.all(np.isfinite(c)):
+                        cv2.circle(img, _pt(c), max(2, int(3 * r * wgt / max(weights.max(), 1e-9))), COMPONENT_RGB, 1)
+                _skeleton(img, px(goal["sampled_m"]), SAMPLED_RGB, r, filled=True)
+                if goal["target_m"] is not None:
+                    _skeleton(img, px(goal["target_m"]), TRUE_RGB, r, filled=False)
+            if ov.keypoints and keypoints is not None:
+                for c, color in zip(px(keypoints), KEYPOINT_RGB, strict=True):
+                    if np.all(np.isfinite(c)):
+                        cv2.circle(img, _pt(c), r, color, -1)
+        depth_rgb, rng = None, None
+        if depth is not None:
+            valid = depth[depth > 0]
+            lo, hi = (int(np.percentile(valid, 2)), int(np.percentile(valid, 98))) if valid.size else (0, 1)
+            hi = max(hi, lo + 1)
+            norm = np.clip((depth.astype(np.float32) - lo) / (hi - lo), 0, 1)
+            d8 = cv2.resize((255 * norm).astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST)
+            depth_rgb = cv2.cvtColor(cv2.applyColorMap(d8, cv2.COLORMAP_TURBO), cv2.COLOR_BGR2RGB)
+            depth_rgb[cv2.resize((depth == 0).astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) > 0] = 0
+            rng = (lo, hi)
+        return CameraFrame(cam["camera"], img, depth_rgb, rng, notes)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._reader is not None:
+                self._reader.close()
+                self._reader = None
+
+
+def _pt(uv: np.ndarray) -> tuple[int, int]:
+    return int(round(float(uv[0]))), int(round(float(uv[1])))
+
+
+def _skeleton(img: np.ndarray, uv: np.ndarray, color: tuple[int, int, int], r: int, *, filled: bool) -> None:
+    """Base -> both fingertips as lines, the 4 keypoints as circles (filled or rings)."""
+    import cv2
+
+    ok = np.all(np.isfinite(uv), axis=1)
+    for a, b in ((0, 1), (0, 2)):
+        if ok[a] and ok[b]:
+            cv2.line(img, _pt(uv[a]), _pt(uv[b]), color, 1)
+    for i in np.flatnonzero(ok):
+        cv2.circle(img, _pt(uv[i]), r, color, -1 if filled else 1)
