@@ -1,0 +1,200 @@
+"""Every page under Streamlit's AppTest on a small workspace: what it shows, and what it says when
+something is missing. Expected numbers come from the fixture's constants and rollout specs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import polars as pl
+import pytest
+from streamlit.testing.v1 import AppTest
+
+import dashboards
+from ghost_logs.catalog.catalog import Catalog
+from ghost_logs.catalog.splits import load_split
+from tests.dashboards.conftest import EXTRA_SPECS, NUM_HUMAN, NUM_TELEOP, SPECS
+
+APP = str(Path(dashboards.__file__).with_name("app.py"))
+NUM_ROLLOUTS = len(SPECS) + len(EXTRA_SPECS)
+NUM_FILES = NUM_TELEOP + NUM_HUMAN + NUM_ROLLOUTS + 1  # + the one deleted after indexing
+
+
+def run_page(monkeypatch, ws: Path, page: str | None = None, **query: str) -> AppTest:
+    monkeypatch.setenv("GHOST_WORKSPACE", str(ws))
+    at = AppTest.from_file(APP, default_timeout=60)
+    for k, v in query.items():
+        at.query_params[k] = v
+    if page:
+        at.switch_page(f"pages/{page}.py")
+    at.run()
+    assert not at.exception, [e.value for e in at.exception]
+    return at
+
+
+def texts(elements) -> list[str]:
+    return [str(e.value) for e in elements]
+
+
+def episode_id(ws: Path, name: str) -> str:
+    with Catalog(ws) as cat:
+        df = cat.episodes(columns=["episode_id", "path"])
+    return df.filter(pl.col("path").str.contains(name, literal=True))["episode_id"][0]
+
+
+def frame_of(at: AppTest, caption: str) -> pl.DataFrame:
+    """The facet-count table shown under ``caption``."""
+    for df in at.dataframe:
+        if caption in df.value.columns:
+            return pl.from_pandas(df.value)
+    raise AssertionError(f"no table with column {caption!r}")
+
+
+# ------------------------------------------------------------------------ Episodes
+def test_episodes_counts_and_facets(monkeypatch, ws):
+    at = run_page(monkeypatch, ws)
+    assert f"{NUM_FILES} episodes" in texts(at.subheader)
+    kinds = dict(frame_of(at, "kind").iter_rows())
+    assert kinds == {"teleop": NUM_TELEOP + 1, "human": NUM_HUMAN, "rollout": NUM_ROLLOUTS}
+    at.multiselect(key="facet_kind").set_value(["human"]).run()
+    assert f"{NUM_HUMAN} episodes" in texts(at.subheader)
+    outcomes = dict(frame_of(at, "outcome").iter_rows())
+    assert outcomes == {"success": NUM_HUMAN}
+
+
+def test_episode_view_of_a_rollout_opens_at_the_linked_step(monkeypatch, ws):
+    spec = next(s for s in SPECS if s.policy == "ghost")
+    eid = episode_id(ws, f"rollout-ghost-{spec.task}-{spec.seed}")
+    at = run_page(monkeypatch, ws, episode=eid, step="5")
+    assert at.slider(key="step").value == 5
+    assert any("rollout" in h for h in texts(at.header))
+    captions = " ".join(texts(at.caption))
+    assert "next sub-goal: grasp at step 10 (gripper)" in captions
+    assert f"error {spec.goal_offset_m:.3f} m" in captions and "best component 0.000 m" in captions
+    assert len(at.image) == 4  # left and right, colour and depth
+    metrics = {m.label: m.value for m in at.metric}
+    assert metrics["task steps"] == f"{spec.steps_completed}/{spec.steps_total}"
+    at.slider(key="step").set_value(12).run()
+    assert "next sub-goal: release at step 20 (gripper)" in " ".join(texts(at.caption))
+    at.toggle(key="ov_hm").set_value(True).run()
+    assert not at.exception
+
+
+def test_episode_without_depth_or_subgoals_says_so(monkeypatch, ws):
+    at = run_page(monkeypatch, ws, episode=episode_id(ws, "oracle-mug-in-bin-900"))
+    assert "This episode has no depth stream on any camera." in texts(at.info)
+    assert len(at.image) == 3  # left, right and the wrist camera, colour only
+    at = run_page(monkeypatch, ws, episode=episode_id(ws, "oracle-mug-in-bin-901"))
+    assert "This episode has no sub-goals (neither from the gripper nor annotated)." in texts(at.info)
+    assert "next sub-goal: none" in " ".join(texts(at.caption))
+
+
+def test_deleted_file_missing_workspace_empty_and_unindexed(monkeypatch, ws, empty_ws, tmp_path):
+    at = run_page(monkeypatch, ws, episode=episode_id(ws, "deleted.mcap"))
+    assert any("was indexed but is gone" in e for e in texts(at.error))
+    at = run_page(monkeypatch, tmp_path / "nowhere")
+    assert any("does not exist" in e for e in texts(at.error))
+    (tmp_path / "bare").mkdir()
+    at = run_page(monkeypatch, tmp_path / "bare")
+    assert any("no catalog yet" in e and "ghost index" in e for e in texts(at.error))
+    at = run_page(monkeypatch, empty_ws)
+    assert any("no episodes yet" in i for i in texts(at.info))
+
+
+def test_annotation_add_move_remove_refreshes_the_catalog(monkeypatch, ws):
+    eid = episode_id(ws, "teleop0")
+    at = run_page(monkeypatch, ws, episode=eid, step="3")
+    at.text_input(key="ann_label").set_value("touch").run()
+    at.button(key="ann_add").click().run()
+    assert any("catalog refreshed" in s for s in texts(at.success))
+
+    def annotations() -> list[tuple[int, str]]:
+        with Catalog(ws) as cat:
+            df = cat.subgoals("episode_id = $id AND source = 'annotation'", {"id": eid})
+        return list(zip(df["step"].to_list(), df["label"].to_list(), strict=True))
+
+    assert annotations() == [(3, "touch")]
+    at.number_input(key="ann_move").set_value(6).run()
+    at.button(key="ann_mv").click().run()
+    assert annotations() == [(6, "touch")]
+    at.slider(key="step").set_value(6).run()
+    at.button(key="ann_rm").click().run()
+    assert annotations() == []
+    at.button(key="ann_rm").click().run()  # nothing left to remove: the library's one-line error
+    assert any("no annotation at step 6" in e for e in texts(at.error))
+
+
+# ------------------------------------------------------------------------ Splits
+def test_split_preview_counts_refusals_and_save(monkeypatch, ws):
+    at = run_page(monkeypatch, ws, page="splits")
+    assert {m.label: m.value for m in at.metric}["matching episodes"] == str(NUM_FILES)
+    at.text_area(key="where").set_value("kind = 'rollout' AND policy = 'ghost'").run()
+    ghost = sum(s.policy == "ghost" for s in SPECS)
+    metrics = {m.label: m.value for m in at.metric}
+    assert metrics["matching episodes"] == str(ghost) and metrics["ok (go into the split)"] == str(ghost)
+    at.text_area(key="where").set_value("kind = 'rollout'; DROP TABLE episodes").run()
+    assert any("';' is not allowed" in e for e in texts(at.error))
+    at.text_area(key="where").set_value("read_text('/etc/passwd') IS NOT NULL").run()
+    assert any("read_text() is not allowed" in e for e in texts(at.error))
+    at.text_area(key="where").set_value("kind = 'rollout' AND policy = 'ghost'").run()
+    at.text_input(key="split_name").set_value("ghost-rollouts")
+    at.number_input(key="split_val").set_value(0.5)
+    at.button[0].click().run()  # the form's submit button
+    assert any(f"saved split ghost-rollouts: {ghost} episodes" in s for s in texts(at.success))
+    split = load_split(ws, "ghost-rollouts")
+    assert split.data["counts"]["total"] == ghost and split.data["val_frac"] == 0.5
+    listed = pl.from_pandas(next(d.value for d in at.dataframe if "stratify" in d.value.columns))
+    assert listed.filter(name="ghost-rollouts")["total"].to_list() == [ghost]
+    at.button(key="check").click().run()
+    assert any(f"all {ghost} episode files unchanged" in s for s in texts(at.success))
+
+
+# ------------------------------------------------------------------------ Failure analysis
+def test_failure_analysis_numbers(monkeypatch, ws):
+    at = run_page(monkeypatch, ws, page="failures")
+    assert {m.label: m.value for m in at.metric}["rollouts"] == str(NUM_ROLLOUTS)
+    table = pl.from_pandas(next(d.value for d in at.dataframe if "success (%)" in d.value.columns))
+    specs = SPECS + EXTRA_SPECS
+    for row in table.iter_rows(named=True):
+        mine = [s for s in specs if (s.policy, s.task) == (row["policy"], row["task"])]
+        want = 100 * sum(s.kstep_success(row["k"]) for s in mine) / len(mine)
+        assert row["success (%)"].split(" ± ")[0] == f"{round(want, 1)}", row
+    summary = pl.from_pandas(next(d.value for d in at.dataframe if "median_error_m" in d.value.columns))
+    for s in SPECS:
+        assert summary.filter(policy=s.policy)["median_error_m"][0] == pytest.approx(s.goal_offset_m)
+    attributed = pl.from_pandas(next(d.value for d in at.dataframe if "policy" in d.value.columns
+                                     and "bad goal" in d.value.columns))
+    dp_failures = sum(1 for s in SPECS if s.policy == "dp" and not s.success)
+    assert attributed.filter(policy="dp")["bad goal"][0] == dp_failures
+
+
+def test_failure_drill_down_links_to_the_failing_step(monkeypatch, ws):
+    at = run_page(monkeypatch, ws, page="failures")
+    at.selectbox(key="drill_method").set_value("dp")
+    at.selectbox(key="drill_task").set_value("mug-in-bin")
+    at.selectbox(key="drill_k").set_value(1).run()
+    n = sum(1 for s in SPECS if (s.policy, s.task) == ("dp", "mug-in-bin") and s.steps_completed == 0)
+    assert f"{n} failed rollouts of dp on mug-in-bin at k = 1" in texts(at.caption)
+    links = [e for e in at.main if type(e).__name__ == "UnknownElement" and e.type == "page_link"] or \
+        at.get("page_link")
+    assert len(links) == n
+    assert "step 10 missed grasp" in links[0].proto.label
+
+
+def test_failure_analysis_without_rollouts(monkeypatch, empty_ws):
+    at = run_page(monkeypatch, empty_ws, page="failures")
+    assert any("No rollout episodes" in i for i in texts(at.info))
+
+
+# ------------------------------------------------------------------------ Runs
+def test_runs_page_empty_and_with_runs(monkeypatch, ws, empty_ws):
+    from ghost_logs.testing.catalog import insert_runs
+
+    at = run_page(monkeypatch, empty_ws, page="runs")
+    assert any("No training runs" in i and "ghost train" in i for i in texts(at.info))
+    metrics = {f"run-{i}": pl.DataFrame({"step": [0, 10, 20], "loss": [1.0 / (i + 1), 0.5, 0.25]}) for i in range(2)}
+    insert_runs(ws, [{"run_id": f"run-{i}", "method": "lo", "split": "lo-train", "status": "done",
+                      "config_json": '{"lr": 0.001}'} for i in range(3)], metrics)  # run-2 has no metrics file
+    at = run_page(monkeypatch, ws, page="runs")
+    assert "3 runs" in texts(at.subheader)
+    assert any("run-2" in w and "no readable metrics" in w for w in texts(at.warning))
+    assert any(j.value == {"lr": 0.001} or j.proto.body == '{"lr": 0.001}' for j in at.json)
