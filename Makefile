@@ -6,7 +6,7 @@ WORKSPACE ?= ghost_workspace
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: demo test lint venv clean
+.PHONY: demo test lint venv clean dashboard
 
 $(BIN)/ghost: pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,13 @@ demo: venv
 	$(BIN)/ghost split create lo-train --workspace $(WORKSPACE) --where "kind = 'teleop' AND success" --val-frac 0.5 --seed 0
 	$(BIN)/ghost split show hi-train --workspace $(WORKSPACE)
 	@f=$$(ls $(WORKSPACE)/episodes/*.mcap | head -n 1); $(BIN)/ghost logs info $$f
+	@echo
+	@echo "Browse it: $(BIN)/ghost dashboard -w $(WORKSPACE) --port $(DASHBOARD_PORT)   (or: make dashboard)"
+
+# Serve the dashboard on the workspace (localhost only; --host to expose it, see README).
+DASHBOARD_PORT ?= 8501
+dashboard: venv
+	$(BIN)/ghost dashboard -w $(WORKSPACE) --port $(DASHBOARD_PORT)
 
 test: venv
 	$(BIN)/ruff check .

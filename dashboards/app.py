@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import streamlit as st
 
-st.set_page_config(page_title="GHOST", layout="wide", page_icon="👻")
+st.set_page_config(page_title="GHOST", layout="wide")
 PAGES = [
-    st.Page("pages/episodes.py", title="Episodes", icon="🎞️", default=True),
-    st.Page("pages/splits.py", title="Splits", icon="✂️"),
-    st.Page("pages/failures.py", title="Failure analysis", icon="🔍"),
-    st.Page("pages/runs.py", title="Runs", icon="📈"),
+    st.Page("pages/episodes.py", title="Episodes", icon=":material/movie:", default=True),
+    st.Page("pages/splits.py", title="Splits", icon=":material/content_cut:"),
+    st.Page("pages/failures.py", title="Failure analysis", icon=":material/troubleshoot:"),
+    st.Page("pages/runs.py", title="Runs", icon=":material/monitoring:"),
 ]
 st.navigation(PAGES).run()

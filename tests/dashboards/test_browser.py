@@ -1,0 +1,79 @@
+"""A real browser on the served dashboard: Debian's chromium, headless, driven by playwright.
+
+Every page is opened, left to render, checked for the numbers it must show and for any exception
+(Streamlit's exception box or a JavaScript page error), and screenshotted under the test's tmp
+folder. Without chromium the test skips (``.ci/run`` installs it, and sets GHOST_REQUIRE_BROWSER=1
+so that there it fails instead).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import polars as pl
+import pytest
+
+from ghost_logs.catalog.catalog import Catalog
+from tests.dashboards.conftest import EXTRA_SPECS, NUM_HUMAN, NUM_TELEOP, SPECS
+from tests.dashboards.server import dashboard
+
+CHROMIUM = "/usr/bin/chromium"
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+NUM_ROLLOUTS = len(SPECS) + len(EXTRA_SPECS)
+NUM_FILES = NUM_TELEOP + NUM_HUMAN + NUM_ROLLOUTS + 1
+
+
+def _browser_or_skip() -> str:
+    path = CHROMIUM if os.access(CHROMIUM, os.X_OK) else shutil.which("chromium")
+    if path is None:
+        if os.environ.get("GHOST_REQUIRE_BROWSER"):
+            pytest.fail("GHOST_REQUIRE_BROWSER is set but chromium is not installed (apt-get install -y chromium)")
+        pytest.skip("no chromium at /usr/bin/chromium (apt-get install -y chromium to run the browser test)")
+    return path
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_every_page_renders_in_chromium(template_ws, tmp_path):
+    executable = _browser_or_skip()
+    from playwright.sync_api import sync_playwright
+
+    with Catalog(template_ws) as cat:
+        eps = cat.episodes(columns=["episode_id", "path"])
+    ghost = next(s for s in SPECS if s.policy == "ghost")
+    rollout = eps.filter(pl.col("path").str.contains(f"rollout-ghost-{ghost.task}-{ghost.seed}"))["episode_id"][0]
+    pages = [  # (name, path, texts that must appear)
+        ("episodes", "", [f"{NUM_FILES} episodes", "Open episode"]),
+        ("episode-view", f"?episode={rollout}&step=5", ["next sub-goal: grasp at step 10 (gripper)",
+                                                       f"error {ghost.goal_offset_m:.3f} m", "gripper opening (mm)"]),
+        ("splits", "splits", ["matching episodes", str(NUM_FILES), "Existing splits"]),
+        ("failures", "failures", ["rollouts", str(NUM_ROLLOUTS), "k-step success", "Goal-prediction error"]),
+        ("runs", "runs", ["No training runs in the catalog yet"]),
+    ]
+    shots = tmp_path / "screenshots"
+    shots.mkdir()
+    with dashboard(template_ws, log=tmp_path / "server.log") as (_, port), sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=executable, args=FLAGS, headless=True)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            js_errors: list[str] = []
+            page.on("pageerror", lambda exc: js_errors.append(str(exc)))
+            for name, path, expected in pages:
+                page.goto(f"http://127.0.0.1:{port}/{path}", wait_until="domcontentloaded", timeout=60_000)
+                page.wait_for_selector("[data-testid='stMain']", timeout=60_000)
+                for text in expected:
+                    page.get_by_text(text, exact=False).first.wait_for(timeout=60_000)
+                page.wait_for_function(  # Streamlit is done when its "running" status widget is gone
+                    "() => !document.querySelector(\"[data-testid='stStatusWidget']\")", timeout=60_000)
+                page.screenshot(path=str(shots / f"{name}.png"), full_page=True)
+                body = page.inner_text("body")
+                missing = [t for t in expected if t not in body]
+                assert not missing, f"{name}: {missing} not on the page"
+                exceptions = page.locator("[data-testid='stException']")
+                assert exceptions.count() == 0, f"{name}: {exceptions.first.inner_text()}"
+            assert not js_errors, js_errors
+        finally:
+            browser.close()
+    assert sorted(p.name for p in shots.iterdir()) == sorted(f"{n}.png" for n, _, _ in pages)

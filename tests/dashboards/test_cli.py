@@ -1,0 +1,32 @@
+"""``ghost dashboard``: binds to 127.0.0.1 unless told otherwise; refuses a missing workspace in one line."""
+
+from __future__ import annotations
+
+import pytest
+
+from dashboards.cli import server_command
+from ghost_logs.cli.main import main
+from tests.dashboards.server import dashboard, listening_addresses
+
+
+@pytest.mark.slow
+def test_dashboard_listens_on_localhost_only_by_default(template_ws, tmp_path):
+    with dashboard(template_ws, log=tmp_path / "server.log") as (proc, port):
+        addrs = listening_addresses(proc)
+    assert ("127.0.0.1", port) in addrs
+    assert all(ip == "127.0.0.1" for ip, p in addrs if p == port), addrs
+
+
+def test_host_is_passed_only_when_asked(tmp_path):
+    cmd = server_command(tmp_path)
+    assert cmd[cmd.index("--server.address") + 1] == "127.0.0.1"
+    cmd = server_command(tmp_path, host="0.0.0.0", port=9000)
+    assert cmd[cmd.index("--server.address") + 1] == "0.0.0.0"
+    assert cmd[cmd.index("--server.port") + 1] == "9000"
+    assert cmd[cmd.index("--workspace") + 1] == str(tmp_path.resolve())
+
+
+def test_missing_workspace_is_one_line(tmp_path, capsys):
+    assert main(["dashboard", "-w", str(tmp_path / "nowhere")]) == 2
+    err = "\n".join(line for line in capsys.readouterr().err.splitlines() if "warning: command group" not in line)
+    assert err.startswith("ghost: error: workspace") and "does not exist" in err and len(err.splitlines()) == 1
