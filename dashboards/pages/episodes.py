@@ -215,12 +215,13 @@ def annotation_tools(ws, view: EpisodeView, step: int) -> None:
 
 
 def rrd_export(view: EpisodeView) -> None:
+    from ghost_logs.catalog.episode_view import sidecar_annotations
     from ghost_logs.log.rerun_view import export_rrd
 
     if st.button("Export .rrd for Rerun", key="rrd"):
         try:
             out = Path(tempfile.mkdtemp(prefix="ghost-rrd-")) / f"{view.path.stem}.rrd"
-            export_rrd(view.path, out)
+            export_rrd(view.path, out, annotations=sidecar_annotations(view.path))
             st.session_state["rrd"] = (view.episode_id, out.read_bytes(), out.name)
         except GhostError as exc:
             show_error(exc)

@@ -17,7 +17,9 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
+from ghost_logs.catalog.annotations import read_annotations
 from ghost_logs.catalog.catalog import Catalog
+from ghost_logs.catalog.workspace import annotations_path
 from ghost_logs.errors import CatalogError, GhostError
 from ghost_logs.geometry import goal_heatmaps, project_points, scale_intrinsics
 
@@ -216,6 +218,12 @@ class EpisodeView:
             if self._reader is not None:
                 self._reader.close()
                 self._reader = None
+
+
+def sidecar_annotations(episode: Path) -> list[tuple[int, str]] | None:
+    """(step, label) of the episode's annotation sidecar, or None without one (for the .rrd export)."""
+    side = annotations_path(Path(episode))
+    return [(a.step, a.label) for a in read_annotations(side).annotations] if side.exists() else None
 
 
 def _pt(uv: np.ndarray) -> tuple[int, int]:

@@ -41,10 +41,12 @@ def _recover(args: argparse.Namespace) -> int:
 def _view(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from ghost_logs.catalog.episode_view import sidecar_annotations
     from ghost_logs.log.rerun_view import export_rrd
 
     out = Path(args.rrd) if args.rrd else Path(args.file).with_suffix(".rrd")
-    export_rrd(args.file, out, images=not args.no_images, every=args.every)
+    export_rrd(args.file, out, images=not args.no_images, every=args.every,
+               annotations=sidecar_annotations(Path(args.file)))
     print(f"wrote {out}; open it with `rerun {out}`")
     return 0
 
