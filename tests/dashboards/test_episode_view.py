@@ -1,0 +1,61 @@
+"""The episode view draws keypoints where a direct pinhole projection (float64, by hand) puts them,
+for fixed cameras and for the wrist camera through the step's ee pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+import pytest
+
+from ghost_logs.catalog.catalog import Catalog
+from ghost_logs.catalog.episode_view import KEYPOINT_RGB, EpisodeView, Overlays
+from ghost_logs.errors import CatalogError
+from ghost_logs.log.reader import EpisodeReader
+
+
+def pinhole(point_w: np.ndarray, K: np.ndarray, T_world_optical: np.ndarray, scale: float) -> tuple[int, int]:
+    R, t = T_world_optical[:3, :3], T_world_optical[:3, 3]
+    x, y, z = R.T @ (point_w - t)
+    u, v = K[0, 0] * x / z + K[0, 2], K[1, 1] * y / z + K[1, 2]
+    return round((u + 0.5) * scale - 0.5), round((v + 0.5) * scale - 0.5)  # pixel centres of the resized image
+
+
+@pytest.mark.parametrize("step", [2, 9])
+def test_keypoints_are_drawn_at_their_projection(template_ws, step):
+    with Catalog(template_ws) as cat:
+        eid = cat.episodes(columns=["episode_id", "path"]).filter(
+            pl.col("path").str.contains("oracle-mug-in-bin-900"))["episode_id"][0]
+        view = EpisodeView(cat, eid)
+        cams = {r["camera"]: r for r in view.cameras.iter_rows(named=True)}
+        assert set(cams) == {"left", "right", "wrist"}
+        on = {f.camera: f.rgb for f in view.frames(step, Overlays(subgoal=False, gmm=False, display_width_px=320))}
+        off = {f.camera: f.rgb for f in view.frames(step, Overlays(keypoints=False, subgoal=False, gmm=False,
+                                                                       display_width_px=320))}
+        view.close()
+    with EpisodeReader(view.path) as r:
+        s = r.step(step)
+        centre = s.keypoints[3]
+        ee = s.ee_pose
+    checked = set()
+    for name, cam in cams.items():
+        K = np.asarray(cam["K"])
+        T = np.asarray(cam["T_world_optical"]) if cam["parent_frame"] == "world" else ee @ np.asarray(cam["T_parent_optical"])
+        scale = 320 / cam["width_px"]
+        u, v = pinhole(centre, K, T, scale)
+        img = on[name]
+        if 0 <= u < img.shape[1] and 0 <= v < img.shape[0]:
+            assert tuple(img[v, u]) == KEYPOINT_RGB[3], (name, u, v, img[v, u])
+            assert tuple(off[name][v, u]) != KEYPOINT_RGB[3]
+            checked.add(name)
+    assert "wrist" in checked and len(checked) >= 2, checked
+
+
+def test_out_of_range_step_and_unknown_episode(template_ws):
+    with Catalog(template_ws) as cat:
+        eid = cat.episodes("kind = 'teleop'", columns=["episode_id", "path"]).filter(
+            pl.col("path").str.contains("teleop0"))["episode_id"][0]
+        view = EpisodeView(cat, eid)
+        with pytest.raises(CatalogError, match="out of range"):
+            view.frames(view.num_steps)
+        with pytest.raises(CatalogError, match="not in the catalog"):
+            EpisodeView(cat, "no-such-episode")
