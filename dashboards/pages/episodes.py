@@ -30,12 +30,27 @@ def _view(root: str, version: tuple[int, int], episode_id: str) -> EpisodeView:
     return EpisodeView(_catalog(root), episode_id)
 
 
-def filters(cat, values: dict[str, list[str]]) -> browse.EpisodeFilter:
+@st.cache_data(max_entries=4, show_spinner=False)
+def _facet_values(root: str, version: tuple[int, int]) -> tuple[dict[str, list[str]], tuple[int, int]]:
+    from dashboards.context import _catalog
+
+    cat = _catalog(root)
+    lengths = cat.episodes(columns=["num_steps"])["num_steps"].drop_nulls()
+    return browse.facet_values(cat), ((int(lengths.min()), int(lengths.max())) if lengths.len() else (0, 0))
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def _table(root: str, version: tuple[int, int], flt: browse.EpisodeFilter) -> pl.DataFrame:
+    from dashboards.context import _catalog
+
+    return browse.episode_table(_catalog(root), flt)
+
+
+def filters(values: dict[str, list[str]], lengths: tuple[int, int]) -> browse.EpisodeFilter:
     sb = st.sidebar
     sb.header("Filter")
     chosen = {f: sb.multiselect(f, values[f], key=f"facet_{f}") for f in FILTER_FACETS if values.get(f)}
-    lengths = cat.episodes(columns=["num_steps"])["num_steps"].drop_nulls()
-    lo, hi = (int(lengths.min()), int(lengths.max())) if lengths.len() else (0, 0)
+    lo, hi = lengths
     flt = browse.EpisodeFilter(values=chosen)
     if hi > lo:
         flt.min_steps, flt.max_steps = sb.slider("length (steps)", lo, hi, (lo, hi), key="length")
@@ -47,14 +62,15 @@ def filters(cat, values: dict[str, list[str]]) -> browse.EpisodeFilter:
     return flt
 
 
-def episode_list(cat) -> str | None:
+def episode_list(ws) -> str | None:
     """The table and facet counts; returns the chosen episode id."""
-    values = browse.facet_values(cat)
+    version = catalog_version(ws)
+    values, lengths = _facet_values(str(ws.root), version)
     if not any(values.values()):
         st.info("The catalog has no episodes yet. Record some (`ghost sim record`) or import them (`ghost ingest`), "
                 "then run `ghost index`.")
         return None
-    table = browse.episode_table(cat, filters(cat, values))
+    table = _table(str(ws.root), version, filters(values, lengths))
     st.subheader(f"{table.height} episodes")
     counts = browse.facet_counts(table, ("task", "kind", "embodiment", "status", "outcome"))
     for col, (facet, df) in zip(st.columns(len(counts)), counts.items(), strict=True):
@@ -117,10 +133,19 @@ def episode_view(ws, cat, episode_id: str) -> None:
         st.info(f"This episode has {what}.")
     if view.num_steps == 0:
         return
+    step_view(ws, view)
+    rrd_export(view)
+
+
+@st.fragment
+def step_view(ws, view: EpisodeView) -> None:
+    """Everything that depends on the step: moving the slider reruns only this part of the page."""
     step = step_controls(view)
     show_step(view, step)
     annotation_tools(ws, view, step)
-    rrd_export(view)
+    if st.session_state.get("playing"):  # play: advance one step per rerun of this fragment
+        time.sleep(0.1)
+        st.rerun(scope="fragment")
 
 
 def step_controls(view: EpisodeView) -> int:
@@ -206,6 +231,7 @@ def annotation_tools(ws, view: EpisodeView, step: int) -> None:
                 side = annotate(view.path, step, annotator="dashboard", **action)
                 index_workspace(ws)  # the catalog re-reads this episode's sub-goals
                 _view.clear()
+                _table.clear()
                 st.session_state["ann_done"] = f"saved {side.name}; catalog refreshed"
                 st.rerun()
             except GhostError as exc:
@@ -236,15 +262,12 @@ def main() -> None:
     header("Episodes", ws)
     cat = open_catalog(ws)
     try:
-        episode_id = episode_list(cat)
+        episode_id = episode_list(ws)
         if episode_id:
             st.divider()
             episode_view(ws, cat, episode_id)
     except GhostError as exc:
         show_error(exc)
-    if st.session_state.get("playing"):  # play: advance one step per rerun, at about the episode's fps
-        time.sleep(0.1)
-        st.rerun()
 
 
 main()

@@ -18,9 +18,10 @@ def _tables(root: str, version: tuple[int, int], by: tuple[str, ...]) -> dict[st
 
     cat = _catalog(root)
     with cat.snapshot():
-        errors = A.goal_errors(cat)
-        return {"kstep": A.kstep_success(cat, by=by), "reasons": A.failure_reasons(cat, by=("policy",)),
-                "errors": errors, "attributed": A.success_vs_goal_error(cat), "table": A.kstep_table(cat)}
+        errors, table = A.goal_errors(cat), A.kstep_table(cat)
+        return {"kstep": A.kstep_success(cat, by=by, table=table),
+                "reasons": A.failure_reasons(cat, by=("policy",), table=table), "errors": errors,
+                "attributed": A.success_vs_goal_error(cat, errors=errors), "table": table}
 
 
 def kstep_section(t: dict[str, pl.DataFrame], by: tuple[str, ...]) -> None:
@@ -70,25 +71,36 @@ def goal_error_section(t: dict[str, pl.DataFrame]) -> None:
         return
     e = e.with_columns(pl.concat_str(["policy", "checkpoint"], separator=" · ").alias("run"))
     st.dataframe(A.goal_error_summary(e, by=("policy", "checkpoint")), hide_index=True, key="goal_summary")
-    long = A.goal_errors_long(e).to_pandas()
+    long = A.goal_errors_long(e)
     c1, c2 = st.columns(2)
-    c1.altair_chart(alt.Chart(long).mark_boxplot().encode(
-        x=alt.X("keypoint:N", title="keypoint"), y=alt.Y("error_m:Q", title="error of the sampled goal (m)"),
-        color=alt.Color("run:N", title="run"), xOffset="run:N"), width="stretch")
-    c2.altair_chart(alt.Chart(e.to_pandas()).mark_boxplot().encode(
-        x=alt.X("subgoal_index:O", title="sub-goal index"), y=alt.Y("mean_error_m:Q", title="goal error (m)"),
-        color=alt.Color("run:N", title="run"), xOffset="run:N"), width="stretch")
-    pdf = e.filter(pl.col("time_to_subgoal_s").is_not_nan()).to_pandas()
+    c1.altair_chart(box_chart(A.box_stats(long, "error_m", ["run", "keypoint"]), "keypoint:N", "keypoint",
+                              "error of the sampled goal (m)"), width="stretch")
+    c2.altair_chart(box_chart(A.box_stats(e, "mean_error_m", ["run", "subgoal_index"]), "subgoal_index:O",
+                              "sub-goal index", "goal error (m)"), width="stretch")
+    shown = A.sample_rows(e)
+    if shown.height < e.height:
+        st.caption(f"scatter plots show a seeded sample of {shown.height} of {e.height} predictions")
+    pdf = shown.filter(pl.col("time_to_subgoal_s").is_not_nan()).to_pandas()
     c3, c4 = st.columns(2)
     c3.altair_chart(alt.Chart(pdf).mark_circle(opacity=0.6).encode(
         x=alt.X("time_to_subgoal_s:Q", title="time to the sub-goal (s)"),
         y=alt.Y("mean_error_m:Q", title="goal error (m)"), color=alt.Color("run:N", title="run"),
         tooltip=["path", "step", "subgoal_index", "mean_error_m"]), width="stretch")
-    c4.altair_chart(alt.Chart(e.to_pandas()).mark_circle(opacity=0.6).encode(
+    c4.altair_chart(alt.Chart(shown.to_pandas()).mark_circle(opacity=0.6).encode(
         x=alt.X("best_component_error_m:Q", title="best GMM component error (m)"),
         y=alt.Y("chosen_component_error_m:Q", title="chosen component error (m)"),
         color=alt.Color("run:N", title="run"), tooltip=["path", "step", "chosen_component_error_m",
                                                         "best_component_error_m"]), width="stretch")
+
+
+def box_chart(stats: pl.DataFrame, x: str, x_title: str, y_title: str) -> alt.LayerChart:
+    """Boxes from precomputed quartiles (whiskers min..max), one per run side by side."""
+    base = alt.Chart(stats.to_pandas()).encode(x=alt.X(x, title=x_title), xOffset="run:N",
+                                               color=alt.Color("run:N", title="run"))
+    whisker = base.mark_rule().encode(y=alt.Y("min:Q", title=y_title), y2="max:Q")
+    box = base.mark_bar(size=14).encode(y="q1:Q", y2="q3:Q", tooltip=["run", "n", "min", "q1", "median", "q3", "max"])
+    median = base.mark_tick(color="black", size=14).encode(y="median:Q")
+    return alt.layer(whisker, box, median)
 
 
 def attribution_section(t: dict[str, pl.DataFrame]) -> None:

@@ -112,10 +112,10 @@ def kstep_table(catalog: Catalog) -> pl.DataFrame:
 
 
 def kstep_success(catalog: Catalog, by: tuple[str, ...] = ("policy", "task"), *, n_boot: int = 2000,
-                  seed: int = 0) -> pl.DataFrame:
+                  seed: int = 0, table: pl.DataFrame | None = None) -> pl.DataFrame:
     """k-step success per group: ``n``, ``successes``, ``mean_pct``, ``half_width_pct``, ``low_pct``,
-    ``high_pct`` (95% percentile bootstrap, see :func:`bootstrap_ci`)."""
-    table = kstep_table(catalog)
+    ``high_pct`` (95% percentile bootstrap, see :func:`bootstrap_ci`). ``table``: a :func:`kstep_table`."""
+    table = kstep_table(catalog) if table is None else table
     cols = [*by, "k"]
     out_schema = {**{c: pl.Utf8 for c in by}, "k": pl.Int32, "n": pl.Int64, "successes": pl.Int64,
                   "mean_pct": pl.Float64, "half_width_pct": pl.Float64, "low_pct": pl.Float64, "high_pct": pl.Float64}
@@ -130,9 +130,11 @@ def kstep_success(catalog: Catalog, by: tuple[str, ...] = ("policy", "task"), *,
     return pl.DataFrame(rows, schema=out_schema, orient="row").sort(cols)
 
 
-def failure_reasons(catalog: Catalog, by: tuple[str, ...] = ("policy",)) -> pl.DataFrame:
-    """Why rollouts failed: count of episodes per group and first failure reason (``count``)."""
-    table = kstep_table(catalog)
+def failure_reasons(catalog: Catalog, by: tuple[str, ...] = ("policy",), *,
+                    table: pl.DataFrame | None = None) -> pl.DataFrame:
+    """Why rollouts failed: count of episodes per group and first failure reason (``count``).
+    ``table``: a :func:`kstep_table` already computed."""
+    table = kstep_table(catalog) if table is None else table
     if table.height == 0:
         return pl.DataFrame(schema={**{c: pl.Utf8 for c in by}, "failure_reason": pl.Utf8, "count": pl.UInt32})
     first = (table.filter(~pl.col("success")).sort("k").group_by("episode_id", maintain_order=True).first())
@@ -171,11 +173,9 @@ def goal_errors(catalog: Catalog) -> pl.DataFrame:
             "best_component_error_m": pl.Float64, "time_to_subgoal_s": pl.Float64}
     if gp.height == 0:
         return pl.DataFrame(schema=cols)
-    means = [np.asarray(m, dtype=np.float64).reshape(-1, 4, 3) for m in gp["means_m"].to_list()]
     sampled = gp["sampled_m"].to_numpy().reshape(-1, 4, 3)
     target = gp["target_m"].to_numpy().reshape(-1, 4, 3)
-    chosen = np.array([np.linalg.norm(mu[np.argmin(np.linalg.norm(mu - s, axis=2).mean(1))] - t, axis=1).mean()
-                       for mu, s, t in zip(means, sampled, target, strict=True)])
+    chosen = _chosen_component_error(gp["means_m"], sampled, target)
     err = gp["error_m"].to_numpy().reshape(-1, 4)
     sg = catalog.subgoals(f"source = 'gripper' AND {_IN_ROLLOUTS}", columns=["episode_id", "index", "time_s"])
     sg = sg.rename({"index": "subgoal_index", "time_s": "subgoal_time_s"}).unique(["episode_id", "subgoal_index"])
@@ -186,6 +186,18 @@ def goal_errors(catalog: Catalog) -> pl.DataFrame:
     df = df.join(eps, on="episode_id", how="inner").join(sg, on=["episode_id", "subgoal_index"], how="left")
     df = df.with_columns((pl.col("subgoal_time_s") - pl.col("time_s")).fill_null(float("nan")).alias("time_to_subgoal_s"))
     return df.select(list(cols)).cast(cols)  # type: ignore[arg-type]
+
+
+def _chosen_component_error(means_m: pl.Series, sampled: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Mean keypoint error (m) of the component nearest the sampled goal (the one it was drawn from),
+    per prediction; vectorised over the flattened (sum K, 4, 3) components."""
+    lengths = means_m.list.len().to_numpy()
+    comp = means_m.explode().to_numpy().reshape(-1, 4, 3)
+    owner = np.repeat(np.arange(len(lengths)), lengths)
+    to_sampled = np.linalg.norm(comp - sampled[owner], axis=2).mean(axis=1)
+    order = np.lexsort((to_sampled, owner))              # by prediction, nearest component first
+    first = order[np.r_[0, np.cumsum(lengths)[:-1]]]
+    return np.linalg.norm(comp[first] - target, axis=2).mean(axis=1)
 
 
 def goal_errors_long(errors: pl.DataFrame) -> pl.DataFrame:
@@ -206,11 +218,13 @@ def goal_error_summary(errors: pl.DataFrame, by: tuple[str, ...] = ("policy", "c
     ).sort(list(by))
 
 
-def success_vs_goal_error(catalog: Catalog, bad_goal_m: float = BAD_GOAL_M) -> pl.DataFrame:
+def success_vs_goal_error(catalog: Catalog, bad_goal_m: float = BAD_GOAL_M, *,
+                          errors: pl.DataFrame | None = None) -> pl.DataFrame:
     """One row per (rollout, task step) that has both an outcome and goal predictions: ``success``,
     ``goal_error_m`` (mean over that step's predictions), and ``attribution``: ``success``,
-    ``bad goal`` (failed after a goal worse than ``bad_goal_m``) or ``bad execution``."""
-    errors = goal_errors(catalog)
+    ``bad goal`` (failed after a goal worse than ``bad_goal_m``) or ``bad execution``.
+    ``errors``: a :func:`goal_errors` already computed."""
+    errors = goal_errors(catalog) if errors is None else errors
     outs = catalog.outcomes(_IN_ROLLOUTS, columns=["episode_id", "subgoal_index", "step", "success"])
     schema = {"episode_id": pl.Utf8, "path": pl.Utf8, **{c: pl.Utf8 for c in GROUP_COLUMNS},
               "subgoal_index": pl.Int32, "step": pl.Int32, "success": pl.Boolean, "goal_error_m": pl.Float64,
@@ -227,3 +241,17 @@ def success_vs_goal_error(catalog: Catalog, bad_goal_m: float = BAD_GOAL_M) -> p
         .otherwise(pl.lit("bad execution")).alias("attribution")
     )
     return df.select(list(schema)).cast(schema).sort(["episode_id", "subgoal_index"])  # type: ignore[arg-type]
+
+
+def box_stats(df: pl.DataFrame, value: str, by: list[str]) -> pl.DataFrame:
+    """Box-plot statistics of ``value`` per group (``n``, ``min``, ``q1``, ``median``, ``q3``, ``max``):
+    a chart of 10^5 errors sends 5 numbers per box instead of every point."""
+    v = pl.col(value)
+    return df.group_by(by).agg(pl.len().alias("n"), v.min().alias("min"), v.quantile(0.25, "linear").alias("q1"),
+                               v.median().alias("median"), v.quantile(0.75, "linear").alias("q3"),
+                               v.max().alias("max")).sort(by)
+
+
+def sample_rows(df: pl.DataFrame, n: int = 2000, seed: int = 0) -> pl.DataFrame:
+    """At most ``n`` rows, a seeded uniform sample (for scatter plots of many points)."""
+    return df if df.height <= n else df.sample(n, seed=seed)

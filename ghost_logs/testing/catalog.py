@@ -9,7 +9,7 @@ import duckdb
 import numpy as np
 import polars as pl
 
-from ghost_logs.catalog.rows import SCHEMAS
+from ghost_logs.catalog.rows import KP, SCHEMAS
 from ghost_logs.catalog.schema import DDL, INDEXES, SCHEMA_VERSION
 from ghost_logs.catalog.steps import create_generation, steps_dir
 from ghost_logs.catalog.workspace import Workspace
@@ -101,3 +101,88 @@ def insert_runs(workspace: str | os.PathLike[str] | Workspace, runs: list[dict],
         con.execute("CHECKPOINT")
     finally:
         con.close()
+
+
+POLICIES = ("ghost", "dp", "mimicplay")
+FAILURES = ("missed grasp", "object dropped", "object not in target", "timeout")
+
+
+def append_synthetic_episodes(workspace: str | os.PathLike[str] | Workspace, num_episodes: int, *, seed: int = 0,
+                              rollout_fraction: float = 0.4, predictions_per_rollout: int = 5,
+                              components: int = 5) -> int:
+    """Add ``num_episodes`` synthetic rows (no files) to an existing catalog, a ``rollout_fraction`` of
+    them rollouts of three policies with 2 gripper sub-goals, 2 step outcomes and goal predictions
+    each — the failure-analysis page's load at scale. Returns the number of rollouts added."""
+    ws = Workspace.of(workspace)
+    rng = np.random.default_rng(seed)
+    n = num_episodes
+    ids = [f"{i:08d}-5e7e-4000-8000-{rng.integers(0, 2**47):012x}" for i in range(n)]
+    rollout = rng.random(n) < rollout_fraction
+    kinds = np.where(rollout, "rollout", rng.choice(["teleop", "human"], n))
+    policy = np.where(rollout, rng.choice(POLICIES, n), "")
+    done = np.where(rng.random(n) < 0.6, 2, rng.integers(0, 2, n))
+    steps = rng.integers(60, 400, n).astype(np.int32)
+    now = _dt.datetime.now(_dt.UTC)
+    eps = pl.DataFrame({
+        "path": [f"synthetic/{i}.mcap" for i in ids], "episode_id": ids, "status": "ok", "reason": "",
+        "size_bytes": rng.integers(10**6, 10**8, n), "mtime_ns": rng.integers(10**18, 2 * 10**18, n),
+        "sha256": [f"{rng.integers(0, 2**63):064x}" for _ in range(n)], "indexed_at": [now] * n, "kind": kinds,
+        "embodiment": np.where(kinds == "human", EMBODIMENTS[1], EMBODIMENTS[0]), "task": rng.choice(TASKS, n),
+        "instruction": "do the task", "variant": rng.choice(["red_mug", "blue_mug", "white_plate"], n),
+        "source": "sim", "fps": 15.0, "seed": np.arange(n), "policy": policy,
+        "checkpoint": np.where(rollout, [f"run-{p}/step_{s}" for p, s in zip(policy, rng.choice([100, 200], n),
+                                                                              strict=True)], ""),
+        "success": done == 2, "steps_completed": done, "steps_total": 2, "score": done / 2,
+        "failure_reason": np.where(done == 2, "", rng.choice(FAILURES, n)), "record_status": "complete",
+        "num_steps": steps, "start_time_ns": np.zeros(n, np.int64), "end_time_ns": steps.astype(np.int64) * 66_666_667,
+        "duration_s": steps / 15.0, "cameras": [["left", "right", "wrist"]] * n, "num_subgoals": 2,
+        "objects": [["red_mug"]] * n, "extra_json": "{}", "recorded_at": now.isoformat(timespec="seconds"),
+    })
+    eps = eps.with_columns(pl.col(c).cast(t) for c, t in SCHEMAS["episodes"].items() if c in eps.columns)
+    r = np.flatnonzero(rollout)
+    sg_step = np.stack([steps[r] * 4 // 10, steps[r] * 8 // 10], axis=1)
+    goal = rng.normal(0, 0.1, (len(r), 2, 4, 3))
+    outcomes = pl.DataFrame({
+        "episode_id": np.repeat(np.array(ids)[r], 2), "subgoal_index": np.tile([0, 1], len(r)),
+        "label": np.tile(["grasp", "release"], len(r)), "step": sg_step.reshape(-1),
+        "time_s": sg_step.reshape(-1) / 15.0,
+        "success": (np.repeat(done[r], 2) > np.tile([0, 1], len(r))),
+        "failure_reason": np.repeat(eps["failure_reason"].to_numpy()[r], 2),
+    }).with_columns(pl.when(pl.col("success")).then(pl.lit("")).otherwise(pl.col("failure_reason")).alias("failure_reason")).filter(~((pl.col("subgoal_index") == 1) & pl.col("episode_id").is_in(np.array(ids)[r][done[r] == 0].tolist())))
+    subgoals = pl.DataFrame({
+        "episode_id": np.repeat(np.array(ids)[r], 2), "source": "gripper", "origin": "file",
+        "index": np.tile([0, 1], len(r)), "step": sg_step.reshape(-1), "time_s": sg_step.reshape(-1) / 15.0,
+        "label": np.tile(["grasp", "release"], len(r)), "keypoints_m": pl.Series(goal.reshape(-1, 4, 3), dtype=KP),
+    })
+    m = predictions_per_rollout
+    pred_step = (np.linspace(0, 0.8, m)[None] * steps[r][:, None]).astype(np.int32)
+    index = (pred_step >= sg_step[:, :1]).astype(np.int32)
+    target = goal[np.arange(len(r))[:, None], index]                       # (R, m, 4, 3)
+    err = np.abs(rng.normal(0, 0.03, (len(r), m, 1, 1)))
+    sampled = target + err * np.array([1.0, 0, 0])
+    means = target[:, :, None] + rng.normal(0, 0.03, (len(r), m, components, 4, 3))
+    e = np.linalg.norm(sampled - target, axis=-1)
+    best = np.linalg.norm(means - target[:, :, None], axis=-1).mean(-1).min(-1)
+    w = rng.dirichlet(np.ones(components), len(r) * m)
+    preds = pl.DataFrame({
+        "episode_id": np.repeat(np.array(ids)[r], m), "step": pred_step.reshape(-1), "subgoal_index": index.reshape(-1),
+        "policy": np.repeat(policy[r], m), "time_s": pred_step.reshape(-1) / 15.0, "num_components": components,
+        "weights": pl.Series(w.tolist(), dtype=pl.List(pl.Float64)),
+        "means_m": pl.Series(means.reshape(-1, components, 4, 3).tolist(), dtype=pl.List(KP)),
+        "sampled_m": pl.Series(sampled.reshape(-1, 4, 3), dtype=KP),
+        "target_m": pl.Series(target.reshape(-1, 4, 3), dtype=KP), "target_source": "message",
+        "error_m": pl.Series(e.reshape(-1, 4), dtype=pl.Array(pl.Float64, 4)), "mean_error_m": e.reshape(-1, 4).mean(1),
+        "best_component_error_m": best.reshape(-1), "sigma_m": 0.02, "nll": float("nan"),
+    })
+    con = duckdb.connect(str(ws.catalog_path))
+    try:
+        for table, df in (("episodes", eps), ("outcomes", outcomes), ("subgoals", subgoals),
+                          ("goal_predictions", preds)):
+            df = df.with_columns(pl.col(c).cast(t) for c, t in SCHEMAS[table].items() if c in df.columns)
+            con.register("syn", df)
+            con.execute(f"INSERT INTO {table} BY NAME SELECT * FROM syn")
+            con.unregister("syn")
+        con.execute("CHECKPOINT")
+    finally:
+        con.close()
+    return len(r)
