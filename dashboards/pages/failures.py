@@ -82,15 +82,29 @@ def goal_error_section(t: dict[str, pl.DataFrame]) -> None:
         st.caption(f"scatter plots show a seeded sample of {shown.height} of {e.height} predictions")
     pdf = shown.filter(pl.col("time_to_subgoal_s").is_not_nan()).to_pandas()
     c3, c4 = st.columns(2)
-    c3.altair_chart(alt.Chart(pdf).mark_circle(opacity=0.6).encode(
-        x=alt.X("time_to_subgoal_s:Q", title="time to the sub-goal (s)"),
-        y=alt.Y("mean_error_m:Q", title="goal error (m)"), color=alt.Color("run:N", title="run"),
-        tooltip=["path", "step", "subgoal_index", "mean_error_m"]), width="stretch")
+    pick = alt.selection_point(name="pt", fields=["episode_id", "step"])
+    with c3:
+        event = st.altair_chart(alt.Chart(pdf).mark_circle(opacity=0.6, size=40).encode(
+            x=alt.X("time_to_subgoal_s:Q", title="time to the sub-goal (s)"),
+            y=alt.Y("mean_error_m:Q", title="goal error (m)"), color=alt.Color("run:N", title="run"),
+            tooltip=["path", "step", "subgoal_index", "mean_error_m"]).add_params(pick),
+            width="stretch", on_select="rerun", key="error_scatter")
+        point_links(event)
     c4.altair_chart(alt.Chart(shown.to_pandas()).mark_circle(opacity=0.6).encode(
         x=alt.X("best_component_error_m:Q", title="best GMM component error (m)"),
         y=alt.Y("chosen_component_error_m:Q", title="chosen component error (m)"),
         color=alt.Color("run:N", title="run"), tooltip=["path", "step", "chosen_component_error_m",
                                                         "best_component_error_m"]), width="stretch")
+
+
+def point_links(event: object) -> None:
+    """Links to the episode view at the step of each selected point."""
+    selection = getattr(event, "selection", None) or {}
+    for p in (selection.get("pt") or [])[:10]:
+        if p.get("episode_id") is not None and p.get("step") is not None:
+            step = str(int(p["step"]))
+            st.page_link("pages/episodes.py", label=f"open episode {p['episode_id'][:8]}… at step {step}",
+                         query_params={"episode": p["episode_id"], "step": step})
 
 
 def box_chart(stats: pl.DataFrame, x: str, x_title: str, y_title: str) -> alt.LayerChart:
@@ -109,10 +123,13 @@ def attribution_section(t: dict[str, pl.DataFrame]) -> None:
     if a.height == 0:
         st.caption("no task step has both an outcome and goal predictions")
         return
-    st.altair_chart(alt.Chart(a.to_pandas()).mark_tick(thickness=2).encode(
+    pick = alt.selection_point(name="pt", fields=["episode_id", "step"])
+    event = st.altair_chart(alt.Chart(A.sample_rows(a).to_pandas()).mark_tick(thickness=2).encode(
         x=alt.X("goal_error_m:Q", title="mean goal error for the step (m)"),
         y=alt.Y("success:N", title="step succeeded"), color=alt.Color("policy:N", title="method"),
-        tooltip=["path", "subgoal_index", "goal_error_m", "attribution"]), width="stretch")
+        tooltip=["path", "subgoal_index", "step", "goal_error_m", "attribution"]).add_params(pick),
+        width="stretch", on_select="rerun", key="attribution_chart")
+    point_links(event)
     st.caption(f"a failure after a goal more than {A.BAD_GOAL_M * 100:.0f} cm off counts as a bad goal")
     counts = a.group_by("policy", "attribution").len("steps").sort("policy", "attribution")
     st.dataframe(counts.pivot("attribution", index="policy", values="steps").fill_null(0), hide_index=True,

@@ -29,6 +29,7 @@ SUBGOAL_RGB = (255, 0, 255)
 SAMPLED_RGB = (255, 140, 0)
 TRUE_RGB = (0, 255, 255)
 COMPONENT_RGB = (255, 255, 255)
+HEATMAP_WIDTH_PX = 128
 
 
 @dataclass
@@ -182,8 +183,13 @@ class EpisodeView:
 
             r = max(2, W // 80)
             if ov.heatmap and sub is not None:
-                hm = goal_heatmaps(np.asarray(sub["keypoints_m"]), K, T_world_optical, H, W)
-                heat = (255 * (1 - hm.min(axis=0))).astype(np.uint8)  # 1 at the goal points, falling off
+                # The heatmap is smooth: compute it at <= HEATMAP_WIDTH_PX and upsample (10x cheaper at 640 px).
+                hw = min(W, HEATMAP_WIDTH_PX)
+                hh = max(1, round(H * hw / W))
+                Kh = scale_intrinsics(np.asarray(cam["K"], dtype=np.float64), hw / w, hh / h)
+                hm = goal_heatmaps(np.asarray(sub["keypoints_m"]), Kh, T_world_optical, hh, hw).min(axis=0)
+                hm = cv2.resize(hm, (W, H), interpolation=cv2.INTER_LINEAR)
+                heat = (255 * (1 - hm)).astype(np.uint8)  # 255 at the goal points, falling off
                 color = cv2.cvtColor(cv2.applyColorMap(heat, cv2.COLORMAP_INFERNO), cv2.COLOR_BGR2RGB)
                 img = cv2.addWeighted(img, 0.5, color, 0.5, 0)
             if ov.subgoal and sub is not None:
@@ -203,7 +209,8 @@ class EpisodeView:
                         cv2.circle(img, _pt(c), r, color, -1)
         depth_rgb, rng = None, None
         if depth is not None:
-            valid = depth[depth > 0]
+            sub_px = depth[::4, ::4]  # the colour range from every 16th pixel: the same range, 16x cheaper
+            valid = sub_px[sub_px > 0]
             lo, hi = (int(np.percentile(valid, 2)), int(np.percentile(valid, 98))) if valid.size else (0, 1)
             hi = max(hi, lo + 1)
             norm = np.clip((depth.astype(np.float32) - lo) / (hi - lo), 0, 1)

@@ -65,6 +65,7 @@ class RolloutSpec:
     wrist_camera: bool = False
     width: int = 32
     height: int = 24
+    color_format: str = "png"  # png | jpeg
     extra: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -96,6 +97,7 @@ def _cameras(spec: RolloutSpec) -> list[CameraSpec]:
     cams = default_cameras(spec.width, spec.height)
     for c in cams:
         c.has_depth = spec.with_depth
+        c.color_format = spec.color_format
     return cams + ([wrist_camera(spec.width, spec.height)] if spec.wrist_camera else [])
 
 

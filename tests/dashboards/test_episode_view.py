@@ -59,3 +59,25 @@ def test_out_of_range_step_and_unknown_episode(template_ws):
             view.frames(view.num_steps)
         with pytest.raises(CatalogError, match="not in the catalog"):
             EpisodeView(cat, "no-such-episode")
+
+
+def test_goal_heatmap_peaks_at_the_next_subgoal(template_ws):
+    with Catalog(template_ws) as cat:
+        eid = cat.episodes(columns=["episode_id", "path"]).filter(
+            pl.col("path").str.contains("rollout-ghost-mug-in-bin-100"))["episode_id"][0]
+        view = EpisodeView(cat, eid)
+        step = 3
+        sub = view.next_subgoal(step)
+        bare = Overlays(keypoints=False, subgoal=False, gmm=False, heatmap=False, display_width_px=320)
+        heat = Overlays(keypoints=False, subgoal=False, gmm=False, heatmap=True, display_width_px=320)
+        off = {f.camera: f.rgb.astype(float) for f in view.frames(step, bare)}
+        on = {f.camera: f.rgb.astype(float) for f in view.frames(step, heat)}
+        cams = {r["camera"]: r for r in view.cameras.iter_rows(named=True)}
+        view.close()
+    for name, cam in cams.items():
+        gain = on[name].sum(-1) - 0.5 * off[name].sum(-1)  # = half the colour map's brightness
+        v, u = np.unravel_index(np.argmax(gain), gain.shape)
+        scale = 320 / cam["width_px"]
+        targets = [pinhole(np.asarray(p), np.asarray(cam["K"]), np.asarray(cam["T_world_optical"]), scale)
+                   for p in np.asarray(sub["keypoints_m"])[:3]]
+        assert min(np.hypot(u - tu, v - tv) for tu, tv in targets) <= 1.5 * scale, (name, (u, v), targets)

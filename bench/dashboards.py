@@ -1,0 +1,190 @@
+"""Dashboard speed at scale: ``python -m bench.dashboards [--episodes 10000] [--image-size 640x480]``.
+
+Builds a workspace of ``--episodes`` catalog rows: a few real episode files (rollouts with a wrist
+camera and teleop demos at ``--image-size``, indexed) and synthetic rows for the rest
+(``ghost_logs.testing.catalog.append_synthetic_episodes``: 40% rollouts of three policies with
+outcomes and goal predictions). Then, with Streamlit's AppTest in one warm process (imports
+loaded, every Streamlit cache cleared before each measurement, as for a new catalog):
+
+1. each page's first render (the script run that produces the page), against 2 s;
+2. a slider step in the episode view of a real file, against 200 ms: the step fragment's work
+   (decode the one step, compose the overlays, build the timeline) and, as an upper bound, a full
+   AppTest rerun of the page (the browser reruns only the fragment);
+3. a split preview (checked predicate, counts, preview rows), against 500 ms: the library call and
+   the page's rerun after typing the predicate.
+
+Prints timings and the limits; never asserts on them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+os.environ.setdefault("STREAMLIT_LOGGER_LEVEL", "error")  # AppTest runs without a server: no "no runtime" noise
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+LIMITS_MS = {"render": 2000, "slider": 200, "preview": 500}
+PREDICATES = ["kind = 'teleop' AND success", "task = 'mug-in-bin' AND num_steps > 200",
+              "episode_id IN (SELECT episode_id FROM outcomes WHERE NOT success AND subgoal_index = 0)"]
+
+
+def build(root: Path, episodes: int, size: tuple[int, int], steps: int) -> tuple[Path, int]:
+    from ghost_logs.catalog.indexer import index_workspace
+    from ghost_logs.testing.catalog import append_synthetic_episodes
+    from ghost_logs.testing.episodes import default_cameras, write_synthetic_episode
+    from ghost_logs.testing.rollouts import RolloutSpec, write_synthetic_rollout
+
+    ep = root / "episodes"
+    ep.mkdir(parents=True)
+    w, h = size
+    for i in range(2):
+        write_synthetic_rollout(ep / f"rollout{i}.mcap", RolloutSpec(seed=i, num_steps=steps, predict_every=8,
+                                                                     width=w, height=h, wrist_camera=True,
+                                                                     steps_completed=2 - i, color_format="jpeg"))
+        cams = default_cameras(w, h)
+        for c in cams:
+            c.color_format = "jpeg"  # as the sim records and real cameras deliver
+        write_synthetic_episode(ep / f"teleop{i}.mcap", num_steps=steps, seed=i, cameras=cams)
+    index_workspace(root)
+    rollouts = append_synthetic_episodes(root, episodes - 4, seed=0)
+    return root, rollouts
+
+
+def _ms(xs: list[float]) -> str:
+    xs = sorted(xs)
+    p90 = xs[min(len(xs) - 1, int(0.9 * len(xs)))]
+    return f"median {1e3 * statistics.median(xs):7.1f} ms, p90 {1e3 * p90:7.1f} ms (n={len(xs)})"
+
+
+def _verdict(seconds: float, limit: str) -> str:
+    return "ok" if 1e3 * seconds <= LIMITS_MS[limit] else f"OVER the {LIMITS_MS[limit]} ms limit"
+
+
+def _fresh_app(app: str, **query: str):  # noqa: ANN202 - AppTest
+    import streamlit as st
+    from streamlit.testing.v1 import AppTest
+
+    st.cache_data.clear()
+    st.cache_resource.clear()
+    at = AppTest.from_file(app, default_timeout=120)
+    for k, v in query.items():
+        at.query_params[k] = v
+    return at
+
+
+def bench_pages(ws: Path, repeats: int, steps: int) -> None:
+    import numpy as np
+
+    import dashboards
+    from ghost_logs.catalog.catalog import Catalog
+    from ghost_logs.catalog.episode_view import EpisodeView, Overlays
+
+    app = str(Path(dashboards.__file__).with_name("app.py"))
+    os.environ["GHOST_WORKSPACE"] = str(ws)
+    with Catalog(ws) as cat:
+        eps = cat.episodes(columns=["episode_id", "path"])
+    rollout = eps.filter(eps["path"] == "episodes/rollout0.mcap")["episode_id"][0]
+    _fresh_app(app).run()  # warm the process: imports, DuckDB, Altair
+    print(f"== first render of each page ({len(eps)} episodes; caches cleared before each run)")
+    cases = [("episodes", None, {}), ("episode view", None, {"episode": rollout, "step": "0"}),
+             ("splits", "pages/splits.py", {}), ("failure analysis", "pages/failures.py", {}),
+             ("runs", "pages/runs.py", {})]
+    for name, page, query in cases:
+        times = []
+        for _ in range(repeats):
+            at = _fresh_app(app, **query)
+            if page:
+                at.switch_page(page)
+            t = time.perf_counter()
+            at.run()
+            times.append(time.perf_counter() - t)
+            assert not at.exception, [e.value for e in at.exception]
+        print(f"  {name:17s} {_ms(times)}  {_verdict(statistics.median(times), 'render')}")
+
+    print(f"== slider step in the episode view (real file, {steps} steps, 3 cameras incl. wrist)")
+    rng = np.random.default_rng(0)
+    with Catalog(ws) as cat:
+        view = EpisodeView(cat, rollout)
+        picks = [int(k) for k in rng.integers(0, view.num_steps, 3 * repeats)]
+        view.frames(0)
+        times = []
+        for k in picks:
+            t = time.perf_counter()
+            view.frames(k, Overlays(heatmap=True))
+            view.timeline()
+            times.append(time.perf_counter() - t)
+        view.close()
+    print(f"  decode + overlays (heatmaps on)  {_ms(times)}  {_verdict(statistics.median(times), 'slider')}")
+    at = _fresh_app(app, episode=rollout, step="0")
+    at.run()
+    times = []
+    for k in picks[:repeats]:
+        at.slider(key="step").set_value(k)
+        t = time.perf_counter()
+        at.run()
+        times.append(time.perf_counter() - t)
+    print(f"  full page rerun (upper bound)    {_ms(times)}  {_verdict(statistics.median(times), 'slider')}")
+
+
+def bench_preview(ws: Path, repeats: int) -> None:
+    import dashboards
+    from ghost_logs.catalog import browse
+    from ghost_logs.catalog.catalog import Catalog
+
+    print("== split preview")
+    with Catalog(ws) as cat:
+        browse.preview_split(cat, PREDICATES[0])
+        for where in PREDICATES:
+            times = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                prev = browse.preview_split(cat, where)
+                times.append(time.perf_counter() - t)
+            print(f"  library {where[:48]:48s} {prev.matched:6d} matched  {_ms(times)}  "
+                  f"{_verdict(statistics.median(times), 'preview')}")
+    app = str(Path(dashboards.__file__).with_name("app.py"))
+    at = _fresh_app(app)
+    at.switch_page("pages/splits.py")
+    at.run()
+    times = []
+    for i in range(repeats):
+        at.text_area(key="where").set_value(PREDICATES[i % len(PREDICATES)])
+        t = time.perf_counter()
+        at.run()
+        times.append(time.perf_counter() - t)
+    print(f"  page rerun after typing a predicate  {_ms(times)}  {_verdict(statistics.median(times), 'preview')}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=10_000, help="catalog rows (4 of them real files)")
+    ap.add_argument("--image-size", default="640x480", help="WxH of the real files' cameras")
+    ap.add_argument("--steps", type=int, default=120, help="steps of each real file")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--keep", help="build the workspace here (reused when it exists) instead of a temp folder")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("RERUN_ANALYTICS", "false")
+    root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="ghost-bench-dash-"))
+    try:
+        w, h = (int(v) for v in args.image_size.split("x"))
+        ws = root / "ws"
+        if not (ws / "catalog.duckdb").exists():
+            t = time.perf_counter()
+            ws, rollouts = build(ws, args.episodes, (w, h), args.steps)
+            print(f"built {args.episodes} catalog rows ({rollouts + 2} rollouts; 4 real files {w}x{h}) "
+                  f"in {time.perf_counter() - t:.1f} s")
+        bench_pages(ws, args.repeats, args.steps)
+        bench_preview(ws, args.repeats)
+    finally:
+        if not args.keep:
+            shutil.rmtree(root, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
