@@ -110,10 +110,12 @@ def view_output(episode: str, rrd: str | None) -> Path:
 
 
 def _view(args: argparse.Namespace) -> int:
+    from ghost_logs.catalog.episode_view import sidecar_annotations
     from ghost_logs.log.rerun_view import export_rrd
 
     out = view_output(args.file, args.rrd)
-    export_rrd(args.file, out, images=not args.no_images, every=args.every)
+    export_rrd(args.file, out, images=not args.no_images, every=args.every,
+               annotations=sidecar_annotations(Path(args.file)))
     print(f"wrote {out}; open it with `rerun {out}`")
     return 0
 
