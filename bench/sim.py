@@ -63,6 +63,8 @@ def bench(task: str = "mug-in-bin", seed: int = 0, repeats: int = 5, width: int 
     # CPU seconds of the whole process (all threads, the software rasteriser's included): the work
     # each variant does, which the other jobs on a shared machine do not change.
     out["cpu_ratio"] = float(np.median(times["cpu_bare"]) / np.median(times["cpu_recorded"]))
+    out["cpu_ms_per_step_bare"] = 1e3 * float(np.median(times["cpu_bare"])) / steps
+    out["cpu_ms_per_step_recorded"] = 1e3 * float(np.median(times["cpu_recorded"])) / steps
     # each bare run is followed directly by its recorded run: the median of those pairs' ratios
     out["paired_ratio"] = float(np.median(np.array(times["bare"]) / np.array(times["recorded"])))
     inline_step_s = sum(times["recorded_sync"]) / (repeats * steps)
@@ -121,7 +123,8 @@ def main() -> None:
     print(f"recorded, encoding inline:                 {r['recorded_sync_steps_per_s']:.1f} steps/s  "
           f"ratio {r['ratio_sync']:.3f}")
     print(f"median of paired runs, recorded (background) / bare:  ratio {r['paired_ratio']:.3f}")
-    print(f"CPU time per episode, bare / recorded (background thread, median): ratio {r['cpu_ratio']:.3f}")
+    print(f"CPU time per episode, bare / recorded (background thread, median): ratio {r['cpu_ratio']:.3f} "
+          f"({r['cpu_ms_per_step_bare']:.1f} / {r['cpu_ms_per_step_recorded']:.1f} ms per step)")
     print(f"inside EpisodeWriter.write_step (inline):  {r['write_ms_per_step']:.1f} ms of "
           f"{r['inline_ms_per_step']:.1f} ms per recorded step ({100 * r['writer_share']:.1f} %)")
 
