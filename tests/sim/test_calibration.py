@@ -16,7 +16,7 @@ from ghost_logs.log.records import EpisodeInfo
 from ghost_logs.log.writer import EpisodeWriter
 from sim.episode import EpisodeConfig, run_episode
 from sim.geometry import top_down_rotation
-from sim.scene import AlohaScene, Layout, SceneConfig
+from sim.scene import WORKSPACE_CAMERAS, AlohaScene, Layout, SceneConfig
 
 FINGERS = ("vx300s_right/10_left_gripper_finger", "vx300s_right/10_right_gripper_finger")
 
@@ -90,13 +90,22 @@ def test_logged_depth_unprojects_onto_the_gripper(posed: tuple[AlohaScene, Path]
     assert frac > 0.95, frac
 
 
-def test_workspace_calibration_in_a_recorded_episode_matches_the_scene(tmp_path: Path) -> None:
+def test_workspace_calibration_in_a_recorded_episode_is_the_camera_as_placed(tmp_path: Path) -> None:
+    """Against a direct float64 computation from where the cameras are put (position, look-at
+    target, vertical field of view), not against the simulator's own camera_specs()."""
     cfg = EpisodeConfig(scene=SceneConfig(width=64, height=48))
     run_episode("mug-in-bin", 0, "robot", cfg, tmp_path / "e.mcap")
-    lay = Layout(props={"red_mug": (0.1, 0.4, 0.0)}, receptacle="bin", target="red_mug")
-    ref = {c.name: c for c in AlohaScene(lay, "robot", cfg.scene).camera_specs()}
+    W, H = 64, 48
+    f = (H / 2) / np.tan(np.deg2rad(cfg.scene.workspace_fovy_deg) / 2)
+    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
     with EpisodeReader(tmp_path / "e.mcap") as r:
-        for name in ("left", "right"):
-            np.testing.assert_allclose(r.cameras[name].K, ref[name].K)
-            np.testing.assert_allclose(r.cameras[name].T_world_optical, ref[name].T_world_optical, atol=1e-6)
-            assert (r.cameras[name].width, r.cameras[name].height) == (64, 48)
+        for name, (pos, target) in WORKSPACE_CAMERAS.items():
+            z = (target - pos) / np.linalg.norm(target - pos)       # optical axis: forward
+            x = np.cross(z, [0.0, 0.0, 1.0])
+            x /= np.linalg.norm(x)                                   # right, horizontal
+            y = np.cross(z, x)                                       # down
+            cam = r.cameras[name]
+            np.testing.assert_allclose(cam.K, K, rtol=1e-9)
+            np.testing.assert_allclose(cam.T_world_optical[:3, :3], np.stack([x, y, z], axis=1), atol=1e-6)
+            np.testing.assert_allclose(cam.T_world_optical[:3, 3], pos, atol=1e-6)
+            assert (cam.width, cam.height) == (W, H)
