@@ -219,3 +219,9 @@ def test_fk_keypoints_agree_with_the_platform_gripper_model(tmp_path):
         for s in r.iter_steps(images=False):
             model = keypoints_from_gripper_pose(s.ee_pose, s.gripper_opening_m)
             assert np.abs(model - s.keypoints).max() < 1.5e-3, s.index
+
+
+def test_record_honours_ghost_workspace(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("GHOST_WORKSPACE", str(tmp_path / "ws"))
+    assert main(["sim", "record", "--task", "mug-in-bin", "--width", "32", "--height", "32", "-q"]) == 0
+    assert [f.name for f in (tmp_path / "ws" / "episodes").glob("*.mcap")] == ["mug-in-bin_robot_s0_0000.mcap"]
