@@ -119,16 +119,46 @@ def _run_jobs(jobs: list[tuple], workers: int, done: list[RecordedEpisode], bar:
             bar.update()
         return
     # spawn, not fork: each worker makes its own OpenGL context.
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    ctx = mp.get_context("spawn")
+    stop = ctx.Event()
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(stop,))
+    futures = [pool.submit(_pool_job, job) for job in jobs]
     try:
-        futures = [pool.submit(_star, job) for job in jobs]
         for f in as_completed(futures):
             done.append(f.result())
             bar.update()
-    finally:
-        # On Ctrl-C the queued episodes are cancelled; the running ones end (a worker that got the
-        # interrupt too closes its file as incomplete) before the pool is gone.
+    except KeyboardInterrupt:
+        # Ctrl-C: queued episodes are skipped, running ones end (a worker that got the interrupt
+        # too closes its file as incomplete); what finished, also meanwhile, is reported.
+        stop.set()
         pool.shutdown(wait=True, cancel_futures=True)
+        seen = {r.path for r in done}
+        for f in futures:
+            if f.done() and not f.cancelled() and f.exception() is None and f.result() is not None \
+                    and f.result().path not in seen:
+                done.append(f.result())
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+# A pool worker's stop flags: the parent's (set on Ctrl-C) and its own (it got the interrupt).
+_worker: dict[str, object] = {}
+
+
+def _init_worker(stop: object) -> None:
+    _worker.update(stop=stop, interrupted=False)
+
+
+def _pool_job(job: tuple) -> RecordedEpisode | None:
+    stop = _worker.get("stop")
+    if _worker.get("interrupted") or (stop is not None and stop.is_set()):  # type: ignore[attr-defined]
+        return None  # the recording was interrupted: do not start another episode
+    try:
+        return _star(job)
+    except KeyboardInterrupt:
+        _worker["interrupted"] = True
+        raise
 
 
 class RecordingInterrupted(KeyboardInterrupt):

@@ -84,3 +84,31 @@ def test_a_real_sigint_to_the_command(tmp_path: Path) -> None:
     with EpisodeReader(second) as r:
         assert r.record.status == "incomplete"
     assert not (tmp_path / "episodes" / "plate-in-bin_robot_s1_0002.mcap").exists()
+
+
+@pytest.mark.slow
+def test_ctrl_c_to_a_worker_pool_stops_it_and_keeps_what_ran(tmp_path: Path) -> None:
+    """A terminal's Ctrl-C reaches the whole process group: workers close their episodes as
+    incomplete and start no queued one; the parent reports exactly what is on disk."""
+    cmd = [sys.executable, "-c", "import sys; from ghost_logs.cli.main import main; sys.exit(main(sys.argv[1:]))",
+           "sim", "record", "--task", "plate-in-bin", "--episodes", "6", "--workers", "2", "--seed", "1",
+           "-w", str(tmp_path), "--width", "32", "--height", "32", "-q"]
+    proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    episodes = tmp_path / "episodes"
+    deadline = time.monotonic() + 300
+    while (not episodes.exists() or len(list(episodes.glob("*.mcap"))) < 3) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)
+    os.killpg(proc.pid, signal.SIGINT)
+    out, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 130, out
+    status = {}
+    for f in sorted(episodes.glob("*.mcap")):
+        with EpisodeReader(f) as r:
+            status[f.name] = r.record.status
+    complete = [n for n, s in status.items() if s == "complete"]
+    incomplete = [n for n, s in status.items() if s == "incomplete"]
+    assert len(status) < 6 and incomplete  # stopped: not every episode was started
+    assert f"kept {len(complete)} finished episode(s)" in out
+    assert all(n in out for n in incomplete)
