@@ -9,10 +9,8 @@ import yaml
 from ghost_logs.cli.main import main
 from ghost_logs.errors import IngestError
 from ghost_logs.geometry import keypoints_from_gripper_pose, rotation_6d_from_matrix
-from ghost_logs.ingest import common
 from ghost_logs.ingest.rosbag import ingest_rosbag
 from ghost_logs.log.reader import EpisodeReader
-from ghost_logs.log.records import SubGoal
 from tests.ingest import bags
 from tests.ingest.bags import BagSpec, mapping_dict, write_bag
 
@@ -346,41 +344,20 @@ def test_cli_rosbag(tmp_path, capsys):
 
 
 # --------------------------------------------------------------------------- sub-goals
-class _RecordingExtractor:
-    """Stands in for ghost_logs.subgoals.extract_subgoals to check what the importer hands it and writes back."""
-
-    def __init__(self) -> None:
-        self.calls: list[dict] = []
-
-    def extract_subgoals(self, gripper_opening_m, keypoints, close_below_m, open_above_m, min_hold_steps=2):
-        self.calls.append(dict(opening=np.array(gripper_opening_m), keypoints=np.array(keypoints),
-                               close_below_m=close_below_m, open_above_m=open_above_m))
-        return [SubGoal(index=0, step=3, label="grasp", keypoints=keypoints[3], source="gripper")]
-
-
-def test_gripper_subgoals_call_site(tmp_path, monkeypatch):
-    fake = _RecordingExtractor()
-    monkeypatch.setattr(common, "extract_subgoals", fake.extract_subgoals)
-    bag = write_bag(bag_path(tmp_path, True), BagSpec(duration_s=1.0))
-    p = ingest_rosbag(bag, write_mapping(tmp_path), tmp_path / "ws", progress=False)[0]
-    (call,) = fake.calls
-    assert (call["close_below_m"], call["open_above_m"]) == (0.05, pytest.approx(0.055))
-    with EpisodeReader(p) as r:
-        assert r.record.info.extra["subgoals"] == "gripper"
-        steps = list(r.iter_steps(images=False))
-        np.testing.assert_allclose(call["opening"], [s.gripper_opening_m for s in steps])
-        np.testing.assert_allclose(call["keypoints"], np.stack([s.keypoints for s in steps]))
-        (sg,) = r.subgoals()
-        assert (sg.step, sg.label, sg.source) == (3, "grasp", "gripper")
-        np.testing.assert_allclose(sg.keypoints, steps[3].keypoints)
-
-
 def test_gripper_subgoals_with_the_real_extractor(tmp_path):
     bag = write_bag(bag_path(tmp_path, True), BagSpec(duration_s=1.0))
     p = ingest_rosbag(bag, write_mapping(tmp_path), tmp_path / "ws", progress=False)[0]
     with EpisodeReader(p) as r:
         # the gripper closes at 0.5 s: step 8 (0.533 s) is the first closed one; the last step is "final"
-        assert [(g.step, g.label) for g in r.subgoals()] == [(8, "grasp"), (r.num_steps - 1, "final")]
+        assert [(g.step, g.label, g.source) for g in r.subgoals()] == [(8, "grasp", "gripper"),
+                                                                        (r.num_steps - 1, "final", "gripper")]
+        assert r.record.info.extra["subgoals"] == "gripper"
+        np.testing.assert_allclose(r.subgoals()[0].keypoints, r.step(8).keypoints)  # the step's own keypoints
+    # the mapping's threshold is the one applied: 0.02 m closed is not below 0.015 m, so no grasp at all
+    gripper = {"topic": "/joint_states", "joint": "gripper", "closed_below_m": 0.015}
+    p = ingest_rosbag(bag, write_mapping(tmp_path, gripper=gripper), tmp_path / "ws2", progress=False)[0]
+    with EpisodeReader(p) as r:
+        assert [g.label for g in r.subgoals()] == ["final"]
 
 
 def test_cli_list_topics(tmp_path, capsys):

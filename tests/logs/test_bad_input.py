@@ -68,6 +68,9 @@ def test_cli_prints_one_line_and_no_traceback(bad_inputs, command):
         assert out.returncode != 0, name
         text = out.stdout + out.stderr
         assert "Traceback" not in text, text
+        if command == "check" and name == "directory":  # check on a folder checks every episode in it
+            assert f"{len(bad_inputs) - 2} of {len(bad_inputs) - 2} files invalid" in text, text
+            continue
         problem_lines = [line for line in text.splitlines() if message in line]
         assert len(problem_lines) == 1, (name, text)
 
