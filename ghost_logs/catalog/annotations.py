@@ -48,14 +48,20 @@ class AnnotationFile:
         }
 
 
-def read_annotations(path: Path) -> AnnotationFile:
-    """Parse a sidecar; :class:`CatalogError` naming the file when it is not a valid one."""
+def read_sidecar_json(path: Path, fmt: str, what: str) -> dict[str, Any]:
+    """A sidecar's JSON object, checked to be of format ``fmt``; :class:`CatalogError` naming the file."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CatalogError(f"{path}: annotation sidecar is not readable JSON ({exc}); fix or delete it") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise CatalogError(f"{path}: not a GHOST annotation sidecar (format must be {FORMAT!r}); fix or delete it")
+        raise CatalogError(f"{path}: {what} sidecar is not readable JSON ({exc}); fix or delete it") from None
+    if not isinstance(data, dict) or data.get("format") != fmt:
+        raise CatalogError(f"{path}: not a GHOST {what} sidecar (format must be {fmt!r}); fix or delete it")
+    return data
+
+
+def read_annotations(path: Path) -> AnnotationFile:
+    """Parse a sidecar; :class:`CatalogError` naming the file when it is not a valid one."""
+    data = read_sidecar_json(path, FORMAT, "annotation")
     out = []
     seen: set[int] = set()
     for i, a in enumerate(data.get("annotations", [])):

@@ -20,6 +20,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from ghost_logs.atomic import atomic_write_text
+from ghost_logs.catalog.annotations import read_sidecar_json
 from ghost_logs.catalog.workspace import meta_path
 from ghost_logs.errors import CatalogError
 from ghost_logs.metadata import MetadataSpec, OutcomeSpec, validation_message
@@ -55,12 +56,7 @@ def _validated(data: Mapping[str, Any], where: str) -> tuple[dict[str, Any], dic
 
 def read_episode_meta(path: Path) -> EpisodeMeta:
     """Parse a sidecar; :class:`CatalogError` naming the file when it is not a valid one."""
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CatalogError(f"{path}: metadata sidecar is not readable JSON ({exc}); fix or delete it") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise CatalogError(f"{path}: not a GHOST metadata sidecar (format must be {FORMAT!r}); fix or delete it")
+    data = read_sidecar_json(path, FORMAT, "metadata")
     outcome, metadata = _validated(data, str(path))
     return EpisodeMeta(str(data.get("episode_id", "")), outcome, metadata, str(data.get("editor", "")),
                        str(data.get("edited_at", "")))

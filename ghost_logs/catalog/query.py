@@ -208,6 +208,15 @@ def _first_line(exc: BaseException) -> str:
     return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
 
 
+def predicate_sql(table: str, where: str | None, params: Mapping[str, Any] | None = None) -> str:
+    """The checked ``SELECT * FROM table WHERE (...)`` of an optional predicate (none: every row)."""
+    if where is None or not str(where).strip():
+        if params:
+            raise QueryError(f"parameters {sorted(params)} were given without a predicate that uses them")
+        return check_predicate("TRUE", table)
+    return check_predicate(where, table)
+
+
 def run_predicate(
     con: duckdb.DuckDBPyConnection,
     table: str,
@@ -222,12 +231,7 @@ def run_predicate(
 
     ``columns`` and ``order_by`` are the caller's (trusted code), checked to be plain identifiers.
     """
-    if where is None or not str(where).strip():
-        if params:
-            raise QueryError(f"parameters {sorted(params)} were given without a predicate that uses them")
-        sql = check_predicate("TRUE", table)
-    else:
-        sql = check_predicate(where, table)
+    sql = predicate_sql(table, where, params)
     cols = "*"
     if columns:
         for c in columns:

@@ -15,7 +15,7 @@ from typing import Any
 import duckdb
 import polars as pl
 
-from ghost_logs.catalog.query import check_predicate
+from ghost_logs.catalog.query import check_predicate, predicate_sql
 from ghost_logs.errors import QueryError
 
 
@@ -63,12 +63,7 @@ def summarize(
         by = [by]
     cols = table_columns(con, table)
     check_columns(list(by), cols, table, "grouping column")
-    if where is None or not str(where).strip():
-        if params:
-            raise QueryError(f"parameters {sorted(params)} were given without a predicate that uses them")
-        inner = check_predicate("TRUE", table)
-    else:
-        inner = check_predicate(where, table)
+    inner = predicate_sql(table, where, params)
     keys = ", ".join(f'"{c}"' for c in by)
     select = ", ".join([*(f'"{c}"' for c in by), *_aggregates(cols)])
     sql = f"SELECT {select} FROM ({inner}) AS t"
