@@ -6,12 +6,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Any
-
-import polars as pl
+from typing import TYPE_CHECKING, Any
 
 from ghost_logs.cli.common import add_quiet, add_workspace, existing_workspace, resolve_episode
 from ghost_logs.errors import CatalogError, QueryError
+
+if TYPE_CHECKING:  # polars loads when a command prints a frame, not when the parser is built
+    import polars as pl
 
 TABLES = ("episodes", "cameras", "subgoals", "steps", "outcomes", "goal_predictions", "runs", "splits")
 # What `ghost episodes` shows in table format when no --columns are given (other tables: every column).
@@ -33,6 +34,8 @@ def parse_params(items: list[str] | None) -> dict[str, Any]:
 
 
 def print_frame(df: pl.DataFrame, fmt: str) -> None:
+    import polars as pl
+
     if fmt == "csv":
         flat = df.with_columns(
             pl.col(c).map_elements(lambda v: json.dumps(v.to_list() if hasattr(v, "to_list") else v),
@@ -121,6 +124,8 @@ def _stats(args: argparse.Namespace) -> int:
         except QueryError as exc:
             raise _with_columns_hint(exc, cat, args.table) from None
     if "success_rate" in df.columns and args.format == "table":
+        import polars as pl
+
         df = df.with_columns(pl.col("success_rate").round(3))
     print_frame(df, args.format)
     return 0

@@ -9,12 +9,11 @@ from pathlib import Path
 
 from ghost_logs.cli.common import add_quiet, add_workspace
 from ghost_logs.errors import LogFormatError
-from ghost_logs.log.check import check_file
-from ghost_logs.log.info import episode_info, format_info
-from ghost_logs.log.recover import recover
 
 
 def _info(args: argparse.Namespace) -> int:
+    from ghost_logs.log.info import episode_info, format_info
+
     info = episode_info(args.file)
     print(json.dumps(info, indent=2) if args.json else format_info(info))
     return 0
@@ -35,6 +34,8 @@ def _episode_files(paths: list[str]) -> list[str]:
 
 
 def _check(args: argparse.Namespace) -> int:
+    from ghost_logs.log.check import check_file
+
     bad = 0
     files = _episode_files(args.files)
     for path in files:
@@ -51,6 +52,8 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _recover(args: argparse.Namespace) -> int:
+    from ghost_logs.log.recover import recover
+
     n = recover(args.input, args.output, overwrite=args.overwrite)
     print(f"recovered {n} complete steps into {args.output} (status: incomplete)")
     return 0

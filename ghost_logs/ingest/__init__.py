@@ -1,7 +1,8 @@
 """Import real data into platform episodes: ROS bags, ALOHA/ACT HDF5 files, human RGB-D video folders.
 
 Each importer checks its whole input before writing and leaves no file behind on failure; see
-``docs/ingest.md`` for the input formats.
+``docs/ingest.md`` for the input formats. Imports ``ghost_logs.log`` (the writer),
+``ghost_logs.robots`` (arm models) and the shared bottom modules; never the catalog or the CLI.
 """
 
 from __future__ import annotations
