@@ -63,14 +63,13 @@ def test_reader_raises_one_clear_error(bad_inputs, name):
 @pytest.mark.parametrize("command", ["info", "check"])
 def test_cli_prints_one_line_and_no_traceback(bad_inputs, command):
     for name, (path, message) in bad_inputs.items():
+        if command == "check" and name == "directory":
+            continue  # `logs check FOLDER` checks the files in it (tests/catalog/test_cli.py)
         out = subprocess.run([sys.executable, "-m", "ghost_logs.cli.main", "logs", command, str(path)],
                              capture_output=True, text=True, timeout=60)
         assert out.returncode != 0, name
         text = out.stdout + out.stderr
         assert "Traceback" not in text, text
-        if command == "check" and name == "directory":  # check on a folder checks every episode in it
-            assert f"{len(bad_inputs) - 2} of {len(bad_inputs) - 2} files invalid" in text, text
-            continue
         problem_lines = [line for line in text.splitlines() if message in line]
         assert len(problem_lines) == 1, (name, text)
 
