@@ -1,8 +1,10 @@
 """``Catalog``: the one read API over ``<workspace>/catalog.duckdb`` — training and dashboards use it.
 
 Every method takes an optional untrusted ``where`` predicate with bound ``params`` and returns a
-Polars frame. Reads go through one sandboxed read-only connection (see :mod:`ghost_logs.catalog.query`),
-kept open because opening one costs ~40 ms. ``ghost index`` replaces the catalog file atomically;
+Polars frame. Reads go through sandboxed read-only connections (see :mod:`ghost_logs.catalog.query`),
+one per thread and kept open (opening one costs ~40 ms), so concurrent readers (the dashboard's
+sessions) never queue behind each other; every query runs within the catalog's
+:class:`~ghost_logs.catalog.bounds.QueryLimits`. ``ghost index`` replaces the catalog file atomically;
 before each query the catalog checks the file's identity (inode, mtime) and reopens when it was
 replaced, so a long-lived dashboard sees every finished index run and never a half-written one.
 Queries that must agree with each other run inside ``with catalog.snapshot():``.
@@ -20,6 +22,7 @@ from typing import Any
 import duckdb
 import polars as pl
 
+from ghost_logs.catalog.bounds import QueryLimits
 from ghost_logs.catalog.query import run_predicate, sandboxed_connect
 from ghost_logs.catalog.schema import QUERYABLE_TABLES
 from ghost_logs.catalog.workspace import Workspace
@@ -38,15 +41,16 @@ _ORDER = {
 
 
 class Catalog:
-    """Read the workspace catalog. Thread-safe (one lock around the shared connection)."""
+    """Read the workspace catalog. Thread-safe: each thread has its own connection."""
 
-    def __init__(self, workspace: str | os.PathLike[str] | Workspace | None = None) -> None:
+    def __init__(self, workspace: str | os.PathLike[str] | Workspace | None = None, *,
+                 limits: QueryLimits | None = None) -> None:
         self.workspace = Workspace.of(workspace)
         self.path = self.workspace.catalog_path
-        self._con: duckdb.DuckDBPyConnection | None = None
-        self._identity: tuple[int, int, int] | None = None
-        self._lock = threading.RLock()
-        self._pinned = 0
+        self.limits = limits or QueryLimits()
+        self._local = threading.local()  # .con, .identity, .pinned of this thread
+        self._registry_lock = threading.Lock()  # guards only the list of open connections
+        self._open: list[duckdb.DuckDBPyConnection] = []
 
     # ------------------------------------------------------------------ connection
     def _file_identity(self) -> tuple[int, int, int]:
@@ -59,38 +63,52 @@ class Catalog:
         return st.st_ino, st.st_mtime_ns, st.st_size
 
     def _connection(self) -> duckdb.DuckDBPyConnection:
-        if self._pinned and self._con is not None:
-            return self._con
+        loc = self._local
+        con = getattr(loc, "con", None)
+        if getattr(loc, "pinned", 0) and con is not None:
+            return con
         ident = self._file_identity()
-        if self._con is None or ident != self._identity:
-            self.close_connection()
+        if con is None or ident != loc.identity:
+            self._drop_thread_connection()
             try:
-                self._con = sandboxed_connect(self.path)
+                con = sandboxed_connect(self.path, limits=self.limits)
             except duckdb.Error as exc:
                 raise CatalogError(f"{self.path}: cannot open the catalog read-only ({exc})") from None
-            self._identity = ident
-        return self._con
+            loc.con, loc.identity = con, ident
+            with self._registry_lock:
+                self._open.append(con)
+        return con
+
+    def _drop_thread_connection(self) -> None:
+        con = getattr(self._local, "con", None)
+        if con is not None:
+            with self._registry_lock:
+                self._open = [c for c in self._open if c is not con]
+            con.close()
+            self._local.con = None
 
     @contextlib.contextmanager
     def snapshot(self) -> Iterator[Catalog]:
-        """Pin the catalog version: every query inside sees the same index run, even if
-        ``ghost index`` replaces the file meanwhile (the old file stays readable until released)."""
-        with self._lock:
-            self._connection()
-            self._pinned += 1
-            try:
-                yield self
-            finally:
-                self._pinned -= 1
+        """Pin the catalog version for this thread: every query inside sees the same index run, even
+        if ``ghost index`` replaces the file meanwhile (the old file stays readable until released)."""
+        self._connection()
+        self._local.pinned = getattr(self._local, "pinned", 0) + 1
+        try:
+            yield self
+        finally:
+            self._local.pinned -= 1
 
     def close_connection(self) -> None:
-        if self._con is not None:
-            self._con.close()
-            self._con = None
+        """Close this thread's connection (the next query opens a fresh one)."""
+        self._drop_thread_connection()
 
     def close(self) -> None:
-        with self._lock:
-            self.close_connection()
+        """Close every thread's connection."""
+        with self._registry_lock:
+            cons, self._open = self._open, []
+        for con in cons:
+            con.close()
+        self._local = threading.local()
 
     def __enter__(self) -> Catalog:
         return self
@@ -111,9 +129,8 @@ class Catalog:
         """Rows of ``table`` matching ``where`` (untrusted SQL expression; ``$name`` binds ``params``)."""
         if table not in QUERYABLE_TABLES:
             raise CatalogError(f"unknown catalog table {table!r}; tables are {', '.join(QUERYABLE_TABLES)}")
-        with self._lock:
-            return run_predicate(self._connection(), table, where, params, columns=columns,
-                                 order_by=_ORDER[table], limit=limit)
+        return run_predicate(self._connection(), table, where, params, columns=columns,
+                             order_by=_ORDER[table], limit=limit, limits=self.limits)
 
     def episodes(self, where: str | None = None, params: Mapping[str, Any] | None = None, **kw: Any) -> pl.DataFrame:
         """One row per indexed file (status ok / incomplete / invalid, with the reason)."""
@@ -144,8 +161,7 @@ class Catalog:
 
     def meta(self) -> dict[str, str]:
         """``catalog_meta``: schema and software version, last update time."""
-        with self._lock:
-            return dict(self._connection().execute("SELECT key, value FROM catalog_meta").fetchall())
+        return dict(self._connection().execute("SELECT key, value FROM catalog_meta").fetchall())
 
     def episode_path(self, path_key: str) -> Path:
         """The file behind an ``episodes.path`` value."""

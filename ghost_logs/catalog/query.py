@@ -12,6 +12,10 @@ Two layers, so that neither has to be perfect alone:
    missed cannot read or write a file, attach a database, load an extension or change a setting.
 
 Values come in only as bound parameters (``$name``), never by string formatting.
+
+Every query is also bounded (:mod:`ghost_logs.catalog.bounds`): memory, threads, a wall-clock
+deadline at which the connection is interrupted, a row cap, and static bounds on the scalar
+expressions DuckDB cannot interrupt. The user gets one line naming the bound that stopped it.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from typing import Any
 import duckdb
 import polars as pl
 
+from ghost_logs.catalog.bounds import QueryLimits, check_expression_size
 from ghost_logs.catalog.schema import QUERYABLE_TABLES
 from ghost_logs.catalog.steps import attach_steps_view, literal
 from ghost_logs.errors import QueryError
@@ -74,7 +79,8 @@ def attach_catalog(con: duckdb.DuckDBPyConnection, path: str | Path, *, steps: b
         attach_steps_view(con, Path(path))
 
 
-def sandboxed_connect(path: str | Path, *, steps: bool = True, retries: int = 3) -> duckdb.DuckDBPyConnection:
+def sandboxed_connect(path: str | Path, *, steps: bool = True, retries: int = 3,
+                      limits: QueryLimits | None = None) -> duckdb.DuckDBPyConnection:
     """A read-only connection to the catalog that cannot touch any other file or the network.
 
     The file is ATTACHed to a fresh in-memory database rather than opened with
@@ -89,6 +95,9 @@ def sandboxed_connect(path: str | Path, *, steps: bool = True, retries: int = 3)
                                                  "autoinstall_known_extensions": False})
         try:
             attach_catalog(con, path, steps=steps)
+            lim = limits or QueryLimits()
+            con.execute(f"SET memory_limit = '{lim.memory_limit}'")  # validated by QueryLimits
+            con.execute(f"SET threads = {int(lim.threads)}")
             con.execute("SET enable_external_access = false")
             con.execute("SET lock_configuration = true")
             return con
@@ -178,6 +187,7 @@ def check_predicate(expr: str, table: str) -> str:
     ):
         raise QueryError(f"predicate {expr!r} must be a single expression for a WHERE clause")
     _check_nodes(expr, node.get("where_clause"))
+    check_expression_size(expr, node.get("where_clause"))
     return sql
 
 
@@ -217,11 +227,14 @@ def run_predicate(
     columns: list[str] | None = None,
     order_by: str = "",
     limit: int | None = None,
+    limits: QueryLimits | None = None,
 ) -> pl.DataFrame:
-    """Run ``where`` over ``table`` on ``con`` (a sandboxed connection) with bound ``params``.
+    """Run ``where`` over ``table`` on ``con`` (a sandboxed connection) with bound ``params``,
+    within ``limits`` (time, rows; memory and threads are the connection's).
 
     ``columns`` and ``order_by`` are the caller's (trusted code), checked to be plain identifiers.
     """
+    lim = limits or QueryLimits()
     if where is None or not str(where).strip():
         if params:
             raise QueryError(f"parameters {sorted(params)} were given without a predicate that uses them")
@@ -240,11 +253,35 @@ def run_predicate(
             if not c.strip().replace("_", "").replace('"', "").isalnum():
                 raise QueryError(f"order_by {order_by!r} must be a list of column names")
         sql += f" ORDER BY {order_by}"
-    if limit is not None:
-        sql += f" LIMIT {int(limit)}"
+    capped = limit is None or int(limit) > lim.max_rows
+    sql += f" LIMIT {lim.max_rows + 1 if capped else int(limit)}"
+    what = f"predicate {where!r}" if where else "query"
+    fired = threading.Event()
+
+    def interrupt() -> None:
+        fired.set()
+        con.interrupt()
+
+    timer = threading.Timer(lim.timeout_s, interrupt)
+    timer.daemon = True
+    timer.start()
     try:
         rel = con.sql(sql, params=dict(params) if params else None)
-        return pl.from_arrow(rel.to_arrow_table())  # type: ignore[return-value]
+        result = pl.from_arrow(rel.to_arrow_table())
+    except duckdb.InterruptException:
+        raise QueryError(f"{what} over table {table!r} was stopped at its time bound of {lim.timeout_s:g} s "
+                         "(QueryLimits.timeout_s); narrow the predicate or raise the bound") from None
+    except duckdb.OutOfMemoryException:
+        raise QueryError(f"{what} over table {table!r} was stopped at its memory bound of {lim.memory_limit} "
+                         "(QueryLimits.memory_limit); narrow the predicate or raise the bound") from None
     except duckdb.Error as exc:
-        what = "predicate" if where else "query"
-        raise QueryError(f"{what} {where!r} over table {table!r} failed: {_first_line(exc)}") from None
+        if fired.is_set():
+            raise QueryError(f"{what} over table {table!r} was stopped at its time bound of {lim.timeout_s:g} s "
+                             "(QueryLimits.timeout_s)") from None
+        raise QueryError(f"{what} over table {table!r} failed: {_first_line(exc)}") from None
+    finally:
+        timer.cancel()
+    if capped and result.height > lim.max_rows:
+        raise QueryError(f"{what} over table {table!r} matches more than {lim.max_rows} rows, the row bound "
+                         "(QueryLimits.max_rows); narrow the predicate or pass limit=")
+    return result  # type: ignore[return-value]
