@@ -15,14 +15,15 @@ from typing import Any
 import duckdb
 import polars as pl
 
-from ghost_logs.catalog.query import check_predicate, predicate_sql
+from ghost_logs.catalog.bounds import QueryLimits
+from ghost_logs.catalog.query import check_predicate, predicate_sql, run_bounded
 from ghost_logs.errors import QueryError
 
 
 def table_columns(con: duckdb.DuckDBPyConnection, table: str) -> list[str]:
     """The columns of a catalog table, in order (the shape check names the table first)."""
     sql = check_predicate("FALSE", table)
-    return [d[0] for d in con.execute(sql).description]
+    return [d[0] for d in con.execute(f"{sql} LIMIT 0").description]
 
 
 def check_columns(columns: Sequence[str], valid: Sequence[str], table: str, what: str = "column") -> None:
@@ -55,10 +56,13 @@ def summarize(
     by: Sequence[str] = ("task",),
     where: str | None = None,
     params: Mapping[str, Any] | None = None,
+    limits: QueryLimits | None = None,
 ) -> pl.DataFrame:
     """One row per distinct value of ``by`` (all rows when empty): counts and, where the table has
     them, episodes, ok, outcomes, successes, success rate (over episodes with an outcome), steps,
-    hours. ``con`` must be a sandboxed catalog connection."""
+    hours. ``con`` must be a sandboxed catalog connection; the query runs within ``limits`` (its time
+    bound; memory and threads are the connection's) and returns at most ``limits.max_rows`` groups."""
+    lim = limits or QueryLimits()
     if isinstance(by, str):
         by = [by]
     cols = table_columns(con, table)
@@ -69,9 +73,9 @@ def summarize(
     sql = f"SELECT {select} FROM ({inner}) AS t"
     if by:
         sql += f" GROUP BY {keys} ORDER BY {keys} NULLS LAST"
-    try:
-        rel = con.sql(sql, params=dict(params) if params else None)
-        return pl.from_arrow(rel.to_arrow_table())  # type: ignore[return-value]
-    except duckdb.Error as exc:
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise QueryError(f"summary of {table!r} where {where!r} failed: {msg}") from None
+    sql += f" LIMIT {lim.max_rows + 1}"
+    result = run_bounded(con, sql, params, lim, f"summary of {table!r} by {list(by)} where {where!r}")
+    if result.height > lim.max_rows:
+        raise QueryError(f"summary of {table!r} by {list(by)} has more than {lim.max_rows} groups, the row bound "
+                         "(QueryLimits.max_rows); group by fewer columns")
+    return result
