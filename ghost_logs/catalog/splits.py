@@ -204,13 +204,6 @@ def create_split(
          "split": parts[r["episode_id"]]}
         for r in rows
     ]
-
-    def count(key: str) -> dict[str, dict[str, int]]:
-        c: dict[str, Counter[str]] = {}
-        for e in episodes:
-            c.setdefault(str(e[key]), Counter())[e["split"]] += 1
-        return {k: {"train": v["train"], "val": v["val"]} for k, v in sorted(c.items())}
-
     data = {
         "format": FORMAT,
         "name": name,
@@ -223,13 +216,24 @@ def create_split(
         "catalog": {"schema_version": int(meta.get("schema_version", SCHEMA_VERSION)),
                     "updated_at": meta.get("updated_at", ""), "software_version": meta.get("software_version", "")},
         "software_version": _software_version(),
-        "counts": {"total": len(episodes), "train": sum(e["split"] == "train" for e in episodes),
-                   "val": sum(e["split"] == "val" for e in episodes), "by_task": count("task"),
-                   "by_embodiment": count("embodiment")},
+        "counts": _counts(episodes),
         "episodes": episodes,
     }
     atomic_write_text(path, split_json_text(data))
     return Split(name, data, path)
+
+
+def _counts(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """Train/val counts in total, per task and per embodiment."""
+    def count(key: str) -> dict[str, dict[str, int]]:
+        c: dict[str, Counter[str]] = {}
+        for e in episodes:
+            c.setdefault(str(e[key]), Counter())[e["split"]] += 1
+        return {k: {"train": v["train"], "val": v["val"]} for k, v in sorted(c.items())}
+
+    return {"total": len(episodes), "train": sum(e["split"] == "train" for e in episodes),
+            "val": sum(e["split"] == "val" for e in episodes), "by_task": count("task"),
+            "by_embodiment": count("embodiment")}
 
 
 def _matching(ws: Workspace, catalog: Catalog | None, pred: str, params: Mapping[str, Any] | None) -> tuple[Any, dict[str, str]]:

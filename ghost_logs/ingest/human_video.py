@@ -99,16 +99,18 @@ def _load_keypoints(path: Path) -> dict[str, Any]:
     return require_mapping(load_structured(path, "keypoints"), f"keypoints {path}")
 
 
-def _inspect(folder: Path, calibration: Path | None, keypoints: Path | None, subgoals: Path | None) -> _Demo:
-    if not folder.is_dir():
-        raise IngestError(f"human video {folder}: not a folder")
+def _meta(folder: Path) -> dict[str, Any]:
     meta_path = _first(folder, "meta", (".yaml", ".yml", ".json"))
     meta = require_mapping(load_structured(meta_path, "meta") if meta_path else {}, f"meta {meta_path}")
     check_keys(meta, {"task", "instruction", "fps", "operator", "objects", "variant", "start_time_ns", "outcome"},
                f"meta {meta_path}")
     if "outcome" in meta:  # checked here, before anything is written
         meta["outcome"] = parse_outcome(meta["outcome"], f"meta {meta_path}: outcome", IngestError)
+    return meta
 
+
+def _cameras(folder: Path, calibration: Path | None) -> tuple[list[CameraSpec], dict[str, list[Path]], dict[str, list[Path]]]:
+    """Calibrated cameras and their colour and depth frame files, checked against the calibration."""
     calib_path = calibration or _first(folder, "calibration", (".yaml", ".yml", ".json"))
     if calib_path is None:
         raise IngestError(f"human video {folder}: no calibration.yaml/.json (cameras with K, D, width, height, "
@@ -158,8 +160,11 @@ def _inspect(folder: Path, calibration: Path | None, keypoints: Path | None, sub
     counts = {c: len(v) for c, v in color.items()}
     if len(set(counts.values())) != 1:
         raise IngestError(f"human video {folder}: cameras have different frame counts {counts}")
-    T = next(iter(counts.values()))
+    return cameras, color, depth
 
+
+def _keypoints(folder: Path, keypoints: Path | None, cameras: list[CameraSpec], T: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, str]:
+    """(keypoints (T, 4, 3) world, confidence (T, 4), closed (T,) or None, the file's frame)."""
     kp_path = keypoints or _first(folder, "keypoints", (".npz", ".json", ".yaml"))
     if kp_path is None:
         raise IngestError(f"human video {folder}: no keypoints.npz/.json with per-frame hand keypoints (T, 4, 3) m")
@@ -202,7 +207,11 @@ def _inspect(folder: Path, calibration: Path | None, keypoints: Path | None, sub
         conf = conf.copy()
         conf[lost] = 0.0
     conf = np.clip(np.nan_to_num(conf, nan=0.0), 0.0, 1.0)
+    return kp, conf, closed, frame
 
+
+def _subgoal_marks(folder: Path, subgoals: Path | None, T: int) -> list[tuple[int, str]]:
+    """``[(frame index, label), ...]`` from subgoals.yaml/.json, increasing, inside the video."""
     sg_path = subgoals or _first(folder, "subgoals", (".yaml", ".yml", ".json"))
     marks: list[tuple[int, str]] = []
     if sg_path is None:
@@ -227,6 +236,11 @@ def _inspect(folder: Path, calibration: Path | None, keypoints: Path | None, sub
             if marks and step <= marks[-1][0]:
                 raise IngestError(f"sub-goals {sg_path}[{i}]: steps must increase ({marks[-1][0]} then {step})")
             marks.append((step, str(item.get("label", f"subgoal_{i}"))))
+    return marks
+
+
+def _timestamps(folder: Path, T: int) -> np.ndarray | None:
+    """(T,) capture times in ns from timestamps.txt, when the folder has one."""
     stamps = None
     ts_path = folder / "timestamps.txt"
     if ts_path.is_file():
@@ -238,7 +252,49 @@ def _inspect(folder: Path, calibration: Path | None, keypoints: Path | None, sub
             raise IngestError(f"timestamps {ts_path}: {len(stamps)} times but {T} frames")
         if np.any(np.diff(stamps) <= 0):
             raise IngestError(f"timestamps {ts_path}: capture times must increase frame to frame")
-    return _Demo(folder, cameras, color, depth, kp, conf, closed, marks, meta, frame, stamps)
+    return stamps
+
+
+def _inspect(folder: Path, calibration: Path | None, keypoints: Path | None, subgoals: Path | None) -> _Demo:
+    """Open and check the whole folder (meta, cameras, keypoints, sub-goals, times) before writing."""
+    if not folder.is_dir():
+        raise IngestError(f"human video {folder}: not a folder")
+    meta = _meta(folder)
+    cameras, color, depth = _cameras(folder, calibration)
+    T = len(next(iter(color.values())))
+    kp, conf, closed, frame = _keypoints(folder, keypoints, cameras, T)
+    return _Demo(folder, cameras, color, depth, kp, conf, closed, _subgoal_marks(folder, subgoals, T), meta, frame,
+                 _timestamps(folder, T))
+
+
+def _clock(demo: _Demo, fps: float | None, source_fps: float | None) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """(frame rate, output rate, output step times (ns from the first frame), frame index per step)."""
+    meta, folder, T = demo.meta, demo.folder, len(demo.keypoints)
+    try:
+        src_fps = float(source_fps or meta.get("fps", 15.0))
+        out_fps = float(fps or src_fps)
+    except (TypeError, ValueError):
+        raise IngestError(f"human video {folder}: fps must be a number") from None
+    if src_fps <= 0 or out_fps <= 0:
+        raise IngestError(f"human video {folder}: fps must be positive")
+    if demo.timestamps_ns is not None:
+        # real capture times: a recorder that dropped frames keeps the others where they were
+        src_times = demo.timestamps_ns - demo.timestamps_ns[0]
+        fps_from_meta = fps or meta.get("fps")
+        out_fps = float(fps_from_meta) if fps_from_meta else (T - 1) * 1e9 / max(int(src_times[-1]), 1)
+    else:
+        src_times = np.round(np.arange(T) * 1e9 / src_fps).astype(np.int64)
+    times = step_times(0, int(src_times[-1]), out_fps)
+    return src_fps, out_fps, times, nearest_previous(src_times, times)
+
+
+def _start_ns(demo: _Demo) -> int:
+    if demo.timestamps_ns is not None:
+        return int(demo.timestamps_ns[0])
+    if "start_time_ns" in demo.meta:
+        return int(demo.meta["start_time_ns"])
+    # no capture time anywhere: the first frame's file time is the best anchor left
+    return demo.color[demo.cameras[0].name][0].stat().st_mtime_ns
 
 
 def ingest_human_video(
@@ -274,31 +330,10 @@ def ingest_human_video(
     task = task or meta.get("task")
     if not task:
         raise IngestError(f"human video {folder}: no task (give --task or 'task' in meta.yaml)")
-    try:
-        src_fps = float(source_fps or meta.get("fps", 15.0))
-        out_fps = float(fps or src_fps)
-    except (TypeError, ValueError):
-        raise IngestError(f"human video {folder}: fps must be a number") from None
-    if src_fps <= 0 or out_fps <= 0:
-        raise IngestError(f"human video {folder}: fps must be positive")
-    T = len(demo.keypoints)
-    if demo.timestamps_ns is not None:
-        # real capture times: a recorder that dropped frames keeps the others where they were
-        src_times = demo.timestamps_ns - demo.timestamps_ns[0]
-        fps_from_meta = fps or meta.get("fps")
-        out_fps = float(fps_from_meta) if fps_from_meta else (T - 1) * 1e9 / max(int(src_times[-1]), 1)
-    else:
-        src_times = np.round(np.arange(T) * 1e9 / src_fps).astype(np.int64)
-    times = step_times(0, int(src_times[-1]), out_fps)
-    idx = nearest_previous(src_times, times)
+    src_fps, out_fps, times, idx = _clock(demo, fps, source_fps)
     opening = np.linalg.norm(demo.keypoints[:, 1] - demo.keypoints[:, 2], axis=1)   # thumb tip - index tip
     closed = demo.closed if demo.closed is not None else opening < closed_below_m
-    if demo.timestamps_ns is not None:
-        start_ns = int(demo.timestamps_ns[0])
-    elif "start_time_ns" in meta:
-        start_ns = int(meta["start_time_ns"])
-    else:  # no capture time anywhere: the first frame's file time is the best anchor left
-        start_ns = demo.color[demo.cameras[0].name][0].stat().st_mtime_ns
+    start_ns = _start_ns(demo)
     info = EpisodeInfo(
         kind="human", embodiment="human-hand", task=str(task),
         instruction=str(instruction if instruction is not None else meta.get("instruction", "")),
