@@ -15,6 +15,9 @@ from pathlib import Path
 
 from ghost_logs.cli.common import add_quiet, add_workspace
 from ghost_logs.errors import LogFormatError
+from ghost_logs.log.check import check_file
+from ghost_logs.log.info import episode_info, format_info
+from ghost_logs.log.recover import ORIGINAL_SUFFIX, recover
 
 EXIT_INVALID, EXIT_CRASH = 1, 3
 
@@ -40,8 +43,6 @@ def _guarded(what: str, func: Callable[[argparse.Namespace], int]) -> Callable[[
 
 
 def _info(args: argparse.Namespace) -> int:
-    from ghost_logs.log.info import episode_info, format_info
-
     info = episode_info(args.file)
     print(json.dumps(info, indent=2) if args.json else format_info(info))
     return 0
@@ -62,8 +63,6 @@ def _episode_files(paths: list[str]) -> list[str]:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from ghost_logs.log.check import check_file  # the readers (cv2) load when a command runs
-
     bad = crashed = 0
     files = _episode_files(args.files)
     for path in files:
@@ -89,8 +88,6 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _recover(args: argparse.Namespace) -> int:
-    from ghost_logs.log.recover import ORIGINAL_SUFFIX, recover
-
     n = recover(args.input, args.output, overwrite=args.overwrite, set_aside=not args.keep_original)
     print(f"recovered {n} complete steps into {args.output} (status: incomplete)")
     if not args.keep_original:

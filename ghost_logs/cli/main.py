@@ -50,6 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
     for ep in sorted(entry_points(group="ghost.commands"), key=lambda e: e.name):
         try:
             ep.load()(sub)
+        except ModuleNotFoundError as exc:
+            if exc.name and ep.module.startswith(exc.name):
+                continue  # that package is not in this installation: no commands from it, nothing wrong
+            print(f"ghost: warning: command group {ep.name!r} ({ep.value}) failed to load: {exc}", file=sys.stderr)
         except Exception as exc:  # a broken plugin must not take the other commands down with it
             print(f"ghost: warning: command group {ep.name!r} ({ep.value}) failed to load: {exc}", file=sys.stderr)
     return parser

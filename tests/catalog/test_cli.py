@@ -285,3 +285,16 @@ def test_summaries_run_within_the_query_bounds(tmp_path):
             cat.summary("path")
         with pytest.raises(QueryError, match="would build"):  # the static bounds of a predicate apply too
             cat.summary("task", "length(repeat(task, 100000000)) > 0")
+
+
+def test_a_plugin_that_fails_to_load_warns_and_a_missing_one_is_silent(monkeypatch, capsys):
+    from importlib.metadata import EntryPoint
+
+    import ghost_logs.cli.main as cli_main
+
+    eps = [EntryPoint("absent", "package_not_installed_here.cli:register", "ghost.commands"),
+           EntryPoint("broken", "ghost_logs.cli.common:no_such_register", "ghost.commands")]
+    monkeypatch.setattr(cli_main, "entry_points", lambda group: eps)
+    assert main(["split", "list", "-w", "/nonexistent-ws"]) == 2  # the built-in commands still work
+    err = capsys.readouterr().err
+    assert "'broken'" in err and "failed to load" in err and "absent" not in err
