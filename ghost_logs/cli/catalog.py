@@ -123,10 +123,10 @@ def _stats(args: argparse.Namespace) -> int:
             df = cat.summary(by, args.where, parse_params(args.param), table=args.table)
         except QueryError as exc:
             raise _with_columns_hint(exc, cat, args.table) from None
-    if "success_rate" in df.columns and args.format == "table":
+    if args.format == "table":  # readable; csv and json keep full precision
         import polars as pl
 
-        df = df.with_columns(pl.col("success_rate").round(3))
+        df = df.with_columns(pl.col(c).round(3) for c in ("success_rate", "hours") if c in df.columns)
     print_frame(df, args.format)
     return 0
 
