@@ -155,7 +155,7 @@ def bench_split_query(rows: int, repeats: int) -> None:
                 times.append(time.perf_counter() - t)
             t = time.perf_counter()
             s = create_split(root, "bench", "kind <> 'human' AND task IN ($a, $b) AND success AND num_steps BETWEEN $lo AND $hi",
-                             params, catalog=cat)
+                             params, catalog=cat, check_files=False)  # synthetic rows: no files
             t_create = time.perf_counter() - t
         print(f"  predicate -> Polars frame: {df.height} rows; first {1e3 * t_first:.1f} ms (includes opening), "
               f"median {1e3 * statistics.median(times):.1f} ms, min {1e3 * min(times):.1f} ms over {repeats}")

@@ -160,13 +160,15 @@ def create_split(
     catalog: Catalog | None = None,
     reindex: bool = False,
     notify: Callable[[str], None] | None = None,
+    check_files: bool = True,
 ) -> Split:
     """Freeze the ``ok`` episodes matching ``where`` into ``splits/<name>.json`` (atomic write).
 
     The split pins what the catalog says about each file (size, mtime, hashes), so the catalog must
     be current for them: when a matching file (or its sidecars) changed or vanished since the last
     ``ghost index``, this refuses — or, with ``reindex``, indexes the workspace first and says so
-    through ``notify`` — so that a fresh split always passes :func:`check_split`.
+    through ``notify`` — so that a fresh split always passes :func:`check_split`. ``check_files=False``
+    skips that check, for synthetic catalogs that have no files (benchmarks).
     """
     ws = Workspace.of(workspace)
     path = split_path(ws, name)
@@ -180,7 +182,7 @@ def create_split(
         check_predicate(where, "episodes")
     pred = f"status = 'ok' AND ({where})" if where and where.strip() else "status = 'ok'"
     df, meta = _matching(ws, catalog, pred, params)
-    stale = _stale(ws, df)
+    stale = _stale(ws, df) if check_files else []
     if stale and not reindex:
         raise CatalogError(
             f"split {name!r}: the catalog is stale for {len(stale)} of the files it would freeze "
