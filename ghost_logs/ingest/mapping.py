@@ -18,6 +18,7 @@ from pydantic import (
     ConfigDict,
     Field,
     PositiveFloat,
+    PrivateAttr,
     ValidationError,
     model_validator,
 )
@@ -60,7 +61,11 @@ class CameraMapping(_Model):
     frame: Topic | None = None          # tf frame of the optical frame; default: camera_info's frame_id
     color_format: Literal["png", "jpeg"] | None = None  # default keeps jpeg sources jpeg, raw ones png
     calibration: dict[str, Any] = Field(default_factory=dict)  # checked with the bag's camera_info
-    name: str = ""                      # the key under ``cameras:``, filled in by the mapping
+    _name: str = PrivateAttr("")        # the key under ``cameras:``, filled in by the mapping
+
+    @property
+    def name(self) -> str:
+        return self._name
 
 
 class GripperGeometryMapping(_Model):
@@ -178,7 +183,15 @@ class RosbagMapping(_Model):
     action: ActionMapping = Field(default_factory=ActionMapping)
     episodes: EpisodesMapping = Field(default_factory=EpisodesMapping)
     outcome: OutcomeSpec | None = None    # how the recorded episodes ended, when the operator knows
-    source_path: str = Field("", exclude=True)
+    _source_path: str = PrivateAttr("")   # the file it was read from (not a key of the mapping)
+
+    @property
+    def source_path(self) -> str:
+        return self._source_path
+
+    @source_path.setter
+    def source_path(self, value: str) -> None:
+        self._source_path = value
 
     @model_validator(mode="before")
     @classmethod
@@ -190,7 +203,7 @@ class RosbagMapping(_Model):
     @model_validator(mode="after")
     def _consistent(self) -> RosbagMapping:
         for name, cam in self.cameras.items():
-            cam.name = str(name)
+            cam._name = str(name)
         ee = self.end_effector
         if not self.gripper.topic and not ee.keypoints_topic:
             raise ValueError("gripper: a gripper opening is needed to place the fingertip keypoints from a pose; "
