@@ -52,6 +52,15 @@ def _report(paths: list[Path], workspace: str, known: set[str]) -> int:
 def _rosbag(args: argparse.Namespace) -> int:
     from ghost_logs.ingest.rosbag import bag_topics, ingest_rosbag
 
+    if args.mapping_schema:
+        import json
+
+        from ghost_logs.ingest.mapping import mapping_schema
+
+        print(json.dumps(mapping_schema(), indent=1))
+        return 0
+    if not args.bag:
+        raise IngestError("ghost ingest rosbag needs a BAG (or --mapping-schema)")
     if args.list_topics:
         rows = bag_topics(args.bag[0])
         width = max((len(t) for t, _, _ in rows), default=5)
@@ -103,10 +112,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     isub = ingest.add_subparsers(dest="ingest_command", metavar="FORMAT", required=True)
 
     p = isub.add_parser("rosbag", help="a ROS 1 .bag or ROS 2 bag folder, with a YAML topic mapping")
-    p.add_argument("bag", nargs="+", metavar="BAG",
+    p.add_argument("bag", nargs="*", metavar="BAG",
                    help="ROS 1 .bag file or ROS 2 bag folder (several .bag files: parts of one split ROS 1 recording)")
     p.add_argument("--mapping", "-m", help="YAML mapping of topics, calibration and episode cutting (required)")
     p.add_argument("--list-topics", action="store_true", help="print the bag's topics, types and counts, and exit")
+    p.add_argument("--mapping-schema", action="store_true",
+                   help="print the mapping's JSON Schema (every key, its type, default and meaning), and exit")
     p.add_argument("--task", help="override the mapping's task")
     _common(p, "output name (default: the mapping's name, else the bag's); a prefix NAME_000, NAME_001, ... when "
                "the bag is cut into several episodes")

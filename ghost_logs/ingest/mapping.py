@@ -51,17 +51,26 @@ Topic = Annotated[str, Field(min_length=1)]
 
 class _Model(BaseModel):
     # A typo in a mapping must not silently drop a stream: unknown keys are refused.
-    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, populate_by_name=True)
+    # Attribute docstrings become the schema's descriptions (`ghost ingest rosbag --mapping-schema`).
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, populate_by_name=True,
+                              use_attribute_docstrings=True)
 
 
 class CameraMapping(_Model):
     color: Topic
+    """sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8) or CompressedImage (jpeg, png) topic."""
     depth: Topic | None = None
+    """Image 16UC1 (mm) or 32FC1 (m), or compressedDepth PNG, registered to colour."""
     camera_info: Topic | None = None
-    frame: Topic | None = None          # tf frame of the optical frame; default: camera_info's frame_id
-    color_format: Literal["png", "jpeg"] | None = None  # default keeps jpeg sources jpeg, raw ones png
-    calibration: dict[str, Any] = Field(default_factory=dict)  # checked with the bag's camera_info
-    _name: str = PrivateAttr("")        # the key under ``cameras:``, filled in by the mapping
+    """sensor_msgs/CameraInfo topic: K, D, width, height (plumb_bob)."""
+    frame: Topic | None = None
+    """The tf frame of the optical frame; default: camera_info's frame_id."""
+    color_format: Literal["png", "jpeg"] | None = None
+    """Default keeps jpeg sources jpeg, raw ones png."""
+    calibration: dict[str, Any] = Field(default_factory=dict)
+    """Checked with the bag's camera_info."""
+    _name: str = PrivateAttr("")
+    """The key under ``cameras:``, filled in by the mapping."""
 
     @property
     def name(self) -> str:
@@ -70,20 +79,29 @@ class CameraMapping(_Model):
 
 class GripperGeometryMapping(_Model):
     finger_length_m: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
+    """Gripper base keypoint to fingertip, m (default: the ALOHA ViperX gripper)."""
     grasp_center_back_m: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
+    """How far the grasp centre sits behind the fingertips, m."""
     T_pose_ee: Transform = Field(default_factory=lambda: np.eye(4))
+    """The recorded pose's frame -> the platform's gripper frame ee (4x4 or translation + quaternion)."""
 
     def model(self) -> GripperKeypointModel:
         return GripperKeypointModel(self.finger_length_m, self.grasp_center_back_m, self.T_pose_ee)
 
 
 class EndEffectorMapping(_Model):
-    pose_topic: Topic | None = None       # geometry_msgs/PoseStamped
-    tf_frame: Topic | None = None         # world -> tf_frame looked up in /tf and /tf_static
-    keypoints_topic: Topic | None = None  # geometry_msgs/PoseArray of 4 poses (positions used)
-    fk: Literal[ARM_MODELS] | None = None  # type: ignore[valid-type]  # joint states -> pose by the arm model
-    T_world_base: Transform | None = None  # where the arm's base stands in the world (with fk)
+    pose_topic: Topic | None = None
+    """geometry_msgs/PoseStamped."""
+    tf_frame: Topic | None = None
+    """world -> tf_frame looked up in /tf and /tf_static."""
+    keypoints_topic: Topic | None = None
+    """geometry_msgs/PoseArray of 4 poses (positions used)."""
+    fk: Literal[ARM_MODELS] | None = None  # type: ignore[valid-type]
+    """Joint states -> pose by the arm model."""
+    T_world_base: Transform | None = None
+    """Where the arm's base stands in the world (with fk)."""
     gripper_geometry: GripperGeometryMapping = Field(default_factory=GripperGeometryMapping)
+    """How the 4 keypoints follow from the pose and the opening."""
 
     @property
     def gripper(self) -> GripperKeypointModel:
@@ -104,17 +122,24 @@ class EndEffectorMapping(_Model):
 
 class JointsMapping(_Model):
     topic: Topic | None = None
+    """sensor_msgs/JointState topic."""
     names: list[Annotated[str, Field(min_length=1)]] | None = None
+    """Joints to keep, in this order; with fk the first six are the arm's, waist to wrist_rotate."""
 
 
 class GripperMapping(_Model):
-    topic: Topic | None = None            # std_msgs/Float32|Float64 or sensor_msgs/JointState
-    joint: Topic | None = None            # joint name when topic is a JointState
-    scale: Annotated[float, Field(allow_inf_nan=False)] = 1.0   # opening_m = scale * value + offset
+    topic: Topic | None = None
+    """std_msgs/Float32|Float64 or sensor_msgs/JointState."""
+    joint: Topic | None = None
+    """Joint name when topic is a JointState."""
+    scale: Annotated[float, Field(allow_inf_nan=False)] = 1.0
+    """opening_m = scale * value + offset."""
     offset: Annotated[float, Field(allow_inf_nan=False)] = 0.0
     closed_below_m: Annotated[float, Field(allow_inf_nan=False)] = 0.01
-    open_above_m: Annotated[float, Field(allow_inf_nan=False)] | None = None  # re-opened above (default +5 mm)
-    closed_topic: Topic | None = None     # std_msgs/Bool, overrides the threshold when given
+    open_above_m: Annotated[float, Field(allow_inf_nan=False)] | None = None
+    """Re-opened above (default +5 mm)."""
+    closed_topic: Topic | None = None
+    """std_msgs/Bool, overrides the threshold when given."""
 
     @model_validator(mode="after")
     def _hysteresis(self) -> GripperMapping:
@@ -124,8 +149,10 @@ class GripperMapping(_Model):
 
 
 class ActionMapping(_Model):
-    topic: Topic | None = None            # std_msgs/Float64MultiArray (10 values) or PoseStamped
-    derive: Literal["next_ee_pose"] | None = Field(None, alias="from")  # the next step's pose and opening
+    topic: Topic | None = None
+    """std_msgs/Float64MultiArray (10 values) or PoseStamped."""
+    derive: Literal["next_ee_pose"] | None = Field(None, alias="from")
+    """The next step's pose and opening."""
 
     @model_validator(mode="after")
     def _one_source(self) -> ActionMapping:
@@ -135,12 +162,14 @@ class ActionMapping(_Model):
 
 
 class RangeMapping(_Model):
-    start_s: Annotated[float, Field(allow_inf_nan=False)]   # seconds from the bag's first message
+    start_s: Annotated[float, Field(allow_inf_nan=False)]
+    """Seconds from the bag's first message."""
     end_s: Annotated[float, Field(allow_inf_nan=False)]
     name: Topic | None = None
     task: Topic | None = None
     instruction: str | None = None
-    outcome: OutcomeSpec | None = None    # overrides the mapping's outcome for this range
+    outcome: OutcomeSpec | None = None
+    """Overrides the mapping's outcome for this range."""
 
     @model_validator(mode="after")
     def _ordered(self) -> RangeMapping:
@@ -151,7 +180,8 @@ class RangeMapping(_Model):
 
 class EpisodesMapping(_Model):
     split: Literal["whole", "marker", "ranges"] = "whole"
-    marker_topic: Topic | None = None     # std_msgs/Bool (true starts, false ends) or String start/stop
+    marker_topic: Topic | None = None
+    """std_msgs/Bool (true starts, false ends) or String start/stop."""
     ranges: list[RangeMapping] = Field(default_factory=list)
 
     @model_validator(mode="after")
@@ -173,17 +203,21 @@ class RosbagMapping(_Model):
     objects: list[str] = Field(default_factory=list)
     variant: str = ""
     fps: PositiveFloat = 15.0
-    time: Literal["header", "bag"] = "header"   # which clock places messages on the step clock
+    time: Literal["header", "bag"] = "header"
+    """Which clock places messages on the step clock."""
     max_staleness_s: PositiveFloat = 0.5
     world_frame: Topic = "world"
-    name: Topic | None = None             # output name prefix; default: the bag's name
+    name: Topic | None = None
+    """Output name prefix; default: the bag's name."""
     joints: JointsMapping = Field(default_factory=JointsMapping)
     end_effector: EndEffectorMapping = Field(default_factory=EndEffectorMapping)
     gripper: GripperMapping = Field(default_factory=GripperMapping)
     action: ActionMapping = Field(default_factory=ActionMapping)
     episodes: EpisodesMapping = Field(default_factory=EpisodesMapping)
-    outcome: OutcomeSpec | None = None    # how the recorded episodes ended, when the operator knows
-    _source_path: str = PrivateAttr("")   # the file it was read from (not a key of the mapping)
+    outcome: OutcomeSpec | None = None
+    """How the recorded episodes ended, when the operator knows."""
+    _source_path: str = PrivateAttr("")
+    """The file it was read from (not a key of the mapping)."""
 
     @property
     def source_path(self) -> str:
@@ -243,6 +277,12 @@ class RosbagMapping(_Model):
             if topic:
                 out.setdefault(topic, what)
         return out
+
+
+def mapping_schema() -> dict[str, Any]:
+    """The mapping's JSON Schema (keys, types, defaults, descriptions), from the same declaration
+    that validates it; editors with a YAML language server check a mapping against it."""
+    return RosbagMapping.model_json_schema()
 
 
 def parse_mapping(data: object, where: str = "mapping", *, task: str | None = None) -> RosbagMapping:

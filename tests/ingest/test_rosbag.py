@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -396,3 +397,16 @@ def test_joint_states_without_a_pose_through_the_arm_model(tmp_path):
             assert np.linalg.norm(s.ee_pose[:3, 3] - sc.ee_pose()[:3, 3]) < 1e-3
             np.testing.assert_allclose(s.keypoints, keypoints_from_gripper_pose(s.ee_pose, s.gripper_opening_m),
                                        atol=1e-9)
+
+
+def test_the_mapping_schema_documents_every_key(capsys):
+    """One declaration: the schema the CLI prints lists the keys the validator accepts, with meanings."""
+    assert main(["ingest", "rosbag", "--mapping-schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    top = schema["properties"]
+    assert {"task", "cameras", "joints", "end_effector", "gripper", "action", "episodes", "outcome"} <= set(top)
+    ee = schema["$defs"]["EndEffectorMapping"]["properties"]
+    assert {"pose_topic", "tf_frame", "keypoints_topic", "fk", "T_world_base", "gripper_geometry"} == set(ee)
+    assert all(v.get("description") for v in ee.values())
+    assert "from" in schema["$defs"]["ActionMapping"]["properties"]  # the YAML key, not the attribute
+    assert main(["ingest", "rosbag"]) == 2
