@@ -46,7 +46,8 @@ def _transform(value: object) -> np.ndarray:
 
 
 Transform = Annotated[Any, BeforeValidator(_transform)]
-Topic = Annotated[str, Field(min_length=1)]
+NonEmpty = Annotated[str, Field(min_length=1)]
+Topic = NonEmpty
 
 
 class _Model(BaseModel):
@@ -136,6 +137,7 @@ class GripperMapping(_Model):
     """opening_m = scale * value + offset."""
     offset: Annotated[float, Field(allow_inf_nan=False)] = 0.0
     closed_below_m: Annotated[float, Field(allow_inf_nan=False)] = 0.01
+    """Closed below this opening, m (and the sub-goal close threshold)."""
     open_above_m: Annotated[float, Field(allow_inf_nan=False)] | None = None
     """Re-opened above (default +5 mm)."""
     closed_topic: Topic | None = None
@@ -180,6 +182,7 @@ class RangeMapping(_Model):
 
 class EpisodesMapping(_Model):
     split: Literal["whole", "marker", "ranges"] = "whole"
+    """One episode per bag, cut at a marker topic, or by time ranges."""
     marker_topic: Topic | None = None
     """std_msgs/Bool (true starts, false ends) or String start/stop."""
     ranges: list[RangeMapping] = Field(default_factory=list)
@@ -194,21 +197,27 @@ class EpisodesMapping(_Model):
 
 
 class RosbagMapping(_Model):
-    task: Topic
+    task: NonEmpty
+    """The task of the episodes, e.g. mug-in-bin (--task overrides)."""
     cameras: Annotated[dict[str, CameraMapping], Field(min_length=1)]
+    """Camera name -> its topics and calibration; at least one."""
     instruction: str = ""
+    """The language instruction."""
     kind: Literal[KINDS] = "teleop"  # type: ignore[valid-type]
-    embodiment: Topic = "aloha-right"
+    embodiment: NonEmpty = "aloha-right"
     operator: str = ""
     objects: list[str] = Field(default_factory=list)
     variant: str = ""
     fps: PositiveFloat = 15.0
+    """Output step clock, Hz."""
     time: Literal["header", "bag"] = "header"
-    """Which clock places messages on the step clock."""
+    """Which clock places messages on the step clock: header.stamp (capture) or the bag's receive time."""
     max_staleness_s: PositiveFloat = 0.5
-    world_frame: Topic = "world"
-    name: Topic | None = None
-    """Output name prefix; default: the bag's name."""
+    """Refuse a step whose camera, pose or gripper message is older than this."""
+    world_frame: NonEmpty = "world"
+    """The tf frame that is the platform's world (table frame)."""
+    name: NonEmpty | None = None
+    """Output name (prefix when cut into several episodes); default: the bag's name."""
     joints: JointsMapping = Field(default_factory=JointsMapping)
     end_effector: EndEffectorMapping = Field(default_factory=EndEffectorMapping)
     gripper: GripperMapping = Field(default_factory=GripperMapping)
