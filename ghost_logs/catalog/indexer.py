@@ -9,26 +9,30 @@ Incremental rules (docs/catalog.md):
   re-reads its episode;
 * a file that is gone loses its rows; a new file is hashed and read.
 
+Integrity: a file read this run is fully verified before it may claim an episode id — its
+hash pass also checks the data-section CRC (every byte), and the reader checks every CRC it uses.
+A damaged file is an ``invalid`` row with the reason. When several files claim one episode id, the
+valid complete one wins (``ok`` over a closed ``incomplete`` over an unclosed recording, then the
+first path), whichever was indexed first; the others are ``invalid`` rows with ``duplicate_of``.
+
+Robustness: a file that vanishes while the run reads it is skipped and reported
+(``report.vanished``); a dangling symlink is reported with its target (``report.skipped``); an
+unreadable file is an ``invalid`` row saying why. What killed runs left behind (temp catalogs,
+unlisted step generations) is collected at the start of the next run.
+
 Concurrency: writers serialize on ``catalog.lock`` (``flock``); a second ``ghost index`` waits up
-to ``wait_s`` then fails clearly. Readers never see a write in progress: changes are applied to a
-copy (``.catalog.duckdb.tmp-<pid>``) in one transaction per batch of files, checkpointed, and the
-copy atomically replaces ``catalog.duckdb`` (``os.replace``). DuckDB lets only one *process* hold
-a write handle and refuses read-only opens meanwhile, so writing in place would lock dashboards
-out for the whole write; the copy costs one file copy per run that changes something, and nothing
-when nothing changed.
+to ``wait_s`` then fails clearly. Readers never see a write in progress (:mod:`ghost_logs.catalog.store`):
+DuckDB lets only one *process* hold a write handle and refuses read-only opens meanwhile, so
+writing in place would lock dashboards out for the whole write; the copy costs one file copy per
+run that changes something, and nothing when nothing changed.
 """
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
-import fcntl
-import json
 import multiprocessing
 import os
-import shutil
 import time
-import uuid
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -36,24 +40,17 @@ from pathlib import Path
 from typing import Any
 
 import duckdb
-import polars as pl
 
 from ghost_logs.catalog.query import sandboxed_connect
-from ghost_logs.catalog.rows import EpisodeRows, FileStat, frame, invalid_rows, read_episode_rows, sha256_file
-from ghost_logs.catalog.schema import DDL, EPISODE_TABLES, INDEXES, MAIN_EPISODE_TABLES, SCHEMA_VERSION
-from ghost_logs.catalog.steps import (
-    MAX_GARBAGE_FRACTION,
-    MAX_GENERATIONS,
-    create_generation,
-    generations,
-    literal,
-    steps_dir,
-)
-from ghost_logs.catalog.workspace import Workspace, annotations_path, find_episode_files
+from ghost_logs.catalog.rows import EpisodeRows, FileStat, invalid_rows, read_episode_rows, sha256_file
+from ghost_logs.catalog.schema import SCHEMA_VERSION
+from ghost_logs.catalog.steps import generations
+from ghost_logs.catalog.store import collect_leftovers, write_catalog, writer_lock
+from ghost_logs.catalog.workspace import EPISODE_SUFFIX, Workspace, annotations_path, find_episode_files
 from ghost_logs.errors import CatalogError
+from ghost_logs.log.integrity import file_digest
 
 HASH_THREADS = 2
-BATCH_FILES = 128  # files per write transaction: bounded memory, one transaction per file group
 
 Progress = Callable[[int, int, str], None]
 
@@ -68,6 +65,9 @@ class IndexReport:
     unchanged: int = 0
     invalid: list[tuple[str, str]] = field(default_factory=list)   # (path, reason) of files read this run
     invalid_total: int = 0   # invalid rows in the catalog after this run (read now or earlier)
+    vanished: list[str] = field(default_factory=list)     # deleted while this run looked at them: skipped
+    skipped: list[tuple[str, str]] = field(default_factory=list)   # (path, reason): dangling symlinks
+    collected: list[str] = field(default_factory=list)    # leftovers of killed runs, deleted
     hashed: int = 0
     files_read: int = 0
     wrote: bool = False
@@ -77,40 +77,38 @@ class IndexReport:
         s = (f"indexed {self.workspace}: {len(self.added)} added, {len(self.updated)} updated, "
              f"{len(self.removed)} removed, {self.unchanged + len(self.touched)} unchanged, "
              f"{len(self.invalid)} invalid ({self.seconds:.2f} s)")
+        if self.vanished:
+            s += f"; {len(self.vanished)} vanished while indexing (skipped)"
+        if self.skipped:
+            s += f"; {len(self.skipped)} skipped (dangling symlinks)"
+        if self.collected:
+            s += f"; collected {len(self.collected)} leftover(s) of interrupted runs"
         if self.invalid_total:
             s += (f"; {self.invalid_total} invalid file(s) in the catalog: "
                   "ghost episodes --where \"status = 'invalid'\"")
         return s
 
 
-@contextlib.contextmanager
-def writer_lock(ws: Workspace, wait_s: float) -> Iterator[None]:
-    """Exclusive lock on ``catalog.lock``; waits up to ``wait_s`` seconds for another writer."""
-    ws.root.mkdir(parents=True, exist_ok=True)
-    fd = os.open(ws.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        deadline = time.monotonic() + wait_s
-        while True:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except BlockingIOError:
-                if time.monotonic() >= deadline:
-                    holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
-                    raise CatalogError(
-                        f"{ws.lock_path}: another `ghost index` (pid {holder}) is writing this catalog; waited "
-                        f"{wait_s:.0f} s. Run again when it finishes, or pass a longer --wait"
-                    ) from None
-                time.sleep(0.05)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, str(os.getpid()).encode(), 0)
-        yield
-    finally:
-        os.close(fd)  # closing the descriptor releases the flock
+@dataclass
+class _Known:
+    rows: dict[str, dict[str, Any]]          # path -> episodes row
+    splits: dict[str, tuple[int, int]]       # split -> (size, mtime)
+    generations: set[str]                    # step generation files the catalog lists
 
 
-def _known_state(catalog: Path) -> tuple[dict[str, dict[str, Any]], dict[str, tuple[int, int]]] | None:
-    """Current rows ``{path: episode row}`` and ``{split: (size, mtime)}``; None when a rebuild is needed."""
+@dataclass(frozen=True)
+class _Digest:
+    sha256: str | None
+    problem: str | None      # why the file fails full verification (None: every byte checks)
+    vanished: bool = False
+
+
+_KNOWN_COLUMNS = ["path", "episode_id", "status", "record_status", "size_bytes", "mtime_ns", "sha256",
+                  "annotations_sha256", "duplicate_of", "annotations_path"]
+
+
+def _known_state(catalog: Path) -> _Known | None:
+    """What the current catalog holds; None when a rebuild is needed."""
     if not catalog.exists():
         return None
     try:
@@ -123,14 +121,34 @@ def _known_state(catalog: Path) -> tuple[dict[str, dict[str, Any]], dict[str, tu
         ver = con.execute("SELECT value FROM catalog_meta WHERE key = 'schema_version'").fetchone()
         if ver is None or int(ver[0]) != SCHEMA_VERSION:
             return None
-        cols = ["path", "episode_id", "status", "size_bytes", "mtime_ns", "sha256", "annotations_sha256", "duplicate_of"]
-        rows = con.execute(f"SELECT {', '.join(cols)} FROM episodes").fetchall()
+        rows = con.execute(f"SELECT {', '.join(_KNOWN_COLUMNS)} FROM episodes").fetchall()
         splits = con.execute("SELECT name, size_bytes, mtime_ns FROM splits").fetchall()
+        gens = {name for _, name in generations(con)}
     except duckdb.Error:
         return None  # a catalog from an older layout: rebuild, it is derived data
     finally:
         con.close()
-    return {r[0]: dict(zip(cols, r, strict=True)) for r in rows}, {n: (s, m) for n, s, m in splits}
+    return _Known({r[0]: dict(zip(_KNOWN_COLUMNS, r, strict=True)) for r in rows},
+                  {n: (s, m) for n, s, m in splits}, gens)
+
+
+def _digest(path: Path) -> _Digest:
+    """sha256 and full CRC verification in one streamed pass (run on the hash threads)."""
+    try:
+        sha, problem = file_digest(path)
+    except FileNotFoundError:
+        return _Digest(None, None, vanished=True)
+    except OSError as exc:
+        return _Digest(None, f"{path}: cannot be read ({exc.strerror or exc}); check its permissions")
+    return _Digest(sha, problem)
+
+
+def _dangling(ws: Workspace) -> list[tuple[str, str]]:
+    """``*.mcap`` symlinks under ``episodes/`` that point nowhere (the resolver skips them)."""
+    if not ws.episodes_dir.is_dir():
+        return []
+    return [(ws.key(p.parent) + "/" + p.name, f"dangling symlink to {os.readlink(p)}")
+            for p in sorted(ws.episodes_dir.rglob(f"*{EPISODE_SUFFIX}")) if p.is_symlink() and not p.exists()]
 
 
 def _sidecar(path: Path) -> tuple[Path | None, str | None]:
@@ -148,6 +166,16 @@ def _split_files(ws: Workspace) -> dict[str, tuple[Path, int, int]]:
         st = p.stat()
         out[p.stem] = (p, st.st_size, st.st_mtime_ns)
     return out
+
+
+@dataclass
+class _Plan:
+    """What a run must do, decided from stat (and, for changed files, the hash)."""
+
+    to_read: list[FileStat] = field(default_factory=list)
+    touched: list[FileStat] = field(default_factory=list)
+    unchanged: dict[str, FileStat] = field(default_factory=dict)
+    digests: dict[str, Future[_Digest]] = field(default_factory=dict)
 
 
 def index_workspace(
@@ -169,103 +197,165 @@ def index_workspace(
     if not ws.root.is_dir():
         raise CatalogError(f"{ws.root}: workspace folder does not exist; create it with an episodes/ folder inside")
     report = IndexReport(ws.root)
-    with writer_lock(ws, wait_s):
-        state = None if full else _known_state(ws.catalog_path)
-        rebuild = state is None
-        known, known_splits = state if state is not None else ({}, {})
-
-        files = {ws.key(p): p for p in find_episode_files(ws, paths)}
-        for key in known:  # files indexed from extra paths stay while they exist
-            if key not in files and ws.resolve(key).is_file():
-                files[key] = ws.resolve(key)
-        report.removed = sorted(k for k in known if k not in files)
-
-        to_read: list[FileStat] = []
-        touched: list[FileStat] = []
-        unchanged: dict[str, FileStat] = {}
-        # Hashing reads whole files (images and all) and hashlib releases the GIL, so hashes run on
-        # threads while this thread reads small topics. A known file whose size/mtime moved waits
-        # for its hash (it decides read vs touch); a new file is read at once, its hash joins later.
-        with ThreadPoolExecutor(max_workers=HASH_THREADS, thread_name_prefix="ghost-hash") as hasher:
-            pending: dict[str, Future[str]] = {}
-            undecided: list[FileStat] = []
-            for key, path in sorted(files.items()):
-                st = path.stat()  # taken before hash and read: a later edit shows up as a change next run
-                side, side_hash = _sidecar(path)
-                old = known.get(key)
-                fs = FileStat(key, path, st.st_size, st.st_mtime_ns, "", side, side_hash)
-                if old is not None and old["size_bytes"] == st.st_size and old["mtime_ns"] == st.st_mtime_ns:
-                    fs.sha256 = old["sha256"]  # size and mtime unchanged: trust the stored hash, do not open the file
-                    if old["annotations_sha256"] != side_hash:
-                        to_read.append(fs)
-                    else:
-                        unchanged[key] = fs
-                    continue
-                pending[key] = hasher.submit(sha256_file, path)
-                report.hashed += 1
-                (to_read if old is None else undecided).append(fs)
-            for fs in undecided:
-                old = known[fs.key]
-                fs.sha256 = pending.pop(fs.key).result()
-                if old["sha256"] != fs.sha256 or old["annotations_sha256"] != fs.annotations_sha256:
-                    to_read.append(fs)
-                else:
-                    touched.append(fs)
-            # A duplicate is re-judged when the file it duplicated goes away or changes.
-            changed = set(report.removed) | {fs.key for fs in to_read}
-            for key in list(unchanged):
-                if known[key]["duplicate_of"] in changed:
-                    to_read.append(unchanged.pop(key))
-            to_read += [fs for fs in touched if known[fs.key]["duplicate_of"] in changed]
-            touched = [fs for fs in touched if known[fs.key]["duplicate_of"] not in changed]
-            report.unchanged = len(unchanged)
-
-            rereads = {fs.key for fs in to_read} | set(report.removed)
-            report.invalid_total = sum(1 for k, r in known.items() if r["status"] == "invalid" and k not in rereads)
-            splits_now = _split_files(ws)
-            splits_changed = {n: (s, m) for n, (_, s, m) in splits_now.items()} != known_splits
-            if not (rebuild or to_read or touched or report.removed or splits_changed):
-                report.seconds = time.perf_counter() - t_start
-                return report
-
-            # Read every changed file before taking any database handle (the slow part).
-            now = _dt.datetime.now(_dt.UTC)
-            results: list[EpisodeRows] = []
-            owner = {r["episode_id"]: k for k, r in known.items()
-                     if r["episode_id"] and r["duplicate_of"] is None and r["status"] != "invalid"}
-            owner = {e: k for e, k in owner.items() if k not in rereads}
-            for i, (fs, rows) in enumerate(zip(to_read, _read_all(to_read, now, jobs), strict=True)):
-                if progress:
-                    progress(i, len(to_read), fs.key)
-                report.files_read += 1
-                if fs.key in pending:
-                    fs.sha256 = rows.episode["sha256"] = pending.pop(fs.key).result()
-                results.append(_judge(rows, fs, owner, now, report, known))
-            if progress:
-                progress(len(to_read), len(to_read), "")
-        report.touched = [fs.key for fs in touched]
-        report.invalid_total += len(report.invalid)
-
-        _write(ws, rebuild, known, results, touched, report.removed, splits_now, now)
-        report.wrote = True
+    try:
+        with writer_lock(ws, wait_s):
+            _index_locked(ws, paths, full, progress, jobs, report)
+    except OSError as exc:  # a full disk or a vanished folder while writing: the old catalog stands
+        raise CatalogError(
+            f"{ws.root}: indexing failed ({exc.strerror or exc}{f': {exc.filename}' if exc.filename else ''}); "
+            "the previous catalog is unchanged. Fix the cause (free space?) and run `ghost index` again"
+        ) from None
     report.seconds = time.perf_counter() - t_start
     return report
 
 
-def _judge(rows: EpisodeRows, fs: FileStat, owner: dict[str, str], now: _dt.datetime, report: IndexReport,
-           known: dict[str, dict[str, Any]]) -> EpisodeRows:
-    """Flag a second file with an already-owned episode id; record the outcome in the report."""
-    eid = rows.episode_id
-    if rows.status != "invalid" and eid:
-        if eid in owner:
-            rows = invalid_rows(fs, f"{fs.path}: duplicate episode_id {eid}, already indexed from "
-                                f"{owner[eid]}; remove one copy", now, episode_id=eid, duplicate_of=owner[eid])
+def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: bool, progress: Progress | None,
+                  jobs: int | None, report: IndexReport) -> None:
+    state = None if full else _known_state(ws.catalog_path)
+    report.collected = collect_leftovers(ws, None if state is None else state.generations)
+    known = state.rows if state is not None else {}
+    # Hashing reads whole files (images and all) and hashlib releases the GIL, so hashes run on
+    # threads while this thread reads small topics.
+    with ThreadPoolExecutor(max_workers=HASH_THREADS, thread_name_prefix="ghost-hash") as hasher:
+        plan = _plan(ws, paths, known, hasher, report)
+        rereads = {fs.key for fs in plan.to_read} | set(report.removed)
+        report.invalid_total = sum(1 for k, r in known.items() if r["status"] == "invalid" and k not in rereads)
+        splits_now = _split_files(ws)
+        splits_changed = {n: (sz, mt) for n, (_, sz, mt) in splits_now.items()} != (state.splits if state else {})
+        if not (state is None or plan.to_read or plan.touched or report.removed or splits_changed):
+            return
+        now = _dt.datetime.now(_dt.UTC)
+        results = _read_verified(plan, now, jobs, progress, report)
+    results = _claim_ids(results, known, rereads, now, report)
+    for rows in results:
+        key = rows.episode["path"]
+        if rows.status == "invalid":
+            report.invalid.append((key, rows.episode["reason"]))
+        (report.updated if key in known else report.added).append(key)
+    report.touched = [fs.key for fs in plan.touched]
+    report.invalid_total += len(report.invalid)
+    write_catalog(ws, state is None, known, results, plan.touched, report.removed, splits_now, now)
+    report.wrote = True
+
+
+def _plan(ws: Workspace, paths: Iterable[str | os.PathLike[str]], known: dict[str, dict[str, Any]],
+          hasher: ThreadPoolExecutor, report: IndexReport) -> _Plan:
+    """Which files to read, touch or leave; starts the hashes of the files that changed."""
+    files = {ws.key(p): p for p in find_episode_files(ws, paths)}
+    for key in known:  # files indexed from extra paths stay while they exist
+        if key not in files and ws.resolve(key).is_file():
+            files[key] = ws.resolve(key)
+    report.skipped = _dangling(ws)
+    plan = _Plan()
+    undecided: list[FileStat] = []
+    for key, path in sorted(files.items()):
+        try:
+            st = path.stat()  # taken before hash and read: a later edit shows up as a change next run
+            side, side_hash = _sidecar(path)
+        except FileNotFoundError:
+            report.vanished.append(key)
+            files.pop(key)
+            continue
+        old = known.get(key)
+        fs = FileStat(key, path, st.st_size, st.st_mtime_ns, "", side, side_hash)
+        if old is not None and old["size_bytes"] == st.st_size and old["mtime_ns"] == st.st_mtime_ns:
+            fs.sha256 = old["sha256"]  # size and mtime unchanged: trust the stored hash, do not open the file
+            if old["annotations_sha256"] != side_hash:
+                plan.to_read.append(fs)
+            else:
+                plan.unchanged[key] = fs
+            continue
+        plan.digests[key] = hasher.submit(_digest, path)
+        report.hashed += 1
+        (plan.to_read if old is None else undecided).append(fs)
+    for fs in undecided:  # a known file whose size/mtime moved: its hash decides read vs touch
+        old, digest = known[fs.key], plan.digests[fs.key].result()
+        if digest.vanished:
+            report.vanished.append(fs.key)
+            files.pop(fs.key)
+            continue
+        fs.sha256 = digest.sha256 or ""
+        if old["sha256"] != fs.sha256 or old["annotations_sha256"] != fs.annotations_sha256:
+            plan.to_read.append(fs)
         else:
-            owner[eid] = fs.key
-    if rows.status == "invalid":
-        report.invalid.append((fs.key, rows.episode["reason"]))
-    (report.updated if fs.key in known else report.added).append(fs.key)
-    return rows
+            plan.touched.append(fs)
+    report.removed = sorted(k for k in known if k not in files)
+    # A duplicate is re-judged when the file it duplicated goes away or changes.
+    changed = set(report.removed) | {fs.key for fs in plan.to_read}
+    for key in list(plan.unchanged):
+        if known[key]["duplicate_of"] in changed:
+            plan.to_read.append(plan.unchanged.pop(key))
+    plan.to_read += [fs for fs in plan.touched if known[fs.key]["duplicate_of"] in changed]
+    plan.touched = [fs for fs in plan.touched if known[fs.key]["duplicate_of"] not in changed]
+    report.unchanged = len(plan.unchanged)
+    return plan
+
+
+def _read_verified(plan: _Plan, now: _dt.datetime, jobs: int | None, progress: Progress | None,
+                   report: IndexReport) -> list[EpisodeRows]:
+    """Rows of every file to read; a file failing full verification becomes an ``invalid`` row,
+    one that vanished meanwhile is dropped (and reported)."""
+    results: list[EpisodeRows] = []
+    for i, (fs, rows) in enumerate(zip(plan.to_read, _read_all(plan.to_read, now, jobs), strict=True)):
+        if progress:
+            progress(i, len(plan.to_read), fs.key)
+        report.files_read += 1
+        digest = plan.digests[fs.key].result() if fs.key in plan.digests else None
+        if (digest is not None and digest.vanished) or not os.path.lexists(fs.path):
+            report.vanished.append(fs.key)
+            continue
+        if digest is not None:
+            fs.sha256 = rows.episode["sha256"] = digest.sha256 or ""
+            unclosed = rows.episode.get("record_status") == "recording"  # no footer by nature: listed as is
+            if digest.problem and not unclosed and rows.status != "invalid":
+                rows = invalid_rows(fs, digest.problem, now)
+        results.append(rows)
+    if progress:
+        progress(len(plan.to_read), len(plan.to_read), "")
+    return results
+
+
+_RANK = {("ok", "complete"): 0, ("incomplete", "incomplete"): 1}  # anything else (unclosed): 2
+
+
+def _rank(status: str, record_status: str | None) -> int:
+    return _RANK.get((status, record_status or ""), 0 if status == "ok" else 2)
+
+
+def _claim_ids(results: list[EpisodeRows], known: dict[str, dict[str, Any]], rereads: set[str],
+               now: _dt.datetime, report: IndexReport) -> list[EpisodeRows]:
+    """One owner per episode id — the best-ranked copy, then the first path; the others become
+    ``invalid`` duplicate rows, including a known owner that a better copy now outranks."""
+    claims: dict[str, list[tuple[int, str]]] = {}
+    for key, row in known.items():
+        if key not in rereads and row["episode_id"] and row["status"] != "invalid" and row["duplicate_of"] is None:
+            claims.setdefault(row["episode_id"], []).append((_rank(row["status"], row["record_status"]), key))
+    by_key = {r.episode["path"]: r for r in results}
+    for r in results:
+        if r.status != "invalid" and r.episode_id:
+            claims.setdefault(r.episode_id, []).append((_rank(r.status, r.episode.get("record_status")), r.episode["path"]))
+    out = list(results)
+    demoted: list[EpisodeRows] = []
+    for eid, cands in claims.items():
+        cands.sort()
+        winner = cands[0][1]
+        for _, key in cands[1:]:
+            reason = (f"{key}: duplicate episode_id {eid}, held by {winner} (a valid complete copy wins over an "
+                      "incomplete or unclosed one, then the first path); remove one copy")
+            if key in by_key:
+                fs = _filestat(by_key[key].episode)
+                out[out.index(by_key[key])] = invalid_rows(fs, reason, now, episode_id=eid, duplicate_of=winner)
+            else:  # an owner from an earlier run, outranked now: demoted without reading it again
+                demoted.append(invalid_rows(_filestat(known[key]), reason, now, episode_id=eid, duplicate_of=winner))
+    # First: the writer deletes a batch's old rows by episode id before inserting the batch, so a
+    # demoted owner must not come after the winner that now holds its id.
+    return demoted + out
+
+
+def _filestat(row: dict[str, Any]) -> FileStat:
+    side = row.get("annotations_path")
+    return FileStat(row["path"], Path(row["path"]), row["size_bytes"], row["mtime_ns"], row["sha256"],
+                    Path(side) if side else None, row.get("annotations_sha256"))
 
 
 def _read_all(to_read: list[FileStat], now: _dt.datetime, jobs: int | None) -> Iterator[EpisodeRows]:
@@ -279,183 +369,3 @@ def _read_all(to_read: list[FileStat], now: _dt.datetime, jobs: int | None) -> I
         yield from pool.map(read_episode_rows, to_read, [now] * len(to_read), chunksize=8)
 
 
-def _owned_episode_id(row: dict[str, Any] | None) -> str | None:
-    """The episode id whose child rows belong to this episodes row (none for duplicates/invalid)."""
-    if row is None or row["status"] == "invalid" or row["duplicate_of"] is not None:
-        return None
-    return row["episode_id"]
-
-
-def _write(
-    ws: Workspace,
-    rebuild: bool,
-    known: dict[str, dict[str, Any]],
-    results: list[EpisodeRows],
-    touched: list[FileStat],
-    removed: list[str],
-    splits_now: dict[str, tuple[Path, int, int]],
-    now: _dt.datetime,
-) -> None:
-    tmp = ws.root / f".catalog.duckdb.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    folder = steps_dir(ws.catalog_path)
-    created: list[Path] = []  # generation files of this run: deleted again if the run fails
-    for p in (tmp, Path(f"{tmp}.wal")):
-        p.unlink(missing_ok=True)
-    try:
-        if not rebuild:
-            shutil.copyfile(ws.catalog_path, tmp)  # the main file only: steps live in generations
-        con = duckdb.connect(str(tmp))
-        try:
-            if rebuild:
-                for ddl in DDL.values():
-                    con.execute(ddl)
-                for ddl in INDEXES:
-                    con.execute(ddl)
-            gen = max((g for g, _ in generations(con)), default=0) + 1
-            has_steps = any(r.num_steps for r in results)
-            gen_name = f"steps-{gen:06d}-{uuid.uuid4().hex[:8]}.duckdb"
-            if has_steps:
-                created.append(folder / gen_name)
-                create_generation(con, folder / gen_name, "newgen")
-            meta = {"schema_version": str(SCHEMA_VERSION), "software_version": _software_version(),
-                    "updated_at": now.isoformat(timespec="seconds")}
-            con.execute("BEGIN")
-            con.execute("DELETE FROM catalog_meta")
-            con.executemany("INSERT INTO catalog_meta VALUES (?, ?)", list(meta.items()))
-            _delete_paths(con, removed, known)
-            for fs in touched:
-                con.execute("UPDATE episodes SET size_bytes = ?, mtime_ns = ?, indexed_at = ? WHERE path = ?",
-                            [fs.size_bytes, fs.mtime_ns, now, fs.key])
-            _refresh_splits(con, ws, splits_now)
-            con.execute("COMMIT")
-            step_rows = 0
-            for start in range(0, len(results), BATCH_FILES):
-                batch = results[start : start + BATCH_FILES]
-                # DuckDB writes one database per transaction: the generation's rows first (invisible
-                # until the main file lists them), then the batch's main rows in one transaction.
-                step_rows += _insert_steps(con, batch)
-                con.execute("BEGIN")
-                _delete_paths(con, [r.episode["path"] for r in batch], known)
-                _insert(con, batch, gen)
-                con.execute("COMMIT")
-            if has_steps:
-                con.execute("CHECKPOINT newgen")
-                con.execute("DETACH newgen")
-                con.execute("INSERT INTO step_generations VALUES (?, ?, ?, ?)", [gen, gen_name, step_rows, now])
-            # A generation nobody points to any more is dropped; many or mostly-garbage ones are merged.
-            con.execute("DELETE FROM step_generations WHERE generation NOT IN (SELECT generation FROM steps_location)")
-            total, live = con.execute(
-                "SELECT (SELECT coalesce(sum(num_rows), 0) FROM step_generations), "
-                "(SELECT coalesce(sum(num_rows), 0) FROM steps_location)").fetchone()
-            n_gens = len(generations(con))
-            if n_gens > MAX_GENERATIONS or (n_gens > 1 and total and 1 - live / total > MAX_GARBAGE_FRACTION):
-                _compact(con, folder, gen + 1, now, created)
-            keep = {name for _, name in generations(con)}
-            con.execute("CHECKPOINT")
-        finally:
-            con.close()
-        os.replace(tmp, ws.catalog_path)
-        dir_fd = os.open(ws.root, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-        created.clear()
-        # Only now may old generations go: the swapped-in catalog no longer lists them, and a reader
-        # that still has them attached keeps reading its open inode.
-        for f in folder.glob("steps-*.duckdb*") if folder.is_dir() else []:
-            if f.name.removesuffix(".wal") not in keep:
-                f.unlink(missing_ok=True)
-    finally:
-        for p in (tmp, Path(f"{tmp}.wal"), *created, *(Path(f"{c}.wal") for c in created)):
-            p.unlink(missing_ok=True)
-
-
-def _compact(con: duckdb.DuckDBPyConnection, folder: Path, gen: int, now: _dt.datetime, created: list[Path]) -> None:
-    """Merge the live rows of every generation into one new generation (sorted by episode, step)."""
-    gens = generations(con)
-    name = f"steps-{gen:06d}-{uuid.uuid4().hex[:8]}.duckdb"
-    created.append(folder / name)
-    for g, f in gens:
-        con.execute(f"ATTACH {literal(folder / f)} AS old{g} (READ_ONLY)")
-    create_generation(con, folder / name, "compact")
-    union = " UNION ALL ".join(f"SELECT {g} AS generation, * FROM old{g}.main.steps" for g, _ in gens)
-    con.execute(
-        f"INSERT INTO compact.main.steps SELECT s.* EXCLUDE (generation) FROM ({union}) s "
-        "SEMI JOIN steps_location l ON s.episode_id = l.episode_id AND s.generation = l.generation "
-        "ORDER BY s.episode_id, s.step"
-    )
-    rows = con.execute("SELECT count(*) FROM compact.main.steps").fetchone()[0]
-    con.execute("CHECKPOINT compact")
-    con.execute("DETACH compact")
-    for g, _ in gens:
-        con.execute(f"DETACH old{g}")
-    con.execute("BEGIN")
-    con.execute("UPDATE steps_location SET generation = ?", [gen])
-    con.execute("DELETE FROM step_generations")
-    con.execute("INSERT INTO step_generations VALUES (?, ?, ?, ?)", [gen, name, rows, now])
-    con.execute("COMMIT")
-
-
-def _delete_paths(con: duckdb.DuckDBPyConnection, keys: list[str], known: dict[str, dict[str, Any]]) -> None:
-    if not keys:
-        return
-    ids = [e for e in (_owned_episode_id(known.get(k)) for k in keys) if e]
-    con.execute("DELETE FROM episodes WHERE path IN (SELECT unnest($k))", {"k": keys})
-    if ids:  # step rows are not deleted: losing the location row makes them garbage
-        for table in MAIN_EPISODE_TABLES:
-            con.execute(f"DELETE FROM {table} WHERE episode_id IN (SELECT unnest($e))", {"e": ids})
-
-
-def _insert_steps(con: duckdb.DuckDBPyConnection, batch: list[EpisodeRows]) -> int:
-    parts = [r.steps for r in batch if r.steps is not None and r.steps.height]
-    if not parts:
-        return 0
-    df = pl.concat(parts, how="vertical")
-    con.register("new_steps", df)
-    con.execute("INSERT INTO newgen.main.steps BY NAME SELECT * FROM new_steps")
-    con.unregister("new_steps")
-    return df.height
-
-
-def _insert(con: duckdb.DuckDBPyConnection, batch: list[EpisodeRows], gen: int) -> None:
-    episodes = frame("episodes", [r.episode for r in batch])
-    con.register("new_episodes", episodes)
-    con.execute("INSERT INTO episodes BY NAME SELECT * FROM new_episodes")
-    con.unregister("new_episodes")
-    for table in EPISODE_TABLES:
-        if table == "steps":
-            continue
-        rows = [row for r in batch for row in r.rows.get(table, [])]
-        if not rows:
-            continue
-        df = frame(table, rows)
-        con.register("new_rows", df)
-        con.execute(f"INSERT INTO {table} BY NAME SELECT * FROM new_rows")
-        con.unregister("new_rows")
-    located = [(r.episode_id, gen, r.num_steps) for r in batch if r.num_steps]
-    if located:
-        con.executemany("INSERT INTO steps_location VALUES (?, ?, ?)", located)
-
-
-def _refresh_splits(con: duckdb.DuckDBPyConnection, ws: Workspace, splits_now: dict[str, tuple[Path, int, int]]) -> None:
-    """Mirror ``splits/*.json`` into the ``splits`` table (the JSON files stay the truth)."""
-    con.execute("DELETE FROM splits")
-    for name, (path, size, mtime) in splits_now.items():
-        try:
-            d = json.loads(path.read_text(encoding="utf-8"))
-            counts = d.get("counts", {})
-            row = [name, ws.key(path), size, mtime, d.get("created_at"), d.get("predicate"),
-                   json.dumps(d.get("params", {}), sort_keys=True), d.get("seed"), d.get("val_frac"),
-                   d.get("stratify"), counts.get("train"), counts.get("val")]
-        except (OSError, ValueError, AttributeError):
-            row = [name, ws.key(path), size, mtime, None, None, None, None, None, None, None, None]
-        con.execute("INSERT INTO splits VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", row)
-
-
-def _software_version() -> str:
-    try:
-        from ghost_logs.version import SOFTWARE_VERSION
-    except ImportError:  # version.py lands with the reader/writer on main
-        return "0.0.0+source"
-    return SOFTWARE_VERSION

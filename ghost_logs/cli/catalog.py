@@ -66,6 +66,10 @@ def _index(args: argparse.Namespace) -> int:
                              jobs=args.jobs)
     for path, reason in report.invalid:
         print(f"INVALID {path}: {reason}")
+    for path, reason in report.skipped:
+        print(f"SKIPPED {path}: {reason}")
+    for path in report.vanished:
+        print(f"VANISHED {path}: deleted while indexing; skipped")
     print(report.summary())
     return 0
 

@@ -9,6 +9,7 @@ import polars as pl
 import pytest
 
 import ghost_logs.catalog.indexer as indexer
+import ghost_logs.catalog.store as store
 from ghost_logs.catalog.catalog import Catalog
 from ghost_logs.catalog.indexer import index_workspace, writer_lock
 from ghost_logs.catalog.workspace import Workspace
@@ -83,7 +84,7 @@ def test_reindex_of_200_unchanged_episodes_opens_no_episode_file(ws200, monkeypa
 
     monkeypatch.setattr(builtins, "open", counting_open)
     monkeypatch.setattr(indexer, "read_episode_rows", no_read)
-    monkeypatch.setattr(indexer, "sha256_file", no_read)
+    monkeypatch.setattr(indexer, "file_digest", no_read)
     report = index_workspace(ws200)
     assert opened == [] and report.files_read == 0 and report.hashed == 0
     assert report.unchanged == 200 and not report.wrote
@@ -235,7 +236,7 @@ def test_failed_write_leaves_the_old_catalog(ws, monkeypatch):
     def boom(*_a, **_k):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(indexer, "_insert", boom)
+    monkeypatch.setattr(store, "_insert", boom)
     with pytest.raises(RuntimeError):
         index_workspace(ws)
     assert not list(ws.glob(".catalog.duckdb.tmp-*"))
