@@ -180,86 +180,103 @@ def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
         uncalibrated = r.uncalibrated_cameras()
     eid = rec.episode_id
     t = traj["log_time_ns"]
-    n = len(t)
-    t0 = int(t[0]) if n else rec.start_time_ns
-
-    def rel_s(t_ns: int | None) -> float | None:
-        return None if t_ns is None else (int(t_ns) - t0) / 1e9
-
-    status, reason = ("ok", "") if rec.status == "complete" else (
-        "incomplete", f"{st.path}: the record says '{rec.status}' (recovered from an unclosed recording)")
+    t0 = int(t[0]) if len(t) else rec.start_time_ns
     if uncalibrated:
         return invalid_rows(
             st, f"{st.path}: images from camera(s) {', '.join(uncalibrated)} but no calibration (camera_info and "
             "/tf_static world->optical); re-record or re-import with calibration", now, episode_id=eid)
+    try:
+        subgoal_rows = _subgoal_rows(st, eid, file_subgoals, traj, t0)
+    except GhostError as exc:
+        return invalid_rows(st, str(exc), now, episode_id=eid)
+    outcome_rows = _outcome_rows(eid, outcomes, t0)
+    goal_rows = _goal_rows(eid, goals, subgoal_rows, t0)
+    status, reason = ("ok", "") if rec.status == "complete" else (
+        "incomplete", f"{st.path}: the record says '{rec.status}' (recovered from an unclosed recording)")
+    row = _base_row(st, now)
+    row.update(
+        _record_fields(rec), status=status, reason=reason, num_steps=len(t), cameras=sorted(cams),
+        num_subgoals=len(subgoal_rows), num_outcomes=len(outcome_rows), num_goal_predictions=len(goal_rows),
+    )
+    return EpisodeRows(row, {"cameras": _camera_rows(eid, cams), "subgoals": subgoal_rows, "outcomes": outcome_rows,
+                             "goal_predictions": goal_rows}, _steps_frame(eid, traj, t0))
 
-    kp = traj["keypoints"]
-    conf = traj["keypoint_confidence"]
-    grip = traj["gripper_opening_m"]
-    closed = traj["gripper_closed"]
-    action = traj["action"]
+
+def _steps_frame(eid: str, traj: dict[str, np.ndarray | None], t0: int) -> pl.DataFrame:
+    """One row per step; a step whose keypoints (or action) message is missing stores NULL, not NaN."""
+    t = traj["log_time_ns"]
+    n = len(t)
+    kp, action = traj["keypoints"], traj["action"]
     steps = pl.DataFrame(
         {
             "episode_id": [eid] * n, "step": np.arange(n, dtype=np.int32), "log_time_ns": t.astype(np.int64),
             "time_s": (t - t0) / 1e9,
-            "gripper_opening_m": grip,
-            "gripper_closed": closed,
+            "gripper_opening_m": traj["gripper_opening_m"],
+            "gripper_closed": traj["gripper_closed"],
             "keypoints_m": pl.Series(kp, dtype=KP),
-            "keypoint_confidence": pl.Series(conf.astype(np.float32), dtype=pl.Array(pl.Float32, 4)),
+            "keypoint_confidence": pl.Series(traj["keypoint_confidence"].astype(np.float32),
+                                             dtype=pl.Array(pl.Float32, 4)),
             "action": pl.Series(action if action is not None else np.full((n, 10), np.nan),
                                 dtype=pl.Array(pl.Float64, 10)),
         },
         schema=SCHEMAS["steps"],
     )
-    # A step whose keypoints message is missing has NaN there: store NULL, not NaN.
     kp_missing = ~np.all(np.isfinite(kp.reshape(n, -1)), axis=1) if n else np.zeros(0, bool)
     act_missing = np.ones(n, bool) if action is None else ~np.all(np.isfinite(action), axis=1)
-    steps = steps.with_columns(
+    return steps.with_columns(
         pl.when(pl.Series(kp_missing)).then(None).otherwise(pl.col(c)).alias(c)
         for c in ("keypoints_m", "keypoint_confidence", "gripper_opening_m", "gripper_closed")
     ).with_columns(pl.when(pl.Series(act_missing)).then(None).otherwise(pl.col("action")).alias("action"))
 
-    # Sub-goals: the file's gripper ones always; annotations from the sidecar when there is one.
-    subgoal_rows: list[dict[str, Any]] = []
+
+def _subgoal_rows(st: FileStat, eid: str, file_subgoals: list[Any], traj: dict[str, np.ndarray | None],
+                  t0: int) -> list[dict[str, Any]]:
+    """The file's gripper sub-goals always; annotations from the sidecar when there is one (else
+    the file's). Raises :class:`GhostError` for a sidecar that does not fit the episode."""
+    t, kp = traj["log_time_ns"], traj["keypoints"]
+    n = len(t)
     sidecar = None
     if st.annotations_path is not None:
-        try:
-            sidecar = read_annotations(st.annotations_path)
-        except GhostError as exc:
-            return invalid_rows(st, str(exc), now, episode_id=eid)
+        sidecar = read_annotations(st.annotations_path)
         if sidecar.episode_id and sidecar.episode_id != eid:
-            return invalid_rows(st, f"{st.annotations_path}: annotations are for episode {sidecar.episode_id}, "
-                                f"not {eid}; move or delete the sidecar", now, episode_id=eid)
-    for sg in file_subgoals:
-        if sidecar is not None and sg.source == "annotation":
-            continue
-        subgoal_rows.append({"episode_id": eid, "source": sg.source, "origin": "file", "index": sg.index,
-                             "step": sg.step, "log_time_ns": sg.log_time_ns, "time_s": rel_s(sg.log_time_ns),
-                             "label": sg.label, "keypoints_m": sg.keypoints.tolist()})
-    if sidecar is not None:
-        for i, a in enumerate(sidecar.annotations):
-            if a.step >= n or not np.all(np.isfinite(kp[a.step])):
-                return invalid_rows(
-                    st, f"{st.annotations_path}: annotation {a.label!r} at step {a.step} has no keypoints in the "
-                    f"episode ({n} steps); fix it with `ghost annotate {st.path} --step {a.step} --remove`", now,
-                    episode_id=eid)
-            subgoal_rows.append({"episode_id": eid, "source": "annotation", "origin": "sidecar", "index": i,
-                                 "step": a.step, "log_time_ns": int(t[a.step]), "time_s": rel_s(int(t[a.step])),
-                                 "label": a.label, "keypoints_m": kp[a.step].tolist()})
+            raise GhostError(f"{st.annotations_path}: annotations are for episode {sidecar.episode_id}, "
+                             f"not {eid}; move or delete the sidecar")
+    rows = [{"episode_id": eid, "source": sg.source, "origin": "file", "index": sg.index, "step": sg.step,
+             "log_time_ns": sg.log_time_ns, "time_s": _rel_s(sg.log_time_ns, t0), "label": sg.label,
+             "keypoints_m": sg.keypoints.tolist()}
+            for sg in file_subgoals if sidecar is None or sg.source != "annotation"]
+    for i, a in enumerate(sidecar.annotations if sidecar is not None else []):
+        if a.step >= n or not np.all(np.isfinite(kp[a.step])):
+            raise GhostError(
+                f"{st.annotations_path}: annotation {a.label!r} at step {a.step} has no keypoints in the "
+                f"episode ({n} steps); fix it with `ghost annotate {st.path} --step {a.step} --remove`")
+        rows.append({"episode_id": eid, "source": "annotation", "origin": "sidecar", "index": i, "step": a.step,
+                     "log_time_ns": int(t[a.step]), "time_s": _rel_s(int(t[a.step]), t0), "label": a.label,
+                     "keypoints_m": kp[a.step].tolist()})
+    return rows
 
-    outcome_rows = [
+
+def _rel_s(t_ns: int | None, t0: int) -> float | None:
+    return None if t_ns is None else (int(t_ns) - t0) / 1e9
+
+
+def _outcome_rows(eid: str, outcomes: list[Any], t0: int) -> list[dict[str, Any]]:
+    return [
         {"episode_id": eid, "subgoal_index": o.subgoal_index, "label": o.label, "step": o.step,
-         "log_time_ns": o.log_time_ns, "time_s": rel_s(o.log_time_ns), "success": bool(o.success),
+         "log_time_ns": o.log_time_ns, "time_s": _rel_s(o.log_time_ns, t0), "success": bool(o.success),
          "failure_reason": o.failure_reason}
         for o in outcomes
     ]
 
-    # The true sub-goal of a prediction: the message's target, else the episode's sub-goal of that index.
+
+def _goal_rows(eid: str, goals: list[Any], subgoal_rows: list[dict[str, Any]], t0: int) -> list[dict[str, Any]]:
+    """Each prediction scored against its true sub-goal: the message's target, else the episode's
+    sub-goal of that index (a gripper one before an annotation)."""
     truth = {}
     for row in subgoal_rows:
         if row["source"] == "gripper" or row["index"] not in truth:
             truth[row["index"]] = np.asarray(row["keypoints_m"])
-    goal_rows = []
+    out = []
     for g in goals:
         target, target_source = (g.target, "message") if g.target is not None else (
             (truth[g.subgoal_index], "subgoal") if g.subgoal_index in truth else (None, None))
@@ -268,26 +285,21 @@ def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
             e = np.linalg.norm(g.sampled - target, axis=1)
             err, mean = e.tolist(), float(e.mean())
             best = float(np.linalg.norm(g.means - target[None], axis=2).mean(axis=1).min()) if len(g.weights) else None
-        goal_rows.append({
+        out.append({
             "episode_id": eid, "step": g.step, "subgoal_index": g.subgoal_index, "policy": g.policy,
-            "log_time_ns": g.log_time_ns, "time_s": rel_s(g.log_time_ns), "num_components": len(g.weights),
+            "log_time_ns": g.log_time_ns, "time_s": _rel_s(g.log_time_ns, t0), "num_components": len(g.weights),
             "weights": g.weights.tolist(), "means_m": g.means.tolist(), "sampled_m": g.sampled.tolist(),
             "target_m": None if target is None else np.asarray(target).tolist(), "target_source": target_source,
             "error_m": err, "mean_error_m": mean, "best_component_error_m": best, "sigma_m": g.sigma_m, "nll": g.nll,
         })
+    return out
 
-    camera_rows = [
+
+def _camera_rows(eid: str, cams: dict[str, Any]) -> list[dict[str, Any]]:
+    return [
         {"episode_id": eid, "camera": c.name, "width_px": c.width, "height_px": c.height, "K": c.K.tolist(),
          "D": c.D.tolist(), "parent_frame": c.parent_frame, "T_parent_optical": c.T_parent_optical.tolist(),
          "T_world_optical": None if c.T_world_optical is None else c.T_world_optical.tolist(),
          "has_depth": c.has_depth}
         for c in cams.values()
     ]
-
-    row = _base_row(st, now)
-    row.update(
-        _record_fields(rec), status=status, reason=reason, num_steps=n, cameras=sorted(cams),
-        num_subgoals=len(subgoal_rows), num_outcomes=len(outcome_rows), num_goal_predictions=len(goal_rows),
-    )
-    return EpisodeRows(row, {"cameras": camera_rows, "subgoals": subgoal_rows, "outcomes": outcome_rows,
-                             "goal_predictions": goal_rows}, steps)

@@ -111,6 +111,7 @@ def write_catalog(
     splits_now: dict[str, tuple[Path, int, int]],
     now: _dt.datetime,
 ) -> None:
+    """Apply the changes to a copy of the catalog and swap it in atomically (module docstring)."""
     tmp = ws.root / f"{TMP_PREFIX}{os.getpid()}-{uuid.uuid4().hex[:8]}"
     folder = steps_dir(ws.catalog_path)
     created: list[Path] = []  # generation files of this run: deleted again if the run fails
@@ -121,51 +122,7 @@ def write_catalog(
             shutil.copyfile(ws.catalog_path, tmp)  # the main file only: steps live in generations
         con = duckdb.connect(str(tmp))
         try:
-            if rebuild:
-                for ddl in DDL.values():
-                    con.execute(ddl)
-                for ddl in INDEXES:
-                    con.execute(ddl)
-            gen = max((g for g, _ in generations(con)), default=0) + 1
-            has_steps = any(r.num_steps for r in results)
-            gen_name = f"steps-{gen:06d}-{uuid.uuid4().hex[:8]}.duckdb"
-            if has_steps:
-                created.append(folder / gen_name)
-                create_generation(con, folder / gen_name, "newgen")
-            meta = {"schema_version": str(SCHEMA_VERSION), "software_version": _software_version(),
-                    "updated_at": now.isoformat(timespec="seconds")}
-            con.execute("BEGIN")
-            con.execute("DELETE FROM catalog_meta")
-            con.executemany("INSERT INTO catalog_meta VALUES (?, ?)", list(meta.items()))
-            _delete_paths(con, removed, known)
-            for fs in touched:
-                con.execute("UPDATE episodes SET size_bytes = ?, mtime_ns = ?, indexed_at = ? WHERE path = ?",
-                            [fs.size_bytes, fs.mtime_ns, now, fs.key])
-            _refresh_splits(con, ws, splits_now)
-            con.execute("COMMIT")
-            step_rows = 0
-            for start in range(0, len(results), BATCH_FILES):
-                batch = results[start : start + BATCH_FILES]
-                # DuckDB writes one database per transaction: the generation's rows first (invisible
-                # until the main file lists them), then the batch's main rows in one transaction.
-                step_rows += _insert_steps(con, batch)
-                con.execute("BEGIN")
-                _delete_paths(con, [r.episode["path"] for r in batch], known)
-                _insert(con, batch, gen)
-                con.execute("COMMIT")
-            if has_steps:
-                con.execute("CHECKPOINT newgen")
-                con.execute("DETACH newgen")
-                con.execute("INSERT INTO step_generations VALUES (?, ?, ?, ?)", [gen, gen_name, step_rows, now])
-            # A generation nobody points to any more is dropped; many or mostly-garbage ones are merged.
-            con.execute("DELETE FROM step_generations WHERE generation NOT IN (SELECT generation FROM steps_location)")
-            total, live = con.execute(
-                "SELECT (SELECT coalesce(sum(num_rows), 0) FROM step_generations), "
-                "(SELECT coalesce(sum(num_rows), 0) FROM steps_location)").fetchone()
-            n_gens = len(generations(con))
-            if n_gens > MAX_GENERATIONS or (n_gens > 1 and total and 1 - live / total > MAX_GARBAGE_FRACTION):
-                _compact(con, folder, gen + 1, now, created)
-            keep = {name for _, name in generations(con)}
+            keep = _apply_changes(con, ws, rebuild, known, results, touched, removed, splits_now, now, created)
             con.execute("CHECKPOINT")
         finally:
             con.close()
@@ -184,6 +141,63 @@ def write_catalog(
     finally:
         for p in (tmp, Path(f"{tmp}.wal"), *created, *(Path(f"{c}.wal") for c in created)):
             p.unlink(missing_ok=True)
+
+
+def _apply_changes(con: duckdb.DuckDBPyConnection, ws: Workspace, rebuild: bool, known: dict[str, dict[str, Any]],
+                   results: list[EpisodeRows], touched: list[FileStat], removed: list[str],
+                   splits_now: dict[str, tuple[Path, int, int]], now: _dt.datetime, created: list[Path]) -> set[str]:
+    """Apply one run's changes to the temp copy; returns the generation files it lists."""
+    folder = steps_dir(ws.catalog_path)
+    if rebuild:
+        for ddl in DDL.values():
+            con.execute(ddl)
+        for ddl in INDEXES:
+            con.execute(ddl)
+    gen = max((g for g, _ in generations(con)), default=0) + 1
+    has_steps = any(r.num_steps for r in results)
+    gen_name = f"steps-{gen:06d}-{uuid.uuid4().hex[:8]}.duckdb"
+    if has_steps:
+        created.append(folder / gen_name)
+        create_generation(con, folder / gen_name, "newgen")
+    meta = {"schema_version": str(SCHEMA_VERSION), "software_version": _software_version(),
+            "updated_at": now.isoformat(timespec="seconds")}
+    con.execute("BEGIN")
+    con.execute("DELETE FROM catalog_meta")
+    con.executemany("INSERT INTO catalog_meta VALUES (?, ?)", list(meta.items()))
+    _delete_paths(con, removed, known)
+    for fs in touched:
+        con.execute("UPDATE episodes SET size_bytes = ?, mtime_ns = ?, indexed_at = ? WHERE path = ?",
+                    [fs.size_bytes, fs.mtime_ns, now, fs.key])
+    _refresh_splits(con, ws, splits_now)
+    con.execute("COMMIT")
+    step_rows = 0
+    for start in range(0, len(results), BATCH_FILES):
+        batch = results[start : start + BATCH_FILES]
+        # DuckDB writes one database per transaction: the generation's rows first (invisible
+        # until the main file lists them), then the batch's main rows in one transaction.
+        step_rows += _insert_steps(con, batch)
+        con.execute("BEGIN")
+        _delete_paths(con, [r.episode["path"] for r in batch], known)
+        _insert(con, batch, gen)
+        con.execute("COMMIT")
+    if has_steps:
+        con.execute("CHECKPOINT newgen")
+        con.execute("DETACH newgen")
+        con.execute("INSERT INTO step_generations VALUES (?, ?, ?, ?)", [gen, gen_name, step_rows, now])
+    _maintain_generations(con, steps_dir(ws.catalog_path), gen, now, created)
+    return {name for _, name in generations(con)}
+
+
+def _maintain_generations(con: duckdb.DuckDBPyConnection, folder: Path, gen: int, now: _dt.datetime,
+                          created: list[Path]) -> None:
+    # A generation nobody points to any more is dropped; many or mostly-garbage ones are merged.
+    con.execute("DELETE FROM step_generations WHERE generation NOT IN (SELECT generation FROM steps_location)")
+    total, live = con.execute(
+        "SELECT (SELECT coalesce(sum(num_rows), 0) FROM step_generations), "
+        "(SELECT coalesce(sum(num_rows), 0) FROM steps_location)").fetchone()
+    n_gens = len(generations(con))
+    if n_gens > MAX_GENERATIONS or (n_gens > 1 and total and 1 - live / total > MAX_GARBAGE_FRACTION):
+        _compact(con, folder, gen + 1, now, created)
 
 
 def _compact(con: duckdb.DuckDBPyConnection, folder: Path, gen: int, now: _dt.datetime, created: list[Path]) -> None:
