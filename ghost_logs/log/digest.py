@@ -8,6 +8,8 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
+from ghost_logs.errors import LogFormatError
+from ghost_logs.log.integrity import DAMAGE_ERRORS
 from ghost_logs.log.records import EPISODE_METADATA, EPISODE_START_METADATA
 
 # Record fields that say *when* or *which copy*, not *what*.
@@ -15,10 +17,19 @@ WALL_CLOCK_FIELDS = ("recorded_at", "episode_id", "software_version", "record_cr
 
 
 def episode_digest(path: str | Path, ignore: tuple[str, ...] = WALL_CLOCK_FIELDS) -> str:
-    """sha256 over every message (topic, log time, bytes), attachment and metadata, minus ``ignore`` keys."""
+    """sha256 over every message (topic, log time, bytes), attachment and metadata, minus ``ignore`` keys.
+
+    Chunk CRCs are checked; a damaged file raises :class:`LogFormatError`."""
+    try:
+        return _digest(path, ignore)
+    except DAMAGE_ERRORS as exc:
+        raise LogFormatError(f"{path}: cannot be digested ({type(exc).__name__}: {exc})") from None
+
+
+def _digest(path: str | Path, ignore: tuple[str, ...]) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, validate_crcs=True)
         for _, channel, msg in reader.iter_messages(log_time_order=False):
             h.update(channel.topic.encode())
             h.update(msg.log_time.to_bytes(8, "little", signed=True))

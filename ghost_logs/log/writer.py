@@ -412,4 +412,6 @@ class EpisodeWriter:
         what = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{exc_type.__name__}: {exc}"
         kept = self.close_incomplete(f"recording ended by an error: {what}".splitlines()[0][:500])
         if exc is not None and kept is not None:
-            exc.add_note(f"the {self.num_steps} steps recorded so far are kept as an incomplete episode in {kept}")
+            exc.add_note(f"the {self.num_steps} steps recorded so far are kept as an incomplete episode in {kept}"
+                         if self.status == "incomplete" else
+                         f"the recording is left unclosed at {kept}; `ghost logs recover` keeps its complete chunks")
