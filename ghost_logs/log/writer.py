@@ -27,6 +27,7 @@ import contextlib
 import datetime as _dt
 import io
 import os
+import threading
 import time
 from pathlib import Path
 from types import TracebackType
@@ -102,6 +103,7 @@ class EpisodeWriter:
         self._mounted_cameras = [c.name for c in cameras if not c.fixed]
         self._recorded_at = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
         self._closed = False
+        self._io_lock = threading.RLock()  # serialises steps written on a worker thread with close
         self._broken: BaseException | None = None  # the file system failed: leave the file for `recover`
         self.status = "recording"  # -> complete | incomplete | unclosed | discarded
         self.kept_path: Path | None = None  # where an interrupted recording was kept
@@ -228,9 +230,11 @@ class EpisodeWriter:
             keypoint_source=keypoint_source, keypoint_confidence=keypoint_confidence, color=color or {},
             depth_mm=depth_mm or {}, joints=joints, action=action, ee_pose=ee_pose, log_time_ns=log_time_ns,
         )
-        images, small = self._step_messages(step)
-        with sigint_held():
-            self._commit_step(step.t_ns, images, small)
+        with self._io_lock:  # a close from another thread (Ctrl-C in the main one) waits for this step
+            self._check_open()
+            images, small = self._step_messages(step)
+            with sigint_held():
+                self._commit_step(step.t_ns, images, small)
         return step.index
 
     def _step_messages(self, s: StepInput) -> tuple[list[tuple[int, int, bytes]], list[tuple[int, int, bytes]]]:
@@ -344,10 +348,11 @@ class EpisodeWriter:
 
     def close(self) -> Path:
         """Write the remaining messages, step times, the ``ghost.episode`` record and the summary."""
-        if self._closed or self._broken is not None:
-            return self.path
-        with sigint_held():
-            self._finish("complete")
+        with self._io_lock:
+            if self._closed or self._broken is not None:
+                return self.path
+            with sigint_held():
+                self._finish("complete")
         return self.path
 
     def close_incomplete(self, failure: str) -> Path | None:
@@ -355,13 +360,14 @@ class EpisodeWriter:
 
         Returns where the episode now is (``None`` when the file system failed too; the file is
         then left unclosed for ``ghost logs recover``)."""
-        if self._closed or self._broken is not None:
-            return self.kept_path
-        with sigint_held():
-            try:
-                self._finish("incomplete", failure)
-            except WriterError:
+        with self._io_lock:
+            if self._closed or self._broken is not None:
                 return self.kept_path
+            with sigint_held():
+                try:
+                    self._finish("incomplete", failure)
+                except WriterError:
+                    return self.kept_path
         return self.kept_path
 
     def _finish(self, status: str, failure: str = "") -> None:

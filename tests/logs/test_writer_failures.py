@@ -108,3 +108,36 @@ def test_full_disk_is_one_clear_error_and_the_recording_stays_recoverable(tmp_pa
     assert w.status == "unclosed" and path.exists()
     n = recover(path, tmp_path / "rec.mcap")
     assert n >= 2 and check_file(tmp_path / "rec.mcap") == []
+
+
+def test_close_from_another_thread_waits_for_the_step_in_flight(tmp_path, info):
+    """A recorder writing on a worker thread and interrupted in its main thread (the sim's layout)."""
+    import threading
+
+    path = tmp_path / "e.mcap"
+    cams = default_cameras(32, 24)
+    w = EpisodeWriter(path, info, cameras=cams, small_chunk_steps=3)
+    rng = np.random.default_rng(0)
+    stop = threading.Event()
+
+    def record() -> None:
+        k = 0
+        while not stop.is_set():
+            try:
+                w.write_step(keypoints=np.full((4, 3), float(k)), gripper_opening_m=0.02,
+                             color={c.name: rng.integers(0, 256, (24, 32, 3), dtype=np.uint8) for c in cams})
+            except WriterError:  # closed under it: the recorder stops
+                return
+            k += 1
+
+    worker = threading.Thread(target=record)
+    worker.start()
+    while w.num_steps < 20:
+        time.sleep(0.005)
+    w.close_incomplete("interrupted (Ctrl-C)")
+    stop.set()
+    worker.join(timeout=60)
+    assert check_file(path) == []
+    with EpisodeReader(path) as r:
+        assert r.record.status == "incomplete" and r.num_steps >= 20
+        np.testing.assert_array_equal(r.trajectory()["keypoints"][:, 0, 0], np.arange(r.num_steps, dtype=float))
