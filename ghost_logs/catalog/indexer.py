@@ -42,8 +42,9 @@ from typing import Any
 import duckdb
 
 from ghost_logs.catalog.query import sandboxed_connect
-from ghost_logs.catalog.rows import EpisodeRows, FileStat, invalid_rows, read_episode_rows, sha256_file
+from ghost_logs.catalog.rows import EpisodeRows, FileStat, invalid_rows, read_episode_rows
 from ghost_logs.catalog.schema import SCHEMA_VERSION
+from ghost_logs.catalog.sidecars import orphaned_sidecars, sidecar_digest
 from ghost_logs.catalog.steps import generations
 from ghost_logs.catalog.store import collect_leftovers, write_catalog, writer_lock
 from ghost_logs.catalog.workspace import EPISODE_SUFFIX, Workspace, annotations_path, find_episode_files
@@ -68,6 +69,7 @@ class IndexReport:
     vanished: list[str] = field(default_factory=list)     # deleted while this run looked at them: skipped
     skipped: list[tuple[str, str]] = field(default_factory=list)   # (path, reason): dangling symlinks
     collected: list[str] = field(default_factory=list)    # leftovers of killed runs, deleted
+    orphaned: list[str] = field(default_factory=list)  # sidecars whose episode file is gone
     hashed: int = 0
     files_read: int = 0
     wrote: bool = False
@@ -86,6 +88,10 @@ class IndexReport:
         if self.invalid_total:
             s += (f"; {self.invalid_total} invalid file(s) in the catalog: "
                   "ghost episodes --where \"status = 'invalid'\"")
+        if self.orphaned:
+            s += (f"; {len(self.orphaned)} sidecar(s) without their episode (renamed or deleted by hand?): "
+                  f"{', '.join(self.orphaned[:5])} — move them beside their episode, or delete them; "
+                  "`ghost episodes mv|rm` keeps them together")
         return s
 
 
@@ -152,10 +158,9 @@ def _dangling(ws: Workspace) -> list[tuple[str, str]]:
 
 
 def _sidecar(path: Path) -> tuple[Path | None, str | None]:
+    """The annotation sidecar (if any) and one hash over all sidecars (annotations, metadata)."""
     side = annotations_path(path)
-    if not side.is_file():
-        return None, None
-    return side, sha256_file(side)
+    return (side if side.is_file() else None), sidecar_digest(path)
 
 
 def _split_files(ws: Workspace) -> dict[str, tuple[Path, int, int]]:
@@ -197,6 +202,7 @@ def index_workspace(
     if not ws.root.is_dir():
         raise CatalogError(f"{ws.root}: workspace folder does not exist; create it with an episodes/ folder inside")
     report = IndexReport(ws.root)
+    report.orphaned = [ws.key(p) for p in orphaned_sidecars(ws)]
     try:
         with writer_lock(ws, wait_s):
             _index_locked(ws, paths, full, progress, jobs, report)
@@ -211,13 +217,15 @@ def index_workspace(
 
 def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: bool, progress: Progress | None,
                   jobs: int | None, report: IndexReport) -> None:
-    state = None if full else _known_state(ws.catalog_path)
-    report.collected = collect_leftovers(ws, None if state is None else state.generations)
+    prior = _known_state(ws.catalog_path)
+    state = None if full else prior
+    report.collected = collect_leftovers(ws, None if prior is None else prior.generations)
     known = state.rows if state is not None else {}
+    before = prior.rows if prior is not None else {}
     # Hashing reads whole files (images and all) and hashlib releases the GIL, so hashes run on
     # threads while this thread reads small topics.
     with ThreadPoolExecutor(max_workers=HASH_THREADS, thread_name_prefix="ghost-hash") as hasher:
-        plan = _plan(ws, paths, known, hasher, report)
+        plan = _plan(ws, paths, known, before, hasher, report)
         rereads = {fs.key for fs in plan.to_read} | set(report.removed)
         report.invalid_total = sum(1 for k, r in known.items() if r["status"] == "invalid" and k not in rereads)
         splits_now = _split_files(ws)
@@ -239,10 +247,12 @@ def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: 
 
 
 def _plan(ws: Workspace, paths: Iterable[str | os.PathLike[str]], known: dict[str, dict[str, Any]],
-          hasher: ThreadPoolExecutor, report: IndexReport) -> _Plan:
-    """Which files to read, touch or leave; starts the hashes of the files that changed."""
+          before: dict[str, dict[str, Any]], hasher: ThreadPoolExecutor, report: IndexReport) -> _Plan:
+    """Which files to read, touch or leave; starts the hashes of the files that changed.
+
+    ``known``: rows to build on (empty for a rebuild); ``before``: rows of the catalog as it is."""
     files = {ws.key(p): p for p in find_episode_files(ws, paths)}
-    for key in known:  # files indexed from extra paths stay while they exist
+    for key in before:  # files indexed from extra paths stay while they exist, --full or not
         if key not in files and ws.resolve(key).is_file():
             files[key] = ws.resolve(key)
     report.skipped = _dangling(ws)
@@ -279,7 +289,7 @@ def _plan(ws: Workspace, paths: Iterable[str | os.PathLike[str]], known: dict[st
             plan.to_read.append(fs)
         else:
             plan.touched.append(fs)
-    report.removed = sorted(k for k in known if k not in files)
+    report.removed = sorted(k for k in before if k not in files)
     # A duplicate is re-judged when the file it duplicated goes away or changes.
     changed = set(report.removed) | {fs.key for fs in plan.to_read}
     for key in list(plan.unchanged):
