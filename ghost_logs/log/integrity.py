@@ -297,3 +297,43 @@ def file_digest(path: Path) -> tuple[str, str | None]:
             elif want != crc:
                 problem = f"{path}: data-section CRC mismatch: some bytes of the file are damaged"
     return h.hexdigest(), problem
+
+
+class CountingReader:
+    """A read-only file wrapper that counts the bytes read, to show what random access costs.
+
+    Deliberately not an ``io.RawIOBase``: mcap wraps raw streams in buffered readers that close
+    the stream when they are collected.
+    """
+
+    def __init__(self, raw: io.BufferedReader) -> None:
+        self._raw = raw
+        self.bytes_read = 0
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        return self._raw.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+    def read(self, size: int = -1) -> bytes:
+        data = self._raw.read(size)
+        self.bytes_read += len(data)
+        return data
+
+    def readinto(self, b: bytearray | memoryview) -> int:  # type: ignore[override]
+        n = self._raw.readinto(b)
+        self.bytes_read += n or 0
+        return n or 0
+
+    def close(self) -> None:
+        self._raw.close()
+
+    def fileno(self) -> int:
+        return self._raw.fileno()

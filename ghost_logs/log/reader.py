@@ -7,7 +7,6 @@ step k's log time, nothing else. Every way a file can be broken becomes a one-li
 
 from __future__ import annotations
 
-import io
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -34,7 +33,7 @@ from ghost_logs.log.decode import (
     subgoal_from_msg,
     transform_to_matrix,
 )
-from ghost_logs.log.integrity import DAMAGE_ERRORS
+from ghost_logs.log.integrity import DAMAGE_ERRORS, CountingReader
 from ghost_logs.log.records import (
     EPISODE_METADATA,
     EPISODE_START_METADATA,
@@ -61,46 +60,6 @@ class UnclosedEpisodeError(LogFormatError):
     def __init__(self, message: str, record: EpisodeRecord) -> None:
         super().__init__(message)
         self.record = record
-
-
-class CountingReader:
-    """A read-only file wrapper that counts the bytes read, to show what random access costs.
-
-    Deliberately not an ``io.RawIOBase``: mcap wraps raw streams in buffered readers that close
-    the stream when they are collected.
-    """
-
-    def __init__(self, raw: io.BufferedReader) -> None:
-        self._raw = raw
-        self.bytes_read = 0
-
-    def readable(self) -> bool:
-        return True
-
-    def seekable(self) -> bool:
-        return True
-
-    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
-        return self._raw.seek(offset, whence)
-
-    def tell(self) -> int:
-        return self._raw.tell()
-
-    def read(self, size: int = -1) -> bytes:
-        data = self._raw.read(size)
-        self.bytes_read += len(data)
-        return data
-
-    def readinto(self, b: bytearray | memoryview) -> int:  # type: ignore[override]
-        n = self._raw.readinto(b)
-        self.bytes_read += n or 0
-        return n or 0
-
-    def close(self) -> None:
-        self._raw.close()
-
-    def fileno(self) -> int:
-        return self._raw.fileno()
 
 
 @dataclass

@@ -6,13 +6,15 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
 from ghost_logs.errors import WriterError
+from ghost_logs.log import messages as m
 from ghost_logs.log.records import KEYPOINT_SOURCES, CameraSpec, JointState, as_finite, as_keypoints
+from ghost_logs.log.ros import encode_color, header, points_msg, transform_msg
 
 # When the caller does not say, a gripper narrower than this counts as closed (ViperX: 0-0.07 m).
 CLOSED_BELOW_M = 0.01
@@ -98,6 +100,50 @@ def _validate_images(where: str, cameras: dict[str, CameraSpec], color: dict[str
                 )
             if ndim == 2 and not spec.has_depth:
                 raise WriterError(f"{where}: camera {cam!r} was declared without depth (has_depth=False)")
+
+
+def step_messages(
+    s: StepInput, channel: Callable[[str, str], int], *, cameras: dict[str, CameraSpec], embodiment: str,
+    keypoint_names: list[str], jpeg_quality: int,
+) -> tuple[list[tuple[int, int, bytes]], list[tuple[int, int, bytes]]]:
+    """The step's serialised messages: images (written at once, image chunks) and small topics
+    (buffered for the small chunk, keypoints last: they mark the step complete)."""
+    ts = m.typestore().types
+    t_ns = s.t_ns
+    images: list[tuple[int, int, bytes]] = []
+    small: list[tuple[int, int, bytes]] = []
+
+    def add(out: list[tuple[int, int, bytes]], topic: str, typename: str, msg: object) -> None:
+        out.append((channel(topic, typename), t_ns, m.serialize(msg, typename)))
+
+    for cam, rgb in s.color.items():
+        spec = cameras[cam]
+        data = encode_color(np.ascontiguousarray(rgb), spec.color_format, jpeg_quality)
+        add(images, m.color_topic(cam), m.T_COMPRESSED_IMAGE, ts[m.T_COMPRESSED_IMAGE](
+            header=header(t_ns, m.optical_frame(cam)), format=spec.color_format, data=np.frombuffer(data, np.uint8)))
+    for cam, depth in s.depth_mm.items():
+        depth = np.ascontiguousarray(depth, dtype="<u2")
+        add(images, m.depth_topic(cam), m.T_IMAGE, ts[m.T_IMAGE](
+            header=header(t_ns, m.optical_frame(cam)), height=depth.shape[0], width=depth.shape[1],
+            encoding="16UC1", is_bigendian=0, step=depth.shape[1] * 2, data=depth.view(np.uint8).reshape(-1)))
+    if s.joints is not None:
+        def arr(x: np.ndarray | None) -> np.ndarray:
+            return np.zeros(0) if x is None else np.asarray(x, dtype=np.float64).reshape(-1)
+        add(small, m.TOPIC_JOINTS, m.T_JOINT_STATE, ts[m.T_JOINT_STATE](
+            header=header(t_ns, ""), name=list(s.joints.names), position=arr(s.joints.position),
+            velocity=arr(s.joints.velocity), effort=arr(s.joints.effort)))
+    if s.action is not None:
+        a = s.action
+        add(small, m.TOPIC_ACTION, m.T_ACTION, ts[m.T_ACTION](
+            header=header(t_ns, "world"), position_m=a[0:3].copy(), rotation_6d=a[3:9].copy(),
+            gripper_opening_m=float(a[9])))
+    if s.ee_pose is not None:
+        add(small, m.TOPIC_TF, m.T_TF, ts[m.T_TF](transforms=[transform_msg(s.ee_pose, t_ns, "world", "ee")]))
+    add(small, m.TOPIC_KEYPOINTS, m.T_KEYPOINTS, ts[m.T_KEYPOINTS](
+        header=header(t_ns, "world"), embodiment=embodiment, source=s.source,
+        names=keypoint_names, points=points_msg(s.keypoints), confidence=s.confidence.astype(np.float32),
+        gripper_opening_m=s.opening_m, gripper_closed=s.closed))
+    return images, small
 
 
 @contextlib.contextmanager

@@ -53,7 +53,7 @@ from ghost_logs.log.records import (
     keypoint_names_for,
 )
 from ghost_logs.log.ros import LATCHED_QOS, camera_info_msg, encode_color, header, points_msg, transform_msg
-from ghost_logs.log.step_input import StepInput, sigint_held, validate_step
+from ghost_logs.log.step_input import sigint_held, step_messages, validate_step
 from ghost_logs.version import SOFTWARE_VERSION
 
 __all__ = ["EpisodeWriter", "camera_info_msg", "encode_color", "header", "points_msg", "transform_msg"]
@@ -235,50 +235,11 @@ class EpisodeWriter:
         )
         with self._io_lock:  # a close from another thread (Ctrl-C in the main one) waits for this step
             self._check_open()
-            images, small = self._step_messages(step)
+            images, small = step_messages(step, self._channel, cameras=self.cameras, embodiment=self.info.embodiment,
+                                          keypoint_names=self._keypoint_names, jpeg_quality=self._jpeg_quality)
             with sigint_held():
                 self._commit_step(step.t_ns, images, small)
         return step.index
-
-    def _step_messages(self, s: StepInput) -> tuple[list[tuple[int, int, bytes]], list[tuple[int, int, bytes]]]:
-        """The step's serialised messages: images (written at once, image chunks) and small topics
-        (buffered for the small chunk, keypoints last: they mark the step complete)."""
-        ts = m.typestore().types
-        t_ns = s.t_ns
-        images: list[tuple[int, int, bytes]] = []
-        small: list[tuple[int, int, bytes]] = []
-
-        def add(out: list[tuple[int, int, bytes]], topic: str, typename: str, msg: object) -> None:
-            out.append((self._channel(topic, typename), t_ns, m.serialize(msg, typename)))
-
-        for cam, rgb in s.color.items():
-            spec = self.cameras[cam]
-            data = encode_color(np.ascontiguousarray(rgb), spec.color_format, self._jpeg_quality)
-            add(images, m.color_topic(cam), m.T_COMPRESSED_IMAGE, ts[m.T_COMPRESSED_IMAGE](
-                header=header(t_ns, m.optical_frame(cam)), format=spec.color_format, data=np.frombuffer(data, np.uint8)))
-        for cam, depth in s.depth_mm.items():
-            depth = np.ascontiguousarray(depth, dtype="<u2")
-            add(images, m.depth_topic(cam), m.T_IMAGE, ts[m.T_IMAGE](
-                header=header(t_ns, m.optical_frame(cam)), height=depth.shape[0], width=depth.shape[1],
-                encoding="16UC1", is_bigendian=0, step=depth.shape[1] * 2, data=depth.view(np.uint8).reshape(-1)))
-        if s.joints is not None:
-            def arr(x: np.ndarray | None) -> np.ndarray:
-                return np.zeros(0) if x is None else np.asarray(x, dtype=np.float64).reshape(-1)
-            add(small, m.TOPIC_JOINTS, m.T_JOINT_STATE, ts[m.T_JOINT_STATE](
-                header=header(t_ns, ""), name=list(s.joints.names), position=arr(s.joints.position),
-                velocity=arr(s.joints.velocity), effort=arr(s.joints.effort)))
-        if s.action is not None:
-            a = s.action
-            add(small, m.TOPIC_ACTION, m.T_ACTION, ts[m.T_ACTION](
-                header=header(t_ns, "world"), position_m=a[0:3].copy(), rotation_6d=a[3:9].copy(),
-                gripper_opening_m=float(a[9])))
-        if s.ee_pose is not None:
-            add(small, m.TOPIC_TF, m.T_TF, ts[m.T_TF](transforms=[transform_msg(s.ee_pose, t_ns, "world", "ee")]))
-        add(small, m.TOPIC_KEYPOINTS, m.T_KEYPOINTS, ts[m.T_KEYPOINTS](
-            header=header(t_ns, "world"), embodiment=self.info.embodiment, source=s.source,
-            names=self._keypoint_names, points=points_msg(s.keypoints), confidence=s.confidence.astype(np.float32),
-            gripper_opening_m=s.opening_m, gripper_closed=s.closed))
-        return images, small
 
     def _commit_step(self, t_ns: int, images: list[tuple[int, int, bytes]], small: list[tuple[int, int, bytes]]) -> None:
         """Hand the step to the file. An OSError here (disk full) leaves the file for ``recover``."""
