@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
+from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
@@ -94,9 +95,25 @@ def _resync(f: BinaryIO, pos: int, size: int, path: Path) -> int:
     return size
 
 
+def _summary_channels(f: BinaryIO, size: int, path: Path, scan: _Scan) -> None:
+    """Schemas and channels from an intact summary (a closed but damaged file): a channel whose
+    defining chunk is damaged still maps the messages of the chunks after it."""
+    try:
+        footer = integrity.read_footer(f, size, path)
+        integrity.verify_summary_crc(f, footer, path)
+        f.seek(0)
+        summary = SeekingReader(f, record_size_limit=size).get_summary()
+    except (LogFormatError, *DAMAGE_ERRORS):
+        return
+    if summary is not None:
+        scan.schemas.update(summary.schemas)
+        scan.channels.update(summary.channels)
+
+
 def _scan(f: BinaryIO, size: int, path: Path) -> _Scan:
     scan = _Scan()
-    kp_channels: set[int] = set()
+    _summary_channels(f, size, path, scan)
+    kp_channels: set[int] = {cid for cid, ch in scan.channels.items() if ch.topic == m.TOPIC_KEYPOINTS}
     pos = len(integrity.MAGIC)
     while pos + 9 <= size:
         f.seek(pos)

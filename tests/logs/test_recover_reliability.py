@@ -153,3 +153,21 @@ def test_check_reports_every_file_and_exit_codes_tell_invalid_from_crash(tmp_pat
     captured = capsys.readouterr()
     assert "Traceback" not in captured.out + captured.err
     assert captured.out.count("internal error") == 2  # every file reported, not only the first
+
+
+def test_recover_maps_messages_whose_channel_was_defined_in_a_damaged_chunk(tmp_path):
+    """The first small chunk defines the keypoints channel; with it damaged, the summary still names it."""
+    original = write_synthetic_episode(tmp_path / "o.mcap", num_steps=20, seed=2, small_chunk_steps=5,
+                                       cameras=default_cameras(16, 12))
+    with EpisodeReader(original) as r:
+        truth = r.trajectory()
+    damaged = tmp_path / "d.mcap"
+    damaged.write_bytes(original.read_bytes())
+    offset, length, t_lo, t_hi = _small_chunks(damaged)[0]
+    _damage(damaged, offset, length)
+    out = tmp_path / "r.mcap"
+    assert recover(damaged, out) == 15
+    with EpisodeReader(out) as r:
+        kept = truth["log_time_ns"] > t_hi
+        np.testing.assert_array_equal(r.trajectory()["keypoints"], truth["keypoints"][kept])
+    assert check_file(out) == []
