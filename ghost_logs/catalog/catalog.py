@@ -23,7 +23,7 @@ import duckdb
 import polars as pl
 
 from ghost_logs.catalog.bounds import QueryLimits
-from ghost_logs.catalog.query import run_predicate, sandboxed_connect
+from ghost_logs.catalog.query import deadline, run_predicate, sandboxed_connect
 from ghost_logs.catalog.schema import QUERYABLE_TABLES
 from ghost_logs.catalog.workspace import Workspace
 from ghost_logs.errors import CatalogError
@@ -169,7 +169,9 @@ class Catalog:
 
         if table not in QUERYABLE_TABLES:
             raise CatalogError(f"unknown catalog table {table!r}; tables are {', '.join(QUERYABLE_TABLES)}")
-        return summarize(self._connection(), table, [by] if isinstance(by, str) else by, where, params)
+        con = self._connection()
+        with deadline(con, self.limits, f"summary of {table!r} where {where!r}"):  # the bounds of every query
+            return summarize(con, table, [by] if isinstance(by, str) else by, where, params)
 
     def columns(self, table: str) -> list[str]:
         """The columns of ``table``."""

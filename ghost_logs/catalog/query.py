@@ -20,6 +20,7 @@ expressions DuckDB cannot interrupt. The user gets one line naming the bound tha
 
 from __future__ import annotations
 
+import contextlib
 import json
 import threading
 from collections.abc import Iterator, Mapping
@@ -255,33 +256,46 @@ def run_predicate(
         sql += f" ORDER BY {order_by}"
     capped = limit is None or int(limit) > lim.max_rows
     sql += f" LIMIT {lim.max_rows + 1 if capped else int(limit)}"
-    what = f"predicate {where!r}" if where else "query"
+    what = f"{f'predicate {where!r}' if where else 'query'} over table {table!r}"
+    with deadline(con, lim, what):
+        try:
+            rel = con.sql(sql, params=dict(params) if params else None)
+            result = pl.from_arrow(rel.to_arrow_table())
+        except (duckdb.InterruptException, duckdb.OutOfMemoryException):
+            raise  # named by deadline()
+        except duckdb.Error as exc:
+            raise QueryError(f"{what} failed: {_first_line(exc)}") from None
+    if capped and result.height > lim.max_rows:
+        raise QueryError(f"{what} matches more than {lim.max_rows} rows, the row bound "
+                         "(QueryLimits.max_rows); narrow the predicate or pass limit=")
+    return result  # type: ignore[return-value]
+
+
+@contextlib.contextmanager
+def deadline(con: duckdb.DuckDBPyConnection, limits: QueryLimits, what: str) -> Iterator[None]:
+    """Interrupt ``con`` after ``limits.timeout_s``; a query stopped by a bound becomes one
+    :class:`QueryError` line naming the bound."""
     fired = threading.Event()
 
     def interrupt() -> None:
         fired.set()
         con.interrupt()
 
-    timer = threading.Timer(lim.timeout_s, interrupt)
+    timer = threading.Timer(limits.timeout_s, interrupt)
     timer.daemon = True
     timer.start()
+    time_bound = (f"{what} was stopped at its time bound of {limits.timeout_s:g} s (QueryLimits.timeout_s); "
+                  "narrow the predicate or raise the bound")
     try:
-        rel = con.sql(sql, params=dict(params) if params else None)
-        result = pl.from_arrow(rel.to_arrow_table())
+        yield
     except duckdb.InterruptException:
-        raise QueryError(f"{what} over table {table!r} was stopped at its time bound of {lim.timeout_s:g} s "
-                         "(QueryLimits.timeout_s); narrow the predicate or raise the bound") from None
+        raise QueryError(time_bound) from None
     except duckdb.OutOfMemoryException:
-        raise QueryError(f"{what} over table {table!r} was stopped at its memory bound of {lim.memory_limit} "
+        raise QueryError(f"{what} was stopped at its memory bound of {limits.memory_limit} "
                          "(QueryLimits.memory_limit); narrow the predicate or raise the bound") from None
-    except duckdb.Error as exc:
+    except (duckdb.Error, QueryError):
         if fired.is_set():
-            raise QueryError(f"{what} over table {table!r} was stopped at its time bound of {lim.timeout_s:g} s "
-                             "(QueryLimits.timeout_s)") from None
-        raise QueryError(f"{what} over table {table!r} failed: {_first_line(exc)}") from None
+            raise QueryError(time_bound) from None
+        raise
     finally:
         timer.cancel()
-    if capped and result.height > lim.max_rows:
-        raise QueryError(f"{what} over table {table!r} matches more than {lim.max_rows} rows, the row bound "
-                         "(QueryLimits.max_rows); narrow the predicate or pass limit=")
-    return result  # type: ignore[return-value]

@@ -123,3 +123,12 @@ def test_ten_threads_query_at_once_and_none_waits_for_a_slow_one(root):
     cat.close()
     assert len(set(results)) == 1 and results[0] > 0
     assert order[-1] == "slow" and len(order) == 11  # all ten returned while the slow one ran
+
+
+def test_the_summary_has_the_same_bounds(root):
+    with Catalog(root, limits=QueryLimits(timeout_s=0.5)) as cat:
+        with pytest.raises(QueryError, match="time bound of 0.5 s"):
+            cat.summary("task", SLOW)
+        with pytest.raises(QueryError, match="would build"):
+            cat.summary("task", "list_sum(range(200000000)) > 0")
+        assert cat.summary("task").height == cat.episodes()["task"].n_unique()
