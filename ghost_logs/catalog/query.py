@@ -20,6 +20,7 @@ expressions DuckDB cannot interrupt. The user gets one line naming the bound tha
 
 from __future__ import annotations
 
+import contextlib
 import json
 import threading
 from collections.abc import Iterator, Mapping
@@ -230,32 +231,15 @@ def predicate_sql(table: str, where: str | None, params: Mapping[str, Any] | Non
 def run_bounded(con: duckdb.DuckDBPyConnection, sql: str, params: Mapping[str, Any] | None, lim: QueryLimits,
                 what: str) -> pl.DataFrame:
     """Run trusted ``sql`` (built around a checked predicate) on a sandboxed connection within the
-    time bound of ``lim`` (memory and threads are the connection's); ``what`` names it in errors."""
-    fired = threading.Event()
-
-    def interrupt() -> None:
-        fired.set()
-        con.interrupt()
-
-    timer = threading.Timer(lim.timeout_s, interrupt)
-    timer.daemon = True
-    timer.start()
-    try:
-        rel = con.sql(sql, params=dict(params) if params else None)
-        return pl.from_arrow(rel.to_arrow_table())  # type: ignore[return-value]
-    except duckdb.InterruptException:
-        raise QueryError(f"{what} was stopped at its time bound of {lim.timeout_s:g} s "
-                         "(QueryLimits.timeout_s); narrow the predicate or raise the bound") from None
-    except duckdb.OutOfMemoryException:
-        raise QueryError(f"{what} was stopped at its memory bound of {lim.memory_limit} "
-                         "(QueryLimits.memory_limit); narrow the predicate or raise the bound") from None
-    except duckdb.Error as exc:
-        if fired.is_set():
-            raise QueryError(f"{what} was stopped at its time bound of {lim.timeout_s:g} s "
-                             "(QueryLimits.timeout_s)") from None
-        raise QueryError(f"{what} failed: {_first_line(exc)}") from None
-    finally:
-        timer.cancel()
+    bounds of ``lim`` (time here; memory and threads are the connection's); ``what`` names it in errors."""
+    with deadline(con, lim, what):
+        try:
+            rel = con.sql(sql, params=dict(params) if params else None)
+            return pl.from_arrow(rel.to_arrow_table())  # type: ignore[return-value]
+        except (duckdb.InterruptException, duckdb.OutOfMemoryException):
+            raise  # named by deadline()
+        except duckdb.Error as exc:
+            raise QueryError(f"{what} failed: {_first_line(exc)}") from None
 
 
 def run_predicate(
@@ -296,3 +280,33 @@ def run_predicate(
         raise QueryError(f"{what} over table {table!r} matches more than {lim.max_rows} rows, the row bound "
                          "(QueryLimits.max_rows); narrow the predicate or pass limit=")
     return result  # type: ignore[return-value]
+
+
+@contextlib.contextmanager
+def deadline(con: duckdb.DuckDBPyConnection, limits: QueryLimits, what: str) -> Iterator[None]:
+    """Interrupt ``con`` after ``limits.timeout_s``; a query stopped by a bound becomes one
+    :class:`QueryError` line naming the bound."""
+    fired = threading.Event()
+
+    def interrupt() -> None:
+        fired.set()
+        con.interrupt()
+
+    timer = threading.Timer(limits.timeout_s, interrupt)
+    timer.daemon = True
+    timer.start()
+    time_bound = (f"{what} was stopped at its time bound of {limits.timeout_s:g} s (QueryLimits.timeout_s); "
+                  "narrow the predicate or raise the bound")
+    try:
+        yield
+    except duckdb.InterruptException:
+        raise QueryError(time_bound) from None
+    except duckdb.OutOfMemoryException:
+        raise QueryError(f"{what} was stopped at its memory bound of {limits.memory_limit} "
+                         "(QueryLimits.memory_limit); narrow the predicate or raise the bound") from None
+    except (duckdb.Error, QueryError):
+        if fired.is_set():
+            raise QueryError(time_bound) from None
+        raise
+    finally:
+        timer.cancel()
