@@ -164,40 +164,21 @@ def goal_errors(catalog: Catalog) -> pl.DataFrame:
     ``time_to_subgoal_s`` (true sub-goal's time minus the prediction's; NaN without a gripper sub-goal)."""
     eps = rollout_episodes(catalog).select("episode_id", "path", *GROUP_COLUMNS)
     gp = catalog.goal_predictions(f"{_IN_ROLLOUTS} AND target_m IS NOT NULL",
-                                  columns=["episode_id", "step", "subgoal_index", "time_s", "weights", "means_m",
-                                           "sampled_m", "target_m", "error_m", "mean_error_m",
-                                           "best_component_error_m"])
+                                  columns=["episode_id", "step", "subgoal_index", "time_s", "error_m", "mean_error_m",
+                                           "chosen_component_error_m", "best_component_error_m"])
     cols = {"episode_id": pl.Utf8, "path": pl.Utf8, **{c: pl.Utf8 for c in GROUP_COLUMNS}, "step": pl.Int32,
             "subgoal_index": pl.Int32, "time_s": pl.Float64, "mean_error_m": pl.Float64,
             **{f"error_{n}_m": pl.Float64 for n in KEYPOINT_NAMES}, "chosen_component_error_m": pl.Float64,
             "best_component_error_m": pl.Float64, "time_to_subgoal_s": pl.Float64}
     if gp.height == 0:
         return pl.DataFrame(schema=cols)
-    sampled = gp["sampled_m"].to_numpy().reshape(-1, 4, 3)
-    target = gp["target_m"].to_numpy().reshape(-1, 4, 3)
-    chosen = _chosen_component_error(gp["means_m"], sampled, target)
     err = gp["error_m"].to_numpy().reshape(-1, 4)
     sg = catalog.subgoals(f"source = 'gripper' AND {_IN_ROLLOUTS}", columns=["episode_id", "index", "time_s"])
     sg = sg.rename({"index": "subgoal_index", "time_s": "subgoal_time_s"}).unique(["episode_id", "subgoal_index"])
-    df = gp.select("episode_id", "step", "subgoal_index", "time_s", "mean_error_m", "best_component_error_m").with_columns(
-        *(pl.Series(f"error_{n}_m", err[:, i]) for i, n in enumerate(KEYPOINT_NAMES)),
-        pl.Series("chosen_component_error_m", chosen),
-    )
+    df = gp.drop("error_m").with_columns(*(pl.Series(f"error_{n}_m", err[:, i]) for i, n in enumerate(KEYPOINT_NAMES)))
     df = df.join(eps, on="episode_id", how="inner").join(sg, on=["episode_id", "subgoal_index"], how="left")
     df = df.with_columns((pl.col("subgoal_time_s") - pl.col("time_s")).fill_null(float("nan")).alias("time_to_subgoal_s"))
     return df.select(list(cols)).cast(cols)  # type: ignore[arg-type]
-
-
-def _chosen_component_error(means_m: pl.Series, sampled: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Mean keypoint error (m) of the component nearest the sampled goal (the one it was drawn from),
-    per prediction; vectorised over the flattened (sum K, 4, 3) components."""
-    lengths = means_m.list.len().to_numpy()
-    comp = means_m.explode().to_numpy().reshape(-1, 4, 3)
-    owner = np.repeat(np.arange(len(lengths)), lengths)
-    to_sampled = np.linalg.norm(comp - sampled[owner], axis=2).mean(axis=1)
-    order = np.lexsort((to_sampled, owner))              # by prediction, nearest component first
-    first = order[np.r_[0, np.cumsum(lengths)[:-1]]]
-    return np.linalg.norm(comp[first] - target, axis=2).mean(axis=1)
 
 
 def goal_errors_long(errors: pl.DataFrame) -> pl.DataFrame:

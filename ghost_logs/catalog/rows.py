@@ -62,6 +62,7 @@ SCHEMAS: dict[str, dict[str, pl.DataType]] = {
         "log_time_ns": pl.Int64, "time_s": pl.Float64, "num_components": pl.Int32, "weights": pl.List(pl.Float64),
         "means_m": pl.List(KP), "sampled_m": KP, "target_m": KP, "target_source": pl.Utf8,
         "error_m": pl.Array(pl.Float64, 4), "mean_error_m": pl.Float64, "best_component_error_m": pl.Float64,
+        "chosen_component_error_m": pl.Float64,
         "sigma_m": pl.Float64, "nll": pl.Float64,
     },
 }
@@ -263,17 +264,21 @@ def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
     for g in goals:
         target, target_source = (g.target, "message") if g.target is not None else (
             (truth[g.subgoal_index], "subgoal") if g.subgoal_index in truth else (None, None))
-        err = best = mean = None
+        err = best = mean = chosen = None
         if target is not None:
             e = np.linalg.norm(g.sampled - target, axis=1)
             err, mean = e.tolist(), float(e.mean())
-            best = float(np.linalg.norm(g.means - target[None], axis=2).mean(axis=1).min()) if len(g.weights) else None
+            if len(g.weights):  # per component: mean keypoint error to the truth; chosen = nearest the sample
+                comp = np.linalg.norm(g.means - target[None], axis=2).mean(axis=1)
+                best = float(comp.min())
+                chosen = float(comp[np.argmin(np.linalg.norm(g.means - g.sampled[None], axis=2).mean(axis=1))])
         goal_rows.append({
             "episode_id": eid, "step": g.step, "subgoal_index": g.subgoal_index, "policy": g.policy,
             "log_time_ns": g.log_time_ns, "time_s": rel_s(g.log_time_ns), "num_components": len(g.weights),
             "weights": g.weights.tolist(), "means_m": g.means.tolist(), "sampled_m": g.sampled.tolist(),
             "target_m": None if target is None else np.asarray(target).tolist(), "target_source": target_source,
-            "error_m": err, "mean_error_m": mean, "best_component_error_m": best, "sigma_m": g.sigma_m, "nll": g.nll,
+            "error_m": err, "mean_error_m": mean, "best_component_error_m": best,
+            "chosen_component_error_m": chosen, "sigma_m": g.sigma_m, "nll": g.nll,
         })
 
     camera_rows = [

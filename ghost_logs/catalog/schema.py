@@ -11,7 +11,7 @@ index on 10^7 step rows would slow every insert. Units are in the column names;
 
 from __future__ import annotations
 
-SCHEMA_VERSION = 4  # 2: cameras.parent_frame / T_parent_optical; 3: steps in generation files; 4: unclosed recordings are incomplete rows
+SCHEMA_VERSION = 5  # 2: cameras.parent_frame / T_parent_optical; 3: steps in generation files; 4: unclosed recordings are incomplete rows; 5: goal_predictions.chosen_component_error_m
 
 # Tables filled from episode files (rows of one file are replaced together). `steps` is one of
 # them for readers, but it is stored apart: see STEPS_DDL.
@@ -123,6 +123,7 @@ DDL: dict[str, str] = {
             error_m DOUBLE[4],                 -- ||sampled - target|| per keypoint, metres
             mean_error_m DOUBLE,
             best_component_error_m DOUBLE,     -- min over components of the mean keypoint error
+            chosen_component_error_m DOUBLE,   -- the same error of the component nearest the sampled goal
             sigma_m DOUBLE,
             nll DOUBLE                         -- NaN when the writer did not know it
         )""",

@@ -162,7 +162,10 @@ def append_synthetic_episodes(workspace: str | os.PathLike[str] | Workspace, num
     sampled = target + err * np.array([1.0, 0, 0])
     means = target[:, :, None] + rng.normal(0, 0.03, (len(r), m, components, 4, 3))
     e = np.linalg.norm(sampled - target, axis=-1)
-    best = np.linalg.norm(means - target[:, :, None], axis=-1).mean(-1).min(-1)
+    comp = np.linalg.norm(means - target[:, :, None], axis=-1).mean(-1)                  # (R, m, K)
+    best = comp.min(-1)
+    nearest = np.linalg.norm(means - sampled[:, :, None], axis=-1).mean(-1).argmin(-1)
+    chosen = np.take_along_axis(comp, nearest[..., None], -1)[..., 0]
     w = rng.dirichlet(np.ones(components), len(r) * m)
     preds = pl.DataFrame({
         "episode_id": np.repeat(np.array(ids)[r], m), "step": pred_step.reshape(-1), "subgoal_index": index.reshape(-1),
@@ -172,7 +175,7 @@ def append_synthetic_episodes(workspace: str | os.PathLike[str] | Workspace, num
         "sampled_m": pl.Series(sampled.reshape(-1, 4, 3), dtype=KP),
         "target_m": pl.Series(target.reshape(-1, 4, 3), dtype=KP), "target_source": "message",
         "error_m": pl.Series(e.reshape(-1, 4), dtype=pl.Array(pl.Float64, 4)), "mean_error_m": e.reshape(-1, 4).mean(1),
-        "best_component_error_m": best.reshape(-1), "sigma_m": 0.02, "nll": float("nan"),
+        "best_component_error_m": best.reshape(-1), "chosen_component_error_m": chosen.reshape(-1), "sigma_m": 0.02, "nll": float("nan"),
     })
     con = duckdb.connect(str(ws.catalog_path))
     try:
