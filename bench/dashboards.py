@@ -7,9 +7,9 @@ outcomes and goal predictions). Then, with Streamlit's AppTest in one warm proce
 loaded, every Streamlit cache cleared before each measurement, as for a new catalog):
 
 1. each page's first render (the script run that produces the page), against 2 s;
-2. a slider step in the episode view of a real file, against 200 ms: the step fragment's work
-   (decode the one step, compose the overlays, build the timeline) and, as an upper bound, a full
-   AppTest rerun of the page (the browser reruns only the fragment);
+2. a slider step in the episode view of a real file (heatmaps on), against 200 ms: the library's
+   work (decode the one step, compose the overlays), the step fragment's rerun (what the browser
+   reruns when the slider moves), and as an upper bound a rerun of the whole page;
 3. a split preview (checked predicate, counts, preview rows), against 500 ms: the library call and
    the page's rerun after typing the predicate.
 
@@ -120,15 +120,27 @@ def bench_pages(ws: Path, repeats: int, steps: int) -> None:
             times.append(time.perf_counter() - t)
         view.close()
     print(f"  decode + overlays (heatmaps on)  {_ms(times)}  {_verdict(statistics.median(times), 'slider')}")
-    at = _fresh_app(app, episode=rollout, step="0")
-    at.run()
-    times = []
-    for k in picks[:repeats]:
-        at.slider(key="step").set_value(k)
-        t = time.perf_counter()
+    from streamlit.testing.v1 import AppTest
+
+    # What the browser reruns on a slider move: the step fragment alone (AppTest reruns whole scripts,
+    # so this script is the fragment's call on the cached episode view).
+    fragment = AppTest.from_string(
+        "from dashboards.context import catalog_version, workspace\n"
+        "from dashboards.episodes import _view, step_view\n"
+        f"ws = workspace()\nstep_view(ws, _view(str(ws.root), catalog_version(ws), {rollout!r}))\n",
+        default_timeout=120)
+    whole = _fresh_app(app, episode=rollout, step="0")
+    for name, at in (("step fragment rerun", fragment), ("whole page rerun (upper bound)", whole)):
         at.run()
-        times.append(time.perf_counter() - t)
-    print(f"  full page rerun (upper bound)    {_ms(times)}  {_verdict(statistics.median(times), 'slider')}")
+        at.toggle(key="ov_hm").set_value(True).run()
+        times = []
+        for k in picks[:repeats]:
+            at.slider(key="step").set_value(k)
+            t = time.perf_counter()
+            at.run()
+            times.append(time.perf_counter() - t)
+            assert not at.exception, [e.value for e in at.exception]
+        print(f"  {name:31s}  {_ms(times)}  {_verdict(statistics.median(times), 'slider')}")
 
 
 def bench_preview(ws: Path, repeats: int) -> None:
@@ -178,8 +190,10 @@ def main(argv: list[str] | None = None) -> int:
             ws, rollouts = build(ws, args.episodes, (w, h), args.steps)
             print(f"built {args.episodes} catalog rows ({rollouts + 2} rollouts; 4 real files {w}x{h}) "
                   f"in {time.perf_counter() - t:.1f} s")
+        print(f"load average before: {' '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
         bench_pages(ws, args.repeats, args.steps)
         bench_preview(ws, args.repeats)
+        print(f"load average after:  {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
     finally:
         if not args.keep:
             shutil.rmtree(root, ignore_errors=True)

@@ -1,6 +1,7 @@
 """The GHOST dashboard: ``ghost dashboard [-w W]`` serves this with Streamlit.
 
-One module per page under ``pages/``; every page reads the catalog through ``ghost_logs`` only.
+One module per page (``episodes``, ``splits``, ``failures``, ``runs``), each run by its script under
+``pages/``; every page reads the catalog through ``ghost_logs`` functions only.
 """
 
 from __future__ import annotations

@@ -15,20 +15,18 @@ def count_bars(df: pl.DataFrame, column: str, title: str | None = None) -> alt.C
     ).properties(height=max(60, 22 * df.height))
 
 
-def timeline(tl: pl.DataFrame, subgoals: pl.DataFrame, outcomes: pl.DataFrame, step: int,
-             confidence: bool) -> alt.LayerChart:
-    """Gripper opening (mm) and closed state over steps, sub-goals by source, outcomes, the current step."""
+def timeline(tl: pl.DataFrame, subgoals: pl.DataFrame, outcomes: pl.DataFrame, confidence: bool) -> alt.LayerChart | alt.VConcatChart:
+    """Gripper opening (mm) and closed state over steps, sub-goals by source, outcomes; with
+    ``confidence`` (tracked hands) the keypoint confidence below. Selection ``t``: the clicked step."""
     base = alt.Chart(tl.to_pandas())
     opening = base.mark_line(color="#4c78a8").encode(
         x=alt.X("step:Q", title="step"), y=alt.Y("gripper_opening_mm:Q", title="gripper opening (mm)"),
         tooltip=["step", "time_s", "gripper_opening_mm", "gripper_closed"])
     closed = base.transform_filter("datum.gripper_closed").mark_tick(color="#e45756", thickness=2).encode(
         x="step:Q", y=alt.value(4), tooltip=[alt.Tooltip("step:Q", title="closed at step")])
-    layers: list[alt.Chart] = [opening, closed]
-    if confidence and tl.height:
-        layers.append(base.mark_line(color="#72b7b2", strokeDash=[3, 2]).encode(
-            x="step:Q", y=alt.Y("conf_mm:Q", title=None), tooltip=["step", "min_keypoint_confidence"]
-        ).transform_calculate(conf_mm="datum.min_keypoint_confidence * 100"))
+    pick = alt.selection_point(name="t", fields=["step"], nearest=True, on="click")
+    targets = base.mark_point(opacity=0).encode(x="step:Q", y="gripper_opening_mm:Q").add_params(pick)
+    layers: list[alt.Chart] = [opening, closed, targets]
     if subgoals.height:
         sg = alt.Chart(subgoals.select("step", "label", "source").to_pandas())
         layers.append(sg.mark_rule(strokeWidth=2).encode(
@@ -41,16 +39,21 @@ def timeline(tl: pl.DataFrame, subgoals: pl.DataFrame, outcomes: pl.DataFrame, s
             fill=alt.Fill("success:N", scale=alt.Scale(domain=[True, False], range=["#54a24b", "#e45756"]),
                           legend=None),
             tooltip=["label", "success", "failure_reason", "step"]))
-    now = alt.Chart(pl.DataFrame({"step": [step]}).to_pandas()).mark_rule(color="black", strokeDash=[4, 4]).encode(x="step:Q")
-    return alt.layer(*layers, now).properties(height=180).resolve_scale(color="independent", shape="independent")
+    top = alt.layer(*layers).properties(height=180).resolve_scale(color="independent", shape="independent")
+    if not (confidence and tl.height):
+        return top
+    conf = base.mark_line(color="#72b7b2").encode(
+        x=alt.X("step:Q", title="step"),
+        y=alt.Y("min_keypoint_confidence:Q", title="keypoint confidence (0–1, min of 4)", scale=alt.Scale(domain=[0, 1])),
+        tooltip=["step", "min_keypoint_confidence"])
+    return alt.vconcat(top, conf.properties(height=90))
 
 
-def goal_error_over_time(df: pl.DataFrame, step: int) -> alt.LayerChart:
+def goal_error_over_time(df: pl.DataFrame) -> alt.LayerChart:
     pdf = df.to_pandas()
     line = alt.Chart(pdf).mark_line(point=True).encode(
         x=alt.X("step:Q", title="step"), y=alt.Y("mean_error_m:Q", title="goal error (m, mean over keypoints)"),
         color=alt.Color("subgoal_index:N", title="sub-goal"),
         tooltip=["step", "subgoal_index", "mean_error_m", "best_component_error_m"])
     best = alt.Chart(pdf).mark_line(strokeDash=[2, 2], color="gray").encode(x="step:Q", y="best_component_error_m:Q")
-    now = alt.Chart(pl.DataFrame({"step": [step]}).to_pandas()).mark_rule(color="black", strokeDash=[4, 4]).encode(x="step:Q")
-    return alt.layer(line, best, now).properties(height=160)
+    return alt.layer(line, best).properties(height=160)

@@ -1,50 +1,5 @@
-"""Runs: config, split and loss curves of training runs, side by side."""
+"""The Runs page; its code is in :mod:`dashboards.runs`."""
 
-from __future__ import annotations
-
-import altair as alt
-import streamlit as st
-
-from dashboards.context import header, open_catalog, show_error, workspace
-from ghost_logs.catalog import browse
-from ghost_logs.errors import GhostError
-
-
-def main() -> None:
-    ws = workspace()
-    header("Runs", ws)
-    cat = open_catalog(ws)
-    try:
-        runs = cat.runs()
-    except GhostError as exc:
-        show_error(exc)
-        return
-    if runs.height == 0:
-        st.info("No training runs in the catalog yet. Train one from a split, e.g. "
-                "`ghost train lo --split lo-train --workspace WORKSPACE`, then run `ghost index` to list it here.")
-        return
-    st.subheader(f"{runs.height} runs")
-    st.dataframe(runs.drop("config_json"), hide_index=True)
-    chosen = st.multiselect("compare runs", runs["run_id"].to_list(), default=runs["run_id"].to_list()[:3], key="runs")
-    if not chosen:
-        return
-    for col, rid in zip(st.columns(len(chosen)), chosen, strict=True):
-        row = runs.filter(runs["run_id"] == rid).row(0, named=True)
-        with col:
-            st.markdown(f"**{rid}** · {row['method'] or '?'} · split `{row['split'] or '?'}` · {row['status'] or ''}")
-            st.json(browse.run_config(row), expanded=False)
-    metrics = browse.run_metrics(ws, chosen)
-    if metrics.height == 0:
-        st.info("None of these runs has logged metrics yet (runs/<run-id>/metrics.parquet).")
-        return
-    for problem in metrics["problem"].drop_nulls().unique().to_list():
-        st.warning(problem)
-    data = metrics.drop_nulls("value")
-    chart = alt.Chart(data.to_pandas()).mark_line().encode(
-        x=alt.X("step:Q", title="training step"), y=alt.Y("value:Q", title="value (loss: unitless)"),
-        color=alt.Color("run_id:N", title="run"), tooltip=["run_id", "metric", "step", "value"],
-    ).properties(height=200).facet(facet=alt.Facet("metric:N", title=None), columns=2).resolve_scale(y="independent")
-    st.altair_chart(chart)
-
+from dashboards.runs import main
 
 main()

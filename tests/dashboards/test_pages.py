@@ -198,3 +198,13 @@ def test_runs_page_empty_and_with_runs(monkeypatch, ws, empty_ws):
     assert "3 runs" in texts(at.subheader)
     assert any("run-2" in w and "no readable metrics" in w for w in texts(at.warning))
     assert any(j.value == {"lr": 0.001} or j.proto.body == '{"lr": 0.001}' for j in at.json)
+
+
+def test_human_demo_shows_annotated_subgoals_and_confidence(monkeypatch, ws):
+    at = run_page(monkeypatch, ws, episode=episode_id(ws, "human0"), step="0")
+    assert {m.label: m.value for m in at.metric}["embodiment"] == "human-hand"
+    # write_synthetic_episode stores a human demo's sub-goals as annotations: grasp at its first transition
+    assert "next sub-goal: grasp at step 5 (annotation)" in " ".join(texts(at.caption))
+    charts = [e for e in at.main if type(e).__name__ == "UnknownElement" and e.type == "vega_lite_chart"] or \
+        at.get("vega_lite_chart")
+    assert any("keypoint confidence" in c.proto.spec for c in charts)
