@@ -19,9 +19,8 @@ Prints timings and the limits; never asserts on them.
 from __future__ import annotations
 
 import argparse
+import logging
 import os
-
-os.environ.setdefault("STREAMLIT_LOGGER_LEVEL", "error")  # AppTest runs without a server: no "no runtime" noise
 import shutil
 import statistics
 import tempfile
@@ -71,6 +70,9 @@ def _fresh_app(app: str, **query: str):  # noqa: ANN202 - AppTest
 
     st.cache_data.clear()
     st.cache_resource.clear()
+    for name in list(logging.root.manager.loggerDict):  # AppTest runs without a server: no "no runtime" noise
+        if name.startswith("streamlit"):
+            logging.getLogger(name).setLevel(logging.ERROR)
     at = AppTest.from_file(app, default_timeout=120)
     for k, v in query.items():
         at.query_params[k] = v
