@@ -72,17 +72,19 @@ def episode_list(ws) -> str | None:
         return None
     table = _table(str(ws.root), version, filters(values, lengths))
     st.subheader(f"{table.height} episodes")
-    counts = browse.facet_counts(table, ("task", "kind", "embodiment", "status", "outcome"))
-    for col, (facet, df) in zip(st.columns(len(counts)), counts.items(), strict=True):
-        with col:
-            st.caption(facet)
-            st.dataframe(df.rename({"value": facet}), hide_index=True, height=min(35 * (df.height + 1) + 3, 220))
-    shown = table.select("path", "status", "kind", "embodiment", "task", "variant", "policy", "outcome",
-                         "steps_completed", "steps_total", "num_steps", "duration_s", "recorded_at", "reason",
-                         "episode_id")
-    event = st.dataframe(shown, hide_index=True, on_select="rerun", selection_mode="single-row", key="table",
-                         column_config={"duration_s": st.column_config.NumberColumn("duration (s)", format="%.1f"),
-                                        "num_steps": st.column_config.NumberColumn("steps")})
+    # With an episode open, the list folds away so the episode view is what the page shows first.
+    with st.expander("episode list and facet counts", expanded=not st.query_params.get("episode")):
+        counts = browse.facet_counts(table, ("task", "kind", "embodiment", "status", "outcome"))
+        for col, (facet, df) in zip(st.columns(len(counts)), counts.items(), strict=True):
+            with col:
+                st.caption(facet)
+                st.dataframe(df.rename({"value": facet}), hide_index=True, height=min(35 * (df.height + 1) + 3, 220))
+        shown = table.select("path", "status", "kind", "embodiment", "task", "variant", "policy", "outcome",
+                             "steps_completed", "steps_total", "num_steps", "duration_s", "recorded_at", "reason",
+                             "episode_id")
+        event = st.dataframe(shown, hide_index=True, on_select="rerun", selection_mode="single-row", key="table",
+                             column_config={"duration_s": st.column_config.NumberColumn("duration (s)", format="%.1f"),
+                                            "num_steps": st.column_config.NumberColumn("steps")})
     url = st.query_params.get("episode")
     if url != st.session_state.get("_url_episode"):  # a link or a typed URL: the selection follows it
         st.session_state["_url_episode"] = url

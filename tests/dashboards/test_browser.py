@@ -73,7 +73,16 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
                 assert not missing, f"{name}: {missing} not on the page"
                 exceptions = page.locator("[data-testid='stException']")
                 assert exceptions.count() == 0, f"{name}: {exceptions.first.inner_text()}"
+            # click-through: the first failing rollout behind the default bar opens at its failing step
+            page.goto(f"http://127.0.0.1:{port}/failures", wait_until="domcontentloaded", timeout=60_000)
+            link = page.get_by_role("link", name="step 10 missed grasp").first
+            link.wait_for(timeout=60_000)
+            link.click()
+            page.get_by_text("step 10 · t = 0.67 s · next sub-goal: grasp at step 10 (gripper)").first.wait_for(
+                timeout=60_000)
+            page.screenshot(path=str(shots / "click-through.png"))
+            assert page.locator("[data-testid='stException']").count() == 0
             assert not js_errors, js_errors
         finally:
             browser.close()
-    assert sorted(p.name for p in shots.iterdir()) == sorted(f"{n}.png" for n, _, _ in pages)
+    assert sorted(p.name for p in shots.iterdir()) == sorted([f"{n}.png" for n, _, _ in pages] + ["click-through.png"])
