@@ -81,6 +81,10 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
             page.get_by_text("step 10 · t = 0.67 s · next sub-goal: grasp at step 10 (gripper)").first.wait_for(
                 timeout=60_000)
             page.screenshot(path=str(shots / "click-through.png"))
+            # play advances the step (the step fragment reruns itself)
+            page.get_by_text("play", exact=True).click()
+            page.get_by_text("step 3 · t = 0.20 s").first.wait_for(timeout=60_000)  # 10 -> wraps to 0 -> 3
+            page.get_by_text("play", exact=True).click()
             assert page.locator("[data-testid='stException']").count() == 0
             assert not js_errors, js_errors
         finally:
