@@ -18,7 +18,7 @@ from ghost_logs.errors import GhostError
 
 
 def workspace() -> Workspace:
-    parser = argparse.ArgumentParser(add_help=False)
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     parser.add_argument("--workspace", "-w")
     args, _ = parser.parse_known_args(sys.argv[1:])
     root = args.workspace or os.environ.get("GHOST_WORKSPACE") or default_workspace()

@@ -265,12 +265,13 @@ def rrd_export(view: EpisodeView) -> None:
 
     if st.button("Export .rrd for Rerun", key="rrd"):
         try:
-            out = Path(tempfile.mkdtemp(prefix="ghost-rrd-")) / f"{view.path.stem}.rrd"
-            export_rrd(view.path, out, annotations=sidecar_annotations(view.path))
-            st.session_state["rrd"] = (view.episode_id, out.read_bytes(), out.name)
+            with tempfile.TemporaryDirectory(prefix="ghost-rrd-") as tmp:  # nothing left in the workspace
+                out = Path(tmp) / f"{view.path.stem}.rrd"
+                export_rrd(view.path, out, annotations=sidecar_annotations(view.path))
+                st.session_state["_rrd_export"] = (view.episode_id, out.read_bytes(), out.name)
         except GhostError as exc:
             show_error(exc)
-    got = st.session_state.get("rrd")
+    got = st.session_state.get("_rrd_export")
     if got and got[0] == view.episode_id:
         st.download_button(f"download {got[2]} ({len(got[1]) / 1e6:.1f} MB)", got[1], file_name=got[2], key="rrd_dl")
         st.caption(f"open it with `rerun {got[2]}`, or write it yourself: `ghost logs view {view.row['path']}`")

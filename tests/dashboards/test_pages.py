@@ -59,6 +59,7 @@ def test_episodes_counts_and_facets(monkeypatch, ws):
     assert f"{NUM_HUMAN} episodes" in texts(at.subheader)
     outcomes = dict(frame_of(at, "outcome").iter_rows())
     assert outcomes == {"success": NUM_HUMAN}
+    assert not at.exception
 
 
 def test_episode_view_of_a_rollout_opens_at_the_linked_step(monkeypatch, ws):
@@ -121,6 +122,7 @@ def test_annotation_add_move_remove_refreshes_the_catalog(monkeypatch, ws):
     assert annotations() == []
     at.button(key="ann_rm").click().run()  # nothing left to remove: the library's one-line error
     assert any("no annotation at step 6" in e for e in texts(at.error))
+    assert not at.exception
 
 
 # ------------------------------------------------------------------------ Splits
@@ -146,6 +148,7 @@ def test_split_preview_counts_refusals_and_save(monkeypatch, ws):
     assert listed.filter(name="ghost-rollouts")["total"].to_list() == [ghost]
     at.button(key="check").click().run()
     assert any(f"all {ghost} episode files unchanged" in s for s in texts(at.success))
+    assert not at.exception
 
 
 # ------------------------------------------------------------------------ Failure analysis
@@ -178,6 +181,7 @@ def test_failure_drill_down_links_to_the_failing_step(monkeypatch, ws):
         at.get("page_link")
     assert len(links) == n
     assert "step 10 missed grasp" in links[0].proto.label
+    assert not at.exception
 
 
 def test_failure_analysis_without_rollouts(monkeypatch, empty_ws):
@@ -208,3 +212,12 @@ def test_human_demo_shows_annotated_subgoals_and_confidence(monkeypatch, ws):
     charts = [e for e in at.main if type(e).__name__ == "UnknownElement" and e.type == "vega_lite_chart"] or \
         at.get("vega_lite_chart")
     assert any("keypoint confidence" in c.proto.spec for c in charts)
+
+
+def test_rrd_export_offers_the_recording_and_writes_nothing_in_the_workspace(monkeypatch, ws):
+    before = sorted(p.relative_to(ws) for p in ws.rglob("*"))
+    at = run_page(monkeypatch, ws, episode=episode_id(ws, "rollout-ghost-mug-in-bin-100"))
+    at.button(key="rrd").click().run()
+    assert not at.exception and not at.error
+    assert any("rerun rollout-ghost-mug-in-bin-100.rrd" in c for c in texts(at.caption))
+    assert sorted(p.relative_to(ws) for p in ws.rglob("*")) == before
