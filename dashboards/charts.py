@@ -52,8 +52,8 @@ def timeline(tl: pl.DataFrame, subgoals: pl.DataFrame, outcomes: pl.DataFrame, c
 def goal_error_over_time(df: pl.DataFrame) -> alt.LayerChart:
     pdf = df.to_pandas()
     line = alt.Chart(pdf).mark_line(point=True).encode(
-        x=alt.X("step:Q", title="step"), y=alt.Y("mean_error_m:Q", title="goal error (m, mean over keypoints)"),
+        x=alt.X("step:Q", title="step"), y=alt.Y("mean_error_m:Q", title="goal error (m)"),
         color=alt.Color("subgoal_index:N", title="sub-goal"),
         tooltip=["step", "subgoal_index", "mean_error_m", "best_component_error_m"])
     best = alt.Chart(pdf).mark_line(strokeDash=[2, 2], color="gray").encode(x="step:Q", y="best_component_error_m:Q")
-    return alt.layer(line, best).properties(height=160)
+    return alt.layer(line, best).properties(height=160, title="mean keypoint error of the sampled goal; dashed: best component")
