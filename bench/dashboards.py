@@ -105,7 +105,7 @@ def bench_pages(ws: Path, repeats: int, steps: int) -> None:
             t = time.perf_counter()
             at.run()
             times.append(time.perf_counter() - t)
-            assert not at.exception, [e.value for e in at.exception]
+            assert not at.exception and not at.error, [e.value for e in [*at.exception, *at.error]]
         print(f"  {name:17s} {_ms(times)}  {_verdict(statistics.median(times), 'render')}")
 
     print(f"== slider step in the episode view (real file, {steps} steps, 3 cameras incl. wrist)")
