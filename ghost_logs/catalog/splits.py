@@ -160,13 +160,15 @@ def create_split(
     catalog: Catalog | None = None,
     reindex: bool = False,
     notify: Callable[[str], None] | None = None,
+    check_files: bool = True,
 ) -> Split:
     """Freeze the ``ok`` episodes matching ``where`` into ``splits/<name>.json`` (atomic write).
 
     The split pins what the catalog says about each file (size, mtime, hashes), so the catalog must
     be current for them: when a matching file (or its sidecars) changed or vanished since the last
     ``ghost index``, this refuses — or, with ``reindex``, indexes the workspace first and says so
-    through ``notify`` — so that a fresh split always passes :func:`check_split`.
+    through ``notify`` — so that a fresh split always passes :func:`check_split`. ``check_files=False``
+    skips that check, for synthetic catalogs that have no files (benchmarks).
     """
     ws = Workspace.of(workspace)
     path = split_path(ws, name)
@@ -180,7 +182,7 @@ def create_split(
         check_predicate(where, "episodes")
     pred = f"status = 'ok' AND ({where})" if where and where.strip() else "status = 'ok'"
     df, meta = _matching(ws, catalog, pred, params)
-    stale = _stale(ws, df)
+    stale = _stale(ws, df) if check_files else []
     if stale and not reindex:
         raise CatalogError(
             f"split {name!r}: the catalog is stale for {len(stale)} of the files it would freeze "
@@ -204,13 +206,6 @@ def create_split(
          "split": parts[r["episode_id"]]}
         for r in rows
     ]
-
-    def count(key: str) -> dict[str, dict[str, int]]:
-        c: dict[str, Counter[str]] = {}
-        for e in episodes:
-            c.setdefault(str(e[key]), Counter())[e["split"]] += 1
-        return {k: {"train": v["train"], "val": v["val"]} for k, v in sorted(c.items())}
-
     data = {
         "format": FORMAT,
         "name": name,
@@ -223,13 +218,24 @@ def create_split(
         "catalog": {"schema_version": int(meta.get("schema_version", SCHEMA_VERSION)),
                     "updated_at": meta.get("updated_at", ""), "software_version": meta.get("software_version", "")},
         "software_version": _software_version(),
-        "counts": {"total": len(episodes), "train": sum(e["split"] == "train" for e in episodes),
-                   "val": sum(e["split"] == "val" for e in episodes), "by_task": count("task"),
-                   "by_embodiment": count("embodiment")},
+        "counts": _counts(episodes),
         "episodes": episodes,
     }
     atomic_write_text(path, split_json_text(data))
     return Split(name, data, path)
+
+
+def _counts(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """Train/val counts in total, per task and per embodiment."""
+    def count(key: str) -> dict[str, dict[str, int]]:
+        c: dict[str, Counter[str]] = {}
+        for e in episodes:
+            c.setdefault(str(e[key]), Counter())[e["split"]] += 1
+        return {k: {"train": v["train"], "val": v["val"]} for k, v in sorted(c.items())}
+
+    return {"total": len(episodes), "train": sum(e["split"] == "train" for e in episodes),
+            "val": sum(e["split"] == "val" for e in episodes), "by_task": count("task"),
+            "by_embodiment": count("embodiment")}
 
 
 def _matching(ws: Workspace, catalog: Catalog | None, pred: str, params: Mapping[str, Any] | None) -> tuple[Any, dict[str, str]]:

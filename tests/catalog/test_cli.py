@@ -265,3 +265,36 @@ def test_full_reindex_reports_external_paths_it_drops(ws, tmp_path, capsys):
     capsys.readouterr()
     assert main(["index", "-w", w, "--full", "-q"]) == 0
     assert "1 removed" in capsys.readouterr().out
+
+
+def test_summaries_run_within_the_query_bounds(tmp_path):
+    from ghost_logs.catalog.bounds import QueryLimits
+    from ghost_logs.catalog.catalog import Catalog
+    from ghost_logs.errors import QueryError
+    from ghost_logs.testing.catalog import synthetic_catalog
+
+    synthetic_catalog(tmp_path, 40, seed=2)
+    slow = ("(SELECT count(*) FROM episodes a, episodes b, episodes c, episodes d, episodes e, episodes f "
+            "WHERE a.num_steps + b.num_steps + c.num_steps + d.num_steps + e.num_steps + f.num_steps >= 0) > 0")
+    with Catalog(tmp_path, limits=QueryLimits(timeout_s=0.5)) as cat:
+        with pytest.raises(QueryError, match=r"summary of 'episodes'.*time bound of 0.5 s"):
+            cat.summary("task", slow)
+        assert cat.summary("task").height > 1  # usable afterwards
+    with Catalog(tmp_path, limits=QueryLimits(max_rows=3)) as cat:
+        with pytest.raises(QueryError, match="more than 3 groups"):
+            cat.summary("path")
+        with pytest.raises(QueryError, match="would build"):  # the static bounds of a predicate apply too
+            cat.summary("task", "length(repeat(task, 100000000)) > 0")
+
+
+def test_a_plugin_that_fails_to_load_warns_and_a_missing_one_is_silent(monkeypatch, capsys):
+    from importlib.metadata import EntryPoint
+
+    import ghost_logs.cli.main as cli_main
+
+    eps = [EntryPoint("absent", "package_not_installed_here.cli:register", "ghost.commands"),
+           EntryPoint("broken", "ghost_logs.cli.common:no_such_register", "ghost.commands")]
+    monkeypatch.setattr(cli_main, "entry_points", lambda group: eps)
+    assert main(["split", "list", "-w", "/nonexistent-ws"]) == 2  # the built-in commands still work
+    err = capsys.readouterr().err
+    assert "'broken'" in err and "failed to load" in err and "absent" not in err
