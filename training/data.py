@@ -1,0 +1,262 @@
+"""Datasets from split manifests: π_hi samples (observation at t -> next sub-goal) and π_lo / DP
+samples (observation horizon 2, action chunk 16, heatmaps of the current sub-goal).
+
+Episodes come from a split only (:func:`split_episodes` refuses a missing or changed one); their
+sub-goals from the catalog (gripper sub-goals for robot episodes, annotations for human ones);
+frames from the frame cache. A dataset key is ``(sample index, augmentation seed)`` so every
+random choice is a function of the key: runs resume exactly and DDP ranks agree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ghost_logs import geometry as geo
+from ghost_logs.errors import TrainingError
+from training.augment import GripperNoiseConfig, ImageAugConfig, crop_resize, noisy_gripper, photometric
+from training.frame_cache import CachedEpisode, load_cached
+from training.preprocess import PreprocessConfig, embodiment_id, gripper_state, heatmaps_for, patch_points
+from training.text import InstructionCache
+
+
+@dataclass
+class EpisodeEntry:
+    episode_id: str
+    path: Path
+    sha256: str
+    task: str
+    embodiment: str
+    kind: str
+    instruction: str
+    part: str                       # train | val
+    num_steps: int
+    subgoal_steps: np.ndarray       # (S,) int, increasing
+    subgoal_keypoints: np.ndarray   # (S, 4, 3) m
+    subgoal_labels: list[str] = field(default_factory=list)
+
+    @property
+    def is_robot(self) -> bool:
+        return embodiment_id(self.embodiment, self.kind) == 0
+
+    def next_subgoal(self, t: int) -> int | None:
+        """Index of the first sub-goal strictly after step ``t`` (None after the last)."""
+        i = int(np.searchsorted(self.subgoal_steps, t, side="right"))
+        return i if i < len(self.subgoal_steps) else None
+
+
+def split_episodes(workspace: Path | str, split_name: str) -> tuple[object, list[EpisodeEntry]]:
+    """The split (checked unchanged) and its episodes with sub-goals; a clear error otherwise."""
+    from ghost_logs.catalog.catalog import Catalog
+    from ghost_logs.catalog.splits import require_split
+    from ghost_logs.catalog.workspace import Workspace
+
+    ws = Workspace.of(workspace)
+    split = require_split(ws, split_name)
+    ids = [e["episode_id"] for e in split.episodes]
+    with Catalog(ws) as cat:
+        eps = cat.episodes("episode_id IN (SELECT unnest($ids))", {"ids": ids},
+                           columns=["episode_id", "instruction", "annotations_sha256", "sha256"])
+        sgs = cat.subgoals("episode_id IN (SELECT unnest($ids))", {"ids": ids})
+    info = {r["episode_id"]: r for r in eps.to_dicts()}
+    by_ep: dict[str, list[dict]] = {}
+    for r in sgs.to_dicts():
+        by_ep.setdefault(r["episode_id"], []).append(r)
+    out = []
+    for e in split.episodes:
+        row = info.get(e["episode_id"])
+        if row is None or row["sha256"] != e["sha256"] or row["annotations_sha256"] != e.get("annotations_sha256"):
+            raise TrainingError(f"split {split_name!r}: episode {e['path']} is not in the catalog as frozen; run `ghost index -w {ws.root}`")
+        human = embodiment_id(e["embodiment"], e["kind"]) == 1
+        rows = [r for r in by_ep.get(e["episode_id"], []) if r["source"] == ("annotation" if human else "gripper")]
+        rows.sort(key=lambda r: r["step"])
+        out.append(EpisodeEntry(
+            e["episode_id"], ws.resolve(e["path"]), e["sha256"], e["task"], e["embodiment"], e["kind"],
+            row["instruction"] or "", e["split"], int(e["num_steps"]),
+            np.array([r["step"] for r in rows], dtype=np.int64),
+            np.array([r["keypoints_m"] for r in rows], dtype=np.float64).reshape(-1, 4, 3),
+            [r["label"] for r in rows],
+        ))
+    return split, out
+
+
+def cache_root(workspace: Path | str) -> Path:
+    return Path(workspace) / "cache" / "frames"
+
+
+def _rgb_tensor(img: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 -> (3, H, W) float32 0..1."""
+    return np.ascontiguousarray(img.transpose(2, 0, 1), dtype=np.float32) / 255.0
+
+
+class _Base(torch.utils.data.Dataset):
+    def __init__(self, episodes: list[EpisodeEntry], pre: PreprocessConfig, workspace: Path | str,
+                 cams_needed: tuple[str, ...], progress: bool = True) -> None:
+        from tqdm import tqdm
+
+        self.episodes = episodes
+        self.pre = pre
+        self.cache: list[CachedEpisode] = []
+        root = cache_root(workspace)
+        for ep in tqdm(episodes, desc="frame cache", disable=not progress, leave=False):
+            self.cache.append(load_cached(root, ep.path, ep.sha256, pre.image_hw, cams_needed))
+        texts = sorted({ep.instruction for ep in episodes})
+        table = InstructionCache(Path(workspace) / "cache").get(texts) if texts else np.zeros((0, 384), np.float32)
+        self.instruction_emb = {t: table[i] for i, t in enumerate(texts)}
+        self.samples: np.ndarray = np.zeros((0, 2), dtype=np.int64)
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    @staticmethod
+    def _key(key: int | tuple[int, int | None]) -> tuple[int, np.random.Generator | None]:
+        if isinstance(key, tuple | list):
+            i, seed = key
+            return int(i), None if seed is None else np.random.default_rng(int(seed))
+        return int(key), None
+
+
+@dataclass(frozen=True)
+class HiDataConfig:
+    stride: int = 1                         # use every stride-th step of each episode
+    image_aug: ImageAugConfig = field(default_factory=ImageAugConfig)
+    gripper_noise: GripperNoiseConfig = field(default_factory=GripperNoiseConfig)
+    waypoints: int = 10                     # MimicPlay: future grasp-centre waypoints ...
+    waypoint_every: int = 7                 # ... every this many steps
+
+
+class HiDataset(_Base):
+    """π_hi samples. Item keys (numpy, collated to tensors):
+
+    ``rgb`` (N, 3, H, W) float32 0..1; ``patch_xyz`` (N, P, 3) m world; ``patch_valid`` (N, P) bool;
+    ``gripper`` (10,); ``instruction_emb`` (384,); ``embodiment`` () int64; ``target`` (4, 3) m;
+    ``waypoints`` (10, 3) m future grasp centres; ``episode`` (), ``step`` (), ``subgoal_index`` ().
+    """
+
+    def __init__(self, episodes: list[EpisodeEntry], pre: PreprocessConfig, workspace: Path | str,
+                 data: HiDataConfig = HiDataConfig(), progress: bool = True) -> None:
+        super().__init__(episodes, pre, workspace, pre.cameras, progress)
+        self.data = data
+        for ep, c in zip(episodes, self.cache, strict=True):
+            missing = [cam for cam in pre.depth_cameras if not c.has_depth[cam]]
+            if missing:
+                raise TrainingError(f"{ep.path}: camera {missing[0]!r} has no depth; π_hi unprojects patch centres "
+                                    f"with depth (cameras {list(pre.depth_cameras)}); drop it from the config's cameras")
+        rows = []
+        for e, ep in enumerate(episodes):
+            last = int(ep.subgoal_steps[-1]) if len(ep.subgoal_steps) else -1
+            rows += [(e, t) for t in range(0, min(last, ep.num_steps), data.stride)]
+        self.samples = np.array(rows, dtype=np.int64).reshape(-1, 2)
+
+    def __getitem__(self, key: int | tuple[int, int | None]) -> dict[str, np.ndarray]:
+        i, rng = self._key(key)
+        e, t = (int(x) for x in self.samples[i])
+        ep, c = self.episodes[e], self.cache[e]
+        g = ep.next_subgoal(t)
+        rgb, xyz, valid = [], [], []
+        for cam in self.pre.cameras:
+            img, depth, calib = np.asarray(c.rgb[cam][t]), np.asarray(c.depth_mm[cam][t]), c.calib(cam, t)
+            if rng is not None:
+                if rng.random() < self.data.image_aug.crop_p:
+                    img, depth, calib = crop_resize(img, depth, calib, rng, self.data.image_aug.crop_scale)
+                img = photometric(img, rng, self.data.image_aug)
+            pts, ok = patch_points(depth, calib, self.pre)
+            rgb.append(_rgb_tensor(img))
+            xyz.append(pts.astype(np.float32))
+            valid.append(ok)
+        grip = gripper_state(c.keypoints[t])
+        if rng is not None:
+            grip = noisy_gripper(grip, rng, self.data.gripper_noise)
+        n = c.num_steps
+        future = [min(t + self.data.waypoint_every * (k + 1), n - 1) for k in range(self.data.waypoints)]
+        return {
+            "rgb": np.stack(rgb), "patch_xyz": np.stack(xyz), "patch_valid": np.stack(valid),
+            "gripper": grip.astype(np.float32), "instruction_emb": self.instruction_emb[ep.instruction],
+            "embodiment": np.int64(embodiment_id(ep.embodiment, ep.kind)),
+            "target": ep.subgoal_keypoints[g].astype(np.float32),
+            "waypoints": c.keypoints[future, 3].astype(np.float32),
+            "episode": np.int64(e), "step": np.int64(t), "subgoal_index": np.int64(g),
+        }
+
+
+@dataclass(frozen=True)
+class LoDataConfig:
+    obs_horizon: int = 2
+    chunk: int = 16
+    stride: int = 1
+    image_aug: ImageAugConfig = field(default_factory=lambda: ImageAugConfig(crop_p=0.0, grayscale_p=0.0, blur_p=0.0))
+
+
+class LoDataset(_Base):
+    """π_lo / DP samples in the batch format of the policies (robot episodes only):
+
+    ``rgb`` (To, N, 3, H, W); ``heatmaps`` (To, N, 3, H, W) of the current sub-goal (the next one
+    after t) in each camera's pose at that frame; ``state`` (To, 10) proprio (ee position, 6D
+    rotation, opening); ``instruction_emb`` (384,); ``action`` (16, 10); ``action_is_pad`` (16,).
+    """
+
+    def __init__(self, episodes: list[EpisodeEntry], pre: PreprocessConfig, workspace: Path | str,
+                 data: LoDataConfig = LoDataConfig(), progress: bool = True) -> None:
+        robot = [ep for ep in episodes if ep.is_robot]
+        if not robot:
+            raise TrainingError("the split has no robot episodes; π_lo and DP learn from robot actions — "
+                                "make a split with kind = 'teleop' episodes")
+        super().__init__(robot, pre, workspace, pre.cameras, progress)
+        self.data = data
+        for ep, c in zip(robot, self.cache, strict=True):
+            if c.action is None or not np.isfinite(c.action).all():
+                raise TrainingError(f"{ep.path}: has no (or incomplete) /action; π_lo needs actions at every step")
+        rows = [(e, t) for e, ep in enumerate(robot) for t in range(0, ep.num_steps - 1, data.stride)]
+        self.samples = np.array(rows, dtype=np.int64).reshape(-1, 2)
+
+    def stats(self) -> dict[str, torch.Tensor]:
+        """Min-max normalisation statistics of actions and proprio over the dataset's episodes."""
+        acts = np.concatenate([c.action for c in self.cache])
+        states = np.concatenate([proprio(c) for c in self.cache])
+        return {"action_min": torch.tensor(acts.min(0), dtype=torch.float32),
+                "action_max": torch.tensor(acts.max(0), dtype=torch.float32),
+                "state_min": torch.tensor(states.min(0), dtype=torch.float32),
+                "state_max": torch.tensor(states.max(0), dtype=torch.float32)}
+
+    def __getitem__(self, key: int | tuple[int, int | None]) -> dict[str, np.ndarray]:
+        i, rng = self._key(key)
+        e, t = (int(x) for x in self.samples[i])
+        ep, c = self.episodes[e], self.cache[e]
+        g = ep.next_subgoal(t)
+        goal = ep.subgoal_keypoints[len(ep.subgoal_steps) - 1 if g is None else g]
+        obs_t = [max(0, t - self.data.obs_horizon + 1 + k) for k in range(self.data.obs_horizon)]
+        rgb = np.zeros((len(obs_t), len(self.pre.cameras), 3, *self.pre.image_hw), np.float32)
+        heat = np.zeros_like(rgb)
+        for a, s in enumerate(obs_t):
+            for b, cam in enumerate(self.pre.cameras):
+                img = np.asarray(c.rgb[cam][s])
+                if rng is not None:
+                    img = photometric(img, rng, self.data.image_aug)
+                rgb[a, b] = _rgb_tensor(img)
+                heat[a, b] = heatmaps_for(goal, c.calib(cam, s), self.pre.image_hw)
+        n = c.num_steps
+        idx = np.arange(t, t + self.data.chunk)
+        pad = idx >= n
+        act = c.action[np.minimum(idx, n - 1)].astype(np.float32)
+        return {"rgb": rgb, "heatmaps": heat, "state": proprio(c)[obs_t].astype(np.float32),
+                "instruction_emb": self.instruction_emb[ep.instruction], "action": act, "action_is_pad": pad,
+                "goal": goal.astype(np.float32), "episode": np.int64(e), "step": np.int64(t)}
+
+
+def proprio(c: CachedEpisode) -> np.ndarray:
+    """(T, 10) proprio of a robot episode from its gripper keypoints: ee position, 6D rotation, opening."""
+    return np.stack([gripper_state(kp) for kp in c.keypoints])
+
+
+def collate(items: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(np.stack([it[k] for it in items])) for k in items[0]}
+
+
+def rotation_error_deg(r6_a: np.ndarray, r6_b: np.ndarray) -> np.ndarray:
+    """Angle (...,) in degrees between 6D rotations (..., 6) (ghost_logs.geometry's convention)."""
+    Ra, Rb = geo.matrix_from_rotation_6d(r6_a), geo.matrix_from_rotation_6d(r6_b)
+    cos = (np.trace(np.swapaxes(Ra, -1, -2) @ Rb, axis1=-2, axis2=-1) - 1) / 2
+    return np.rad2deg(np.arccos(np.clip(cos, -1, 1)))

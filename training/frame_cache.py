@@ -1,0 +1,143 @@
+"""Frame cache: each episode's frames decoded and resized once, stored as memory-mapped ``.npy``.
+
+Layout: ``<workspace>/cache/frames/<sha256[:24]>/<H>x<W>/`` with ``<cam>_rgb.npy`` (T, H, W, 3)
+uint8, ``<cam>_depth.npy`` (T, H, W) uint16 (cameras with depth), ``<cam>_pose.npy`` (T, 4, 4)
+world poses (cameras on the gripper move), ``calib.json`` and ``small.npz`` (keypoints, gripper,
+actions), and ``done.json`` written last. The key is the episode's content hash, so a changed file
+gets a new entry and never reads a stale one; the size is in the path, so a changed resize too.
+An entry is built in a temporary folder and renamed into place, so a crash or a concurrent
+builder (another DDP rank) never leaves a half-written entry that looks complete.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ghost_logs.errors import TrainingError
+from training.preprocess import CameraCalib, calib_at_size, resize_depth, resize_rgb
+
+CACHE_VERSION = 1
+
+
+@dataclass
+class CachedEpisode:
+    """Memory-mapped frames of one episode at one size, and its small per-step arrays."""
+
+    root: Path
+    rgb: dict[str, np.ndarray]        # cam -> (T, H, W, 3) uint8 memmap
+    depth_mm: dict[str, np.ndarray]   # cam -> (T, H, W) uint16 memmap
+    poses: dict[str, np.ndarray]      # cam -> (T, 4, 4) float64 world pose of the optical frame
+    K: dict[str, np.ndarray]          # cam -> (3, 3) intrinsics at the cached size
+    has_depth: dict[str, bool]
+    keypoints: np.ndarray             # (T, 4, 3) m
+    gripper_opening_m: np.ndarray     # (T,)
+    action: np.ndarray | None         # (T, 10) or None (human episodes)
+
+    @property
+    def num_steps(self) -> int:
+        return len(self.keypoints)
+
+    def calib(self, cam: str, t: int) -> CameraCalib:
+        return CameraCalib(self.K[cam], self.poses[cam][t], self.has_depth[cam])
+
+
+def entry_dir(cache_root: Path, sha256: str, hw: tuple[int, int]) -> Path:
+    return cache_root / sha256[:24] / f"{hw[0]}x{hw[1]}"
+
+
+def open_entry(d: Path, cams: tuple[str, ...]) -> CachedEpisode | None:
+    """The cached entry, or None when it is absent, unfinished or lacks a camera."""
+    done = d / "done.json"
+    if not done.is_file():
+        return None
+    try:
+        meta = json.loads(done.read_text())
+    except (OSError, ValueError):
+        return None
+    if meta.get("version") != CACHE_VERSION or not set(cams) <= set(meta["cameras"]):
+        return None
+    calib = json.loads((d / "calib.json").read_text())
+    small = np.load(d / "small.npz")
+    rgb = {c: np.load(d / f"{c}_rgb.npy", mmap_mode="r") for c in cams}
+    depth = {c: np.load(d / f"{c}_depth.npy", mmap_mode="r") for c in cams if calib[c]["has_depth"]}
+    poses = {c: np.load(d / f"{c}_pose.npy") for c in cams}
+    return CachedEpisode(
+        d, rgb, depth, poses, {c: np.asarray(calib[c]["K"]) for c in cams}, {c: bool(calib[c]["has_depth"]) for c in cams},
+        small["keypoints"], small["gripper_opening_m"], small["action"] if "action" in small.files else None,
+    )
+
+
+def build_entry(episode_path: Path, d: Path, hw: tuple[int, int]) -> None:
+    """Decode every frame of the episode once, resize, and write the entry (atomic rename)."""
+    from ghost_logs.log.reader import EpisodeReader
+
+    tmp = d.parent / f".tmp-{d.name}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+    tmp.mkdir(parents=True)
+    try:
+        with EpisodeReader(episode_path) as r:
+            n = r.num_steps
+            cams = sorted(c for c, spec in r.cameras.items())
+            rgb = {c: np.lib.format.open_memmap(tmp / f"{c}_rgb.npy", "w+", np.uint8, (n, hw[0], hw[1], 3)) for c in cams}
+            depth = {c: np.lib.format.open_memmap(tmp / f"{c}_depth.npy", "w+", np.uint16, (n, hw[0], hw[1]))
+                     for c in cams if r.cameras[c].has_depth}
+            poses = {c: np.tile(np.eye(4), (n, 1, 1)) for c in cams}
+            seen = np.zeros(n, dtype=bool)
+            for step in r.iter_steps():
+                k = step.index
+                seen[k] = True
+                for c in cams:
+                    if c not in step.color:
+                        raise TrainingError(f"{episode_path}: step {k} has no image of camera {c!r}")
+                    rgb[c][k] = resize_rgb(step.color[c], hw)
+                    if c in depth:
+                        depth[c][k] = resize_depth(step.depth_mm[c], hw)
+                    if c in step.camera_poses:
+                        poses[c][k] = step.camera_poses[c]
+            if not seen.all():
+                raise TrainingError(f"{episode_path}: steps {np.flatnonzero(~seen)[:5].tolist()} are missing; check the file")
+            traj = r.trajectory()
+            calib = {}
+            for c in cams:
+                spec = r.cameras[c]
+                cc = calib_at_size(spec.K, spec.width, spec.height, np.eye(4), hw, spec.has_depth)
+                calib[c] = {"K": cc.K.tolist(), "has_depth": spec.has_depth, "fixed": spec.fixed}
+        for arr in (*rgb.values(), *depth.values()):
+            arr.flush()
+        del rgb, depth
+        for c, p in poses.items():
+            np.save(tmp / f"{c}_pose.npy", p)
+        (tmp / "calib.json").write_text(json.dumps(calib))
+        small = {"keypoints": traj["keypoints"], "gripper_opening_m": traj["gripper_opening_m"]}
+        if traj["action"] is not None:
+            small["action"] = traj["action"]
+        np.savez(tmp / "small.npz", **small)
+        (tmp / "done.json").write_text(json.dumps({"version": CACHE_VERSION, "cameras": cams, "source": str(episode_path)}))
+        try:
+            os.rename(tmp, d)
+        except OSError:
+            if not (d / "done.json").is_file():  # someone else's complete entry won the race: fine
+                raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def load_cached(cache_root: Path, episode_path: Path, sha256: str, hw: tuple[int, int], cams: tuple[str, ...]) -> CachedEpisode:
+    """The episode's entry at size ``hw``, building it first when absent."""
+    d = entry_dir(cache_root, sha256, hw)
+    entry = open_entry(d, cams)
+    if entry is None:
+        if d.exists():  # unfinished or of another cache version: rebuild
+            shutil.rmtree(d, ignore_errors=True)
+        d.parent.mkdir(parents=True, exist_ok=True)
+        build_entry(episode_path, d, hw)
+        entry = open_entry(d, cams)
+        if entry is None:
+            raise TrainingError(f"{episode_path}: has no camera among {list(cams)} to cache; check the policy's cameras")
+    return entry
