@@ -1,0 +1,1 @@
+"""One folder per policy: ``hi``, ``lo``, ``dp``, ``mimicplay`` (``config.py`` + ``model.py`` each)."""
