@@ -212,14 +212,11 @@ class LoDataset(_Base):
         rows = [(e, t) for e, ep in enumerate(robot) for t in range(0, ep.num_steps - 1, data.stride)]
         self.samples = np.array(rows, dtype=np.int64).reshape(-1, 2)
 
-    def stats(self) -> dict[str, torch.Tensor]:
+    def stats(self) -> dict[str, dict[str, np.ndarray]]:
         """Min-max normalisation statistics of actions and proprio over the dataset's episodes."""
         acts = np.concatenate([c.action for c in self.cache])
         states = np.concatenate([proprio(c) for c in self.cache])
-        return {"action_min": torch.tensor(acts.min(0), dtype=torch.float32),
-                "action_max": torch.tensor(acts.max(0), dtype=torch.float32),
-                "state_min": torch.tensor(states.min(0), dtype=torch.float32),
-                "state_max": torch.tensor(states.max(0), dtype=torch.float32)}
+        return {"action": {"min": acts.min(0), "max": acts.max(0)}, "state": {"min": states.min(0), "max": states.max(0)}}
 
     def __getitem__(self, key: int | tuple[int, int | None]) -> dict[str, np.ndarray]:
         i, rng = self._key(key)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -26,7 +27,7 @@ class PreprocessConfig:
 
     ``image_hw`` is the network input size; frames are resized to it (aspect kept as in the
     recording when the ratio matches, 4:3 by default for the sim's 160x120 cameras). ``patch_px``
-    is the π_hi patch grid pitch at that size: one world point per patch centre.
+    is the π_hi patch grid pitch at that size: one world point per patch centre (0: no grid, π_lo).
     """
 
     cameras: tuple[str, ...] = ("left", "right")
@@ -41,8 +42,8 @@ class PreprocessConfig:
             raise TrainingError("preprocessing: at least one camera is needed")
         if h < 8 or w < 8:
             raise TrainingError(f"preprocessing: image_hw {self.image_hw} is too small (at least 8x8)")
-        if self.patch_px <= 0 or h % self.patch_px or w % self.patch_px:
-            raise TrainingError(f"preprocessing: patch_px {self.patch_px} must divide image_hw {self.image_hw}")
+        if self.patch_px < 0 or (self.patch_px and (h % self.patch_px or w % self.patch_px)):
+            raise TrainingError(f"preprocessing: patch_px {self.patch_px} must divide image_hw {self.image_hw} (0: no patch grid)")
         if not self.max_depth_m > 0:
             raise TrainingError(f"preprocessing: max_depth_m must be > 0, got {self.max_depth_m}")
         if not set(self.depth_cameras) <= set(self.cameras):
@@ -125,8 +126,9 @@ def patch_points(depth_mm: np.ndarray, calib: CameraCalib, cfg: PreprocessConfig
     p = cfg.patch_px
     d = depth_mm.astype(np.float64).reshape(gh, p, gw, p).transpose(0, 2, 1, 3).reshape(gh * gw, p * p) / 1000.0
     d[d <= 0] = np.nan
-    with np.errstate(all="ignore"):
-        z = np.nanmedian(d, axis=1) if np.isfinite(d).any() else np.full(gh * gw, np.nan)
+    with warnings.catch_warnings():  # an all-hole patch is expected: it becomes NaN, flagged below
+        warnings.simplefilter("ignore", RuntimeWarning)
+        z = np.nanmedian(d, axis=1)
     valid = np.isfinite(z) & (z > 0) & (z <= cfg.max_depth_m)
     pts = geo.unproject_pixels(patch_centres_px(cfg), np.where(valid, z, 1.0), calib.K, calib.T_world_optical)
     pts[~valid] = 0.0

@@ -40,6 +40,7 @@ import polars as pl
 
 from ghost_logs.catalog.query import sandboxed_connect
 from ghost_logs.catalog.rows import EpisodeRows, FileStat, frame, invalid_rows, read_episode_rows, sha256_file
+from ghost_logs.catalog.runs_index import FINGERPRINT_KEY, refresh_runs, runs_fingerprint, stored_fingerprint
 from ghost_logs.catalog.schema import DDL, EPISODE_TABLES, INDEXES, MAIN_EPISODE_TABLES, SCHEMA_VERSION
 from ghost_logs.catalog.steps import (
     MAX_GARBAGE_FRACTION,
@@ -224,7 +225,9 @@ def index_workspace(
             report.invalid_total = sum(1 for k, r in known.items() if r["status"] == "invalid" and k not in rereads)
             splits_now = _split_files(ws)
             splits_changed = {n: (s, m) for n, (_, s, m) in splits_now.items()} != known_splits
-            if not (rebuild or to_read or touched or report.removed or splits_changed):
+            runs_fp = runs_fingerprint(ws)
+            runs_changed = runs_fp != (stored_fingerprint(ws.catalog_path) or "")
+            if not (rebuild or to_read or touched or report.removed or splits_changed or runs_changed):
                 report.seconds = time.perf_counter() - t_start
                 return report
 
@@ -246,7 +249,7 @@ def index_workspace(
         report.touched = [fs.key for fs in touched]
         report.invalid_total += len(report.invalid)
 
-        _write(ws, rebuild, known, results, touched, report.removed, splits_now, now)
+        _write(ws, rebuild, known, results, touched, report.removed, splits_now, now, runs_fp)
         report.wrote = True
     report.seconds = time.perf_counter() - t_start
     return report
@@ -295,6 +298,7 @@ def _write(
     removed: list[str],
     splits_now: dict[str, tuple[Path, int, int]],
     now: _dt.datetime,
+    runs_fp: str = "",
 ) -> None:
     tmp = ws.root / f".catalog.duckdb.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     folder = steps_dir(ws.catalog_path)
@@ -318,7 +322,7 @@ def _write(
                 created.append(folder / gen_name)
                 create_generation(con, folder / gen_name, "newgen")
             meta = {"schema_version": str(SCHEMA_VERSION), "software_version": _software_version(),
-                    "updated_at": now.isoformat(timespec="seconds")}
+                    "updated_at": now.isoformat(timespec="seconds"), FINGERPRINT_KEY: runs_fp}
             con.execute("BEGIN")
             con.execute("DELETE FROM catalog_meta")
             con.executemany("INSERT INTO catalog_meta VALUES (?, ?)", list(meta.items()))
@@ -338,6 +342,9 @@ def _write(
                 _delete_paths(con, [r.episode["path"] for r in batch], known)
                 _insert(con, batch, gen)
                 con.execute("COMMIT")
+            con.execute("BEGIN")
+            refresh_runs(con, ws)  # training runs and offline goal evaluations, after the episode rows
+            con.execute("COMMIT")
             if has_steps:
                 con.execute("CHECKPOINT newgen")
                 con.execute("DETACH newgen")

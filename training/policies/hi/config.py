@@ -45,19 +45,13 @@ class HiConfig:
     token_drop_max_frac: float = 0.3
     image_aug: ImageAugConfig = field(default_factory=ImageAugConfig)
     gripper_noise: GripperNoiseConfig = field(default_factory=GripperNoiseConfig)
-    # training
+    # optimisation (the run's length, evaluation and seeds live in training.trainer.TrainConfig)
     batch_size: int = 16
-    steps: int = 3000
     lr: float = 1e-3
     weight_decay: float = 1e-4
     betas: tuple[float, float] = (0.95, 0.999)
     warmup_steps: int = 100
-    grad_clip: float = 1.0
-    eval_every: int = 500
-    save_every: int = 1000
-    val_stride: int = 5
-    num_workers: int = 0
-    seed: int = 0
+    lr_schedule: str = "cosine"
 
     def __post_init__(self) -> None:
         if self.backbone not in BACKBONES:
@@ -70,7 +64,7 @@ class HiConfig:
             raise TrainingError(f"π_hi variances must be positive, got {self.variances}")
         if abs(sum(self.token_drop_p) - 1) > 1e-6 or min(self.token_drop_p) < 0:
             raise TrainingError(f"π_hi token_drop_p must be 3 probabilities summing to 1, got {self.token_drop_p}")
-        for name in ("batch_size", "steps", "layers", "eval_every", "save_every", "val_stride"):
+        for name in ("batch_size", "layers"):
             if getattr(self, name) <= 0:
                 raise TrainingError(f"π_hi {name} must be > 0, got {getattr(self, name)}")
         if not 0 <= self.dropout < 1:
@@ -81,9 +75,12 @@ class HiConfig:
         return cls(
             pre=PreprocessConfig(image_hw=(224, 224), patch_px=16), backbone="dinov2" if backbone_path else "vit",
             backbone_path=backbone_path, vit_width=384, vit_layers=4, d_model=512, layers=4, heads=8, dropout=0.1,
-            batch_size=128, steps=100_000, lr=1e-4, weight_decay=1e-4, warmup_steps=100, eval_every=2000,
-            save_every=5000,
+            batch_size=128, lr=1e-4, weight_decay=1e-4, warmup_steps=100,
         )
+
+    @classmethod
+    def cpu(cls) -> HiConfig:
+        return cls()
 
     def with_overrides(self, **kw: Any) -> HiConfig:
         return replace(self, **kw)

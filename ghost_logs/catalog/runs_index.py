@@ -1,0 +1,92 @@
+"""Training runs in the catalog: ``runs`` rows from ``W/runs/*/config.json`` and offline goal
+evaluations (``W/runs/*/goal_eval/*.parquet``, written by ``ghost eval-goals``) as
+``goal_predictions`` rows whose ``policy`` is ``offline:<run-id>@<step>``.
+
+The run folders are the truth, as the episode files are: the indexer mirrors them on every write
+and notices a change through :func:`runs_fingerprint` (stored in ``catalog_meta``). Reads JSON and
+Parquet only; imports nothing of ``training``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import duckdb
+
+from ghost_logs.catalog.workspace import Workspace
+
+FINGERPRINT_KEY = "runs_fingerprint"
+OFFLINE_PREFIX = "offline:"
+
+
+def _files(ws: Workspace) -> list[Path]:
+    d = ws.root / "runs"
+    if not d.is_dir():
+        return []
+    return sorted([*d.glob("*/config.json"), *d.glob("*/goal_eval/*.parquet"), *d.glob("*/checkpoints/step_*.pt")])
+
+
+def runs_fingerprint(ws: Workspace) -> str:
+    """Hash of (path, size, mtime) of every run file the catalog mirrors; '' without runs."""
+    files = _files(ws)
+    if not files:
+        return ""
+    h = hashlib.sha256()
+    for p in files:
+        st = p.stat()
+        h.update(f"{p.relative_to(ws.root)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()
+
+
+def stored_fingerprint(catalog_path: Path) -> str | None:
+    """The fingerprint of the last index run (None: no catalog, or one from before runs were mirrored)."""
+    if not catalog_path.is_file():
+        return None
+    try:
+        con = duckdb.connect(str(catalog_path), read_only=True)
+    except duckdb.Error:
+        return None
+    try:
+        row = con.execute("SELECT value FROM catalog_meta WHERE key = ?", [FINGERPRINT_KEY]).fetchone()
+    except duckdb.Error:
+        return None
+    finally:
+        con.close()
+    return None if row is None else row[0]
+
+
+def _latest_checkpoint(run: Path) -> str | None:
+    steps = []
+    for p in (run / "checkpoints").glob("step_*.pt"):
+        try:
+            steps.append((int(p.stem.split("_", 1)[1]), p))
+        except ValueError:
+            continue
+    return str(max(steps)[1].relative_to(run.parent.parent)) if steps else None
+
+
+def refresh_runs(con: duckdb.DuckDBPyConnection, ws: Workspace) -> None:
+    """Replace the ``runs`` rows and the offline ``goal_predictions`` rows from the run folders.
+    Call inside the indexer's write, after episode rows (which delete goal rows by episode)."""
+    con.execute("DELETE FROM runs")
+    con.execute("DELETE FROM goal_predictions WHERE starts_with(policy, ?)", [OFFLINE_PREFIX])
+    for cfg_path in sorted((ws.root / "runs").glob("*/config.json")) if (ws.root / "runs").is_dir() else []:
+        run = cfg_path.parent
+        try:
+            info: dict[str, Any] = json.loads(cfg_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        con.execute(
+            "INSERT INTO runs VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+            [info.get("run_id", run.name), run.name, info.get("method"), info.get("split"), info.get("created_at"),
+             info.get("status"), json.dumps(info, sort_keys=True), _latest_checkpoint(run)],
+        )
+        for pq in sorted(run.glob("goal_eval/*.parquet")):
+            cols = [r[0] for r in con.execute("DESCRIBE SELECT * FROM read_parquet(?)", [str(pq)]).fetchall()]
+            table_cols = {r[0] for r in con.execute("DESCRIBE goal_predictions").fetchall()}
+            use = [c for c in cols if c in table_cols]
+            names = ", ".join(f'"{c}"' for c in use)
+            con.execute(f"INSERT INTO goal_predictions ({names}) SELECT {names} FROM read_parquet(?)", [str(pq)])

@@ -1,0 +1,156 @@
+"""π_hi / π_lo datasets from splits: targets, geometry, batch format, frame cache."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from ghost_logs.catalog.catalog import Catalog
+from ghost_logs.log.reader import EpisodeReader
+from tests.training.train_fixtures import TINY_PRE, workspace  # noqa: F401
+from training import frame_cache
+from training.data import HiDataConfig, HiDataset, LoDataConfig, LoDataset, split_episodes
+from training.preprocess import CameraCalib, PreprocessConfig, heatmaps_for, patch_points
+
+
+def pinhole(p_world: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
+    """Independent projection: world point -> pixel (u, v), written out by hand."""
+    R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    x, y, z = R.T @ (p_world - t)
+    return np.array([K[0, 0] * x / z + K[0, 2], K[1, 1] * y / z + K[1, 2]])
+
+
+def test_hi_target_is_the_first_subgoal_strictly_after_t(workspace) -> None:  # noqa: F811
+    _, eps = split_episodes(workspace, "all")
+    ds = HiDataset(eps, TINY_PRE, workspace, HiDataConfig(), progress=False)
+    with Catalog(workspace) as cat:
+        sg = cat.subgoals().to_dicts()
+    checked = {0: 0, 1: 0}
+    for i in range(0, len(ds), 7):
+        item = ds[i]
+        ep = ds.episodes[int(item["episode"])]
+        t = int(item["step"])
+        want_source = "annotation" if ep.kind == "human" else "gripper"
+        rows = sorted((r for r in sg if r["episode_id"] == ep.episode_id and r["source"] == want_source), key=lambda r: r["step"])
+        nxt = next(r for r in rows if r["step"] > t)
+        np.testing.assert_allclose(item["target"], np.array(nxt["keypoints_m"]), atol=1e-6)
+        assert int(item["embodiment"]) == (1 if ep.kind == "human" else 0)
+        checked[int(item["embodiment"])] += 1
+    assert checked[0] > 0 and checked[1] > 0
+
+
+def test_heatmap_minimum_lands_on_the_projected_target(workspace) -> None:  # noqa: F811
+    _, eps = split_episodes(workspace, "robot")
+    ds = HiDataset(eps, TINY_PRE, workspace, HiDataConfig(), progress=False)
+    item = ds[5]
+    ep = ds.episodes[int(item["episode"])]
+    with EpisodeReader(ep.path) as r:
+        spec = r.cameras["left"]
+    h, w = TINY_PRE.image_hw
+    sx, sy = w / spec.width, h / spec.height
+    K = spec.K.copy()
+    K[0, 0] *= sx
+    K[1, 1] *= sy
+    K[0, 2] = (spec.K[0, 2] + 0.5) * sx - 0.5
+    K[1, 2] = (spec.K[1, 2] + 0.5) * sy - 0.5
+    hm = heatmaps_for(item["target"].astype(np.float64), CameraCalib(K, spec.T_world_optical), (h, w))
+    for c in range(3):  # base, left tip, right tip
+        u, v = pinhole(item["target"][c].astype(np.float64), K, spec.T_world_optical)
+        if 0 <= u < w and 0 <= v < h:
+            vv, uu = np.unravel_index(np.argmin(hm[c]), hm[c].shape)
+            assert abs(uu - u) <= 0.5 + 1e-9 and abs(vv - v) <= 0.5 + 1e-9
+
+
+def test_patch_points_flag_missing_and_far_depth() -> None:
+    pre = PreprocessConfig(image_hw=(32, 48), patch_px=16, max_depth_m=1.5)
+    K = np.array([[40.0, 0, 23.5], [0, 40.0, 15.5], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, 3] = [0.1, -0.2, 0.9]
+    depth = np.full((32, 48), 800, np.uint16)
+    depth[0:16, 0:16] = 0        # patch 0: no depth at all
+    depth[0:16, 16:32] = 2000    # patch 1: beyond 1.5 m
+    depth[16:32, 32:48] = 0      # patch 5: half holes -> median of the valid pixels
+    depth[16:24, 32:48] = 700
+    pts, ok = patch_points(depth, CameraCalib(K, T), pre)
+    assert ok.tolist() == [False, False, True, True, True, True]
+    assert np.all(pts[~ok] == 0)
+    for i, (u, v) in zip([2, 3, 4, 5], [(39.5, 7.5), (7.5, 23.5), (23.5, 23.5), (39.5, 23.5)], strict=True):
+        back = pinhole(pts[i], K, T)
+        np.testing.assert_allclose(back, [u, v], atol=1e-9)
+        z = (np.linalg.inv(T) @ np.append(pts[i], 1))[2]
+        assert abs(z - (0.7 if i == 5 else 0.8)) < 1e-9
+
+
+def test_lo_batch_format_and_padding(workspace) -> None:  # noqa: F811
+    _, eps = split_episodes(workspace, "all")
+    pre = PreprocessConfig(cameras=("left", "right"), image_hw=(48, 64), patch_px=0, depth_cameras=())
+    ds = LoDataset(eps, pre, workspace, LoDataConfig(), progress=False)
+    assert all(e.kind == "teleop" for e in ds.episodes)
+    ep = ds.episodes[0]
+    last = ep.num_steps - 2
+    i = int(np.flatnonzero((ds.samples[:, 0] == 0) & (ds.samples[:, 1] == last))[0])
+    item = ds[i]
+    assert item["rgb"].shape == (2, 2, 3, 48, 64) and item["rgb"].dtype == np.float32
+    assert item["heatmaps"].shape == (2, 2, 3, 48, 64) and 0 <= item["heatmaps"].min() <= item["heatmaps"].max() <= 1
+    assert item["state"].shape == (2, 10) and item["instruction_emb"].shape == (384,)
+    assert item["action"].shape == (16, 10) and item["action_is_pad"].shape == (16,)
+    with EpisodeReader(ep.path) as r:
+        actions = r.trajectory()["action"]
+    np.testing.assert_allclose(item["action"][:2], actions[last:], atol=1e-6)
+    assert item["action_is_pad"].tolist() == [False, False] + [True] * 14
+    np.testing.assert_allclose(item["action"][2:], np.repeat(actions[-1:], 14, 0), atol=1e-6)
+    stats = ds.stats()
+    assert stats["action"]["min"].shape == (10,) and np.all(stats["action"]["max"] >= stats["action"]["min"])
+
+
+def test_lo_refuses_a_split_without_robot_episodes(workspace) -> None:  # noqa: F811
+    from ghost_logs.errors import TrainingError
+
+    _, eps = split_episodes(workspace, "human")
+    with pytest.raises(TrainingError, match="no robot episodes"):
+        LoDataset(eps, PreprocessConfig(patch_px=0, depth_cameras=()), workspace, progress=False)
+
+
+def test_frame_cache_matches_decoded_frames_and_is_reused(workspace, monkeypatch) -> None:  # noqa: F811
+    _, eps = split_episodes(workspace, "robot")
+    ep = eps[0]
+    native = PreprocessConfig(image_hw=(48, 64), patch_px=16)
+    root = workspace / "cache" / "frames"
+    c = frame_cache.load_cached(root, ep.path, ep.sha256, native.image_hw, native.cameras)
+    with EpisodeReader(ep.path) as r:  # at the native size the cache holds the decoded PNGs exactly
+        for k in (0, 13, ep.num_steps - 1):
+            s = r.step(k)
+            assert np.array_equal(c.rgb["left"][k], s.color["left"])
+            assert np.array_equal(c.depth_mm["right"][k], s.depth_mm["right"])
+
+    def boom(*a, **k):
+        raise AssertionError("the cache decoded the episode again")
+
+    monkeypatch.setattr(frame_cache, "build_entry", boom)
+    again = frame_cache.load_cached(root, ep.path, ep.sha256, native.image_hw, native.cameras)
+    assert np.array_equal(np.asarray(again.rgb["left"]), np.asarray(c.rgb["left"]))
+    # another size, or another content hash, is another entry
+    with pytest.raises(AssertionError, match="decoded the episode again"):
+        frame_cache.load_cached(root, ep.path, ep.sha256, (24, 32), native.cameras)
+    with pytest.raises(AssertionError, match="decoded the episode again"):
+        frame_cache.load_cached(root, ep.path, "0" * 64, native.image_hw, native.cameras)
+    # an entry without its done marker (a crash mid-write) is never read
+    d = frame_cache.entry_dir(root, ep.sha256, native.image_hw)
+    shutil.copytree(d, d.parent / "copy")
+    (d.parent / "copy" / "done.json").unlink()
+    assert frame_cache.open_entry(d.parent / "copy", native.cameras) is None
+
+
+def test_augmentations_keep_geometry_consistent(workspace) -> None:  # noqa: F811
+    """The same key gives the same augmented sample; a crop changes pixels and patch points."""
+    from training.augment import ImageAugConfig
+
+    _, eps = split_episodes(workspace, "robot")
+    aug = HiDataConfig(image_aug=ImageAugConfig(crop_p=1.0, jitter_p=1.0, grayscale_p=0.0, blur_p=0.0))
+    ds = HiDataset(eps, TINY_PRE, workspace, aug, progress=False)
+    a, b, plain = ds[(3, 123)], ds[(3, 123)], ds[3]
+    assert np.array_equal(a["rgb"], b["rgb"]) and np.array_equal(a["patch_xyz"], b["patch_xyz"])
+    assert not np.array_equal(a["rgb"], plain["rgb"])
+    assert not np.allclose(a["patch_xyz"], plain["patch_xyz"])

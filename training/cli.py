@@ -1,0 +1,83 @@
+"""``ghost train {hi,lo,dp,mimicplay}`` and ``ghost eval-goals``: thin wrappers over
+:func:`training.trainer.train` and :func:`training.goals.eval_goals`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from ghost_logs.errors import TrainingError
+
+DEFAULT_WORKSPACE = "ghost_workspace"
+
+
+def _parse_sets(items: list[str] | None) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise TrainingError(f"--set {item!r}: use FIELD=VALUE (VALUE as JSON, e.g. layers=3 or lr=3e-4)")
+        k, v = item.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except ValueError:
+            out[k] = v
+    return out
+
+
+def _train(args: argparse.Namespace) -> int:
+    from training.trainer import train
+
+    run = train(args.method, args.split, args.workspace, preset=args.preset, steps=args.steps, resume=args.resume,
+                device=args.device, overrides=_parse_sets(args.set), train_overrides=_parse_sets(args.train_set),
+                progress=not args.quiet)
+    from training.runs import read_run
+
+    info = read_run(run)
+    final = info.get("final", {})
+    shown = {k: round(v, 5) for k, v in final.items() if k in ("loss", "val_loss", "val_grasp_err_m",
+                                                               "val_action_pos_err_m", "val_action_rot_err_deg")}
+    print(f"run {info['run_id']}: {info['status']} at step {info.get('last_step')} -> {run} {shown}")
+    return 0
+
+
+def _eval_goals(args: argparse.Namespace) -> int:
+    from training.goals import eval_goals
+
+    summary = eval_goals(args.run, args.split, args.workspace, part=args.part, step=args.step, k=args.k,
+                         seed=args.seed, device=args.device, progress=not args.quiet)
+    print(summary.text())
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("train", help="train a policy from a split (π_hi, π_lo, DP, MimicPlay)",
+                              description="Train a policy from a frozen split into W/runs/<run-id>/. "
+                                          "The same command runs under `torchrun --nproc_per_node N` (DDP).")
+    p.add_argument("method", choices=["hi", "lo", "dp", "mimicplay"], help="which policy to train")
+    p.add_argument("--split", required=True, help="split name (W/splits/NAME.json); refused if its files changed")
+    p.add_argument("--workspace", "-w", default=DEFAULT_WORKSPACE, help="workspace folder (default: ghost_workspace)")
+    p.add_argument("--preset", choices=["cpu", "paper"], default="cpu",
+                   help="cpu: sized to train in minutes on a laptop CPU; paper: the paper's sizes, for GPUs")
+    p.add_argument("--steps", type=int, default=None, help="total optimiser steps (default: the preset's)")
+    p.add_argument("--resume", metavar="RUN", default=None, help="continue run RUN (id or folder) from its latest checkpoint")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (cuda:N)")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a model-config field (repeatable)")
+    p.add_argument("--train-set", action="append", metavar="FIELD=VALUE",
+                   help="override a run setting: eval_every, save_every, seed, num_workers, ... (repeatable)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_train)
+
+    g = subparsers.add_parser("eval-goals", help="offline sub-goal error of a π_hi run on a split -> catalog goal_predictions",
+                              description="Predict every sample's next sub-goal with a π_hi run and write per-sample "
+                                          "error (per keypoint, m), NLL and best-of-K error to the catalog.")
+    g.add_argument("--run", required=True, help="π_hi run id or folder")
+    g.add_argument("--split", required=True, help="split to evaluate on")
+    g.add_argument("--part", choices=["val", "train", "all"], default="val", help="which part of the split (default val)")
+    g.add_argument("--workspace", "-w", default=DEFAULT_WORKSPACE, help="workspace folder (default: ghost_workspace)")
+    g.add_argument("--step", type=int, default=None, help="checkpoint step (default: latest)")
+    g.add_argument("-k", type=int, default=5, help="top-K mixture components kept per prediction (default 5)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the sampled goals")
+    g.add_argument("--device", default="cpu", help="cpu or cuda")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_eval_goals)

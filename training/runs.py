@@ -1,0 +1,149 @@
+"""Training runs on disk: ``W/runs/<run-id>/`` with ``config.json``, ``metrics.parquet`` and
+``checkpoints/step_<N>.pt``.
+
+A checkpoint carries everything needed to use or continue it: the model state, the method and
+its config, the normalisation statistics, the preprocessing config, the optimiser, scheduler and
+RNG states, the step, and the split's name and manifest hash. :func:`load_policy` rebuilds the
+model for inference from a checkpoint alone.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import os
+import re
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ghost_logs.atomic import atomic_write_text
+from ghost_logs.errors import TrainingError
+from training.methods import config_from_dict, get_method
+from training.preprocess import PreprocessConfig
+
+RUN_FORMAT = "ghost.run/1"
+_STEP_RE = re.compile(r"^step_(\d+)\.pt$")
+
+
+def runs_dir(workspace: str | os.PathLike[str]) -> Path:
+    return Path(workspace) / "runs"
+
+
+def new_run_id(method: str, split: str) -> str:
+    now = _dt.datetime.now(_dt.UTC).strftime("%Y%m%d-%H%M%S")
+    return f"{method}-{split}-{now}-{uuid.uuid4().hex[:6]}"
+
+
+def manifest_hash(split_path: Path) -> str:
+    """sha256 of the split's JSON file: the manifest a run was trained from."""
+    return hashlib.sha256(Path(split_path).read_bytes()).hexdigest()
+
+
+def resolve_run(run: str | os.PathLike[str], workspace: str | os.PathLike[str] | None) -> Path:
+    """A run folder from its id (under ``W/runs``) or its path."""
+    p = Path(run)
+    if (p / "config.json").is_file():
+        return p
+    if workspace is not None and (runs_dir(workspace) / str(run) / "config.json").is_file():
+        return runs_dir(workspace) / str(run)
+    have = ", ".join(r["run_id"] for r in list_runs(workspace)) if workspace is not None else ""
+    raise TrainingError(f"no training run {str(run)!r}" + (f" in {runs_dir(workspace)} (runs: {have or 'none'})" if workspace else "")
+                        + "; list them with `ghost train --list` or the catalog's runs table")
+
+
+def read_run(run_dir: Path) -> dict[str, Any]:
+    try:
+        return json.loads((Path(run_dir) / "config.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise TrainingError(f"{run_dir}/config.json is not readable ({exc})") from None
+
+
+def write_run(run_dir: Path, info: dict[str, Any]) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(run_dir / "config.json", json.dumps(info, indent=1, sort_keys=True))
+
+
+def checkpoints(run_dir: Path) -> dict[int, Path]:
+    d = Path(run_dir) / "checkpoints"
+    out = {}
+    for p in d.glob("step_*.pt") if d.is_dir() else []:
+        m = _STEP_RE.match(p.name)
+        if m:
+            out[int(m.group(1))] = p
+    return dict(sorted(out.items()))
+
+
+def save_checkpoint(run_dir: Path, step: int, payload: dict[str, Any]) -> Path:
+    """Write ``checkpoints/step_<step>.pt`` atomically (temp file, then rename)."""
+    d = Path(run_dir) / "checkpoints"
+    d.mkdir(parents=True, exist_ok=True)
+    path = d / f"step_{step}.pt"
+    tmp = d / f".step_{step}.pt.tmp-{os.getpid()}"
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(run_dir: Path, step: int | None = None, map_location: str = "cpu") -> dict[str, Any]:
+    cks = checkpoints(run_dir)
+    if not cks:
+        raise TrainingError(f"run {run_dir} has no checkpoint yet (checkpoints/step_<N>.pt)")
+    if step is None:
+        step = max(cks)
+    if step not in cks:
+        raise TrainingError(f"run {run_dir} has no checkpoint at step {step}; it has {sorted(cks)}")
+    return torch.load(cks[step], map_location=map_location, weights_only=False)
+
+
+@dataclass
+class LoadedPolicy:
+    """A model ready for inference (``eval()``), with what is needed to feed it."""
+
+    model: torch.nn.Module
+    preprocess: PreprocessConfig
+    method: str
+    config: Any
+    run_id: str
+    step: int
+    split: str
+    stats: dict[str, Any]
+
+
+def build_model(method_name: str, config_dict: dict[str, Any], stats: dict[str, Any]) -> tuple[torch.nn.Module, Any]:
+    method = get_method(method_name)
+    cfg = config_from_dict(method, config_dict)
+    return method.model_cls(cfg, stats), cfg
+
+
+def load_policy(run_dir_or_id: str | os.PathLike[str], workspace: str | os.PathLike[str] | None = None,
+                step: int | None = None, device: str = "cpu") -> LoadedPolicy:
+    """The run's model at ``step`` (default: its latest checkpoint), in eval mode on ``device``."""
+    run_dir = resolve_run(run_dir_or_id, workspace)
+    ck = load_checkpoint(run_dir, step)
+    model, cfg = build_model(ck["method"], ck["config"], ck.get("stats") or {})
+    model.load_state_dict(ck["model"])
+    model.to(device).eval()
+    return LoadedPolicy(model, PreprocessConfig.from_dict(ck["preprocess"]), ck["method"], cfg, ck["run_id"],
+                        int(ck["step"]), ck["split"]["name"], ck.get("stats") or {})
+
+
+def list_runs(workspace: str | os.PathLike[str] | None) -> list[dict[str, Any]]:
+    """One dict per run folder (its config.json plus the latest checkpoint), oldest first."""
+    out = []
+    d = runs_dir(workspace) if workspace is not None else None
+    for p in sorted(d.iterdir()) if d is not None and d.is_dir() else []:
+        if (p / "config.json").is_file():
+            try:
+                info = read_run(p)
+            except TrainingError:
+                continue
+            cks = checkpoints(p)
+            info["path"] = str(p)
+            info["latest_step"] = max(cks) if cks else None
+            out.append(info)
+    return sorted(out, key=lambda r: (r.get("created_at", ""), r.get("run_id", "")))
