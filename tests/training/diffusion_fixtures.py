@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import pytest
 import torch
 
 from training.policies.diffusion.config import DiffusionConfig
@@ -38,3 +39,13 @@ def make_batch(config: DiffusionConfig, batch_size: int = 3, seed: int = 0) -> d
     for key, dim in config.cond_keys:
         batch[key] = torch.randn((b, dim), generator=g)
     return batch
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Run torch on one thread: on a shared 2-core machine two OpenMP threads per process
+    oversubscribe the cores and a tiny model's step gets ~20x slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -12,8 +12,15 @@ import torch
 from diffusers import DDIMScheduler
 
 from ghost_logs.errors import TrainingError
-from tests.training.diffusion_fixtures import make_batch, random_stats, tiny
+from tests.training.diffusion_fixtures import (
+    make_batch,
+    one_torch_thread,  # noqa: F401  (fixture)
+    random_stats,
+    tiny,
+)
 from training.policies.lo import LoConfig, LoPolicy
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def make_model(config: LoConfig, seed: int = 0) -> LoPolicy:

@@ -5,7 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
+from tests.training.diffusion_fixtures import one_torch_thread  # noqa: F401  (fixture)
 from training.nn.unet1d import ConditionalUnet1D
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.mark.parametrize(("down_dims", "horizon"), [((16,), 5), ((16, 32), 16), ((16, 32, 64), 16), ((8, 16, 32, 64), 24)])
