@@ -40,7 +40,8 @@ def make_workspace(root: Path, robot: int = 4, human: int = 2) -> Path:
     index_workspace(root)
     create_split(root, "all", "true", val_frac=0.34, seed=0)
     create_split(root, "robot", "kind = 'teleop'", val_frac=0.25, seed=0)
-    create_split(root, "human", "kind = 'human'", val_frac=0.0, seed=0)
+    if human:
+        create_split(root, "human", "kind = 'human'", val_frac=0.0, seed=0)
     return root
 
 

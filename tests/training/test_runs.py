@@ -1,0 +1,132 @@
+"""Runs: checkpoints round-trip, resume continues the same curve, clear errors before training,
+the catalog mirrors runs and offline goal evaluations."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+
+from ghost_logs.errors import GhostError, TrainingError
+from tests.training.train_fixtures import TINY_LO, make_workspace, tiny_hi, workspace  # noqa: F401
+from training.runs import list_runs, load_checkpoint, load_policy
+from training.trainer import train
+
+HI = tiny_hi().to_dict()
+FAST = {"eval_every": 2, "save_every": 2, "log_every": 1, "val_max_samples": 8, "action_eval_batches": 1}
+
+
+def _batch(pol, workspace: Path) -> dict[str, torch.Tensor]:
+    from training.data import HiDataConfig, HiDataset, collate, split_episodes
+
+    _, eps = split_episodes(workspace, "all")
+    ds = HiDataset(eps, pol.preprocess, workspace, HiDataConfig(), progress=False)
+    return collate([ds[i] for i in range(0, len(ds), max(1, len(ds) // 5))])
+
+
+def test_save_load_gives_bit_identical_outputs(workspace) -> None:  # noqa: F811
+    run = train("hi", "all", workspace, steps=2, overrides=HI, train_overrides=FAST, progress=False)
+    pol = load_policy(run.name, workspace)
+    b = _batch(pol, workspace)
+    a = pol.model.predict_goal(b, k=3, generator=torch.Generator().manual_seed(7))
+    pol2 = load_policy(run, None)  # by folder, a fresh model object
+    c = pol2.model.predict_goal(b, k=3, generator=torch.Generator().manual_seed(7))
+    for x, y in ((a.weights, c.weights), (a.means, c.means), (a.sample, c.sample), (a.log_weights, c.log_weights)):
+        assert torch.equal(x, y)
+    ck = load_checkpoint(run)
+    assert ck["split"]["name"] == "all" and len(ck["split"]["manifest_sha256"]) == 64
+    assert ck["preprocess"]["image_hw"] == [48, 64] and ck["config"]["d_model"] == 32
+    assert (run / "metrics.parquet").is_file()
+    assert any(r["run_id"] == run.name for r in list_runs(workspace))
+
+
+@pytest.mark.parametrize("method", ["hi", "dp"])
+def test_resume_continues_the_same_curve(workspace, method) -> None:  # noqa: F811
+    ov = HI if method == "hi" else TINY_LO
+    split = "all" if method == "hi" else "robot"
+    full = train(method, split, workspace, steps=4, overrides=ov, train_overrides=FAST, progress=False)
+    half = train(method, split, workspace, steps=4, overrides=ov, train_overrides=FAST, until=2, progress=False)
+    resumed = train(method, split, workspace, resume=half.name, progress=False)
+    assert resumed == half
+    a, b = load_checkpoint(full, 4)["model"], load_checkpoint(resumed, 4)["model"]
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    import polars as pl
+
+    m = pl.read_parquet(resumed / "metrics.parquet")
+    assert m["step"].to_list() == [1, 2, 3, 4]
+    assert m["loss"].to_list() == pl.read_parquet(full / "metrics.parquet")["loss"].to_list()
+
+
+def test_clear_errors_before_training(tmp_path: Path, workspace) -> None:  # noqa: F811
+    with pytest.raises(GhostError, match="no split named 'nope'"):
+        train("hi", "nope", workspace, steps=1, overrides=HI, progress=False)
+    with pytest.raises(TrainingError, match="no robot episodes"):
+        train("lo", "human", workspace, steps=1, overrides=TINY_LO, progress=False)
+    with pytest.raises(TrainingError, match="backbone folder"):
+        train("hi", "all", workspace, steps=1, overrides={**HI, "backbone": "dinov2", "backbone_path": str(tmp_path / "none")},
+              progress=False)
+    # a changed episode file: the split refuses
+    ws2 = make_workspace(tmp_path / "ws2", robot=2, human=0)
+    ep = sorted((ws2 / "episodes").glob("*.mcap"))[0]
+    ep.write_bytes(ep.read_bytes() + b"\0")
+    with pytest.raises(GhostError, match="changed"):
+        train("hi", "robot", ws2, steps=1, overrides=HI, progress=False)
+
+
+def test_camera_without_depth_is_refused(tmp_path: Path) -> None:
+    from ghost_logs.catalog.indexer import index_workspace
+    from ghost_logs.catalog.splits import create_split
+    from ghost_logs.log.records import CameraSpec
+    from ghost_logs.testing.episodes import default_cameras, write_synthetic_episode
+
+    cams = default_cameras()
+    c = cams[1]
+    cams[1] = CameraSpec(c.name, c.K, c.width, c.height, c.T_world_optical, has_depth=False, color_format="png")
+    (tmp_path / "episodes").mkdir()
+    for i in range(2):
+        write_synthetic_episode(tmp_path / "episodes" / f"e{i}.mcap", seed=i, cameras=cams)
+    index_workspace(tmp_path)
+    create_split(tmp_path, "s", "true", val_frac=0.0)
+    with pytest.raises(TrainingError, match="camera 'right' has no depth"):
+        train("hi", "s", tmp_path, steps=1, overrides=HI, progress=False)
+    assert not (tmp_path / "runs").exists()  # nothing half-written
+
+
+def test_cli_error_is_one_line(workspace, capsys) -> None:  # noqa: F811
+    from ghost_logs.cli.main import main
+
+    rc = main(["train", "hi", "--split", "missing", "-w", str(workspace), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len([e for e in err if e.startswith("ghost: error:")]) == 1 and "Traceback" not in "\n".join(err)
+
+
+def test_eval_goals_fills_the_catalog(workspace, tmp_path: Path) -> None:  # noqa: F811
+    import numpy as np
+
+    from ghost_logs.catalog.catalog import Catalog
+    from ghost_logs.catalog.indexer import index_workspace
+    from training.goals import eval_goals
+
+    ws = tmp_path / "ws"
+    shutil.copytree(workspace, ws, ignore=shutil.ignore_patterns("runs", "cache"))
+    run = train("hi", "all", ws, steps=2, overrides=HI, train_overrides=FAST, progress=False)
+    summary = eval_goals(run.name, "all", ws, part="val", k=3, progress=False)
+    with Catalog(ws) as cat:
+        runs = cat.runs()
+        gp = cat.goal_predictions("policy = $p", {"p": f"offline:{run.name}@2"})
+    assert runs["run_id"].to_list() == [run.name] and runs["method"].to_list() == ["hi"]
+    assert gp.height == summary.samples > 0
+    row = gp.row(0, named=True)
+    err = np.linalg.norm(np.array(row["sampled_m"]) - np.array(row["target_m"]), axis=1)
+    np.testing.assert_allclose(row["error_m"], err, atol=1e-6)
+    assert row["num_components"] == 3 and np.isfinite(row["nll"])
+    best = min(np.linalg.norm(np.array(m) - np.array(row["target_m"]), axis=1).mean() for m in row["means_m"])
+    assert abs(row["best_component_error_m"] - best) < 1e-6
+    # the rows survive a full rebuild of the catalog (the run folder is the truth)
+    index_workspace(ws, full=True)
+    with Catalog(ws) as cat:
+        assert cat.goal_predictions("policy = $p", {"p": f"offline:{run.name}@2"}).height == gp.height
