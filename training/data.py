@@ -156,6 +156,7 @@ class HiDataset(_Base):
         e, t = (int(x) for x in self.samples[i])
         ep, c = self.episodes[e], self.cache[e]
         g = ep.next_subgoal(t)
+        g = len(ep.subgoal_steps) - 1 if g is None else g  # (only MimicPlay's low level asks past the last)
         rgb, xyz, valid = [], [], []
         for cam in self.pre.cameras:
             img, depth, calib = np.asarray(c.rgb[cam][t]), np.asarray(c.depth_mm[cam][t]), c.calib(cam, t)
@@ -199,7 +200,7 @@ class LoDataset(_Base):
     """
 
     def __init__(self, episodes: list[EpisodeEntry], pre: PreprocessConfig, workspace: Path | str,
-                 data: LoDataConfig = LoDataConfig(), progress: bool = True) -> None:
+                 data: LoDataConfig = LoDataConfig(), progress: bool = True, hi_pre: PreprocessConfig | None = None) -> None:
         robot = [ep for ep in episodes if ep.is_robot]
         if not robot:
             raise TrainingError("the split has no robot episodes; π_lo and DP learn from robot actions — "
@@ -211,6 +212,12 @@ class LoDataset(_Base):
                 raise TrainingError(f"{ep.path}: has no (or incomplete) /action; π_lo needs actions at every step")
         rows = [(e, t) for e, ep in enumerate(robot) for t in range(0, ep.num_steps - 1, data.stride)]
         self.samples = np.array(rows, dtype=np.int64).reshape(-1, 2)
+        # MimicPlay's low level: the planner's π_hi-style inputs at t, keys prefixed "hi_"
+        self.hi = HiDataset.__new__(HiDataset) if hi_pre is not None else None
+        if self.hi is not None:
+            _Base.__init__(self.hi, robot, hi_pre, workspace, hi_pre.cameras, progress)
+            self.hi.data = HiDataConfig()
+            self.hi.samples = self.samples
 
     def stats(self) -> dict[str, dict[str, np.ndarray]]:
         """Min-max normalisation statistics of actions and proprio over the dataset's episodes."""
@@ -238,7 +245,11 @@ class LoDataset(_Base):
         idx = np.arange(t, t + self.data.chunk)
         pad = idx >= n
         act = c.action[np.minimum(idx, n - 1)].astype(np.float32)
-        return {"rgb": rgb, "heatmaps": heat, "state": proprio(c)[obs_t].astype(np.float32),
+        extra = {}
+        if self.hi is not None:
+            h = self.hi[i]
+            extra = {f"hi_{k}": h[k] for k in ("rgb", "patch_xyz", "patch_valid", "gripper", "instruction_emb", "embodiment")}
+        return {**extra, "rgb": rgb, "heatmaps": heat, "state": proprio(c)[obs_t].astype(np.float32),
                 "instruction_emb": self.instruction_emb[ep.instruction], "action": act, "action_is_pad": pad,
                 "goal": goal.astype(np.float32), "episode": np.int64(e), "step": np.int64(t)}
 

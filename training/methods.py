@@ -18,7 +18,7 @@ class Method:
     name: str
     config_cls: type
     model_cls: type
-    dataset: str                                   # hi | lo
+    dataset: str                                   # hi | lo (MimicPlay: by stage, see dataset_kind)
     preprocess: Callable[[Any], PreprocessConfig]  # config -> preprocessing
 
 
@@ -45,9 +45,10 @@ def get_method(name: str) -> Method:
         return Method("dp", DpConfig, DpPolicy, "lo", _lo_pre)
     if name == "mimicplay":
         from training.policies.mimicplay.config import MimicPlayConfig
-        from training.policies.mimicplay.model import MimicPlayHigh
+        from training.policies.mimicplay.model import MimicPlayPolicy
 
-        return Method("mimicplay", MimicPlayConfig, MimicPlayHigh, "hi", lambda c: c.hi.pre)
+        return Method("mimicplay", MimicPlayConfig, MimicPlayPolicy, "hi",
+                      lambda c: c.hi.pre if c.stage == "high" else _lo_pre(c.low_config()))
     raise TrainingError(f"unknown method {name!r}; methods are {', '.join(METHODS)}")
 
 
@@ -68,3 +69,10 @@ def make_config(method: Method, preset: str, overrides: dict[str, Any] | None = 
 
 def config_from_dict(method: Method, d: dict[str, Any]) -> Any:
     return method.config_cls.from_dict(d)
+
+
+def dataset_kind(method: Method, cfg: Any) -> str:
+    """Which dataset a config trains on: MimicPlay's low stage is a π_lo-style one."""
+    if method.name == "mimicplay" and cfg.stage == "low":
+        return "lo"
+    return method.dataset

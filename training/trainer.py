@@ -23,7 +23,7 @@ import torch.distributed as dist
 from ghost_logs.errors import TrainingError
 from training import runs as R
 from training.data import HiDataConfig, HiDataset, LoDataConfig, LoDataset, collate, split_episodes
-from training.methods import Method, config_from_dict, get_method, make_config
+from training.methods import Method, config_from_dict, dataset_kind, get_method, make_config
 
 
 @dataclass(frozen=True)
@@ -97,16 +97,18 @@ def make_datasets(method: Method, cfg: Any, tcfg: TrainConfig, workspace: Path, 
     pre = method.preprocess(cfg)
     train_eps = [e for e in episodes if e.part == "train"]
     val_eps = [e for e in episodes if e.part == "val"]
-    if method.dataset == "hi":
+    if dataset_kind(method, cfg) == "hi":
         hi = cfg.hi if method.name == "mimicplay" else cfg
         extra = {"waypoints": cfg.waypoints, "waypoint_every": cfg.waypoint_every} if method.name == "mimicplay" else {}
         train = HiDataset(train_eps, pre, workspace, HiDataConfig(image_aug=hi.image_aug, gripper_noise=hi.gripper_noise, **extra), progress)
         val = HiDataset(val_eps, pre, workspace, HiDataConfig(stride=tcfg.val_stride, **extra), progress) if val_eps else None
     else:
-        lo = LoDataConfig(obs_horizon=cfg.obs_horizon, chunk=cfg.horizon)
-        train = LoDataset(train_eps, pre, workspace, lo, progress)
+        dcfg = cfg.low_config() if method.name == "mimicplay" else cfg
+        hi_pre = cfg.hi.pre if method.name == "mimicplay" else None  # the frozen planner's inputs
+        lo = LoDataConfig(obs_horizon=dcfg.obs_horizon, chunk=dcfg.horizon)
+        train = LoDataset(train_eps, pre, workspace, lo, progress, hi_pre=hi_pre)
         val_robot = [e for e in val_eps if e.is_robot]
-        val = LoDataset(val_robot, pre, workspace, replace(lo, stride=tcfg.val_stride), progress) if val_robot else None
+        val = LoDataset(val_robot, pre, workspace, replace(lo, stride=tcfg.val_stride), progress, hi_pre=hi_pre) if val_robot else None
     if len(train) == 0:
         raise TrainingError("the split's training part has no samples (no episode with a sub-goal after its first step)")
     return train, val
@@ -128,13 +130,14 @@ def validate(method: Method, model: torch.nn.Module, val: torch.utils.data.Datas
     errs, act_pos, act_rot = [], [], []
     for bi, s in enumerate(range(0, n, batch)):
         b = _to(collate([val[k] for k in keys[s : s + batch]]), device)
-        out = model(b, generator=gen) if method.dataset == "lo" else model(b)
+        lo_kind = hasattr(model, "predict_actions")
+        out = model(b, generator=gen) if lo_kind else model(b)
         for k, v in out.items():
             sums.setdefault(k, []).append(float(v) * len(b["step"]))
         if method.name == "hi":
             g = model.predict_goal(b, k=5, generator=gen)
             errs.append((g.sample - b["target"]).norm(dim=-1)[:, 3].cpu())
-        if method.dataset == "lo" and bi < tcfg.action_eval_batches:
+        if lo_kind and bi < tcfg.action_eval_batches:
             from training.data import rotation_error_deg
 
             pred = model.predict_actions(b, generator=gen).cpu().numpy()
@@ -192,6 +195,8 @@ def train(method_name: str, split: str, workspace: str | os.PathLike[str], *, pr
     stats = train_ds.stats() if hasattr(train_ds, "stats") else {}
     torch.manual_seed(tcfg.seed)
     model = method.model_cls(cfg, stats).to(device)
+    if method.name == "mimicplay" and cfg.stage == "low" and not resume:
+        _load_planner(model, cfg.plan_run, ws)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay)
     from diffusers.optimization import get_scheduler
@@ -299,6 +304,14 @@ def _loop(method, ddp, model, opt, sched, ema, train_ds, val_ds, cfg, tcfg, devi
                 break
     bar.close()
     return step
+
+
+def _load_planner(model: torch.nn.Module, plan_run: str, ws: Path) -> None:
+    """MimicPlay's low stage: the trained planner's weights, frozen."""
+    ck = R.load_checkpoint(R.resolve_run(plan_run, ws))
+    if ck["method"] != "mimicplay" or ck["config"].get("stage") != "high":
+        raise TrainingError(f"plan_run {plan_run!r} is not a MimicPlay stage-'high' run")
+    model.high.load_state_dict(ck["model"])
 
 
 def _save(run_dir, step, model, opt, sched, ema, cfg, tcfg, info, stats, mhash, method, world) -> None:

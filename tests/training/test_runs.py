@@ -18,11 +18,11 @@ HI = tiny_hi().to_dict()
 FAST = {"eval_every": 2, "save_every": 2, "log_every": 1, "val_max_samples": 8, "action_eval_batches": 1}
 
 
-def _batch(pol, workspace: Path) -> dict[str, torch.Tensor]:
+def _batch(pol, ws: Path) -> dict[str, torch.Tensor]:
     from training.data import HiDataConfig, HiDataset, collate, split_episodes
 
-    _, eps = split_episodes(workspace, "all")
-    ds = HiDataset(eps, pol.preprocess, workspace, HiDataConfig(), progress=False)
+    _, eps = split_episodes(ws, "all")
+    ds = HiDataset(eps, pol.preprocess, ws, HiDataConfig(), progress=False)
     return collate([ds[i] for i in range(0, len(ds), max(1, len(ds) // 5))])
 
 
@@ -130,3 +130,21 @@ def test_eval_goals_fills_the_catalog(workspace, tmp_path: Path) -> None:  # noq
     index_workspace(ws, full=True)
     with Catalog(ws) as cat:
         assert cat.goal_predictions("policy = $p", {"p": f"offline:{run.name}@2"}).height == gp.height
+
+
+def test_mimicplay_planner_then_plan_conditioned_dp(workspace) -> None:  # noqa: F811
+    hi = {"hi": tiny_hi().to_dict(), "batch_size": 4, "warmup_steps": 1}
+    high = train("mimicplay", "all", workspace, steps=2, overrides=hi, train_overrides=FAST, progress=False)
+    low_cfg = {**TINY_LO}
+    for k in ("batch_size", "warmup_steps"):
+        low_cfg.pop(k)
+    low = train("mimicplay", "robot", workspace, steps=2, train_overrides=FAST, progress=False,
+                overrides={**hi, "stage": "low", "plan_run": high.name, "low": {**low_cfg, "heatmap_mode": "none"}})
+    planner = load_checkpoint(high)["model"]
+    pol = load_policy(low, workspace)
+    for k, v in pol.model.high.state_dict().items():  # the planner stayed frozen through low-level training
+        assert torch.equal(v, planner[k]), k
+    import polars as pl
+
+    m = pl.read_parquet(low / "metrics.parquet")
+    assert "val_action_pos_err_m" in m.columns and m["loss"].is_finite().all()

@@ -127,12 +127,13 @@ class HiPolicy(nn.Module):
         self.head = nn.Linear(c.d_model, 1 + 4 * 3)                      # mixing logit + 4 residuals
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
-        self.n_prefix = 3 + c.registers
         self.stats = dict(stats or {})
 
     # -- tokens and transformer ---------------------------------------------------------
-    def encode(self, batch: dict[str, torch.Tensor], drop: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Transformer outputs of all tokens (B, 3 + R + T, D) and the prefix-free patch outputs (B, T, D)."""
+    def encode(self, batch: dict[str, torch.Tensor], drop: torch.Tensor | None = None,
+               extra: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Transformer outputs of all tokens (B, E + 3 + R + T, D) and the patch outputs (B, T, D).
+        ``extra`` (B, E, D): tokens put in front (MimicPlay's CLS)."""
         rgb, xyz, valid = batch["rgb"], batch["patch_xyz"], batch["patch_valid"]
         B, N = rgb.shape[:2]
         feats = self.backbone(rgb.flatten(0, 1))                         # (B*N, P, Cb)
@@ -144,12 +145,16 @@ class HiPolicy(nn.Module):
         patches = patches.flatten(1, 2)                                  # (B, T, D)
         prefix = torch.stack([self.gripper_tok(batch["gripper"]), self.instruction_tok(batch["instruction_emb"]),
                               self.embodiment_tok(batch["embodiment"])], 1)   # (B, 3, D)
-        x = torch.cat([prefix, self.registers.expand(B, -1, -1), patches], 1)
+        parts = [prefix, self.registers.expand(B, -1, -1), patches]
+        if extra is not None:
+            parts.insert(0, extra)
+        x = torch.cat(parts, 1)
+        n_prefix = x.shape[1] - patches.shape[1]
         pad = None
         if drop is not None:                                             # dropped patch tokens are not attended to
-            pad = torch.cat([torch.zeros(B, self.n_prefix, dtype=torch.bool, device=x.device), drop], 1)
+            pad = torch.cat([torch.zeros(B, n_prefix, dtype=torch.bool, device=x.device), drop], 1)
         x = self.norm(self.encoder(x, src_key_padding_mask=pad))
-        return x, x[:, self.n_prefix :]
+        return x, x[:, n_prefix:]
 
     def mixture(self, batch: dict[str, torch.Tensor], drop: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Per-patch mixture: logits (B, T), means (B, T, 4, 3) m, component mask (B, T) bool."""
