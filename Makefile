@@ -17,8 +17,12 @@ $(BIN)/ghost: pyproject.toml
 venv: $(BIN)/ghost
 
 # The whole pipeline on a fresh workspace, one `ghost` command a step: record robot demos of the
-# three in-distribution tasks and human demos of the held-out one, validate, index, slice.
+# three in-distribution tasks and human demos of the held-out one, validate, index, slice, train
+# small π_hi, π_lo and DP runs and score π_hi's sub-goals offline.
 DEMO_EPISODES ?= 2
+# Training steps of the demo's small runs (a few minutes in all on 2 CPU cores; see docs/training.md).
+DEMO_HI_STEPS ?= 300
+DEMO_LO_STEPS ?= 150
 demo: venv
 	rm -rf $(WORKSPACE)
 	$(BIN)/ghost sim tasks
@@ -33,6 +37,11 @@ demo: venv
 	$(BIN)/ghost split create lo-train --workspace $(WORKSPACE) --where "kind = 'teleop' AND success" --val-frac 0.5 --seed 0
 	$(BIN)/ghost split show hi-train --workspace $(WORKSPACE)
 	@f=$$(ls $(WORKSPACE)/episodes/*.mcap | head -n 1); $(BIN)/ghost logs info $$f
+	$(BIN)/ghost train hi --split hi-train --workspace $(WORKSPACE) --steps $(DEMO_HI_STEPS) --quiet
+	$(BIN)/ghost train lo --split lo-train --workspace $(WORKSPACE) --steps $(DEMO_LO_STEPS) --quiet
+	$(BIN)/ghost train dp --split lo-train --workspace $(WORKSPACE) --steps $(DEMO_LO_STEPS) --quiet
+	$(BIN)/ghost eval-goals --run $$(basename $$(ls -d $(WORKSPACE)/runs/hi-* | tail -n 1)) --split hi-train --part val --workspace $(WORKSPACE) --quiet
+	$(BIN)/ghost eval-goals --mean-baseline hi-train --split hi-train --part val --workspace $(WORKSPACE) --quiet
 
 test: venv
 	$(BIN)/ruff check .

@@ -42,7 +42,16 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval_goals(args: argparse.Namespace) -> int:
-    from training.goals import eval_goals
+    from training.goals import eval_goals, mean_goal_baseline
+
+    if args.mean_baseline:
+        for emb, m in mean_goal_baseline(args.workspace, args.mean_baseline, args.split, args.part, not args.quiet).items():
+            print(f"mean-goal baseline (train: {args.mean_baseline}) on {args.split}/{args.part} {emb:12s} n={int(m['n'])}: "
+                  f"grasp-centre error median {100 * m['mean_goal_grasp_median_m']:.2f} cm (one mean), "
+                  f"{100 * m['label_mean_goal_grasp_median_m']:.2f} cm (mean per sub-goal label)")
+        return 0
+    if not args.run:
+        raise TrainingError("eval-goals needs --run RUN (or --mean-baseline TRAIN_SPLIT)")
 
     summary = eval_goals(args.run, args.split, args.workspace, part=args.part, step=args.step, k=args.k,
                          seed=args.seed, device=args.device, progress=not args.quiet)
@@ -71,7 +80,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g = subparsers.add_parser("eval-goals", help="offline sub-goal error of a π_hi run on a split -> catalog goal_predictions",
                               description="Predict every sample's next sub-goal with a π_hi run and write per-sample "
                                           "error (per keypoint, m), NLL and best-of-K error to the catalog.")
-    g.add_argument("--run", required=True, help="π_hi run id or folder")
+    g.add_argument("--run", default=None, help="π_hi run id or folder")
+    g.add_argument("--mean-baseline", metavar="TRAIN_SPLIT", default=None,
+                   help="instead of a run: score the 'predict the training mean sub-goal' baseline of TRAIN_SPLIT")
     g.add_argument("--split", required=True, help="split to evaluate on")
     g.add_argument("--part", choices=["val", "train", "all"], default="val", help="which part of the split (default val)")
     g.add_argument("--workspace", "-w", default=DEFAULT_WORKSPACE, help="workspace folder (default: ghost_workspace)")

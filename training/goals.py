@@ -126,3 +126,45 @@ def eval_goals(run: str, split: str, workspace: str | os.PathLike[str], *, part:
 
         index_workspace(workspace)
     return summary
+
+
+def mean_goal_baseline(workspace: str | os.PathLike[str], train_split: str, split: str, part: str = "val",
+                       progress: bool = True) -> dict[str, dict[str, float]]:
+    """The "predict the training mean sub-goal" baseline: the mean target (4, 3) over the training
+    samples of ``train_split``, scored on ``split``/``part``. Median grasp-centre error (m) per
+    embodiment, and per sub-goal label (``by label``: the mean of that label's targets)."""
+    pre = _goal_pre()
+    _, tr = split_episodes(workspace, train_split)
+    tr_ds = HiDataset([e for e in tr if e.part == "train"], pre, workspace, HiDataConfig(), progress)
+    _, ev = split_episodes(workspace, split)
+    ev_ds = HiDataset([e for e in ev if part == "all" or e.part == part], pre, workspace, HiDataConfig(), progress)
+
+    def targets(ds: HiDataset) -> tuple[np.ndarray, list[str], list[str]]:
+        t, labels, embs = [], [], []
+        for e, s in ds.samples:
+            ep = ds.episodes[int(e)]
+            g = ep.next_subgoal(int(s))
+            t.append(ep.subgoal_keypoints[g])
+            labels.append(ep.subgoal_labels[g])
+            embs.append(ep.embodiment)
+        return np.array(t), labels, embs
+
+    tt, tl, _ = targets(tr_ds)
+    et, el, ee = targets(ev_ds)
+    mean = tt.mean(0)
+    per_label = {lab: tt[[x == lab for x in tl]].mean(0) for lab in set(tl)}
+    out: dict[str, dict[str, float]] = {}
+    for emb in sorted(set(ee)):
+        m = np.array([x == emb for x in ee])
+        err = np.linalg.norm(et[m, 3] - mean[3], axis=-1)
+        lab_pred = np.array([per_label.get(lab, mean)[3] for lab, keep in zip(el, m, strict=True) if keep])
+        out[emb] = {"n": float(m.sum()), "mean_goal_grasp_median_m": float(np.median(err)),
+                    "label_mean_goal_grasp_median_m": float(np.median(np.linalg.norm(et[m, 3] - lab_pred, axis=-1)))}
+    return out
+
+
+def _goal_pre():
+    """Targets need no images: the smallest valid preprocessing keeps the frame cache tiny."""
+    from training.preprocess import PreprocessConfig
+
+    return PreprocessConfig(image_hw=(48, 64), patch_px=8)

@@ -1,0 +1,160 @@
+"""Training speed: ``python -m bench.training [--workspace W --split S] [--steps 20] [--profile]``.
+
+Prints (never asserts on them):
+
+1. train steps/s and samples/s of every model at its CPU preset (π_hi, π_lo, DP, MimicPlay's
+   planner), measured on real batches from the split after a warm-up;
+2. loader-only samples/s of the π_hi and π_lo datasets: cold (the first epoch over the split
+   with the frame cache emptied, so every episode is decoded and resized once) and cached
+   (memory-mapped frames), against what the model consumes (its samples/s);
+3. ``--profile``: where one π_hi training step spends its time (torch profiler, top ops).
+
+Without ``--workspace`` it builds a synthetic workspace (160x120 RGB-D, 100-step episodes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def synthetic_workspace(root: Path, episodes: int = 6) -> tuple[Path, str]:
+    from ghost_logs.catalog.indexer import index_workspace
+    from ghost_logs.catalog.splits import create_split
+    from ghost_logs.testing.episodes import default_cameras, write_synthetic_episode
+
+    (root / "episodes").mkdir(parents=True)
+    for i in range(episodes):
+        write_synthetic_episode(root / "episodes" / f"e{i}.mcap", seed=i, num_steps=100, cameras=default_cameras(160, 120))
+    index_workspace(root)
+    create_split(root, "bench", "true", val_frac=0.2, seed=0)
+    return root, "bench"
+
+
+def loader_rate(make, n: int, batch: int) -> float:
+    """Samples/s of building ``n`` batches of ``batch`` samples (collated to tensors)."""
+    from training.data import collate
+
+    ds = make()
+    rng = np.random.default_rng(0)
+    t = time.perf_counter()
+    for _ in range(n):
+        collate([ds[(int(i), int(i))] for i in rng.integers(0, len(ds), batch)])
+    return n * batch / (time.perf_counter() - t)
+
+
+def bench_loaders(ws: Path, split: str, batches: int) -> dict[str, dict[str, float]]:
+    from training.data import HiDataConfig, HiDataset, LoDataset, split_episodes
+    from training.methods import get_method, make_config
+
+    _, eps = split_episodes(ws, split)
+    out = {}
+    for name in ("hi", "lo"):
+        m = get_method(name)
+        cfg = make_config(m, "cpu")
+        pre = m.preprocess(cfg)
+
+        def make(pre=pre, name=name, cfg=cfg):
+            if name == "hi":
+                return HiDataset(eps, pre, ws, HiDataConfig(image_aug=cfg.image_aug, gripper_noise=cfg.gripper_noise), False)
+            return LoDataset(eps, pre, ws, progress=False)
+
+        shutil.rmtree(ws / "cache" / "frames", ignore_errors=True)
+        t = time.perf_counter()
+        ds = make()  # cold: decode + resize every frame into the cache
+        cold_build = time.perf_counter() - t
+        frames = sum(e.num_steps for e in ds.episodes)
+        cached = loader_rate(make, batches, cfg.batch_size)
+        # the first epoch pays the cache build once: its rate over the whole dataset
+        first_epoch = len(ds) / (cold_build + len(ds) / cached)
+        out[name] = {"cache_build_frames_per_s": frames / cold_build, "cached_samples_per_s": cached,
+                     "cold_samples_per_s": first_epoch, "samples": len(ds)}
+    return out
+
+
+def bench_models(ws: Path, split: str, steps: int, profile: bool) -> dict[str, dict[str, float]]:
+    from training.data import split_episodes
+    from training.methods import dataset_kind, get_method, make_config
+    from training.trainer import TrainConfig, _to, epoch_batches, make_datasets
+
+    _, eps = split_episodes(ws, split)
+    out = {}
+    for name in ("hi", "lo", "dp", "mimicplay"):
+        m = get_method(name)
+        cfg = make_config(m, "cpu")
+        train_ds, _ = make_datasets(m, cfg, TrainConfig(), ws, eps, False)
+        torch.manual_seed(0)
+        stats = train_ds.stats() if dataset_kind(m, cfg) == "lo" else {}
+        model = m.model_cls(cfg, stats).train()
+        opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
+        batches = epoch_batches(train_ds, cfg.batch_size, 0, 0, 1, 0)
+        from training.data import collate
+
+        data = [collate([train_ds[k] for k in b]) for b in batches[: steps + 3]]
+
+        def step(b, model=model, opt=opt):
+            loss = model(_to(b, "cpu"))["loss"]
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+        for b in data[:3]:  # warm-up
+            step(b)
+        t = time.perf_counter()
+        for b in data[3:]:
+            step(b)
+        dt = (time.perf_counter() - t) / max(1, len(data) - 3)
+        params = sum(p.numel() for p in model.parameters() if p.requires_grad)
+        out[name] = {"step_ms": 1e3 * dt, "steps_per_s": 1 / dt, "samples_per_s": cfg.batch_size / dt,
+                     "batch": cfg.batch_size, "trainable_params": params}
+        if profile and name == "hi":
+            from torch.profiler import ProfilerActivity
+            from torch.profiler import profile as prof
+
+            with prof(activities=[ProfilerActivity.CPU]) as p:
+                step(data[3])
+            print(p.key_averages().table(sort_by="self_cpu_time_total", row_limit=12))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workspace", type=Path, default=None, help="a workspace with a split (default: synthetic)")
+    ap.add_argument("--split", default=None, help="split name in --workspace")
+    ap.add_argument("--steps", type=int, default=20, help="timed training steps per model")
+    ap.add_argument("--loader-batches", type=int, default=20, help="batches per loader measurement")
+    ap.add_argument("--profile", action="store_true", help="print where one π_hi step spends its time")
+    args = ap.parse_args()
+    tmp = None
+    if args.workspace is None:
+        tmp = Path(tempfile.mkdtemp(prefix="ghost-bench-train-"))
+        ws, split = synthetic_workspace(tmp)
+    else:  # (the loader benchmark empties and rebuilds W/cache/frames)
+        ws, split = args.workspace, args.split
+    try:
+        print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+        models = bench_models(ws, split, args.steps, args.profile)
+        print(f"{'model':10s} {'batch':>5s} {'params':>9s} {'ms/step':>8s} {'steps/s':>8s} {'samples/s':>9s}")
+        for k, v in models.items():
+            print(f"{k:10s} {v['batch']:5d} {v['trainable_params']:9d} {v['step_ms']:8.1f} {v['steps_per_s']:8.2f} "
+                  f"{v['samples_per_s']:9.1f}")
+        loaders = bench_loaders(ws, split, args.loader_batches)
+        print(f"{'loader':10s} {'cache build frames/s':>21s} {'cold samples/s':>15s} {'cached samples/s':>17s} "
+              f"{'x model':>8s}")
+        for k, v in loaders.items():
+            need = models[k]["samples_per_s"]
+            print(f"{k:10s} {v['cache_build_frames_per_s']:21.1f} {v['cold_samples_per_s']:15.1f} "
+                  f"{v['cached_samples_per_s']:17.1f} {v['cached_samples_per_s'] / need:8.1f}")
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
