@@ -19,7 +19,14 @@ from ghost_logs import geometry as geo
 from ghost_logs.errors import TrainingError
 from training.augment import GripperNoiseConfig, ImageAugConfig, crop_resize, noisy_gripper, photometric
 from training.frame_cache import CachedEpisode, load_cached
-from training.preprocess import PreprocessConfig, embodiment_id, gripper_state, heatmaps_for, patch_points
+from training.preprocess import (
+    Frames,
+    PreprocessConfig,
+    embodiment_id,
+    gripper_state,
+    heatmaps_for,
+    hi_inputs,
+)
 from training.text import InstructionCache
 
 
@@ -157,26 +164,23 @@ class HiDataset(_Base):
         ep, c = self.episodes[e], self.cache[e]
         g = ep.next_subgoal(t)
         g = len(ep.subgoal_steps) - 1 if g is None else g  # (only MimicPlay's low level asks past the last)
-        rgb, xyz, valid = [], [], []
+        frames, calibs = Frames({}, {}), {}
         for cam in self.pre.cameras:
             img, depth, calib = np.asarray(c.rgb[cam][t]), np.asarray(c.depth_mm[cam][t]), c.calib(cam, t)
             if rng is not None:
                 if rng.random() < self.data.image_aug.crop_p:
                     img, depth, calib = crop_resize(img, depth, calib, rng, self.data.image_aug.crop_scale)
                 img = photometric(img, rng, self.data.image_aug)
-            pts, ok = patch_points(depth, calib, self.pre)
-            rgb.append(_rgb_tensor(img))
-            xyz.append(pts.astype(np.float32))
-            valid.append(ok)
+            frames.rgb[cam], frames.depth_mm[cam], calibs[cam] = img, depth, calib
         grip = gripper_state(c.keypoints[t])
         if rng is not None:
             grip = noisy_gripper(grip, rng, self.data.gripper_noise)
         n = c.num_steps
         future = [min(t + self.data.waypoint_every * (k + 1), n - 1) for k in range(self.data.waypoints)]
+        sample = hi_inputs(self.pre, frames, calibs, grip, self.instruction_emb[ep.instruction],
+                           embodiment_id(ep.embodiment, ep.kind))
         return {
-            "rgb": np.stack(rgb), "patch_xyz": np.stack(xyz), "patch_valid": np.stack(valid),
-            "gripper": grip.astype(np.float32), "instruction_emb": self.instruction_emb[ep.instruction],
-            "embodiment": np.int64(embodiment_id(ep.embodiment, ep.kind)),
+            **sample,
             "target": ep.subgoal_keypoints[g].astype(np.float32),
             "waypoints": c.keypoints[future, 3].astype(np.float32),
             "episode": np.int64(e), "step": np.int64(t), "subgoal_index": np.int64(g),

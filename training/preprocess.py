@@ -181,3 +181,43 @@ def preprocess_observation(
             frames.depth_mm[cam] = resize_depth(depth_mm[cam], cfg.image_hw)
         calibs[cam] = calib_at_size(spec.K, spec.width, spec.height, T, cfg.image_hw, bool(getattr(spec, "has_depth", True)))
     return frames, calibs
+
+
+def hi_inputs(cfg: PreprocessConfig, frames: Frames, calibs: dict[str, CameraCalib], gripper: np.ndarray,
+              instruction_emb: np.ndarray, embodiment: int) -> dict[str, np.ndarray]:
+    """One π_hi sample (no batch axis): ``rgb`` (N, 3, H, W) float32 0..1, ``patch_xyz`` (N, P, 3),
+    ``patch_valid`` (N, P), ``gripper`` (10,), ``instruction_emb`` (384,), ``embodiment`` ()."""
+    rgb, xyz, valid = [], [], []
+    for cam in cfg.cameras:
+        pts, ok = patch_points(frames.depth_mm[cam], calibs[cam], cfg)
+        rgb.append(np.ascontiguousarray(frames.rgb[cam].transpose(2, 0, 1), dtype=np.float32) / 255.0)
+        xyz.append(pts.astype(np.float32))
+        valid.append(ok)
+    return {"rgb": np.stack(rgb), "patch_xyz": np.stack(xyz), "patch_valid": np.stack(valid),
+            "gripper": np.asarray(gripper, np.float32), "instruction_emb": np.asarray(instruction_emb, np.float32),
+            "embodiment": np.int64(embodiment)}
+
+
+def lo_inputs(cfg: PreprocessConfig, history: list[tuple[Frames, dict[str, CameraCalib]]], states: np.ndarray,
+              goal_keypoints: np.ndarray | None, instruction_emb: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """One π_lo / DP observation (no batch axis) from the last To preprocessed observations (oldest
+    first): ``rgb`` and ``heatmaps`` (To, N, 3, H, W), ``state`` (To, 10), ``instruction_emb``."""
+    To, N = len(history), len(cfg.cameras)
+    rgb = np.zeros((To, N, 3, *cfg.image_hw), np.float32)
+    heat = np.ones_like(rgb)
+    for a, (frames, calibs) in enumerate(history):
+        for b, cam in enumerate(cfg.cameras):
+            rgb[a, b] = np.ascontiguousarray(frames.rgb[cam].transpose(2, 0, 1), dtype=np.float32) / 255.0
+            if goal_keypoints is not None:
+                heat[a, b] = heatmaps_for(goal_keypoints, calibs[cam], cfg.image_hw)
+    out = {"rgb": rgb, "heatmaps": heat, "state": np.asarray(states, np.float32).reshape(To, -1)}
+    if instruction_emb is not None:
+        out["instruction_emb"] = np.asarray(instruction_emb, np.float32)
+    return out
+
+
+def as_batch(sample: dict[str, np.ndarray], device: str = "cpu") -> dict[str, Any]:
+    """A sample dict -> tensors with a batch axis of 1, for ``predict_goal`` / ``predict_actions``."""
+    import torch
+
+    return {k: torch.from_numpy(np.asarray(v)[None]).to(device) for k, v in sample.items()}
