@@ -71,9 +71,10 @@ def predict_split(run: str, split: str, workspace: str | os.PathLike[str], *, pa
         best = g.log_weights.argmax(1)
         mode = g.all_means[torch.arange(len(best)), best]
         comp_err = (g.means - target[:, None]).norm(dim=-1).mean(-1)             # (B, K)
+        nearest = (g.means - g.sample[:, None]).norm(dim=-1).mean(-1).argmin(1)  # top-K component nearest the sample
         vals = {"sampled": g.sample, "mode": mode, "weights": g.weights, "means": g.means, "target": target,
                 "error": (g.sample - target).norm(dim=-1), "mode_error": (mode - target).norm(dim=-1),
-                "best_of_k": comp_err.min(1).values, "nll": gaussian_nll(g.log_weights, g.all_means, target, sigma),
+                "best_of_k": comp_err.min(1).values, "chosen": comp_err[torch.arange(len(nearest)), nearest], "nll": gaussian_nll(g.log_weights, g.all_means, target, sigma),
                 "episode": b["episode"], "step": b["step"], "subgoal_index": b["subgoal_index"],
                 "embodiment": b["embodiment"]}
         for kk, v in vals.items():
@@ -101,6 +102,7 @@ def eval_goals(run: str, split: str, workspace: str | os.PathLike[str], *, part:
         "sampled_m": a["sampled"].astype(np.float64).tolist(), "target_m": a["target"].astype(np.float64).tolist(),
         "target_source": ["subgoal"] * n, "error_m": a["error"].astype(np.float64).tolist(),
         "mean_error_m": a["error"].mean(1).astype(np.float64), "best_component_error_m": a["best_of_k"].astype(np.float64),
+        "chosen_component_error_m": a["chosen"].astype(np.float64),
         "sigma_m": a["sigma_m"], "nll": a["nll"].astype(np.float64),
         "run_id": [pol.run_id] * n, "checkpoint_step": np.full(n, pol.step, np.int64), "split": [split] * n,
         "part": [part] * n, "embodiment": [eps[e].embodiment for e in a["episode"]],

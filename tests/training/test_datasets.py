@@ -154,3 +154,30 @@ def test_augmentations_keep_geometry_consistent(workspace) -> None:  # noqa: F81
     assert np.array_equal(a["rgb"], b["rgb"]) and np.array_equal(a["patch_xyz"], b["patch_xyz"])
     assert not np.array_equal(a["rgb"], plain["rgb"])
     assert not np.allclose(a["patch_xyz"], plain["patch_xyz"])
+
+
+def test_live_observation_path_gives_the_dataset_sample(workspace) -> None:  # noqa: F811
+    """The rollout runner's path (reader step -> preprocess_observation -> hi_inputs / lo_inputs)
+    reproduces the dataset's samples, which come from the frame cache."""
+    from training.preprocess import gripper_state, hi_inputs, lo_inputs, preprocess_observation
+
+    _, eps = split_episodes(workspace, "robot")
+    hi = HiDataset(eps, TINY_PRE, workspace, HiDataConfig(), progress=False)
+    lo_pre = PreprocessConfig(cameras=("left", "right"), image_hw=(24, 32), patch_px=0, depth_cameras=())
+    lo = LoDataset(eps, lo_pre, workspace, LoDataConfig(), progress=False)
+    i = 9
+    e, t = (int(x) for x in hi.samples[i])
+    ep = hi.episodes[e]
+    with EpisodeReader(ep.path) as r:
+        steps = [r.step(max(0, t - 1)), r.step(t)]
+        cams = r.cameras
+    live = [preprocess_observation(TINY_PRE, s.color, s.depth_mm, cams, s.camera_poses) for s in steps]
+    sample = hi_inputs(TINY_PRE, *live[1], gripper_state(steps[1].keypoints), hi.instruction_emb[ep.instruction], 0)
+    want = hi[i]
+    for k in ("rgb", "patch_xyz", "patch_valid", "gripper", "instruction_emb"):
+        np.testing.assert_allclose(sample[k], want[k], atol=1e-6, err_msg=k)
+    j = int(np.flatnonzero((lo.samples[:, 0] == e) & (lo.samples[:, 1] == t))[0])
+    live_lo = [preprocess_observation(lo_pre, s.color, s.depth_mm, cams, s.camera_poses) for s in steps]
+    got = lo_inputs(lo_pre, live_lo, np.stack([gripper_state(s.keypoints) for s in steps]), lo[j]["goal"].astype(np.float64))
+    for k in ("rgb", "heatmaps", "state"):
+        np.testing.assert_allclose(got[k], lo[j][k], atol=1e-5, err_msg=k)
