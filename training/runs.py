@@ -53,7 +53,7 @@ def resolve_run(run: str | os.PathLike[str], workspace: str | os.PathLike[str] |
         return runs_dir(workspace) / str(run)
     have = ", ".join(r["run_id"] for r in list_runs(workspace)) if workspace is not None else ""
     raise TrainingError(f"no training run {str(run)!r}" + (f" in {runs_dir(workspace)} (runs: {have or 'none'})" if workspace else "")
-                        + "; list them with `ghost train --list` or the catalog's runs table")
+                        + "; runs are the folders of W/runs (and the catalog's runs table)")
 
 
 def read_run(run_dir: Path) -> dict[str, Any]:
