@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from sim.scene import EMBODIMENTS, SceneConfig
+from sim.config import LAYOUTS
+from sim.model import EMBODIMENTS, SceneConfig
 
 
 def _tasks(args: argparse.Namespace) -> int:
@@ -18,12 +19,18 @@ def _tasks(args: argparse.Namespace) -> int:
 
 def _record(args: argparse.Namespace) -> int:
     from ghost_logs.log.reader import EpisodeReader
-    from sim.record import record_episodes
+    from sim.record import RecordingInterrupted, record_episodes
 
-    paths = record_episodes(
-        args.task, args.embodiment, args.episodes, args.seed, args.workspace, args.workers,
-        width=args.width, height=args.height, overwrite=args.overwrite,
-    )
+    try:
+        paths = record_episodes(
+            args.task, args.embodiment, args.episodes, args.seed, args.workspace, args.workers,
+            width=args.width, height=args.height, overwrite=args.overwrite, layout=args.layout,
+            progress=not args.quiet,
+        )
+    except RecordingInterrupted as stop:
+        print(f"interrupted: kept {len(stop.finished)} finished episode(s) in {args.workspace}/episodes"
+              + "".join(f"\n  incomplete (the steps recorded so far): {p}" for p in stop.incomplete))
+        return 130
     ok = 0
     for p in paths:
         with EpisodeReader(p) as r:
@@ -39,12 +46,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.set_defaults(func=_tasks)
     r = simsub.add_parser("record", help="record scripted teleop or simulated human demonstrations")
     r.add_argument("--task", required=True, help="task name (see `ghost sim tasks`)")
-    r.add_argument("--embodiment", choices=EMBODIMENTS, default="robot")
-    r.add_argument("--episodes", type=int, default=1)
+    r.add_argument("--embodiment", choices=EMBODIMENTS, default="robot",
+                   help="robot: the scripted teleoperator on the ALOHA arm; human: the simulated hand")
+    r.add_argument("--episodes", type=int, default=1, help="number of episodes to record")
     r.add_argument("--seed", type=int, default=0, help="command seed; episode seeds derive from it")
     r.add_argument("--workspace", required=True, help="folder; episodes go to WORKSPACE/episodes/")
     r.add_argument("--workers", type=int, default=1, help="processes recording in parallel")
     r.add_argument("--width", type=int, default=SceneConfig.width, help="camera width, pixels")
     r.add_argument("--height", type=int, default=SceneConfig.height, help="camera height, pixels")
+    r.add_argument("--layout", choices=LAYOUTS, default="default",
+                   help="default: bin and toy table both in the scene, mugs and plates; "
+                        "paper: the paper's single receptacle at the centre-back")
     r.add_argument("--overwrite", action="store_true", help="replace existing episode files")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_record)

@@ -19,7 +19,14 @@ from ghost_logs import geometry as geo
 from ghost_logs.errors import TrainingError
 from training.augment import GripperNoiseConfig, ImageAugConfig, crop_resize, noisy_gripper, photometric
 from training.frame_cache import CachedEpisode, load_cached
-from training.preprocess import PreprocessConfig, embodiment_id, gripper_state, heatmaps_for, patch_points
+from training.preprocess import (
+    Frames,
+    PreprocessConfig,
+    embodiment_id,
+    gripper_state,
+    heatmaps_for,
+    hi_inputs,
+)
 from training.text import InstructionCache
 
 
@@ -156,26 +163,24 @@ class HiDataset(_Base):
         e, t = (int(x) for x in self.samples[i])
         ep, c = self.episodes[e], self.cache[e]
         g = ep.next_subgoal(t)
-        rgb, xyz, valid = [], [], []
+        g = len(ep.subgoal_steps) - 1 if g is None else g  # (only MimicPlay's low level asks past the last)
+        frames, calibs = Frames({}, {}), {}
         for cam in self.pre.cameras:
             img, depth, calib = np.asarray(c.rgb[cam][t]), np.asarray(c.depth_mm[cam][t]), c.calib(cam, t)
             if rng is not None:
                 if rng.random() < self.data.image_aug.crop_p:
                     img, depth, calib = crop_resize(img, depth, calib, rng, self.data.image_aug.crop_scale)
                 img = photometric(img, rng, self.data.image_aug)
-            pts, ok = patch_points(depth, calib, self.pre)
-            rgb.append(_rgb_tensor(img))
-            xyz.append(pts.astype(np.float32))
-            valid.append(ok)
+            frames.rgb[cam], frames.depth_mm[cam], calibs[cam] = img, depth, calib
         grip = gripper_state(c.keypoints[t])
         if rng is not None:
             grip = noisy_gripper(grip, rng, self.data.gripper_noise)
         n = c.num_steps
         future = [min(t + self.data.waypoint_every * (k + 1), n - 1) for k in range(self.data.waypoints)]
+        sample = hi_inputs(self.pre, frames, calibs, grip, self.instruction_emb[ep.instruction],
+                           embodiment_id(ep.embodiment, ep.kind))
         return {
-            "rgb": np.stack(rgb), "patch_xyz": np.stack(xyz), "patch_valid": np.stack(valid),
-            "gripper": grip.astype(np.float32), "instruction_emb": self.instruction_emb[ep.instruction],
-            "embodiment": np.int64(embodiment_id(ep.embodiment, ep.kind)),
+            **sample,
             "target": ep.subgoal_keypoints[g].astype(np.float32),
             "waypoints": c.keypoints[future, 3].astype(np.float32),
             "episode": np.int64(e), "step": np.int64(t), "subgoal_index": np.int64(g),
@@ -199,7 +204,7 @@ class LoDataset(_Base):
     """
 
     def __init__(self, episodes: list[EpisodeEntry], pre: PreprocessConfig, workspace: Path | str,
-                 data: LoDataConfig = LoDataConfig(), progress: bool = True) -> None:
+                 data: LoDataConfig = LoDataConfig(), progress: bool = True, hi_pre: PreprocessConfig | None = None) -> None:
         robot = [ep for ep in episodes if ep.is_robot]
         if not robot:
             raise TrainingError("the split has no robot episodes; π_lo and DP learn from robot actions — "
@@ -211,6 +216,12 @@ class LoDataset(_Base):
                 raise TrainingError(f"{ep.path}: has no (or incomplete) /action; π_lo needs actions at every step")
         rows = [(e, t) for e, ep in enumerate(robot) for t in range(0, ep.num_steps - 1, data.stride)]
         self.samples = np.array(rows, dtype=np.int64).reshape(-1, 2)
+        # MimicPlay's low level: the planner's π_hi-style inputs at t, keys prefixed "hi_"
+        self.hi = HiDataset.__new__(HiDataset) if hi_pre is not None else None
+        if self.hi is not None:
+            _Base.__init__(self.hi, robot, hi_pre, workspace, hi_pre.cameras, progress)
+            self.hi.data = HiDataConfig()
+            self.hi.samples = self.samples
 
     def stats(self) -> dict[str, dict[str, np.ndarray]]:
         """Min-max normalisation statistics of actions and proprio over the dataset's episodes."""
@@ -238,7 +249,11 @@ class LoDataset(_Base):
         idx = np.arange(t, t + self.data.chunk)
         pad = idx >= n
         act = c.action[np.minimum(idx, n - 1)].astype(np.float32)
-        return {"rgb": rgb, "heatmaps": heat, "state": proprio(c)[obs_t].astype(np.float32),
+        extra = {}
+        if self.hi is not None:
+            h = self.hi[i]
+            extra = {f"hi_{k}": h[k] for k in ("rgb", "patch_xyz", "patch_valid", "gripper", "instruction_emb", "embodiment")}
+        return {**extra, "rgb": rgb, "heatmaps": heat, "state": proprio(c)[obs_t].astype(np.float32),
                 "instruction_emb": self.instruction_emb[ep.instruction], "action": act, "action_is_pad": pad,
                 "goal": goal.astype(np.float32), "episode": np.int64(e), "step": np.int64(t)}
 

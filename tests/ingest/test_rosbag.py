@@ -37,6 +37,11 @@ def outputs(ws: Path) -> list[str]:
     return sorted(p.name for p in d.iterdir()) if d.exists() else []
 
 
+def errors(stderr: str) -> str:
+    """stderr without the warnings of plugin command groups that are not installed here."""
+    return "".join(ln + "\n" for ln in stderr.splitlines() if not ln.startswith("ghost: warning: command group"))
+
+
 def expected_steps(start_ns: int, end_ns: int, fps: float) -> list[int]:
     out, k = [], 0
     while (t := start_ns + round(k * 1e9 / fps)) <= end_ns:
@@ -291,10 +296,16 @@ def test_existing_output_is_not_overwritten_unless_asked(tmp_path):
 
 
 @pytest.mark.parametrize("over,message", [
-    ({"cameras": {"left": {"colour": "/left/color"}}}, r"unknown key\(s\) \['colour'\]"),
-    ({"fps": 0}, "'fps' must be a positive"),
-    ({"end_effector": {}}, "keypoints need a source"),
-    ({"episodes": {"split": "marker"}}, "needs marker_topic"),
+    ({"cameras": {"left": {"colour": "/left/color"}}}, r"cameras\.left\.colour: unknown key"),
+    ({"fps": 0}, r": fps: Input should be greater than 0"),
+    ({"end_effector": {}}, "end_effector: keypoints need a source"),
+    ({"end_effector": {"pose_topic": "/ee_pose", "gripper_geometry": {"T_pose_ee": [[1, 0], [0, 1]]}}},
+     r"end_effector\.gripper_geometry\.T_pose_ee: .*shape \(4, 4\)"),
+    ({"episodes": {"split": "ranges", "ranges": [{"start_s": 0.5, "end_s": 0.1}]}},
+     r"episodes\.ranges\.0: end_s \(0\.1\) must be after start_s"),
+    ({"episodes": {"split": "marker"}}, "episodes: split: marker needs marker_topic"),
+    ({"outcome": {"success": "maybe"}}, r"outcome\.success: Input should be a valid boolean"),
+    ({"end_effector": {"fk": "vx300s"}, "joints": {"topic": "/joint_states"}}, "needs joints.names"),
     ({"task": None}, "no 'task' given"),
 ])
 def test_bad_mappings_are_refused_by_name(tmp_path, over, message):
@@ -330,7 +341,7 @@ def test_cli_rosbag(tmp_path, capsys):
     assert "wrote 1 episode" in capsys.readouterr().out
     assert outputs(tmp_path / "ws") == ["demo.mcap"]
     rc = main(["ingest", "rosbag", str(bag), "--mapping", str(tmp_path / "nope.yaml"), "-w", str(tmp_path / "ws")])
-    err = capsys.readouterr().err
+    err = errors(capsys.readouterr().err)
     assert rc == 2 and err.startswith("ghost: error: mapping") and "file not found" in err and err.count("\n") == 1
 
 
@@ -379,3 +390,32 @@ def test_cli_list_topics(tmp_path, capsys):
     assert any(ln.split() == ["/left/color", "sensor_msgs/msg/Image", "6"] for ln in lines)
     assert main(["ingest", "rosbag", str(bag)]) == 2
     assert "needs --mapping" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- forward kinematics
+def test_joint_states_without_a_pose_through_the_arm_model(tmp_path):
+    """A bag with joint states and no pose: the gripper pose comes from the ViperX model, placed by
+    T_world_base, and agrees with the simulator's own gripper for the same joint angles."""
+    import mujoco
+
+    from sim.scene import AlohaScene, Layout, SceneConfig
+
+    bag = write_bag(bag_path(tmp_path, True), BagSpec(duration_s=0.4, arm_joints=True))
+    base = {"translation": [0.469, 0.5, 0.0], "quaternion_xyzw": [0.0, 0.0, float(np.sin(1.5708)), float(np.cos(1.5708))]}
+    m = write_mapping(tmp_path, end_effector={"fk": "vx300s", "T_world_base": base},
+                      joints={"topic": "/joint_states", "names": list(bags.ARM_JOINTS)})
+    p = ingest_rosbag(bag, m, tmp_path / "ws", progress=False)[0]
+    sc = AlohaScene(Layout(props={"red_mug": (0.15, 0.33, 0.0)}, receptacle="bin", target="red_mug"), "robot",
+                    SceneConfig(render=False))
+    pose_t = [bags.pose_time_ns(j) for j in range(40)]
+    with EpisodeReader(p) as r:
+        assert r.record.info.extra["keypoints_from"] == "fk vx300s"
+        for k, s in enumerate(r.iter_steps(images=False)):
+            j = latest(pose_t, int(r.step_times_ns[k]))
+            np.testing.assert_allclose(s.joints.position, bags.arm_q(j), atol=1e-12)
+            for name, q in zip(bags.ARM_JOINTS, bags.arm_q(j), strict=True):
+                sc.data.qpos[sc.model.joint(f"vx300s_right/{name}").qposadr[0]] = q
+            mujoco.mj_forward(sc.model, sc.data)
+            assert np.linalg.norm(s.ee_pose[:3, 3] - sc.ee_pose()[:3, 3]) < 1e-3
+            np.testing.assert_allclose(s.keypoints, keypoints_from_gripper_pose(s.ee_pose, s.gripper_opening_m),
+                                       atol=1e-9)
