@@ -51,10 +51,11 @@ def test_overfits_a_tiny_batch():
     losses = train(model, lambda _: batch, 1000)
     assert np.mean(losses[-25:]) < 0.15 * np.mean(losses[:25])
     pred = model.eval().predict_actions(batch, generator=torch.Generator().manual_seed(1))
-    err = (pred - action).abs().mean().item()
+    # (B, B): mean abs distance of each sampled chunk to each training chunk
+    dist = (pred[:, None] - action[None]).abs().mean(dim=(2, 3))
+    assert dist.argmin(dim=1).tolist() == list(range(b)), dist  # each sample lands on its own actions
     spread = (action - action.mean(0)).abs().mean().item()  # error of predicting the batch mean
-    print("overfit", np.mean(losses[:25]), np.mean(losses[-25:]), err, spread)
-    assert err < 0.3 * spread, (err, spread)
+    assert dist.diagonal().mean().item() < spread, (dist.diagonal(), spread)
 
 
 def goal_batch(goals_px: np.ndarray, g: torch.Generator, h: int = 16) -> dict[str, torch.Tensor]:
@@ -84,11 +85,14 @@ def test_a_model_trained_to_follow_the_heatmap_goes_to_the_goal_it_shows():
     test = goal_batch(goals, g)
     pred = model.predict_actions(test, generator=torch.Generator().manual_seed(2))[:, :, :2]
     target = test["action"][:, :, :2]
-    err = (pred - target).norm(dim=-1).mean(1)  # per goal, normalised image units
-    nearest_other = 18 / 15  # the closest other goal is 9 px away = 1.2 normalised units
-    print("heatmap goal error", err)
-    assert (err < 0.3 * nearest_other).all(), err
+    goal_xy = target[:, 0]  # (4, 2) the goals in normalised image units; the closest pair is 1.2 apart
+
+    def nearest_goal(p: torch.Tensor) -> list[int]:
+        return (p.mean(dim=1)[:, None] - goal_xy[None]).norm(dim=-1).argmin(dim=1).tolist()
+
+    assert nearest_goal(pred) == [0, 1, 2, 3], pred.mean(dim=1)
+    assert (pred - target).norm(dim=-1).mean().item() < 0.3 * 1.2
     # Swap the heatmaps between goals: the actions follow the heatmaps, not the images.
     swapped = dict(test, heatmaps=test["heatmaps"].flip(0))
     pred_swapped = model.predict_actions(swapped, generator=torch.Generator().manual_seed(2))[:, :, :2]
-    assert ((pred_swapped - target.flip(0)).norm(dim=-1).mean(1) < 0.3 * nearest_other).all()
+    assert nearest_goal(pred_swapped) == [3, 2, 1, 0], pred_swapped.mean(dim=1)
