@@ -43,6 +43,7 @@ import duckdb
 
 from ghost_logs.catalog.query import sandboxed_connect
 from ghost_logs.catalog.rows import EpisodeRows, FileStat, invalid_rows, read_episode_rows
+from ghost_logs.catalog.runs_index import runs_fingerprint, stored_fingerprint
 from ghost_logs.catalog.schema import SCHEMA_VERSION
 from ghost_logs.catalog.sidecars import orphaned_sidecars, sidecar_digest
 from ghost_logs.catalog.steps import generations
@@ -230,7 +231,9 @@ def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: 
         report.invalid_total = sum(1 for k, r in known.items() if r["status"] == "invalid" and k not in rereads)
         splits_now = _split_files(ws)
         splits_changed = {n: (sz, mt) for n, (_, sz, mt) in splits_now.items()} != (state.splits if state else {})
-        if not (state is None or plan.to_read or plan.touched or report.removed or splits_changed):
+        runs_fp = runs_fingerprint(ws)  # training runs under W/runs/: mirrored into the runs table
+        runs_changed = runs_fp != (stored_fingerprint(ws.catalog_path) or "")
+        if not (state is None or plan.to_read or plan.touched or report.removed or splits_changed or runs_changed):
             return
         now = _dt.datetime.now(_dt.UTC)
         results = _read_verified(plan, now, jobs, progress, report)
@@ -242,7 +245,7 @@ def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: 
         (report.updated if key in known else report.added).append(key)
     report.touched = [fs.key for fs in plan.touched]
     report.invalid_total += len(report.invalid)
-    write_catalog(ws, state is None, known, results, plan.touched, report.removed, splits_now, now)
+    write_catalog(ws, state is None, known, results, plan.touched, report.removed, splits_now, now, runs_fp)
     report.wrote = True
 
 

@@ -27,6 +27,7 @@ import duckdb
 import polars as pl
 
 from ghost_logs.catalog.rows import EpisodeRows, FileStat, frame
+from ghost_logs.catalog.runs_index import FINGERPRINT_KEY, refresh_runs
 from ghost_logs.catalog.schema import DDL, EPISODE_TABLES, INDEXES, MAIN_EPISODE_TABLES, SCHEMA_VERSION
 from ghost_logs.catalog.steps import (
     MAX_GARBAGE_FRACTION,
@@ -110,6 +111,7 @@ def write_catalog(
     removed: list[str],
     splits_now: dict[str, tuple[Path, int, int]],
     now: _dt.datetime,
+    runs_fp: str = "",
 ) -> None:
     """Apply the changes to a copy of the catalog and swap it in atomically (module docstring)."""
     tmp = ws.root / f"{TMP_PREFIX}{os.getpid()}-{uuid.uuid4().hex[:8]}"
@@ -122,7 +124,7 @@ def write_catalog(
             shutil.copyfile(ws.catalog_path, tmp)  # the main file only: steps live in generations
         con = duckdb.connect(str(tmp))
         try:
-            keep = _apply_changes(con, ws, rebuild, known, results, touched, removed, splits_now, now, created)
+            keep = _apply_changes(con, ws, rebuild, known, results, touched, removed, splits_now, now, created, runs_fp)
             con.execute("CHECKPOINT")
         finally:
             con.close()
@@ -145,7 +147,8 @@ def write_catalog(
 
 def _apply_changes(con: duckdb.DuckDBPyConnection, ws: Workspace, rebuild: bool, known: dict[str, dict[str, Any]],
                    results: list[EpisodeRows], touched: list[FileStat], removed: list[str],
-                   splits_now: dict[str, tuple[Path, int, int]], now: _dt.datetime, created: list[Path]) -> set[str]:
+                   splits_now: dict[str, tuple[Path, int, int]], now: _dt.datetime, created: list[Path],
+                   runs_fp: str = "") -> set[str]:
     """Apply one run's changes to the temp copy; returns the generation files it lists."""
     folder = steps_dir(ws.catalog_path)
     if rebuild:
@@ -160,7 +163,7 @@ def _apply_changes(con: duckdb.DuckDBPyConnection, ws: Workspace, rebuild: bool,
         created.append(folder / gen_name)
         create_generation(con, folder / gen_name, "newgen")
     meta = {"schema_version": str(SCHEMA_VERSION), "software_version": _software_version(),
-            "updated_at": now.isoformat(timespec="seconds")}
+            "updated_at": now.isoformat(timespec="seconds"), FINGERPRINT_KEY: runs_fp}
     con.execute("BEGIN")
     con.execute("DELETE FROM catalog_meta")
     con.executemany("INSERT INTO catalog_meta VALUES (?, ?)", list(meta.items()))
@@ -180,6 +183,9 @@ def _apply_changes(con: duckdb.DuckDBPyConnection, ws: Workspace, rebuild: bool,
         _delete_paths(con, [r.episode["path"] for r in batch], known)
         _insert(con, batch, gen)
         con.execute("COMMIT")
+    con.execute("BEGIN")
+    refresh_runs(con, ws)  # training runs and offline goal evaluations, after the episode rows
+    con.execute("COMMIT")
     if has_steps:
         con.execute("CHECKPOINT newgen")
         con.execute("DETACH newgen")
