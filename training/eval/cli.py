@@ -1,0 +1,59 @@
+"""``ghost eval`` and ``ghost report``, plugged in through the ``ghost.commands`` entry point."""
+
+from __future__ import annotations
+
+import argparse
+
+from training.eval.config import METHODS, RolloutConfig
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from training.eval.config import EvalSpec
+    from training.eval.evaluate import evaluate
+
+    cfg = RolloutConfig(max_steps=args.max_steps, action_horizon=args.action_horizon, width=args.width,
+                        height=args.height, device=args.device)
+    spec = EvalSpec(method=args.method, runs={"hi": args.hi, "lo": args.lo, "run": args.run}, label=args.label or "",
+                    rollout=cfg)
+    s = evaluate(spec, args.task, args.trials, args.seed, args.workspace, workers=args.workers)
+    ok = sum(r.success for r in s.results)
+    print(f"{spec.label}: {ok}/{len(s.results)} successful ({100 * s.success_rate:.1f}%), "
+          f"{s.resumed} resumed from an earlier run; rollouts in {s.folder}")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from training.eval.report import report
+
+    print(report(args.workspace, args.where, args.format))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    e = sub.add_parser("eval", help="roll a method out in the sim on held-out seeds; every rollout is an episode")
+    e.add_argument("--method", required=True, choices=METHODS,
+                   help="ghost (π_hi + π_lo), dp, mimicplay, oracle (π_lo with the sim's true sub-goals), "
+                        "expert (the scripted teleoperator: a check of the runner), noop (does nothing)")
+    e.add_argument("--task", required=True, action="append",
+                   help="task to evaluate (see `ghost sim tasks`); repeat for several")
+    e.add_argument("--trials", type=int, default=30, help="trials per task (paper: 30)")
+    e.add_argument("--seed", type=int, default=0, help="eval command seed; trial seeds derive from it")
+    e.add_argument("--hi", help="π_hi run id or folder (ghost)")
+    e.add_argument("--lo", help="π_lo run id or folder (ghost, oracle)")
+    e.add_argument("--run", help="the flat policy's run id or folder (dp, mimicplay)")
+    e.add_argument("--label", help="row name in the report (default: the method), e.g. ghost-robot-only")
+    e.add_argument("-w", "--workspace", default="ghost_workspace", help="workspace folder (rollouts go to episodes/rollouts/)")
+    e.add_argument("--workers", type=int, default=1, help="rollout processes in parallel")
+    e.add_argument("--max-steps", type=int, default=RolloutConfig.max_steps, help="time limit per rollout, control steps")
+    e.add_argument("--action-horizon", type=int, default=RolloutConfig.action_horizon,
+                   help="actions of each predicted chunk executed before re-planning")
+    e.add_argument("--width", type=int, default=RolloutConfig.width, help="camera width of the rollout, pixels")
+    e.add_argument("--height", type=int, default=RolloutConfig.height, help="camera height of the rollout, pixels")
+    e.add_argument("--device", default="cpu", help="torch device for the policies (cpu, cuda)")
+    e.set_defaults(func=_eval)
+
+    r = sub.add_parser("report", help="the paper's tables from the catalog's rollout episodes")
+    r.add_argument("-w", "--workspace", default="ghost_workspace", help="workspace folder")
+    r.add_argument("--where", help="catalog predicate over episodes narrowing the rollouts, e.g. \"task = 'mug-on-table'\"")
+    r.add_argument("--format", choices=("markdown", "csv"), default="markdown", help="output format")
+    r.set_defaults(func=_report)

@@ -1,0 +1,78 @@
+"""The evaluation job's configuration: one dataclass, validated, CPU-sized defaults."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+
+from ghost_logs.errors import TrainingError
+
+# Methods the runner knows. `noop` holds the start pose: the do-nothing policy (chance level).
+METHODS = ("ghost", "dp", "mimicplay", "oracle", "expert", "noop")
+# Which trained runs each method needs (roles: hi = π_hi, lo = π_lo, run = a flat policy's run).
+REQUIRED_RUNS: dict[str, tuple[str, ...]] = {
+    "ghost": ("hi", "lo"), "oracle": ("lo",), "dp": ("run",), "mimicplay": ("run",), "expert": (), "noop": (),
+}
+
+
+@dataclass
+class RolloutConfig:
+    """How one rollout runs. ``max_steps`` at 15 Hz: 300 steps = 20 s of sim time (the scripted
+    expert needs ~120-200 for pick-and-place)."""
+
+    max_steps: int = 300
+    action_horizon: int = 8          # actions of each predicted chunk executed before re-planning
+    top_k: int = 5                   # GMM components logged per goal prediction
+    width: int = 160                 # camera resolution of the rendered rollout, pixels
+    height: int = 120
+    subgoal_tol_m: float = 0.03      # oracle / true-goal tracking: a sub-goal counts as reached within this
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if not 10 <= self.max_steps <= 100_000:
+            raise TrainingError(f"max_steps must lie in [10, 100000], got {self.max_steps}")
+        if not 1 <= self.action_horizon <= 64:
+            raise TrainingError(f"action_horizon must lie in [1, 64], got {self.action_horizon}")
+        if not 1 <= self.top_k <= 64:
+            raise TrainingError(f"top_k must lie in [1, 64], got {self.top_k}")
+        if not self.subgoal_tol_m > 0:
+            raise TrainingError(f"subgoal_tol_m must be positive, got {self.subgoal_tol_m}")
+
+    @classmethod
+    def paper(cls) -> RolloutConfig:
+        """The paper executes the low level's chunk of 16 for 8 steps; bigger images on a GPU."""
+        return cls(max_steps=450, width=320, height=240, device="cuda")
+
+
+@dataclass
+class EvalSpec:
+    """What ``ghost eval`` evaluates: a method, its runs (role -> run id or folder), a label."""
+
+    method: str
+    runs: dict[str, str] = field(default_factory=dict)
+    label: str = ""                  # report row name; default: the method
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise TrainingError(f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
+        need = REQUIRED_RUNS[self.method]
+        missing = [r for r in need if not self.runs.get(r)]
+        if missing:
+            flags = " ".join(f"--{r} RUN" for r in missing)
+            raise TrainingError(f"method {self.method!r} needs trained runs: pass {flags}")
+        extra = sorted(set(k for k, v in self.runs.items() if v) - set(need))
+        if extra:
+            raise TrainingError(f"method {self.method!r} does not use --{' --'.join(extra)}; drop it")
+        self.runs = {k: str(v) for k, v in self.runs.items() if v}
+        self.label = self.label or self.method
+        if not self.label.replace("-", "").replace("_", "").isalnum():
+            raise TrainingError(f"label {self.label!r} must be letters, digits, '-' or '_'")
+
+    def tag(self, checkpoints: str) -> str:
+        """8 hex digits naming this (method, checkpoints, rollout config): the rollout folder, so a
+        changed checkpoint or setting never resumes into an earlier evaluation's files."""
+        r = {k: v for k, v in asdict(self.rollout).items() if k != "device"}  # where it ran is not what ran
+        key = json.dumps({"m": self.method, "c": checkpoints, "r": r}, sort_keys=True)
+        return hashlib.sha256(key.encode()).hexdigest()[:8]

@@ -1,0 +1,117 @@
+"""``ghost eval``: N trials of a method per task on held-out seeds, in a process pool, resumable.
+
+Rollouts go to ``<workspace>/episodes/rollouts/<label>-<tag>/<task>_<trial>_s<seed>.mcap``; the
+tag names the method, its checkpoints and the rollout config, so rerunning the same command
+finds its finished rollouts and runs only the missing ones, while a new checkpoint or setting
+starts a fresh folder. The workspace is indexed at the end, so ``ghost report`` sees them.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from ghost_logs.errors import TrainingError
+from training.eval.config import EvalSpec
+from training.eval.runner import RolloutJob, RolloutResult, run_rollout
+from training.eval.seeds import check_held_out, eval_seeds
+
+
+@dataclass
+class EvalSummary:
+    results: list[RolloutResult]
+    resumed: int          # rollouts found finished and not run again
+    folder: Path
+
+    @property
+    def success_rate(self) -> float:
+        return sum(r.success for r in self.results) / max(len(self.results), 1)
+
+
+def _finished(path: Path, job: RolloutJob) -> RolloutResult | None:
+    """The result of a rollout already on disk, or None when it must run (missing or unreadable)."""
+    if not path.is_file():
+        return None
+    from ghost_logs.log.reader import EpisodeReader
+
+    try:
+        with EpisodeReader(path) as r:
+            rec = r.record
+    except Exception:  # noqa: BLE001 - an unreadable leftover is rerun (the rerun replaces it)
+        path.unlink(missing_ok=True)
+        return None
+    o = rec.outcome
+    return RolloutResult(str(path), job.task, job.seed, bool(o.success), o.steps_completed, o.steps_total,
+                         rec.num_steps, o.failure_reason)
+
+
+def plan_jobs(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspace: str | Path) -> tuple[list[RolloutJob], Path]:
+    """The jobs of one evaluation (validated: tasks, runs, held-out seeds)."""
+    from sim.tasks import get_task
+    from training.eval.learned import build_policy
+
+    for t in tasks:
+        get_task(t)
+    if not tasks:
+        raise TrainingError("give at least one --task")
+    ws = Path(workspace)
+    seeds = eval_seeds(seed, trials)
+    check_held_out(ws, seeds)
+    # Load the policy once here: a wrong run id fails now, once, not in every worker.
+    policy = build_policy(spec.method, spec.runs, str(ws), spec.rollout)
+    tag = spec.tag(policy.checkpoint)
+    folder = ws / "episodes" / "rollouts" / f"{spec.label}-{tag}"
+    jobs = [
+        RolloutJob(method=spec.method, task=task, seed=s, trial=i, path=str(folder / f"{task}_{i:04d}_s{s}.mcap"),
+                   label=spec.label, tag=tag, runs=dict(spec.runs), workspace=str(ws), cfg=spec.rollout)
+        for task in tasks for i, s in enumerate(seeds)
+    ]
+    return jobs, folder
+
+
+def evaluate(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspace: str | Path, *,
+             workers: int = 1, progress: bool = True, index: bool = True) -> EvalSummary:
+    """Run (or resume) the evaluation and index the workspace; returns every trial's result."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise TrainingError(f"workers must be a positive integer, got {workers!r}")
+    jobs, folder = plan_jobs(spec, tasks, trials, seed, workspace)
+    results: dict[int, RolloutResult] = {}
+    todo: list[tuple[int, RolloutJob]] = []
+    for i, job in enumerate(jobs):
+        done = _finished(Path(job.path), job)
+        if done is None:
+            todo.append((i, job))
+        else:
+            results[i] = done
+    resumed = len(results)
+    bar = tqdm(total=len(jobs), initial=resumed, desc=f"eval {spec.label}", unit="trial", disable=not progress)
+
+    def tick(i: int, r: RolloutResult) -> None:
+        results[i] = r
+        ok = sum(x.success for x in results.values())
+        bar.set_postfix_str(f"success {ok}/{len(results)} = {100 * ok / len(results):.0f}%")
+        bar.update()
+
+    try:
+        if workers == 1 or len(todo) <= 1:
+            for i, job in todo:
+                tick(i, run_rollout(job))
+        else:
+            # spawn, not fork: each worker makes its own OpenGL context and torch threads.
+            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+                running = {pool.submit(run_rollout, job): i for i, job in todo}
+                while running:
+                    finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                    for f in finished:
+                        tick(running.pop(f), f.result())
+    finally:
+        bar.close()
+        if index:
+            from ghost_logs.catalog.indexer import index_workspace
+
+            index_workspace(workspace)
+    return EvalSummary([results[i] for i in sorted(results)], resumed, folder)

@@ -1,0 +1,183 @@
+"""The evaluated methods as closed-loop policies: ``reset(env, obs)`` then ``act(obs, goals)``.
+
+Non-learned methods live here: ``expert`` (the scripted teleoperator through the runner, a check
+of the runner) and ``noop`` (holds its start pose: chance level). The learned ones (``ghost``,
+``dp``, ``mimicplay``, ``oracle``) are in :mod:`training.eval.learned`; they share
+:class:`ChunkedPolicy`, which re-plans every ``action_horizon`` steps.
+
+:class:`GoalTracker` follows the simulator's true sub-goals (``env.true_subgoals()``) through the
+rollout: it gives the oracle its goal and every logged goal prediction its true target.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ghost_logs.log.records import GoalPrediction, StepOutcome, SubGoal
+
+
+@dataclass
+class Decision:
+    """One step's action (10,) and, when the policy predicted a goal at this step, the prediction."""
+
+    action: np.ndarray
+    goal: GoalPrediction | None = None
+
+
+@dataclass
+class Timings:
+    """Wall-clock inference time, summed over the rollout, per policy level."""
+
+    hi_s: float = 0.0
+    hi_calls: int = 0
+    lo_s: float = 0.0
+    lo_calls: int = 0
+
+    def as_extra(self, steps: int) -> dict[str, str]:
+        """Episode-record fields (``extra.*``): per executed step (amortised) and per call, ms."""
+        n = max(steps, 1)
+        out = {"hi_calls": str(self.hi_calls), "lo_calls": str(self.lo_calls),
+               "hi_ms_per_step": f"{1e3 * self.hi_s / n:.4f}", "lo_ms_per_step": f"{1e3 * self.lo_s / n:.4f}"}
+        if self.hi_calls:
+            out["hi_ms_per_call"] = f"{1e3 * self.hi_s / self.hi_calls:.4f}"
+        if self.lo_calls:
+            out["lo_ms_per_call"] = f"{1e3 * self.lo_s / self.lo_calls:.4f}"
+        return out
+
+
+class timed:
+    """``with timed(timings, "hi"): ...`` adds the block's wall time to ``timings.hi_s``."""
+
+    def __init__(self, timings: Timings, level: str) -> None:
+        self.t, self.level = timings, level
+
+    def __enter__(self) -> None:
+        self.t0 = time.perf_counter()
+
+    def __exit__(self, *exc: object) -> None:
+        dt = time.perf_counter() - self.t0
+        setattr(self.t, f"{self.level}_s", getattr(self.t, f"{self.level}_s") + dt)
+        setattr(self.t, f"{self.level}_calls", getattr(self.t, f"{self.level}_calls") + 1)
+
+
+class GoalTracker:
+    """Which of the expert's planned sub-goals is next, as the rollout goes.
+
+    Sub-goals come from gripper events (grasp at close, release at open, then the final pose);
+    sub-goal ``i`` counts as reached when the gripper base and grasp centre are within ``tol_m``
+    of it with the gripper in that sub-goal's state (closed after a grasp, open after a release),
+    or — for a grasp — when the sim's grasp check succeeds. The last sub-goal stays current.
+    """
+
+    def __init__(self, subgoals: list[SubGoal], tol_m: float) -> None:
+        self.subgoals = sorted(subgoals, key=lambda s: s.step)
+        self.tol_m = tol_m
+        self.index = 0
+
+    @property
+    def current(self) -> SubGoal | None:
+        return self.subgoals[self.index] if self.subgoals else None
+
+    def update(self, obs: Any, statuses: list[StepOutcome]) -> int:
+        grasp_ok = any(s.success and s.label == "grasp" for s in statuses)
+        while self.index < len(self.subgoals) - 1:
+            sg = self.subgoals[self.index]
+            kp = np.asarray(obs.keypoints, dtype=np.float64)
+            near = max(np.linalg.norm(kp[0] - sg.keypoints[0]), np.linalg.norm(kp[3] - sg.keypoints[3])) < self.tol_m
+            if sg.label == "grasp":
+                reached = grasp_ok or (near and bool(obs.gripper_closed))
+            elif sg.label == "release":
+                reached = near and not bool(obs.gripper_closed)
+            else:
+                reached = near
+            if not reached:
+                break
+            self.index += 1
+        return self.index
+
+
+@dataclass
+class Policy:
+    """Base of every method: a name, the checkpoints it runs, its inference timings."""
+
+    name: str
+    checkpoint: str = ""
+    timings: Timings = field(default_factory=Timings)
+
+    def reset(self, env: Any, obs: Any) -> None:
+        self.timings = Timings()
+
+    def act(self, obs: Any, goals: GoalTracker) -> Decision:
+        raise NotImplementedError
+
+
+@dataclass
+class ExpertPolicy(Policy):
+    """The scripted teleoperator, closed loop (``env.expert()``)."""
+
+    _expert: Any = None
+
+    def reset(self, env: Any, obs: Any) -> None:
+        super().reset(env, obs)
+        self._expert = env.expert()
+
+    def act(self, obs: Any, goals: GoalTracker) -> Decision:
+        return Decision(np.asarray(self._expert.act(obs), dtype=np.float64))
+
+
+@dataclass
+class NoopPolicy(Policy):
+    """Does nothing: commands the pose it started in, every step."""
+
+    _hold: np.ndarray | None = None
+
+    def reset(self, env: Any, obs: Any) -> None:
+        super().reset(env, obs)
+        self._hold = np.asarray(obs.proprio, dtype=np.float64).copy()
+
+    def act(self, obs: Any, goals: GoalTracker) -> Decision:
+        assert self._hold is not None, "reset() first"
+        return Decision(self._hold.copy())
+
+
+class ChunkedPolicy(Policy):
+    """A learned policy that predicts a chunk of actions, executes ``horizon`` of them, re-plans.
+
+    Subclasses implement :meth:`plan` (π_hi or nothing; returns the goal handed to the low level
+    and the prediction to log) and :meth:`chunk` (the low level: (T, 10) absolute actions).
+    ``history`` holds the last ``obs_horizon`` observations, oldest first.
+    """
+
+    def __init__(self, name: str, checkpoint: str, horizon: int, obs_horizon: int = 2) -> None:
+        super().__init__(name=name, checkpoint=checkpoint)
+        self.horizon, self.obs_horizon = horizon, obs_horizon
+        self.history: list[Any] = []
+        self.queue: list[np.ndarray] = []
+
+    def reset(self, env: Any, obs: Any) -> None:
+        super().reset(env, obs)
+        self.env = env
+        self.history, self.queue = [], []
+
+    def plan(self, goals: GoalTracker) -> tuple[Any, GoalPrediction | None]:
+        return None, None
+
+    def chunk(self, goal: Any) -> np.ndarray:
+        raise NotImplementedError
+
+    def act(self, obs: Any, goals: GoalTracker) -> Decision:
+        self.history = ([*self.history, obs])[-self.obs_horizon:]
+        while len(self.history) < self.obs_horizon:  # the first step repeats itself, as training pads
+            self.history.insert(0, self.history[0])
+        pred = None
+        if not self.queue:
+            goal, pred = self.plan(goals)
+            actions = np.asarray(self.chunk(goal), dtype=np.float64)
+            if actions.ndim != 2 or actions.shape[1] != 10 or len(actions) == 0:
+                raise ValueError(f"{self.name}: the low level returned actions of shape {actions.shape}, expected (T, 10)")
+            self.queue = list(actions[: self.horizon])
+        return Decision(self.queue.pop(0), pred)
