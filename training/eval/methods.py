@@ -107,6 +107,7 @@ class Policy:
     name: str
     checkpoint: str = ""
     timings: Timings = field(default_factory=Timings)
+    uses_goals: bool = False         # needs the true sub-goals (oracle) or logs goal predictions (ghost)
 
     def reset(self, env: Any, obs: Any) -> None:
         self.timings = Timings()

@@ -69,8 +69,10 @@ def classify_failure(statuses: list[StepOutcome], achieved: dict[int, int], grip
     if first is None:
         return "timeout"
     if first.label == "grasp" or first.subgoal_index == 0:
-        return "no grasp"
+        return "knocked over" if "fell off" in first.failure_reason else "no grasp"
     why = first.failure_reason.lower()
+    if "fell off" in why:  # off the table: lost in transit while held, else pushed
+        return "dropped" if gripper_closed else "knocked over"
     if "tipped" in why:
         return "knocked over"
     if "still held" in why or "still moving" in why:
@@ -117,7 +119,8 @@ def run_rollout(job: RolloutJob, *, env: Any = None, policy: Policy | None = Non
     with env:
         obs = env.reset()
         policy.reset(env, obs)
-        tracker = GoalTracker(list(env.true_subgoals()), job.cfg.subgoal_tol_m)
+        # The true sub-goals cost a replay of the expert: only for methods that predict or follow goals.
+        tracker = GoalTracker(list(env.true_subgoals()) if policy.uses_goals else [], job.cfg.subgoal_tol_m)
         info = _rollout_info(env.info, job, policy)
         with EpisodeWriter(partial, info, cameras=list(env.camera_specs()), start_time_ns=int(obs.time_ns)) as w:
             outcome, num_steps = _loop(job, env, policy, tracker, obs, w, write_observation)
@@ -220,9 +223,9 @@ def _finish(w: Any, statuses: list[StepOutcome], achieved: dict[int, int], obs: 
 
 
 def make_env(job: RolloutJob) -> Any:
+    from sim.config import EpisodeConfig
     from sim.env import SimEnv
-    from sim.episode import EpisodeConfig
-    from sim.scene import SceneConfig
+    from sim.model import SceneConfig
 
     cfg = EpisodeConfig(scene=SceneConfig(width=job.cfg.width, height=job.cfg.height), max_steps=job.cfg.max_steps)
     return SimEnv(task=job.task, seed=job.seed, embodiment="robot", cfg=cfg)

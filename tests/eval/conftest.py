@@ -1,0 +1,13 @@
+from __future__ import annotations
+
+import pytest
+
+from training.eval.config import RolloutConfig
+
+# Tiny frames and short time limits keep rollouts quick on software OpenGL.
+SMALL = RolloutConfig(width=48, height=36, max_steps=200)
+
+
+@pytest.fixture
+def small() -> RolloutConfig:
+    return SMALL

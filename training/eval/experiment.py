@@ -1,0 +1,187 @@
+"""The paper's pick-and-place protocol, end to end: ``make experiment`` (``python -m training.eval.experiment``).
+
+Stages, each resumable (a finished stage leaves ``<workspace>/experiment/<stage>.json`` and is
+skipped next time; the eval stage resumes rollout by rollout):
+
+1. ``record`` — robot demos of ``plate-on-table``, ``plate-in-bin``, ``mug-in-bin``; human
+   demos of ``mug-on-table`` (the paper: 20 each);
+2. ``index`` + ``splits`` — ``exp-robot`` (successful robot demos: π_lo, DP, π_hi robot-only,
+   MimicPlay's low level) and ``exp-robot-human`` (+ the human demos: π_hi, MimicPlay's planner);
+3. ``train`` — DP, π_lo (shared by both GHOST variants and the oracle, as in the paper), π_hi
+   robot-only, π_hi with human data, MimicPlay;
+4. ``eval`` — ``trials`` rollouts of each method on ``plate-on-table`` (in distribution) and
+   ``mug-on-table`` (out of distribution), plus the oracle, on held-out seeds;
+5. ``report`` — the table, also written to ``<workspace>/experiment/report.md``.
+
+``--quick`` is a smaller protocol for this 2-core machine (fewer demos, steps and trials); the
+config says exactly what runs, and ``report.md`` records it beside the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from ghost_logs.errors import GhostError, TrainingError
+
+ID_TASKS = ("plate-on-table", "plate-in-bin", "mug-in-bin")
+HUMAN_TASK = "mug-on-table"
+EVAL_TASKS = ("plate-on-table", "mug-on-table")
+
+
+@dataclass
+class ExperimentConfig:
+    """The protocol's numbers. Defaults: the paper's data and trial counts, CPU training presets."""
+
+    workspace: str = "experiment_workspace"
+    robot_demos: int = 20            # per in-distribution task
+    human_demos: int = 20            # of mug-on-table
+    record_seed: int = 0
+    eval_seed: int = 1000
+    trials: int = 30                 # per method and eval task
+    width: int = 160                 # camera resolution of demos and rollouts
+    height: int = 120
+    max_steps: int = 300             # rollout time limit, control steps (15 Hz)
+    train_steps: dict[str, int] = field(default_factory=lambda: {"dp": 2000, "lo": 2000, "hi": 1500, "mimicplay": 1500})
+    workers: int = 2
+    methods: tuple[str, ...] = ("dp", "ghost-robot", "ghost-human", "mimicplay", "oracle")
+
+    def __post_init__(self) -> None:
+        for what, v in (("robot_demos", self.robot_demos), ("human_demos", self.human_demos), ("trials", self.trials),
+                        ("workers", self.workers)):
+            if not isinstance(v, int) or v < 1:
+                raise TrainingError(f"experiment {what} must be a positive integer, got {v!r}")
+        unknown = set(self.methods) - {"dp", "ghost-robot", "ghost-human", "mimicplay", "oracle", "expert", "noop"}
+        if unknown:
+            raise TrainingError(f"experiment methods {sorted(unknown)} are not known")
+        bad = {k: v for k, v in self.train_steps.items() if not isinstance(v, int) or v < 1}
+        if bad:
+            raise TrainingError(f"experiment train_steps must be positive integers, got {bad}")
+
+    @classmethod
+    def quick(cls) -> ExperimentConfig:
+        """What fits this shared 2-core machine in well under an hour."""
+        return cls(workspace="experiment_quick", robot_demos=6, human_demos=6, trials=6, width=96, height=72,
+                   max_steps=240, train_steps={"dp": 300, "lo": 300, "hi": 300, "mimicplay": 300}, workers=2)
+
+
+class Experiment:
+    def __init__(self, cfg: ExperimentConfig, log: bool = True) -> None:
+        self.cfg = cfg
+        self.ws = Path(cfg.workspace)
+        self.state = self.ws / "experiment"
+        self.log = log
+        self.timings: dict[str, float] = {}
+
+    def say(self, msg: str) -> None:
+        if self.log:
+            print(f"[experiment] {msg}", flush=True)
+
+    def stage(self, name: str, fn) -> dict:  # noqa: ANN001 - a stage body
+        marker = self.state / f"{name}.json"
+        if marker.exists():
+            self.say(f"{name}: done earlier, skipped ({marker})")
+            return json.loads(marker.read_text())
+        self.say(f"{name} ...")
+        t0 = time.perf_counter()
+        out = fn() or {}
+        out["seconds"] = time.perf_counter() - t0
+        self.state.mkdir(parents=True, exist_ok=True)
+        tmp = marker.with_suffix(".tmp")
+        tmp.write_text(json.dumps(out, indent=2, sort_keys=True))
+        tmp.replace(marker)
+        self.say(f"{name}: {out['seconds']:.0f} s")
+        return out
+
+    # ------------------------------------------------------------------ stages
+    def record(self) -> dict:
+        from sim.record import episode_path, record_episodes
+
+        c = self.cfg
+        jobs = [(t, "robot", c.robot_demos) for t in ID_TASKS] + [(HUMAN_TASK, "human", c.human_demos)]
+        for task, emb, n in jobs:
+            if all(episode_path(self.ws, task, emb, c.record_seed, i).exists() for i in range(n)):
+                continue
+            record_episodes(task, emb, n, c.record_seed, self.ws, workers=c.workers, width=c.width, height=c.height,
+                            overwrite=True)
+        return {"demos": {f"{t}/{e}": n for t, e, n in jobs}}
+
+    def splits(self) -> dict:
+        from ghost_logs.catalog.indexer import index_workspace
+        from ghost_logs.catalog.splits import create_split
+
+        index_workspace(self.ws)
+        robot = create_split(self.ws, "exp-robot", "kind = 'teleop' AND success", val_frac=0.1, seed=0, overwrite=True)
+        both = create_split(self.ws, "exp-robot-human", "kind IN ('teleop', 'human') AND success", val_frac=0.1, seed=0,
+                            overwrite=True)
+        return {"exp-robot": len(robot.episodes), "exp-robot-human": len(both.episodes)}
+
+    def train(self) -> dict:
+        from training.eval.experiment_train import train_all
+
+        return train_all(self.ws, self.cfg.train_steps, say=self.say)
+
+    def evaluate(self, runs: dict[str, str]) -> dict:
+        from training.eval.config import EvalSpec, RolloutConfig
+        from training.eval.evaluate import evaluate
+
+        c = self.cfg
+        rc = RolloutConfig(max_steps=c.max_steps, width=c.width, height=c.height)
+        specs = {
+            "dp": EvalSpec("dp", {"run": runs.get("dp", "")}, "dp", rc),
+            "ghost-robot": EvalSpec("ghost", {"hi": runs.get("hi-robot", ""), "lo": runs.get("lo", "")}, "ghost-robot", rc),
+            "ghost-human": EvalSpec("ghost", {"hi": runs.get("hi-human", ""), "lo": runs.get("lo", "")}, "ghost-human", rc),
+            "mimicplay": EvalSpec("mimicplay", {"run": runs.get("mimicplay", "")}, "mimicplay", rc),
+            "oracle": EvalSpec("oracle", {"lo": runs.get("lo", "")}, "oracle", rc),
+            "expert": EvalSpec("expert", {}, "expert", rc),
+            "noop": EvalSpec("noop", {}, "noop", rc),
+        }
+        out = {}
+        for m in c.methods:
+            t0 = time.perf_counter()
+            s = evaluate(specs[m], list(EVAL_TASKS), c.trials, c.eval_seed, self.ws, workers=c.workers)
+            out[m] = {"success_rate": s.success_rate, "seconds": time.perf_counter() - t0}
+            self.say(f"eval {m}: {100 * s.success_rate:.0f}% over {len(s.results)} rollouts")
+        return out
+
+    def run(self) -> str:
+        t0 = time.perf_counter()
+        self.stage("record", self.record)
+        self.stage("splits", self.splits)
+        runs = self.stage("train", self.train)
+        self.stage("eval", lambda: self.evaluate(runs.get("runs", {})))
+        from training.eval.report import report
+
+        table = report(self.ws)
+        total = time.perf_counter() - t0
+        stages = {p.stem: json.loads(p.read_text()).get("seconds", 0.0) for p in sorted(self.state.glob("*.json"))}
+        text = (f"# Experiment report\n\nconfig: `{json.dumps(asdict(self.cfg), sort_keys=True)}`\n\n"
+                f"stage seconds: {json.dumps({k: round(v) for k, v in stages.items()})}; this invocation: {total:.0f} s\n\n"
+                f"{table}\n")
+        (self.state / "report.md").write_text(text)
+        return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m training.eval.experiment", description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="the small protocol for a 2-core machine")
+    p.add_argument("-w", "--workspace", help="workspace folder (default: experiment_workspace, or experiment_quick)")
+    p.add_argument("--trials", type=int, help="override: trials per method and eval task")
+    p.add_argument("--workers", type=int, help="override: processes recording / evaluating in parallel")
+    args = p.parse_args(argv)
+    cfg = ExperimentConfig.quick() if args.quick else ExperimentConfig()
+    over = {k: v for k, v in (("workspace", args.workspace), ("trials", args.trials), ("workers", args.workers)) if v}
+    cfg = ExperimentConfig(**{**asdict(cfg), **over})
+    try:
+        print(Experiment(cfg).run())
+    except GhostError as exc:
+        print(f"experiment: error: {exc}")
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
