@@ -6,7 +6,7 @@ WORKSPACE ?= ghost_workspace
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: demo test lint venv clean
+.PHONY: demo test lint venv clean experiment
 
 $(BIN)/ghost: pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,15 @@ demo: venv
 	$(BIN)/ghost split create lo-train --workspace $(WORKSPACE) --where "kind = 'teleop' AND success" --val-frac 0.5 --seed 0
 	$(BIN)/ghost split show hi-train --workspace $(WORKSPACE)
 	@f=$$(ls $(WORKSPACE)/episodes/*.mcap | head -n 1); $(BIN)/ghost logs info $$f
+	$(BIN)/ghost eval --method expert --task plate-on-table --task mug-on-table --trials $(DEMO_EPISODES) --seed 0 -w $(WORKSPACE)
+	$(BIN)/ghost report -w $(WORKSPACE)
+
+# The paper's pick-and-place protocol (record, split, train DP / GHOST robot-only / GHOST with
+# human demos / MimicPlay, evaluate with the oracle, report), resumable stage by stage.
+# `make experiment EXPERIMENT_FLAGS=--quick` runs the small version sized for a 2-core machine.
+EXPERIMENT_FLAGS ?=
+experiment: venv
+	nice -n 10 $(BIN)/python -m training.eval.experiment $(EXPERIMENT_FLAGS)
 
 test: venv
 	$(BIN)/ruff check .

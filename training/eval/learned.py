@@ -1,13 +1,150 @@
-"""The learned methods, built from trained runs: ``ghost``, ``oracle``, ``dp``, ``mimicplay``."""
+"""The learned methods, built from trained runs (``training.runs.load_policy``):
+
+- ``ghost``: π_hi predicts the next sub-goal from the current observation before every chunk;
+  π_lo, conditioned on that goal's heatmaps, predicts 16 actions of which ``action_horizon`` run;
+- ``oracle``: the same π_lo with the simulator's true next sub-goal (``env.true_subgoals()``);
+- ``dp``: the flat, language-conditioned Diffusion Policy;
+- ``mimicplay``: MimicPlay's planner (latent plan) feeding its low-level Diffusion Policy.
+
+Live observations go through ``training.preprocess`` — the function the datasets use — so a
+policy sees at deployment what it saw in training. What does not change within a rollout is
+computed once: the instruction embedding, the fixed cameras' calibration at the input size.
+π_hi runs once per chunk. Inference time (preprocessing included) is timed per level.
+"""
 
 from __future__ import annotations
 
 from functools import lru_cache
 from typing import Any
 
+import numpy as np
+
 from ghost_logs.errors import TrainingError
+from ghost_logs.log.records import GoalPrediction
 from training.eval.config import RolloutConfig
-from training.eval.methods import ExpertPolicy, NoopPolicy, Policy
+from training.eval.methods import ChunkedPolicy, ExpertPolicy, GoalTracker, NoopPolicy, Policy, timed
+
+
+@lru_cache(maxsize=8)
+def _load(run: str, workspace: str, device: str) -> Any:
+    from training.runs import load_policy
+
+    return load_policy(run, workspace, device=device)
+
+
+@lru_cache(maxsize=32)
+def _instruction(text: str, workspace: str) -> np.ndarray:
+    from pathlib import Path
+
+    from training.text import InstructionCache
+
+    return InstructionCache(Path(workspace) / "cache").get([text])[0]
+
+
+def _ckpt(role: str, lp: Any) -> str:
+    return f"{role}={lp.run_id}@{lp.step}"
+
+
+class LiveInputs:
+    """Policy batches from live observations, through the training preprocessing."""
+
+    def __init__(self, env: Any, workspace: str, device: str) -> None:
+        self.specs = {c.name: c for c in env.camera_specs()}
+        self.instruction = env.info.instruction
+        self.workspace, self.device = workspace, device
+        self.emb = _instruction(self.instruction, workspace) if self.instruction else np.zeros(384, np.float32)
+
+    def frames(self, pre: Any, obs: Any) -> tuple[Any, dict[str, Any]]:
+        from training.preprocess import preprocess_observation
+
+        poses = {n: s.pose_at(obs.ee_pose) for n, s in self.specs.items()}
+        return preprocess_observation(pre, obs.color, obs.depth_mm, self.specs, poses)
+
+    def tensor(self, x: np.ndarray) -> Any:
+        import torch
+
+        return torch.from_numpy(np.ascontiguousarray(x)).unsqueeze(0).to(self.device)
+
+    def lo_batch(self, pre: Any, history: list[Any], goal: np.ndarray | None, plan: Any = None) -> dict[str, Any]:
+        """``rgb``/``heatmaps`` (1, To, N, 3, H, W), ``state`` (1, To, 10), ``instruction_emb`` (1, 384)."""
+        from training.preprocess import gripper_state, heatmaps_for
+
+        rgb, heat = [], []
+        for obs in history:
+            frames, calibs = self.frames(pre, obs)
+            rgb.append(np.stack([frames.rgb[c].transpose(2, 0, 1) for c in pre.cameras]).astype(np.float32) / 255.0)
+            if goal is not None:
+                heat.append(np.stack([heatmaps_for(goal, calibs[c], pre.image_hw) for c in pre.cameras]))
+        state = np.stack([gripper_state(np.asarray(o.keypoints)) for o in history]).astype(np.float32)
+        batch = {"rgb": self.tensor(np.stack(rgb)), "state": self.tensor(state),
+                 "instruction_emb": self.tensor(self.emb.astype(np.float32))}
+        if goal is not None:
+            batch["heatmaps"] = self.tensor(np.stack(heat).astype(np.float32))
+        if plan is not None:
+            batch["plan"] = plan
+        return batch
+
+    def hi_batch(self, pre: Any, obs: Any) -> dict[str, Any]:
+        """``rgb`` (1, N, 3, H, W), ``patch_xyz`` (1, N, P, 3), ``patch_valid``, ``gripper``, ``instruction_emb``, ``embodiment``."""
+        from training.preprocess import gripper_state, patch_points
+
+        frames, calibs = self.frames(pre, obs)
+        rgb, xyz, ok = [], [], []
+        for c in pre.cameras:
+            rgb.append(frames.rgb[c].transpose(2, 0, 1).astype(np.float32) / 255.0)
+            p, v = patch_points(frames.depth_mm[c], calibs[c], pre)
+            xyz.append(p.astype(np.float32))
+            ok.append(v)
+        return {"rgb": self.tensor(np.stack(rgb)), "patch_xyz": self.tensor(np.stack(xyz)),
+                "patch_valid": self.tensor(np.stack(ok)), "gripper": self.tensor(gripper_state(np.asarray(obs.keypoints))),
+                "instruction_emb": self.tensor(self.emb.astype(np.float32)), "embodiment": self.tensor(np.int64(0))}
+
+
+class LearnedPolicy(ChunkedPolicy):
+    """ghost / oracle / dp / mimicplay over :class:`LiveInputs`."""
+
+    def __init__(self, method: str, lo: Any, hi: Any, workspace: str, cfg: RolloutConfig) -> None:
+        ck = ",".join(x for x in ((_ckpt("hi", hi) if hi is not None else ""), _ckpt("lo" if method in ("ghost", "oracle") else "run", lo)) if x)
+        super().__init__(method, ck, cfg.action_horizon, obs_horizon=int(getattr(lo.config, "obs_horizon", 2)))
+        self.method, self.lo, self.hi, self.workspace, self.cfg = method, lo, hi, workspace, cfg
+        self.uses_goals = method in ("ghost", "oracle")
+
+    def reset(self, env: Any, obs: Any) -> None:
+        import torch
+
+        super().reset(env, obs)
+        self.inputs = LiveInputs(env, self.workspace, self.cfg.device)
+        # One generator per rollout, seeded by the eval seed: a rollout is reproducible.
+        self.gen = torch.Generator(device=self.cfg.device).manual_seed(int(env.seed))
+
+    def plan(self, goals: GoalTracker) -> tuple[Any, GoalPrediction | None]:
+        obs = self.history[-1]
+        if self.method == "oracle":
+            sg = goals.current
+            if sg is None:
+                raise TrainingError("the oracle needs the simulator's true sub-goals; this task has none")
+            return sg.keypoints, None
+        if self.method == "dp":
+            return None, None
+        with timed(self.timings, "hi"):
+            batch = self.inputs.hi_batch(self.hi.preprocess, obs)
+            if self.method == "mimicplay":
+                return self.hi.model.predict_plan(batch), None
+            out = self.hi.model.predict_goal(batch, k=self.cfg.top_k, generator=self.gen)
+            w = out.weights[0].double().cpu().numpy()
+            means = out.means[0].double().cpu().numpy()
+            sample = out.sample[0].double().cpu().numpy()
+        pred = GoalPrediction(step=0, subgoal_index=0, weights=np.clip(w, 0, None) / max(1.0, float(w.sum())),
+                              means=means, sampled=sample)
+        return sample, pred
+
+    def chunk(self, goal: Any) -> np.ndarray:
+        with timed(self.timings, "lo"):
+            plan = goal if self.method == "mimicplay" else None
+            kp = None if self.method in ("dp", "mimicplay") else np.asarray(goal, dtype=np.float64)
+            batch = self.inputs.lo_batch(self.lo.preprocess, self.history, kp, plan)
+            actions = self.lo.model.predict_actions(batch, generator=self.gen)
+            return actions[0].double().cpu().numpy()
 
 
 def build_policy(method: str, runs: dict[str, str], workspace: str, cfg: RolloutConfig) -> Policy:
@@ -16,11 +153,19 @@ def build_policy(method: str, runs: dict[str, str], workspace: str, cfg: Rollout
         return ExpertPolicy(name="expert")
     if method == "noop":
         return NoopPolicy(name="noop")
-    raise TrainingError(f"method {method!r} needs the trained policies, which this build cannot load yet")
+    want = {"ghost": ("hi", "lo"), "oracle": ("lo",), "dp": ("dp",), "mimicplay": ("mimicplay",)}[method]
+    loaded = {role: _load(runs[role], workspace, cfg.device) for role in runs}
+    lo = loaded.get("lo") or loaded.get("run")
+    hi = loaded.get("hi")
+    kinds = {"hi": hi, "lo": lo} if method == "ghost" else {"run" if method in ("dp", "mimicplay") else "lo": lo}
+    for (role, lp), need in zip(kinds.items(), want, strict=True):
+        if lp is None or lp.method != need:
+            raise TrainingError(f"method {method!r}: --{role} must be a {need!r} run, got "
+                                f"{'nothing' if lp is None else repr(lp.method) + ' run ' + lp.run_id}")
+    if method == "mimicplay":
+        return _mimicplay(loaded["run"], workspace, cfg)
+    return LearnedPolicy(method, lo, hi, workspace, cfg)
 
 
-@lru_cache(maxsize=8)
-def _load(run: str, workspace: str, device: str) -> Any:
-    from training.runs import load_policy
-
-    return load_policy(run, workspace, device=device)
+def _mimicplay(run: Any, workspace: str, cfg: RolloutConfig) -> Policy:
+    raise TrainingError("mimicplay rollouts need MimicPlay's low level, which this build does not load yet")

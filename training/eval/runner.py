@@ -139,6 +139,7 @@ def _loop(job: RolloutJob, env: Any, policy: Policy, tracker: GoalTracker, obs: 
     statuses: list[StepOutcome] = list(env.step_status())
     crash = ""
     t = 0
+    unstable0 = _instabilities(env)
     for t in range(job.cfg.max_steps):  # noqa: B007 - t is the number of executed steps after the loop
         tracker.update(obs, statuses)
         try:
@@ -166,6 +167,8 @@ def _loop(job: RolloutJob, env: Any, policy: Policy, tracker: GoalTracker, obs: 
             crash, bad_obs = f"sim instability: {type(exc).__name__}: {exc}", False
         if bad_obs:
             crash = "sim instability: non-finite keypoints after the step"
+        elif not crash and _instabilities(env) > unstable0:
+            crash = "sim instability: MuJoCo reset the simulation (NaN/Inf accelerations)"
         if crash:
             t += 1
             break
@@ -182,6 +185,17 @@ def _loop(job: RolloutJob, env: Any, policy: Policy, tracker: GoalTracker, obs: 
         write_observation(w, obs, action=None, source="fk")  # the state the outcome is judged on
         _flush(w, pending)
     return _finish(w, statuses, achieved, obs, crash, timed_out=t >= job.cfg.max_steps), t
+
+
+def _instabilities(env: Any) -> int:
+    """How often MuJoCo flagged bad accelerations so far (it then resets the state and carries
+    on, so the scene after it is not the one the policy acted in)."""
+    data = getattr(getattr(env, "scene", None), "data", None)
+    if data is None or not hasattr(data, "warning"):
+        return 0
+    import mujoco
+
+    return int(data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
 
 
 def _flush(w: Any, pending: list[StepOutcome]) -> None:
