@@ -11,7 +11,8 @@ skipped next time; the eval stage resumes rollout by rollout):
    robot-only, π_hi with human data, MimicPlay;
 4. ``eval`` — ``trials`` rollouts of each method on ``plate-on-table`` (in distribution) and
    ``mug-on-table`` (out of distribution), plus the oracle, on held-out seeds;
-5. ``report`` — the table, also written to ``<workspace>/experiment/report.md``.
+5. ``latency`` — ghost vs dp inference time per step, alternating rollouts in one process;
+6. ``report`` — the table, also written to ``<workspace>/experiment/report.md``.
 
 ``--quick`` is a smaller protocol for this 2-core machine (fewer demos, steps and trials); the
 config says exactly what runs, and ``report.md`` records it beside the numbers.
@@ -47,6 +48,7 @@ class ExperimentConfig:
     max_steps: int = 300             # rollout time limit, control steps (15 Hz)
     train_steps: dict[str, int] = field(default_factory=lambda: {"dp": 2000, "lo": 2000, "hi": 1500, "mimicplay": 1500})
     workers: int = 2
+    latency_trials: int = 3          # ghost vs dp rollouts, alternating, for the per-step latency (0: skip)
     methods: tuple[str, ...] = ("dp", "ghost-robot", "ghost-human", "mimicplay", "oracle")
 
     def __post_init__(self) -> None:
@@ -119,10 +121,26 @@ class Experiment:
                             overwrite=True)
         return {"exp-robot": len(robot.episodes), "exp-robot-human": len(both.episodes)}
 
-    def train(self) -> dict:
-        from training.eval.experiment_train import train_all
+    # (run name, trained method, split, steps key): π_lo is shared by both GHOST variants and the oracle.
+    RUNS = (("dp", "dp", "exp-robot", "dp"), ("lo", "lo", "exp-robot", "lo"), ("hi-robot", "hi", "exp-robot", "hi"),
+            ("hi-human", "hi", "exp-robot-human", "hi"), ("mimicplay", "mimicplay", "exp-robot-human", "mimicplay"))
 
-        return train_all(self.ws, self.cfg.train_steps, say=self.say)
+    def needed_runs(self) -> list[tuple[str, str, str, str]]:
+        need = {"dp": {"dp"}, "ghost-robot": {"hi-robot", "lo"}, "ghost-human": {"hi-human", "lo"},
+                "mimicplay": {"mimicplay"}, "oracle": {"lo"}, "expert": set(), "noop": set()}
+        names = set().union(*(need[m] for m in self.cfg.methods))
+        return [r for r in self.RUNS if r[0] in names]
+
+    def train(self) -> dict:
+        from training.trainer import train
+
+        runs = {}
+        for name, method, split, key in self.needed_runs():
+            # each run is its own sub-stage: an interrupted train stage keeps the runs it finished
+            got = self.stage(f"train-{name}", lambda m=method, s=split, k=key: {
+                "run": Path(train(m, s, self.ws, preset="cpu", steps=self.cfg.train_steps[k], progress=self.log)).name})
+            runs[name] = got["run"]
+        return {"runs": runs}
 
     def evaluate(self, runs: dict[str, str]) -> dict:
         from training.eval.config import EvalSpec, RolloutConfig
@@ -147,12 +165,27 @@ class Experiment:
             self.say(f"eval {m}: {100 * s.success_rate:.0f}% over {len(s.results)} rollouts")
         return out
 
+    def latency(self, runs: dict[str, str]) -> dict:
+        from training.eval.config import RolloutConfig
+        from training.eval.latency import measure_latency
+
+        c = self.cfg
+        rc = RolloutConfig(max_steps=c.max_steps, width=c.width, height=c.height)
+        lat = measure_latency(self.ws, runs["hi-human"], runs["lo"], runs["dp"], HUMAN_TASK, c.latency_trials,
+                              c.eval_seed + 1, rc, self.state / "latency")
+        self.say(lat.text())
+        return {"text": lat.text(), "ghost_ms": lat.ghost_ms, "ghost_hi_ms": lat.ghost_hi_ms,
+                "ghost_lo_ms": lat.ghost_lo_ms, "dp_ms": lat.dp_ms, "ratio": lat.ratio}
+
     def run(self) -> str:
         t0 = time.perf_counter()
         self.stage("record", self.record)
         self.stage("splits", self.splits)
         runs = self.stage("train", self.train)
         self.stage("eval", lambda: self.evaluate(runs.get("runs", {})))
+        r = runs.get("runs", {})
+        lat = (self.stage("latency", lambda: self.latency(r))
+               if self.cfg.latency_trials and {"hi-human", "lo", "dp"} <= set(r) else {})
         from training.eval.report import report
 
         table = report(self.ws)
@@ -160,7 +193,7 @@ class Experiment:
         stages = {p.stem: json.loads(p.read_text()).get("seconds", 0.0) for p in sorted(self.state.glob("*.json"))}
         text = (f"# Experiment report\n\nconfig: `{json.dumps(asdict(self.cfg), sort_keys=True)}`\n\n"
                 f"stage seconds: {json.dumps({k: round(v) for k, v in stages.items()})}; this invocation: {total:.0f} s\n\n"
-                f"{table}\n")
+                f"{table}\n\n" + (f"latency: {lat['text']}\n" if lat else ""))
         (self.state / "report.md").write_text(text)
         return text
 

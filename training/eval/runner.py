@@ -54,6 +54,7 @@ class RolloutResult:
     steps_total: int
     num_steps: int
     failure_reason: str
+    timings: dict[str, str] = field(default_factory=dict)  # the episode record's extra.*_ms_* fields
 
 
 def classify_failure(statuses: list[StepOutcome], achieved: dict[int, int], gripper_closed: bool,
@@ -124,11 +125,12 @@ def run_rollout(job: RolloutJob, *, env: Any = None, policy: Policy | None = Non
         info = _rollout_info(env.info, job, policy)
         with EpisodeWriter(partial, info, cameras=list(env.camera_specs()), start_time_ns=int(obs.time_ns)) as w:
             outcome, num_steps = _loop(job, env, policy, tracker, obs, w, write_observation)
-            w.info.extra.update(policy.timings.as_extra(num_steps))
+            timings = policy.timings.as_extra(num_steps)
+            w.info.extra.update(timings)
             w.outcome = outcome
         os.replace(partial, final)
     return RolloutResult(str(final), job.task, job.seed, bool(outcome.success), outcome.steps_completed,
-                         outcome.steps_total, num_steps, outcome.failure_reason)
+                         outcome.steps_total, num_steps, outcome.failure_reason, timings)
 
 
 def _loop(job: RolloutJob, env: Any, policy: Policy, tracker: GoalTracker, obs: Any, w: Any,
