@@ -93,7 +93,7 @@ def evaluate(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspace
     def tick(i: int, r: RolloutResult) -> None:
         results[i] = r
         ok = sum(x.success for x in results.values())
-        bar.set_postfix_str(f"success {ok}/{len(results)} = {100 * ok / len(results):.0f}%")
+        bar.set_postfix_str(f"success {ok}/{len(results)} = {100 * ok / len(results):.0f}%", refresh=False)
         bar.update()
 
     try:
