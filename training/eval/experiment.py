@@ -67,7 +67,8 @@ class ExperimentConfig:
     def quick(cls) -> ExperimentConfig:
         """What fits this shared 2-core machine in well under an hour."""
         return cls(workspace="experiment_quick", robot_demos=6, human_demos=6, trials=6, width=96, height=72,
-                   max_steps=240, train_steps={"dp": 300, "lo": 300, "hi": 300, "mimicplay": 300}, workers=2)
+                   max_steps=200, train_steps={"dp": 300, "lo": 300, "hi": 300, "mimicplay": 300}, workers=2,
+                   latency_trials=2)
 
 
 class Experiment:
@@ -204,9 +205,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("-w", "--workspace", help="workspace folder (default: experiment_workspace, or experiment_quick)")
     p.add_argument("--trials", type=int, help="override: trials per method and eval task")
     p.add_argument("--workers", type=int, help="override: processes recording / evaluating in parallel")
+    p.add_argument("--methods", help="override: comma-separated methods (dp, ghost-robot, ghost-human, mimicplay, "
+                                     "oracle, expert, noop)")
     args = p.parse_args(argv)
     cfg = ExperimentConfig.quick() if args.quick else ExperimentConfig()
-    over = {k: v for k, v in (("workspace", args.workspace), ("trials", args.trials), ("workers", args.workers)) if v}
+    methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else None
+    over = {k: v for k, v in (("workspace", args.workspace), ("trials", args.trials), ("workers", args.workers),
+                              ("methods", methods)) if v}
     cfg = ExperimentConfig(**{**asdict(cfg), **over})
     try:
         print(Experiment(cfg).run())

@@ -97,7 +97,7 @@ class LiveInputs:
             ok.append(v)
         return {"rgb": self.tensor(np.stack(rgb)), "patch_xyz": self.tensor(np.stack(xyz)),
                 "patch_valid": self.tensor(np.stack(ok)), "gripper": self.tensor(gripper_state(np.asarray(obs.keypoints))),
-                "instruction_emb": self.tensor(self.emb.astype(np.float32)), "embodiment": self.tensor(np.int64(0))}
+                "instruction_emb": self.tensor(self.emb.astype(np.float32)), "embodiment": self.tensor(np.zeros((), np.int64)).reshape(1)}  # robot
 
 
 class LearnedPolicy(ChunkedPolicy):

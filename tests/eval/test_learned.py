@@ -1,0 +1,86 @@
+"""The learned methods through the runner, from real (tiny, briefly trained) runs on recorded sim
+demos: the policies get the inputs they were trained on, the rollouts carry their checkpoints,
+goal predictions and per-level inference times, and a run of the wrong kind is refused."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import polars as pl
+import pytest
+
+from ghost_logs.errors import TrainingError
+
+TINY_LO = {"image_size": [36, 48], "cameras": ["left", "right", "wrist"], "feature_dim": 8, "num_kp": 4,
+           "encoder_width": 8, "down_dims": [16, 32], "step_embed_dim": 16, "num_inference_steps": 2, "batch_size": 4,
+           "warmup_steps": 1}
+TINY_HI = {"pre": {"cameras": ["left", "right"], "image_hw": [36, 48], "patch_px": 12, "max_depth_m": 1.5,
+                   "depth_cameras": ["left", "right"]},
+           "vit_width": 16, "d_model": 32, "layers": 1, "heads": 2, "pos_dim": 16, "batch_size": 4, "warmup_steps": 1}
+TRAIN = {"eval_every": 1000, "save_every": 1000, "val_max_samples": 8, "action_eval_batches": 1}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    from ghost_logs.catalog.indexer import index_workspace
+    from ghost_logs.catalog.splits import create_split
+    from sim.record import record_episodes
+    from training.trainer import train
+
+    ws = tmp_path_factory.mktemp("learned")
+    record_episodes("mug-in-bin", "robot", 2, 1, ws, width=48, height=36, progress=False)
+    index_workspace(ws)
+    create_split(ws, "robot", "kind = 'teleop'", val_frac=0.5, seed=0)
+    runs = {}
+    for name, method, over in (("lo", "lo", TINY_LO), ("dp", "dp", TINY_LO), ("hi", "hi", TINY_HI)):
+        runs[name] = train(method, "robot", ws, steps=2, overrides=over, train_overrides=TRAIN, progress=False).name
+    return ws, runs
+
+
+@pytest.mark.slow
+def test_ghost_dp_and_oracle_roll_out_from_their_runs(trained, small):
+    from ghost_logs.catalog.catalog import Catalog
+    from training.eval.config import EvalSpec
+    from training.eval.evaluate import evaluate
+
+    ws, runs = trained
+    cfg = replace(small, width=48, height=36, max_steps=20)
+    specs = [EvalSpec("ghost", {"hi": runs["hi"], "lo": runs["lo"]}, rollout=cfg),
+             EvalSpec("oracle", {"lo": runs["lo"]}, rollout=cfg), EvalSpec("dp", {"run": runs["dp"]}, rollout=cfg)]
+    for spec in specs:
+        s = evaluate(spec, ["mug-in-bin"], 1, 3, ws, progress=False)
+        assert len(s.results) == 1
+        assert "policy error" not in s.results[0].failure_reason, s.results[0].failure_reason
+    with Catalog(ws) as cat:
+        eps = cat.episodes("kind = 'rollout'", columns=["episode_id", "policy", "checkpoint", "extra_json", "num_steps"])
+        gp = cat.goal_predictions(columns=["episode_id", "step", "weights", "target_m"])
+    assert sorted(eps["policy"]) == ["dp", "ghost", "oracle"]
+    ck = dict(zip(eps["policy"], eps["checkpoint"], strict=True))
+    assert ck["ghost"] == f"hi={runs['hi']}@2,lo={runs['lo']}@2" and ck["dp"] == f"run={runs['dp']}@2"
+    import json
+
+    extra = {p: json.loads(x) for p, x in zip(eps["policy"], eps["extra_json"], strict=True)}
+    for p in ("ghost", "oracle", "dp"):
+        n = int(eps.filter(pl.col("policy") == p)["num_steps"][0])
+        if n >= 9:  # re-plans every action_horizon (8) executed steps
+            assert int(extra[p]["lo_calls"]) >= 2
+        assert float(extra[p]["lo_ms_per_step"]) > 0
+    assert float(extra["ghost"]["hi_ms_per_step"]) > 0 and extra["ghost"]["hi_calls"] == extra["ghost"]["lo_calls"]
+    assert float(extra["dp"]["hi_ms_per_step"]) == 0
+    ghost_id = eps.filter(pl.col("policy") == "ghost")["episode_id"][0]
+    g = gp.filter(pl.col("episode_id") == ghost_id)
+    assert g.height == int(extra["ghost"]["hi_calls"]) and g["target_m"].null_count() == 0
+    assert all(len(w) == min(5, len(w)) and sum(w) <= 1 + 1e-4 for w in g["weights"].to_list())
+    assert np.all(np.diff(g["step"].to_numpy()) == cfg.action_horizon)
+
+
+def test_a_run_of_the_wrong_kind_is_refused(trained):
+    from training.eval.config import RolloutConfig
+    from training.eval.learned import build_policy
+
+    ws, runs = trained
+    with pytest.raises(TrainingError, match="must be a 'hi' run"):
+        build_policy("ghost", {"hi": runs["lo"], "lo": runs["lo"]}, str(ws), RolloutConfig())
+    with pytest.raises(TrainingError, match="must be a 'dp' run"):
+        build_policy("dp", {"run": runs["lo"]}, str(ws), RolloutConfig())
