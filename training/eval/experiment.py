@@ -47,6 +47,8 @@ class ExperimentConfig:
     height: int = 120
     max_steps: int = 300             # rollout time limit, control steps (15 Hz)
     train_steps: dict[str, int] = field(default_factory=lambda: {"dp": 2000, "lo": 2000, "hi": 1500, "mimicplay": 1500})
+    # model-config overrides per trained method (dp, lo, hi, mimicplay), on top of the CPU preset
+    model_overrides: dict[str, dict] = field(default_factory=dict)
     workers: int = 2
     latency_trials: int = 3          # ghost vs dp rollouts, alternating, for the per-step latency (0: skip)
     methods: tuple[str, ...] = ("dp", "ghost-robot", "ghost-human", "mimicplay", "oracle")
@@ -66,8 +68,10 @@ class ExperimentConfig:
     @classmethod
     def quick(cls) -> ExperimentConfig:
         """What fits this shared 2-core machine in well under an hour."""
-        return cls(workspace="experiment_quick", robot_demos=6, human_demos=6, trials=6, width=96, height=72,
-                   max_steps=200, train_steps={"dp": 300, "lo": 300, "hi": 300, "mimicplay": 300}, workers=2,
+        small_dp = {"batch_size": 16, "encoder_width": 16, "feature_dim": 32, "num_kp": 16, "down_dims": [32, 64, 128]}
+        return cls(workspace="experiment_quick", robot_demos=6, human_demos=6, trials=4, width=96, height=72,
+                   max_steps=200, train_steps={"dp": 300, "lo": 300, "hi": 300, "mimicplay": 300},
+                   model_overrides={"dp": small_dp, "lo": small_dp, "hi": {"batch_size": 8}}, workers=2,
                    latency_trials=2)
 
 
@@ -139,7 +143,8 @@ class Experiment:
         for name, method, split, key in self.needed_runs():
             # each run is its own sub-stage: an interrupted train stage keeps the runs it finished
             got = self.stage(f"train-{name}", lambda m=method, s=split, k=key: {
-                "run": Path(train(m, s, self.ws, preset="cpu", steps=self.cfg.train_steps[k], progress=self.log)).name})
+                "run": Path(train(m, s, self.ws, preset="cpu", steps=self.cfg.train_steps[k],
+                                  overrides=self.cfg.model_overrides.get(k) or None, progress=self.log)).name})
             runs[name] = got["run"]
         return {"runs": runs}
 
@@ -178,8 +183,21 @@ class Experiment:
         return {"text": lat.text(), "ghost_ms": lat.ghost_ms, "ghost_hi_ms": lat.ghost_hi_ms,
                 "ghost_lo_ms": lat.ghost_lo_ms, "dp_ms": lat.dp_ms, "ratio": lat.ratio}
 
+    def check_config(self) -> None:
+        """A workspace belongs to one config: resuming with another would mix their stages."""
+        path = self.state / "config.json"
+        mine = json.dumps(asdict(self.cfg), sort_keys=True)
+        if path.exists():
+            if json.loads(path.read_text()) != json.loads(mine):
+                raise TrainingError(f"{self.ws} was started with another experiment config ({path}); "
+                                    "resume with the same flags or use another --workspace")
+            return
+        self.state.mkdir(parents=True, exist_ok=True)
+        path.write_text(mine)
+
     def run(self) -> str:
         t0 = time.perf_counter()
+        self.check_config()
         self.stage("record", self.record)
         self.stage("splits", self.splits)
         runs = self.stage("train", self.train)
@@ -191,7 +209,8 @@ class Experiment:
 
         table = report(self.ws)
         total = time.perf_counter() - t0
-        stages = {p.stem: json.loads(p.read_text()).get("seconds", 0.0) for p in sorted(self.state.glob("*.json"))}
+        stages = {p.stem: json.loads(p.read_text()).get("seconds", 0.0) for p in sorted(self.state.glob("*.json"))
+                  if p.stem != "config"}
         text = (f"# Experiment report\n\nconfig: `{json.dumps(asdict(self.cfg), sort_keys=True)}`\n\n"
                 f"stage seconds: {json.dumps({k: round(v) for k, v in stages.items()})}; this invocation: {total:.0f} s\n\n"
                 f"{table}\n\n" + (f"latency: {lat['text']}\n" if lat else ""))

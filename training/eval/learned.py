@@ -103,10 +103,11 @@ class LiveInputs:
 class LearnedPolicy(ChunkedPolicy):
     """ghost / oracle / dp / mimicplay over :class:`LiveInputs`."""
 
-    def __init__(self, method: str, lo: Any, hi: Any, workspace: str, cfg: RolloutConfig) -> None:
-        ck = ",".join(x for x in ((_ckpt("hi", hi) if hi is not None else ""), _ckpt("lo" if method in ("ghost", "oracle") else "run", lo)) if x)
-        super().__init__(method, ck, cfg.action_horizon, obs_horizon=int(getattr(lo.config, "obs_horizon", 2)))
+    def __init__(self, method: str, lo: Any, hi: Any, workspace: str, cfg: RolloutConfig, *, checkpoint: str,
+                 lo_pre: Any, hi_pre: Any = None, obs_horizon: int = 2) -> None:
+        super().__init__(method, checkpoint, cfg.action_horizon, obs_horizon=obs_horizon)
         self.method, self.lo, self.hi, self.workspace, self.cfg = method, lo, hi, workspace, cfg
+        self.lo_pre, self.hi_pre = lo_pre, hi_pre
         self.uses_goals = method in ("ghost", "oracle")
 
     def reset(self, env: Any, obs: Any) -> None:
@@ -127,9 +128,9 @@ class LearnedPolicy(ChunkedPolicy):
         if self.method == "dp":
             return None, None
         with timed(self.timings, "hi"):
-            batch = self.inputs.hi_batch(self.hi.preprocess, obs)
-            if self.method == "mimicplay":
-                return self.hi.model.predict_plan(batch), None
+            batch = self.inputs.hi_batch(self.hi_pre, obs)
+            if self.method == "mimicplay":  # the frozen planner's latent plan (B, D)
+                return self.hi.plan(batch), None
             out = self.hi.model.predict_goal(batch, k=self.cfg.top_k, generator=self.gen)
             w = out.weights[0].double().cpu().numpy()
             means = out.means[0].double().cpu().numpy()
@@ -142,8 +143,8 @@ class LearnedPolicy(ChunkedPolicy):
         with timed(self.timings, "lo"):
             plan = goal if self.method == "mimicplay" else None
             kp = None if self.method in ("dp", "mimicplay") else np.asarray(goal, dtype=np.float64)
-            batch = self.inputs.lo_batch(self.lo.preprocess, self.history, kp, plan)
-            actions = self.lo.model.predict_actions(batch, generator=self.gen)
+            batch = self.inputs.lo_batch(self.lo_pre, self.history, kp, plan)
+            actions = self.lo.predict_actions(batch, generator=self.gen)
             return actions[0].double().cpu().numpy()
 
 
@@ -163,9 +164,26 @@ def build_policy(method: str, runs: dict[str, str], workspace: str, cfg: Rollout
             raise TrainingError(f"method {method!r}: --{role} must be a {need!r} run, got "
                                 f"{'nothing' if lp is None else repr(lp.method) + ' run ' + lp.run_id}")
     if method == "mimicplay":
-        return _mimicplay(loaded["run"], workspace, cfg)
-    return LearnedPolicy(method, lo, hi, workspace, cfg)
+        return _mimicplay(lo, workspace, cfg)
+    oh = int(getattr(lo.config, "obs_horizon", 2))
+    if method == "ghost":
+        ck = f"{_ckpt('hi', hi)},{_ckpt('lo', lo)}"
+        return LearnedPolicy(method, lo.model, hi, workspace, cfg, checkpoint=ck, lo_pre=lo.preprocess,
+                             hi_pre=hi.preprocess, obs_horizon=oh)
+    ck = _ckpt("lo" if method == "oracle" else "run", lo)
+    return LearnedPolicy(method, lo.model, None, workspace, cfg, checkpoint=ck, lo_pre=lo.preprocess, obs_horizon=oh)
 
 
 def _mimicplay(run: Any, workspace: str, cfg: RolloutConfig) -> Policy:
-    raise TrainingError("mimicplay rollouts need MimicPlay's low level, which this build does not load yet")
+    """A stage-``low`` MimicPlay run: its frozen planner (timed as π_hi) and its plan-conditioned DP."""
+    from training.preprocess import PreprocessConfig
+
+    mc = run.config
+    if getattr(mc, "stage", "") != "low":
+        raise TrainingError(f"mimicplay run {run.run_id} is a stage-{getattr(mc, 'stage', '?')!r} planner; evaluate "
+                            "its stage-'low' run (trained with --set stage=low --set plan_run=...)")
+    low = mc.low_config()
+    lo_pre = PreprocessConfig(cameras=tuple(low.cameras), image_hw=tuple(low.image_size), patch_px=0, depth_cameras=())
+    ck = f"{_ckpt('run', run)},plan={mc.plan_run}"
+    return LearnedPolicy("mimicplay", run.model.policy, run.model.high, workspace, cfg, checkpoint=ck, lo_pre=lo_pre,
+                         hi_pre=mc.hi.pre, obs_horizon=int(low.obs_horizon))
