@@ -68,9 +68,9 @@ class ExperimentConfig:
     @classmethod
     def quick(cls) -> ExperimentConfig:
         """What fits this shared 2-core machine in well under an hour."""
-        small_dp = {"batch_size": 16, "encoder_width": 16, "feature_dim": 32, "num_kp": 16, "down_dims": [32, 64, 128]}
-        return cls(workspace="experiment_quick", robot_demos=6, human_demos=6, trials=4, width=96, height=72,
-                   max_steps=200, train_steps={"dp": 300, "lo": 300, "hi": 300, "mimicplay": 300},
+        small_dp = {"batch_size": 8, "encoder_width": 16, "feature_dim": 32, "num_kp": 16, "down_dims": [32, 64, 128]}
+        return cls(workspace="experiment_quick", robot_demos=6, human_demos=6, trials=3, width=96, height=72,
+                   max_steps=150, train_steps={"dp": 80, "lo": 80, "hi": 80, "mimicplay": 80},
                    model_overrides={"dp": small_dp, "lo": small_dp, "hi": {"batch_size": 8}}, workers=2,
                    latency_trials=2)
 
