@@ -33,8 +33,14 @@ def trained(tmp_path_factory):
     index_workspace(ws)
     create_split(ws, "robot", "kind = 'teleop'", val_frac=0.5, seed=0)
     runs = {}
-    for name, method, over in (("lo", "lo", TINY_LO), ("dp", "dp", TINY_LO), ("hi", "hi", TINY_HI)):
+    for name, method, over in (("lo", "lo", TINY_LO), ("dp", "dp", TINY_LO), ("hi", "hi", TINY_HI),
+                               ("mp-high", "mimicplay", {"hi": TINY_HI, "batch_size": 4})):
         runs[name] = train(method, "robot", ws, steps=2, overrides=over, train_overrides=TRAIN, progress=False).name
+    from training.policies.mimicplay.config import MimicPlayConfig
+
+    low = {**MimicPlayConfig().low, **TINY_LO}
+    over = {"hi": TINY_HI, "batch_size": 4, "stage": "low", "plan_run": runs["mp-high"], "low": low}
+    runs["mp"] = train("mimicplay", "robot", ws, steps=2, overrides=over, train_overrides=TRAIN, progress=False).name
     return ws, runs
 
 
@@ -47,7 +53,8 @@ def test_ghost_dp_and_oracle_roll_out_from_their_runs(trained, small):
     ws, runs = trained
     cfg = replace(small, width=48, height=36, max_steps=20)
     specs = [EvalSpec("ghost", {"hi": runs["hi"], "lo": runs["lo"]}, rollout=cfg),
-             EvalSpec("oracle", {"lo": runs["lo"]}, rollout=cfg), EvalSpec("dp", {"run": runs["dp"]}, rollout=cfg)]
+             EvalSpec("oracle", {"lo": runs["lo"]}, rollout=cfg), EvalSpec("dp", {"run": runs["dp"]}, rollout=cfg),
+             EvalSpec("mimicplay", {"run": runs["mp"]}, rollout=cfg)]
     for spec in specs:
         s = evaluate(spec, ["mug-in-bin"], 1, 3, ws, progress=False)
         assert len(s.results) == 1
@@ -55,7 +62,7 @@ def test_ghost_dp_and_oracle_roll_out_from_their_runs(trained, small):
     with Catalog(ws) as cat:
         eps = cat.episodes("kind = 'rollout'", columns=["episode_id", "policy", "checkpoint", "extra_json", "num_steps"])
         gp = cat.goal_predictions(columns=["episode_id", "step", "weights", "target_m"])
-    assert sorted(eps["policy"]) == ["dp", "ghost", "oracle"]
+    assert sorted(eps["policy"]) == ["dp", "ghost", "mimicplay", "oracle"]
     ck = dict(zip(eps["policy"], eps["checkpoint"], strict=True))
     assert ck["ghost"] == f"hi={runs['hi']}@2,lo={runs['lo']}@2" and ck["dp"] == f"run={runs['dp']}@2"
     import json
@@ -68,6 +75,8 @@ def test_ghost_dp_and_oracle_roll_out_from_their_runs(trained, small):
         assert float(extra[p]["lo_ms_per_step"]) > 0
     assert float(extra["ghost"]["hi_ms_per_step"]) > 0 and extra["ghost"]["hi_calls"] == extra["ghost"]["lo_calls"]
     assert float(extra["dp"]["hi_ms_per_step"]) == 0
+    assert float(extra["mimicplay"]["hi_ms_per_step"]) > 0  # its planner, once per chunk
+    assert ck["mimicplay"] == f"run={runs['mp']}@2,plan={runs['mp-high']}"
     ghost_id = eps.filter(pl.col("policy") == "ghost")["episode_id"][0]
     g = gp.filter(pl.col("episode_id") == ghost_id)
     assert g.height == int(extra["ghost"]["hi_calls"]) and g["target_m"].null_count() == 0
@@ -84,3 +93,5 @@ def test_a_run_of_the_wrong_kind_is_refused(trained):
         build_policy("ghost", {"hi": runs["lo"], "lo": runs["lo"]}, str(ws), RolloutConfig())
     with pytest.raises(TrainingError, match="must be a 'dp' run"):
         build_policy("dp", {"run": runs["lo"]}, str(ws), RolloutConfig())
+    with pytest.raises(TrainingError, match="stage-'high' planner"):
+        build_policy("mimicplay", {"run": runs["mp-high"]}, str(ws), RolloutConfig())

@@ -71,7 +71,8 @@ class ExperimentConfig:
         small_dp = {"batch_size": 8, "encoder_width": 16, "feature_dim": 32, "num_kp": 16, "down_dims": [32, 64, 128]}
         return cls(workspace="experiment_quick", robot_demos=6, human_demos=6, trials=3, width=96, height=72,
                    max_steps=150, train_steps={"dp": 80, "lo": 80, "hi": 80, "mimicplay": 80},
-                   model_overrides={"dp": small_dp, "lo": small_dp, "hi": {"batch_size": 8}}, workers=2,
+                   model_overrides={"dp": small_dp, "lo": small_dp, "hi": {"batch_size": 8},
+                                    "mimicplay": {"batch_size": 8}}, workers=2,
                    latency_trials=2)
 
 
@@ -127,24 +128,30 @@ class Experiment:
         return {"exp-robot": len(robot.episodes), "exp-robot-human": len(both.episodes)}
 
     # (run name, trained method, split, steps key): π_lo is shared by both GHOST variants and the oracle.
+    # MimicPlay: its planner learns from robot and human demos (as π_hi does), its low level from the
+    # robot demos with the planner frozen (``plan_run``), as in the paper's comparison.
     RUNS = (("dp", "dp", "exp-robot", "dp"), ("lo", "lo", "exp-robot", "lo"), ("hi-robot", "hi", "exp-robot", "hi"),
-            ("hi-human", "hi", "exp-robot-human", "hi"), ("mimicplay", "mimicplay", "exp-robot-human", "mimicplay"))
+            ("hi-human", "hi", "exp-robot-human", "hi"), ("mimicplay-high", "mimicplay", "exp-robot-human", "mimicplay"),
+            ("mimicplay", "mimicplay", "exp-robot", "mimicplay"))
 
     def needed_runs(self) -> list[tuple[str, str, str, str]]:
         need = {"dp": {"dp"}, "ghost-robot": {"hi-robot", "lo"}, "ghost-human": {"hi-human", "lo"},
-                "mimicplay": {"mimicplay"}, "oracle": {"lo"}, "expert": set(), "noop": set()}
+                "mimicplay": {"mimicplay-high", "mimicplay"}, "oracle": {"lo"}, "expert": set(), "noop": set()}
         names = set().union(*(need[m] for m in self.cfg.methods))
         return [r for r in self.RUNS if r[0] in names]
 
     def train(self) -> dict:
         from training.trainer import train
 
-        runs = {}
+        runs: dict[str, str] = {}
         for name, method, split, key in self.needed_runs():
+            over = dict(self.cfg.model_overrides.get(key) or {})
+            if name == "mimicplay":
+                over.update(stage="low", plan_run=runs["mimicplay-high"])
             # each run is its own sub-stage: an interrupted train stage keeps the runs it finished
-            got = self.stage(f"train-{name}", lambda m=method, s=split, k=key: {
-                "run": Path(train(m, s, self.ws, preset="cpu", steps=self.cfg.train_steps[k],
-                                  overrides=self.cfg.model_overrides.get(k) or None, progress=self.log)).name})
+            got = self.stage(f"train-{name}", lambda m=method, s=split, k=key, o=over: {
+                "run": Path(train(m, s, self.ws, preset="cpu", steps=self.cfg.train_steps[k], overrides=o or None,
+                                  progress=self.log)).name})
             runs[name] = got["run"]
         return {"runs": runs}
 
