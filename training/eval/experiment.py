@@ -161,19 +161,17 @@ class Experiment:
 
         c = self.cfg
         rc = RolloutConfig(max_steps=c.max_steps, width=c.width, height=c.height)
-        specs = {
-            "dp": EvalSpec("dp", {"run": runs.get("dp", "")}, "dp", rc),
-            "ghost-robot": EvalSpec("ghost", {"hi": runs.get("hi-robot", ""), "lo": runs.get("lo", "")}, "ghost-robot", rc),
-            "ghost-human": EvalSpec("ghost", {"hi": runs.get("hi-human", ""), "lo": runs.get("lo", "")}, "ghost-human", rc),
-            "mimicplay": EvalSpec("mimicplay", {"run": runs.get("mimicplay", "")}, "mimicplay", rc),
-            "oracle": EvalSpec("oracle", {"lo": runs.get("lo", "")}, "oracle", rc),
-            "expert": EvalSpec("expert", {}, "expert", rc),
-            "noop": EvalSpec("noop", {}, "noop", rc),
+        specs = {  # label -> (method, runs): the same protocol for every method
+            "dp": ("dp", {"run": "dp"}), "ghost-robot": ("ghost", {"hi": "hi-robot", "lo": "lo"}),
+            "ghost-human": ("ghost", {"hi": "hi-human", "lo": "lo"}), "mimicplay": ("mimicplay", {"run": "mimicplay"}),
+            "oracle": ("oracle", {"lo": "lo"}), "expert": ("expert", {}), "noop": ("noop", {}),
         }
         out = {}
         for m in c.methods:
             t0 = time.perf_counter()
-            s = evaluate(specs[m], list(EVAL_TASKS), c.trials, c.eval_seed, self.ws, workers=c.workers)
+            method, roles = specs[m]
+            spec = EvalSpec(method, {role: runs.get(name, "") for role, name in roles.items()}, m, rc)
+            s = evaluate(spec, list(EVAL_TASKS), c.trials, c.eval_seed, self.ws, workers=c.workers)
             out[m] = {"success_rate": s.success_rate, "seconds": time.perf_counter() - t0}
             self.say(f"eval {m}: {100 * s.success_rate:.0f}% over {len(s.results)} rollouts")
         return out
