@@ -6,7 +6,7 @@ WORKSPACE ?= ghost_workspace
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: demo test lint venv clean experiment
+.PHONY: demo test lint venv clean dashboard experiment
 
 $(BIN)/ghost: pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -49,6 +49,13 @@ demo: venv
 	$(BIN)/ghost eval --method oracle --lo $$lo --task mug-on-table --trials $(DEMO_EPISODES) --seed 0 -w $(WORKSPACE) --max-steps 60 && \
 	$(BIN)/ghost eval --method dp --run $$dp --task mug-on-table --trials $(DEMO_EPISODES) --seed 0 -w $(WORKSPACE) --max-steps 60
 	$(BIN)/ghost report -w $(WORKSPACE)
+	@echo
+	@echo "Browse it: $(BIN)/ghost dashboard -w $(WORKSPACE) --port $(DASHBOARD_PORT)   (or: make dashboard)"
+
+# Serve the dashboard on the workspace (localhost only; --host to expose it, see README).
+DASHBOARD_PORT ?= 8501
+dashboard: venv
+	$(BIN)/ghost dashboard -w $(WORKSPACE) --port $(DASHBOARD_PORT)
 
 # The paper's pick-and-place protocol (record, split, train DP / GHOST robot-only / GHOST with
 # human demos / MimicPlay, evaluate with the oracle, report), resumable stage by stage.

@@ -2,15 +2,16 @@
 
 Episode seeds derive from the command's ``seed``: episode ``i`` gets
 ``np.random.SeedSequence(seed).spawn(N)[i].generate_state(1)[0]`` (a uint32), so the same command
-writes the same episodes, and asking for more episodes keeps the first ones unchanged. The
-episode id is a uuid5 of (task, embodiment, episode seed); only wall-clock fields (start time,
-recorded_at) differ between two runs.
+writes the same episodes, and asking for more episodes keeps the first ones unchanged. Log time
+is simulation time and the record keeps only the date, so the same command writes the same bytes
+(on the same day); the episode id is a uuid5 of the task, embodiment, seed and every setting that
+changes the data (``sim.info``).
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -18,8 +19,9 @@ import numpy as np
 from tqdm import tqdm
 
 from ghost_logs.errors import SimError
-from sim.episode import EpisodeConfig, check_seed, run_episode
-from sim.scene import EMBODIMENTS, SceneConfig
+from sim.config import EpisodeConfig, check_seed
+from sim.episode import run_episode
+from sim.model import EMBODIMENTS, SceneConfig
 from sim.tasks import get_task
 
 
@@ -69,10 +71,12 @@ def record_episodes(
     height: int | None = None,
     config: EpisodeConfig | None = None,
     overwrite: bool = False,
+    layout: str | None = None,
     progress: bool = True,
 ) -> list[Path]:
     """Record ``episodes`` demonstrations of ``task`` into ``workspace/episodes/``; returns the paths
-    in episode order. ``workers`` > 1 records in a process pool."""
+    in episode order. ``workers`` > 1 records in a process pool. ``layout`` overrides the config's
+    (``default`` | ``paper``)."""
     get_task(task)  # validates the name, listing the valid ones
     if embodiment not in EMBODIMENTS:
         raise SimError(f"embodiment {embodiment!r} is not valid; choose one of {', '.join(EMBODIMENTS)}")
@@ -81,6 +85,8 @@ def record_episodes(
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise SimError(f"workers must be a positive integer, got {workers!r}")
     cfg = config or EpisodeConfig()
+    if layout is not None:
+        cfg = replace(cfg, layout=layout)  # validated by EpisodeConfig
     if width is not None or height is not None:
         cfg = replace(cfg, scene=SceneConfig(**{**cfg.scene.__dict__, "width": width or cfg.scene.width,
                                                  "height": height or cfg.scene.height}))
@@ -96,16 +102,58 @@ def record_episodes(
     bar = tqdm(total=episodes, desc=f"{task} ({embodiment})", unit="ep", disable=not progress)
     done: list[RecordedEpisode] = []
     try:
-        if workers == 1:
-            for job in jobs:
-                done.append(_star(job))
-                bar.update()
-        else:
-            # spawn, not fork: each worker makes its own OpenGL context.
-            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-                for rec in pool.map(_star, jobs):
-                    done.append(rec)
-                    bar.update()
+        _run_jobs(jobs, workers, done, bar)
+    except KeyboardInterrupt:
+        bar.close()
+        finished = {r.path for r in done}
+        raise RecordingInterrupted(sorted(finished), _incomplete(paths, finished)) from None
     finally:
         bar.close()
-    return [r.path for r in done]
+    return [r.path for r in sorted(done, key=lambda r: paths.index(r.path))]
+
+
+def _run_jobs(jobs: list[tuple], workers: int, done: list[RecordedEpisode], bar: tqdm) -> None:
+    if workers == 1:
+        for job in jobs:
+            done.append(_star(job))
+            bar.update()
+        return
+    # spawn, not fork: each worker makes its own OpenGL context.
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    try:
+        futures = [pool.submit(_star, job) for job in jobs]
+        for f in as_completed(futures):
+            done.append(f.result())
+            bar.update()
+    finally:
+        # On Ctrl-C the queued episodes are cancelled; the running ones end (a worker that got the
+        # interrupt too closes its file as incomplete) before the pool is gone.
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+class RecordingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`record_episodes`: what was kept. ``finished``: complete episodes
+    written by this call; ``incomplete``: the episodes in progress, closed with their steps so far."""
+
+    def __init__(self, finished: list[Path], incomplete: list[Path]) -> None:
+        super().__init__(f"interrupted: kept {len(finished)} finished and {len(incomplete)} incomplete episodes")
+        self.finished, self.incomplete = finished, incomplete
+
+
+def _incomplete(paths: list[Path], finished: set[Path]) -> list[Path]:
+    """The episodes of ``paths`` left incomplete (an interrupted re-recording sits beside the old file)."""
+    from ghost_logs.errors import GhostError
+    from ghost_logs.log.reader import EpisodeReader
+
+    out = []
+    for p in paths:
+        for q in (p, p.with_name(f"{p.name.removesuffix('.mcap')}.interrupted.mcap")):
+            if q in finished or not q.exists():
+                continue
+            try:
+                with EpisodeReader(q) as r:
+                    if r.record.status == "incomplete":
+                        out.append(q)
+            except GhostError:  # unreadable: reported by `ghost logs check`, not claimed here
+                continue
+    return out

@@ -147,13 +147,23 @@ def test_non_increasing_time_is_refused(tmp_path, info):
         assert r.step_times_ns.tolist() == [5000, 7000]
 
 
-def test_exception_inside_block_leaves_no_file(tmp_path, info):
+def test_exception_inside_block_keeps_an_incomplete_episode(tmp_path, info):
     path = tmp_path / "e.mcap"
     with pytest.raises(RuntimeError):
         with EpisodeWriter(path, info) as w:
             w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0)
             raise RuntimeError("sim crashed")
-    assert not path.exists()
+    with EpisodeReader(path) as r:
+        assert r.num_steps == 1 and r.record.status == "incomplete"
+        assert "sim crashed" in r.record.outcome.failure_reason
+
+
+def test_discard_removes_the_file(tmp_path, info):
+    path = tmp_path / "e.mcap"
+    w = EpisodeWriter(path, info)
+    w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0)
+    w.discard()
+    assert not path.exists() and w.status == "discarded"
 
 
 def test_existing_file_is_not_overwritten(tmp_path, info, episode):
@@ -173,16 +183,34 @@ def test_bad_records_are_refused():
         SubGoal(0, 1, "grasp", np.zeros((5, 3)))
 
 
-def test_same_input_gives_same_digest_and_different_input_does_not(tmp_path):
+def test_digest_sees_content_and_log_time_but_not_the_wall_clock(tmp_path, monkeypatch):
+    import datetime as real_dt
+    import types
+
+    import ghost_logs.log.writer as writer_mod
     from ghost_logs.log.digest import episode_digest
     from ghost_logs.testing.episodes import write_synthetic_episode
 
-    a = write_synthetic_episode(tmp_path / "a.mcap", num_steps=12, seed=5)
-    b = write_synthetic_episode(tmp_path / "b.mcap", num_steps=12, seed=5)
-    c = write_synthetic_episode(tmp_path / "c.mcap", num_steps=12, seed=6)
+    t0 = 1_700_000_000_000_000_000
+    a = write_synthetic_episode(tmp_path / "a.mcap", num_steps=12, seed=5, start_time_ns=t0)
+
+    class OtherDay(real_dt.datetime):  # the same episode written on another day
+        @classmethod
+        def now(cls, tz=None):
+            return real_dt.datetime(2031, 5, 6, 7, 8, 9, tzinfo=tz)
+
+    monkeypatch.setattr(writer_mod, "_dt", types.SimpleNamespace(datetime=OtherDay, UTC=real_dt.UTC))
+    b = write_synthetic_episode(tmp_path / "b.mcap", num_steps=12, seed=5, start_time_ns=t0)
+    monkeypatch.undo()
+    later = write_synthetic_episode(tmp_path / "later.mcap", num_steps=12, seed=5, start_time_ns=t0 + 3_600 * 10**9)
+    other = write_synthetic_episode(tmp_path / "other.mcap", num_steps=12, seed=6, start_time_ns=t0)
+    with EpisodeReader(a) as ra, EpisodeReader(b) as rb:
+        assert ra.record.recorded_at != rb.record.recorded_at and rb.record.recorded_at.startswith("2031-05-06")
     assert a.read_bytes() != b.read_bytes()  # episode ids and wall-clock fields differ ...
     assert episode_digest(a) == episode_digest(b)  # ... but nothing else does
-    assert episode_digest(a) != episode_digest(c)
+    # log time is content: the same steps an hour later are another log (two different start times)
+    assert episode_digest(a) != episode_digest(later)
+    assert episode_digest(a) != episode_digest(other)
 
 
 def test_wrist_camera_moves_with_the_gripper(tmp_path, info):
@@ -239,6 +267,10 @@ def test_overwrite_keeps_the_old_episode_until_the_new_one_is_closed(tmp_path, i
             w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0)
             raise RuntimeError("re-recording failed")
     assert episode.read_bytes() == before and list(episode.parent.glob(".*partial")) == []
+    take = episode.with_name(episode.name.removesuffix(".mcap") + ".interrupted.mcap")
+    with EpisodeReader(take) as r:  # the interrupted take is kept beside the old episode
+        assert r.num_steps == 1 and r.record.status == "incomplete"
+    take.unlink()
     with EpisodeWriter(episode, info, overwrite=True) as w:
         w.write_step(keypoints=np.zeros((4, 3)), gripper_opening_m=0.0)
     with EpisodeReader(episode) as r:
