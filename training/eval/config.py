@@ -28,8 +28,11 @@ class RolloutConfig:
     height: int = 120
     subgoal_tol_m: float = 0.03      # oracle / true-goal tracking: a sub-goal counts as reached within this
     device: str = "cpu"
+    torch_threads: int = 1           # per rollout process: two threads per process oversubscribe shared cores
 
     def __post_init__(self) -> None:
+        if self.torch_threads < 1:
+            raise TrainingError(f"torch_threads must be >= 1, got {self.torch_threads}")
         if not 10 <= self.max_steps <= 100_000:
             raise TrainingError(f"max_steps must lie in [10, 100000], got {self.max_steps}")
         if not 1 <= self.action_horizon <= 64:
@@ -73,6 +76,6 @@ class EvalSpec:
     def tag(self, checkpoints: str) -> str:
         """8 hex digits naming this (method, checkpoints, rollout config): the rollout folder, so a
         changed checkpoint or setting never resumes into an earlier evaluation's files."""
-        r = {k: v for k, v in asdict(self.rollout).items() if k != "device"}  # where it ran is not what ran
+        r = {k: v for k, v in asdict(self.rollout).items() if k not in ("device", "torch_threads")}  # where, not what
         key = json.dumps({"m": self.method, "c": checkpoints, "r": r}, sort_keys=True)
         return hashlib.sha256(key.encode()).hexdigest()[:8]

@@ -50,6 +50,7 @@ class ExperimentConfig:
     # model-config overrides per trained method (dp, lo, hi, mimicplay), on top of the CPU preset
     model_overrides: dict[str, dict] = field(default_factory=dict)
     workers: int = 2
+    torch_threads: int = 1           # training and rollouts: one thread per process on shared cores
     latency_trials: int = 3          # ghost vs dp rollouts, alternating, for the per-step latency (0: skip)
     methods: tuple[str, ...] = ("dp", "ghost-robot", "ghost-human", "mimicplay", "oracle")
 
@@ -68,11 +69,11 @@ class ExperimentConfig:
     @classmethod
     def quick(cls) -> ExperimentConfig:
         """What fits this shared 2-core machine in well under an hour."""
-        small_dp = {"batch_size": 8, "encoder_width": 16, "feature_dim": 32, "num_kp": 16, "down_dims": [32, 64, 128]}
-        return cls(workspace="experiment_quick", robot_demos=6, human_demos=6, trials=3, width=96, height=72,
-                   max_steps=150, train_steps={"dp": 80, "lo": 80, "hi": 80, "mimicplay": 80},
-                   model_overrides={"dp": small_dp, "lo": small_dp, "hi": {"batch_size": 8},
-                                    "mimicplay": {"batch_size": 8}}, workers=2,
+        small_dp = {"batch_size": 16, "encoder_width": 16, "feature_dim": 32, "num_kp": 16, "down_dims": [32, 64, 128]}
+        return cls(workspace="experiment_quick", robot_demos=6, human_demos=6, trials=4, width=96, height=72,
+                   max_steps=150, train_steps={"dp": 500, "lo": 500, "hi": 300, "mimicplay": 300},
+                   model_overrides={"dp": small_dp, "lo": small_dp, "hi": {"batch_size": 16},
+                                    "mimicplay": {"batch_size": 16}}, workers=2,
                    latency_trials=2)
 
 
@@ -141,7 +142,11 @@ class Experiment:
         return [r for r in self.RUNS if r[0] in names]
 
     def train(self) -> dict:
+        import torch
+
         from training.trainer import train
+
+        torch.set_num_threads(self.cfg.torch_threads)
 
         runs: dict[str, str] = {}
         for name, method, split, key in self.needed_runs():
@@ -160,7 +165,7 @@ class Experiment:
         from training.eval.evaluate import evaluate
 
         c = self.cfg
-        rc = RolloutConfig(max_steps=c.max_steps, width=c.width, height=c.height)
+        rc = RolloutConfig(max_steps=c.max_steps, width=c.width, height=c.height, torch_threads=c.torch_threads)
         specs = {  # label -> (method, runs): the same protocol for every method
             "dp": ("dp", {"run": "dp"}), "ghost-robot": ("ghost", {"hi": "hi-robot", "lo": "lo"}),
             "ghost-human": ("ghost", {"hi": "hi-human", "lo": "lo"}), "mimicplay": ("mimicplay", {"run": "mimicplay"}),
@@ -181,7 +186,7 @@ class Experiment:
         from training.eval.latency import measure_latency
 
         c = self.cfg
-        rc = RolloutConfig(max_steps=c.max_steps, width=c.width, height=c.height)
+        rc = RolloutConfig(max_steps=c.max_steps, width=c.width, height=c.height, torch_threads=c.torch_threads)
         lat = measure_latency(self.ws, runs["hi-human"], runs["lo"], runs["dp"], HUMAN_TASK, c.latency_trials,
                               c.eval_seed + 1, rc, self.state / "latency")
         self.say(lat.text())

@@ -60,44 +60,26 @@ class LiveInputs:
         poses = {n: s.pose_at(obs.ee_pose) for n, s in self.specs.items()}
         return preprocess_observation(pre, obs.color, obs.depth_mm, self.specs, poses)
 
-    def tensor(self, x: np.ndarray) -> Any:
-        import torch
-
-        return torch.from_numpy(np.ascontiguousarray(x)).unsqueeze(0).to(self.device)
-
     def lo_batch(self, pre: Any, history: list[Any], goal: np.ndarray | None, plan: Any = None) -> dict[str, Any]:
-        """``rgb``/``heatmaps`` (1, To, N, 3, H, W), ``state`` (1, To, 10), ``instruction_emb`` (1, 384)."""
-        from training.preprocess import gripper_state, heatmaps_for
+        """``rgb``/``heatmaps`` (1, To, N, 3, H, W), ``state`` (1, To, 10), ``instruction_emb`` (1, 384)
+        (and ``plan`` (1, D) for MimicPlay), by the datasets' own ``lo_inputs``."""
+        from training.preprocess import as_batch, gripper_state, lo_inputs
 
-        rgb, heat = [], []
-        for obs in history:
-            frames, calibs = self.frames(pre, obs)
-            rgb.append(np.stack([frames.rgb[c].transpose(2, 0, 1) for c in pre.cameras]).astype(np.float32) / 255.0)
-            if goal is not None:
-                heat.append(np.stack([heatmaps_for(goal, calibs[c], pre.image_hw) for c in pre.cameras]))
-        state = np.stack([gripper_state(np.asarray(o.keypoints)) for o in history]).astype(np.float32)
-        batch = {"rgb": self.tensor(np.stack(rgb)), "state": self.tensor(state),
-                 "instruction_emb": self.tensor(self.emb.astype(np.float32))}
-        if goal is not None:
-            batch["heatmaps"] = self.tensor(np.stack(heat).astype(np.float32))
+        states = np.stack([gripper_state(np.asarray(o.keypoints)) for o in history])
+        sample = lo_inputs(pre, [self.frames(pre, o) for o in history], states, goal, self.emb)
+        batch = as_batch(sample, self.device)
         if plan is not None:
             batch["plan"] = plan
         return batch
 
     def hi_batch(self, pre: Any, obs: Any) -> dict[str, Any]:
-        """``rgb`` (1, N, 3, H, W), ``patch_xyz`` (1, N, P, 3), ``patch_valid``, ``gripper``, ``instruction_emb``, ``embodiment``."""
-        from training.preprocess import gripper_state, patch_points
+        """π_hi's batch (``rgb``, ``patch_xyz``, ``patch_valid``, ``gripper``, ``instruction_emb``,
+        ``embodiment`` = robot) by the datasets' own ``hi_inputs``."""
+        from training.preprocess import as_batch, gripper_state, hi_inputs
 
         frames, calibs = self.frames(pre, obs)
-        rgb, xyz, ok = [], [], []
-        for c in pre.cameras:
-            rgb.append(frames.rgb[c].transpose(2, 0, 1).astype(np.float32) / 255.0)
-            p, v = patch_points(frames.depth_mm[c], calibs[c], pre)
-            xyz.append(p.astype(np.float32))
-            ok.append(v)
-        return {"rgb": self.tensor(np.stack(rgb)), "patch_xyz": self.tensor(np.stack(xyz)),
-                "patch_valid": self.tensor(np.stack(ok)), "gripper": self.tensor(gripper_state(np.asarray(obs.keypoints))),
-                "instruction_emb": self.tensor(self.emb.astype(np.float32)), "embodiment": self.tensor(np.zeros((), np.int64)).reshape(1)}  # robot
+        sample = hi_inputs(pre, frames, calibs, gripper_state(np.asarray(obs.keypoints)), self.emb, 0)
+        return as_batch(sample, self.device)
 
 
 class LearnedPolicy(ChunkedPolicy):
@@ -150,6 +132,10 @@ class LearnedPolicy(ChunkedPolicy):
 
 def build_policy(method: str, runs: dict[str, str], workspace: str, cfg: RolloutConfig) -> Policy:
     """The method's policy, its checkpoints loaded (cached per process)."""
+    if method not in ("expert", "noop"):
+        import torch
+
+        torch.set_num_threads(cfg.torch_threads)
     if method == "expert":
         return ExpertPolicy(name="expert")
     if method == "noop":
