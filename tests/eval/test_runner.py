@@ -67,8 +67,8 @@ def test_goal_predictions_carry_the_true_next_subgoal(tmp_path, small):
     assert gp.height >= 5
     assert np.allclose(np.stack(gp["error_m"].to_numpy()), 0.01, atol=1e-6)
     idx = gp["subgoal_index"].to_list()
-    # grasp, then release (the rollout ends when the place holds, before the expert's retreat)
-    assert idx == sorted(idx) and idx[0] == 0 and idx[-1] == 1
+    # grasp, then release (then possibly the final pose, if the rollout runs on until the place holds)
+    assert idx == sorted(idx) and idx[0] == 0 and idx[-1] >= 1
 
 
 @dataclass
