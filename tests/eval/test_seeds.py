@@ -32,3 +32,11 @@ def test_a_seed_used_by_a_training_episode_is_refused(tmp_path):
                             cameras=default_cameras(16, 12))
     with pytest.raises(TrainingError, match=f"seed {seeds[2]}"):
         check_held_out(tmp_path, seeds)
+
+
+def test_an_unreadable_episode_blinds_the_check_and_is_refused(tmp_path):
+    ep = tmp_path / "episodes"
+    ep.mkdir()
+    (ep / "broken.mcap").write_bytes(b"not an mcap file")
+    with pytest.raises(TrainingError, match="cannot be read"):
+        check_held_out(tmp_path, eval_seeds(3, 2))

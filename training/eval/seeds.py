@@ -44,6 +44,14 @@ def check_held_out(workspace: str | Path, seeds: list[int]) -> None:
         return  # no episodes at all: nothing was trained here
     with Catalog(ws) as cat:
         used = cat.episodes("kind IS DISTINCT FROM 'rollout' AND seed IS NOT NULL", columns=["seed", "path", "kind"])
+        # An episode file the catalog cannot decode has no known seed: the check would be blind to it.
+        blind = cat.episodes("kind IS NULL", columns=["path", "reason"])
+    if blind.height:
+        raise TrainingError(
+            f"{blind.height} episode file(s) in {ws} cannot be read, so their seeds are unknown and held-out eval seeds "
+            f"cannot be checked (first: {blind['path'][0]}: {blind['reason'][0]}); repair or move them "
+            "(`ghost logs check`, `ghost logs recover`) and rerun"
+        )
     by_seed = {int(s): p for s, p in zip(used["seed"].to_list(), used["path"].to_list(), strict=True)}
     clash = [s for s in seeds if s in by_seed]
     if clash:
