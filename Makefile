@@ -6,7 +6,7 @@ WORKSPACE ?= ghost_workspace
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: demo test lint venv clean dashboard
+.PHONY: demo test lint venv clean dashboard experiment
 
 $(BIN)/ghost: pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -42,6 +42,13 @@ demo: venv
 	$(BIN)/ghost train dp --split lo-train --workspace $(WORKSPACE) --steps $(DEMO_LO_STEPS) --set batch_size=16 --quiet
 	$(BIN)/ghost eval-goals --run $$(basename $$(ls -d $(WORKSPACE)/runs/hi-* | tail -n 1)) --split hi-train --part val --workspace $(WORKSPACE) --quiet
 	$(BIN)/ghost eval-goals --mean-baseline hi-train --split hi-train --part val --workspace $(WORKSPACE) --quiet
+	$(BIN)/ghost eval --method expert --task plate-on-table --task mug-on-table --trials $(DEMO_EPISODES) --seed 0 -w $(WORKSPACE)
+	hi=$$(basename $$(ls -d $(WORKSPACE)/runs/hi-* | tail -n 1)); lo=$$(basename $$(ls -d $(WORKSPACE)/runs/lo-* | tail -n 1)); \
+	dp=$$(basename $$(ls -d $(WORKSPACE)/runs/dp-* | tail -n 1)); \
+	$(BIN)/ghost eval --method ghost --hi $$hi --lo $$lo --task mug-on-table --trials $(DEMO_EPISODES) --seed 0 -w $(WORKSPACE) --max-steps 60 && \
+	$(BIN)/ghost eval --method oracle --lo $$lo --task mug-on-table --trials $(DEMO_EPISODES) --seed 0 -w $(WORKSPACE) --max-steps 60 && \
+	$(BIN)/ghost eval --method dp --run $$dp --task mug-on-table --trials $(DEMO_EPISODES) --seed 0 -w $(WORKSPACE) --max-steps 60
+	$(BIN)/ghost report -w $(WORKSPACE)
 	@echo
 	@echo "Browse it: $(BIN)/ghost dashboard -w $(WORKSPACE) --port $(DASHBOARD_PORT)   (or: make dashboard)"
 
@@ -49,6 +56,13 @@ demo: venv
 DASHBOARD_PORT ?= 8501
 dashboard: venv
 	$(BIN)/ghost dashboard -w $(WORKSPACE) --port $(DASHBOARD_PORT)
+
+# The paper's pick-and-place protocol (record, split, train DP / GHOST robot-only / GHOST with
+# human demos / MimicPlay, evaluate with the oracle, report), resumable stage by stage.
+# `make experiment EXPERIMENT_FLAGS=--quick` runs the small version sized for a 2-core machine.
+EXPERIMENT_FLAGS ?=
+experiment: venv
+	nice -n 10 $(BIN)/python -m training.eval.experiment $(EXPERIMENT_FLAGS)
 
 test: venv
 	$(BIN)/ruff check .
