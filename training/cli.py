@@ -28,6 +28,8 @@ def _parse_sets(items: list[str] | None) -> dict[str, Any]:
 def _train(args: argparse.Namespace) -> int:
     from training.trainer import train
 
+    if not args.split and not args.resume:
+        raise TrainingError("ghost train needs --split NAME (or --resume RUN)")
     run = train(args.method, args.split, args.workspace, preset=args.preset, steps=args.steps, resume=args.resume,
                 device=args.device, overrides=_parse_sets(args.set), train_overrides=_parse_sets(args.train_set),
                 progress=not args.quiet)
@@ -64,7 +66,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               description="Train a policy from a frozen split into W/runs/<run-id>/. "
                                           "The same command runs under `torchrun --nproc_per_node N` (DDP).")
     p.add_argument("method", choices=["hi", "lo", "dp", "mimicplay"], help="which policy to train")
-    p.add_argument("--split", required=True, help="split name (W/splits/NAME.json); refused if its files changed")
+    p.add_argument("--split", default=None,
+                   help="split name (W/splits/NAME.json); refused if its files changed (a resumed run keeps its own)")
     p.add_argument("--workspace", "-w", default=DEFAULT_WORKSPACE, help="workspace folder (default: ghost_workspace)")
     p.add_argument("--preset", choices=["cpu", "paper"], default="cpu",
                    help="cpu: sized to train in minutes on a laptop CPU; paper: the paper's sizes, for GPUs")
