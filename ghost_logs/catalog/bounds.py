@@ -106,15 +106,19 @@ def _generated_size(name: str, args: list[dict[str, Any]]) -> int | None:
     return max(0, (stop - start) // step + (1 if name == "generate_series" else 0))  # type: ignore[operator]
 
 
-def _functions(node: Any) -> Iterator[dict[str, Any]]:
+def walk_nodes(node: Any) -> Iterator[dict[str, Any]]:
+    """Every dict node of a DuckDB ``json_serialize_sql`` tree, depth first."""
     if isinstance(node, dict):
-        if node.get("class") == "FUNCTION":
-            yield node
+        yield node
         for v in node.values():
-            yield from _functions(v)
+            yield from walk_nodes(v)
     elif isinstance(node, list):
         for v in node:
-            yield from _functions(v)
+            yield from walk_nodes(v)
+
+
+def _functions(node: Any) -> Iterator[dict[str, Any]]:
+    return (n for n in walk_nodes(node) if n.get("class") == "FUNCTION")
 
 
 def _growth_depth(node: Any) -> int:

@@ -30,7 +30,7 @@ from typing import Any
 import duckdb
 import polars as pl
 
-from ghost_logs.catalog.bounds import QueryLimits, check_expression_size
+from ghost_logs.catalog.bounds import QueryLimits, check_expression_size, walk_nodes
 from ghost_logs.catalog.schema import QUERYABLE_TABLES
 from ghost_logs.catalog.steps import attach_steps_view, literal
 from ghost_logs.errors import QueryError
@@ -112,16 +112,6 @@ def sandboxed_connect(path: str | Path, *, steps: bool = True, retries: int = 3,
     raise AssertionError("unreachable")
 
 
-def _walk(node: Any) -> Iterator[dict[str, Any]]:
-    if isinstance(node, dict):
-        yield node
-        for v in node.values():
-            yield from _walk(v)
-    elif isinstance(node, list):
-        for v in node:
-            yield from _walk(v)
-
-
 def _check_tokens(expr: str) -> None:
     try:
         tokens = duckdb.tokenize(expr)
@@ -193,7 +183,7 @@ def check_predicate(expr: str, table: str) -> str:
 
 
 def _check_nodes(expr: str, where: Any) -> None:
-    for n in _walk(where):
+    for n in walk_nodes(where):
         kind = n.get("type")
         if kind == "TABLE_FUNCTION":
             name = (n.get("function") or {}).get("function_name", "?")
