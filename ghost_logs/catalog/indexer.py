@@ -50,7 +50,7 @@ from ghost_logs.catalog.steps import generations
 from ghost_logs.catalog.store import collect_leftovers, write_catalog, writer_lock
 from ghost_logs.catalog.workspace import EPISODE_SUFFIX, Workspace, annotations_path, find_episode_files
 from ghost_logs.errors import CatalogError
-from ghost_logs.log.integrity import file_digest
+from ghost_logs.log.integrity import file_digest, tolerated
 
 HASH_THREADS = 2
 
@@ -320,7 +320,8 @@ def _read_verified(plan: _Plan, now: _dt.datetime, jobs: int | None, progress: P
         if digest is not None:
             fs.sha256 = rows.episode["sha256"] = digest.sha256 or ""
             unclosed = rows.episode.get("record_status") == "recording"  # no footer by nature: listed as is
-            if digest.problem and not unclosed and rows.status != "invalid":
+            legacy = tolerated(digest.problem, rows.episode.get("format_version") or "")
+            if digest.problem and not legacy and not unclosed and rows.status != "invalid":
                 rows = invalid_rows(fs, digest.problem, now)
         results.append(rows)
     if progress:

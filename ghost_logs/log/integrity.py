@@ -265,6 +265,15 @@ def read_metadata(f: BinaryIO, summary: Summary, size: int, path: Path) -> Itera
 
 
 HASH_BLOCK = 1 << 20
+NO_DATA_CRC = "the data section has no CRC"
+
+
+def tolerated(problem: str | None, format_version: str) -> bool:
+    """Whether a :func:`file_digest` problem is expected of a file of ``format_version``: format 1.0
+    was written without a data-section CRC (its chunks carry theirs, and are checked)."""
+    from ghost_logs.log.records import UNSEALED_FORMAT_VERSIONS
+
+    return problem is not None and NO_DATA_CRC in problem and format_version in UNSEALED_FORMAT_VERSIONS
 
 
 def file_digest(path: Path) -> tuple[str, str | None]:
@@ -293,7 +302,7 @@ def file_digest(path: Path) -> tuple[str, str | None]:
             if len(rec) < DATA_END_RECORD_SIZE or rec[0] != OP_DATA_END or struct.unpack_from("<Q", rec, 1)[0] != 4:
                 problem = f"{path}: no data-end record before the summary; the file is damaged"
             elif (want := struct.unpack_from("<I", rec, 9)[0]) == 0:
-                problem = f"{path}: the data section has no CRC; GHOST episodes are written with one"
+                problem = f"{path}: {NO_DATA_CRC}; GHOST episodes are written with one"
             elif want != crc:
                 problem = f"{path}: data-section CRC mismatch: some bytes of the file are damaged"
     return h.hexdigest(), problem

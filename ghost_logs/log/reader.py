@@ -207,7 +207,7 @@ class EpisodeReader:
         """Check every byte: the data-section CRC over the whole file (streamed), then (``chunks``)
         every chunk's own CRC, one chunk in memory at a time."""
         _, problem = integrity.file_digest(self.path)
-        if problem:
+        if problem and not integrity.tolerated(problem, self.record.format_version):
             raise LogFormatError(problem)
         for idx in self._summary.chunk_indexes if chunks else ():
             integrity.read_chunk(self._stream, idx, self._size, self.path)

@@ -16,7 +16,9 @@ import numpy as np
 
 from ghost_logs.errors import WriterError
 
-FORMAT_VERSION = "1.0"
+FORMAT_VERSION = "1.1"  # 1.1: episode records carry record_crc32
+# Files of these versions were written before record checksums: their records are read without one.
+UNSEALED_FORMAT_VERSIONS = ("1.0",)
 EPISODE_METADATA = "ghost.episode"          # written at close, holds the outcome
 EPISODE_START_METADATA = "ghost.episode_start"  # written at open; lets `recover` rebuild the record
 STEP_TIMES_ATTACHMENT = "ghost.step_times_ns"   # little-endian int64 array, one per step
@@ -225,6 +227,8 @@ def seal_record(meta: dict[str, str]) -> dict[str, str]:
 def verify_record(meta: dict[str, str]) -> None:
     """Raise ``ValueError`` unless the record's CRC matches its keys and values."""
     want = meta.get(RECORD_CRC_KEY)
+    if want is None and meta.get("format_version") in UNSEALED_FORMAT_VERSIONS:
+        return  # an older file: its chunks are still CRC-checked, its record has none to check
     if want is None:
         raise ValueError(f"it has no {RECORD_CRC_KEY} (written by a version without record checksums, or damaged)")
     if want != _record_crc(meta):
