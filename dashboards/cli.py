@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 from ghost_logs.catalog.workspace import Workspace
@@ -42,11 +44,18 @@ def serve(workspace: str | os.PathLike[str] | None = None, *, port: int = DEFAUL
     proc = subprocess.Popen(server_command(ws, port=port, host=host), env=env)
     if not wait:
         return proc
+    # Stopping `ghost dashboard` (Ctrl-C, or SIGTERM from a service manager or a test) must stop the
+    # server too: a SIGTERM would otherwise end this process and leave streamlit running, orphaned.
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, lambda *_: proc.terminate()) if main_thread else None
     try:
         return proc.wait()
     except KeyboardInterrupt:
         proc.terminate()
         return proc.wait()
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -17,6 +17,18 @@ def test_dashboard_listens_on_localhost_only_by_default(template_ws, tmp_path):
     assert all(ip == "127.0.0.1" for ip, p in addrs if p == port), addrs
 
 
+@pytest.mark.slow
+def test_stopping_the_command_stops_its_server(template_ws, tmp_path):
+    """SIGTERM to `ghost dashboard` (what a service manager sends) takes the streamlit server with it."""
+    import psutil
+
+    with dashboard(template_ws, log=tmp_path / "server.log") as (proc, _port):
+        servers = [c for c in psutil.Process(proc.pid).children(recursive=True) if "streamlit" in " ".join(c.cmdline())]
+        assert servers
+    _gone, alive = psutil.wait_procs(servers, timeout=20)
+    assert not alive, [p.cmdline() for p in alive]
+
+
 def test_host_is_passed_only_when_asked(tmp_path):
     cmd = server_command(tmp_path)
     assert cmd[cmd.index("--server.address") + 1] == "127.0.0.1"
