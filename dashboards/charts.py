@@ -10,9 +10,13 @@ def count_bars(df: pl.DataFrame, column: str, title: str | None = None) -> alt.C
     """Horizontal bars of ``count`` per ``column`` value (a facet's counts)."""
     return alt.Chart(df.to_pandas()).mark_bar().encode(
         x=alt.X("count:Q", title="episodes"),
-        y=alt.Y(f"{column}:N", sort="-x", title=title or column),
+        # No vertical axis title: a rotated word longer than the plot squeezes the bars (the page's
+        # caption names the facet); ``title`` still labels it where a caller asks.
+        y=alt.Y(f"{column}:N", sort="-x", title=title),
         tooltip=[column, "count"],
-    ).properties(height=max(60, 22 * df.height))
+    # Streamlit fits a stretched chart's *whole* height (axes included) to this number, so leave
+    # room for the x axis and its title below the bars, or two bars squeeze into a few pixels.
+    ).properties(height=60 + 26 * max(df.height, 1))
 
 
 def timeline(tl: pl.DataFrame, subgoals: pl.DataFrame, outcomes: pl.DataFrame, confidence: bool) -> alt.LayerChart | alt.VConcatChart:
