@@ -253,6 +253,10 @@ class LoDataset(_Base):
         if self.hi is not None:
             h = self.hi[i]
             extra = {f"hi_{k}": h[k] for k in ("rgb", "patch_xyz", "patch_valid", "gripper", "instruction_emb", "embodiment")}
+        if rng is not None:
+            # The diffusion noise, step and crop of this sample (see DiffusionPolicy.forward): keyed
+            # to the sample like the augmentations, so DDP ranks and resumed runs draw the same.
+            extra["noise_seed"] = np.int64(rng.integers(0, 2**62))
         return {**extra, "rgb": rgb, "heatmaps": heat, "state": proprio(c)[obs_t].astype(np.float32),
                 "instruction_emb": self.instruction_emb[ep.instruction], "action": act, "action_is_pad": pad,
                 "goal": goal.astype(np.float32), "episode": np.int64(e), "step": np.int64(t)}

@@ -1,6 +1,6 @@
 """``torchrun --nproc_per_node 2`` (gloo, CPU) trains through the same entry point as one process,
-and two ranks with batch b give the same losses as one process with batch 2b (π_hi;
-a diffusion policy draws its noise per rank, so for DP only the mechanics are checked)."""
+and two ranks with batch b give the same losses as one process with batch 2b: π_hi, and the
+diffusion policies, whose noise, diffusion step and crop are drawn per sample from its seed."""
 
 from __future__ import annotations
 
@@ -19,8 +19,9 @@ from training.runs import list_runs, load_checkpoint
 NO_RANDOMNESS = {
     "hi": {**tiny_hi().to_dict(), "token_drop_p": [1.0, 0.0, 0.0], "gripper_noise": {"p": 0.0},
            "image_aug": {"crop_p": 0.0, "jitter_p": 0.0, "grayscale_p": 0.0, "blur_p": 0.0}},
-    "dp": {**TINY_LO, "crop_frac": 1.0},
-    "lo": {**TINY_LO, "crop_frac": 1.0},
+    # crops stay on: they are drawn per sample, so they must match across ranks too
+    "dp": {**TINY_LO, "crop_frac": 0.9},
+    "lo": {**TINY_LO, "crop_frac": 0.9, "heatmap_mode": "argmin"},
 }
 
 
@@ -32,7 +33,7 @@ def _ghost(args: list[str], nproc: int, cwd: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["hi", "dp"])
+@pytest.mark.parametrize("method", ["hi", "dp", "lo"])
 def test_two_ranks_match_one_process_with_twice_the_batch(workspace, tmp_path: Path, method: str) -> None:  # noqa: F811
     split = "all" if method == "hi" else "robot"
     base = [a for k, v in NO_RANDOMNESS[method].items() if k != "batch_size" for a in ("--set", f"{k}={json.dumps(v)}")]
@@ -50,10 +51,8 @@ def test_two_ranks_match_one_process_with_twice_the_batch(workspace, tmp_path: P
     la = pl.read_parquet(runs[ddp_id] / "metrics.parquet")["loss"].to_list()
     lb = pl.read_parquet(runs[one_id] / "metrics.parquet")["loss"].to_list()
     assert len(la) == len(lb) == 2
-    if method == "hi":  # deterministic loss: identical up to float summation order
-        assert la == pytest.approx(lb, rel=1e-5, abs=1e-6)
-    else:  # diffusion draws its noise per rank, so only the mechanics are comparable
-        assert all(0 < x < 10 for x in la + lb)
+    # identical up to float summation order (the step-2 loss after one DDP vs one plain update)
+    assert la == pytest.approx(lb, rel=1e-5, abs=1e-6)
     # (weights are not compared: Adam's first update is ~lr * sign(grad), so a gradient element
     # near zero flips with summation order; the step-2 loss already depends on the step-1 update.)
     assert load_checkpoint(runs[ddp_id], 2)["world_size"] == 2

@@ -67,8 +67,10 @@ def test_noise_schedule_is_squaredcos_cap_v2_in_float64():
                                rtol=1e-5, atol=1e-7)
 
 
-def test_training_loss_is_epsilon_mse_of_the_forward_process():
-    config = tiny(LoConfig(), crop_frac=1.0)  # no crop: the generator draws only noise and steps
+@pytest.mark.parametrize("prediction", ["epsilon", "sample"])
+def test_training_loss_is_the_mse_of_the_forward_process(prediction):
+    # no crop: the generator draws only noise and steps
+    config = tiny(LoConfig(), crop_frac=1.0, prediction_type=prediction)
     model = make_model(config)
     batch = make_batch(config, batch_size=4)
     loss = model(batch, generator=torch.Generator().manual_seed(7))["loss"]
@@ -84,12 +86,14 @@ def test_training_loss_is_epsilon_mse_of_the_forward_process():
     with torch.no_grad():
         cond = model.global_cond(batch)
         pred = model.unet(noisy.float(), t, cond).double()
-    expected = ((pred - noise.double()) ** 2).mean()
+    target = noise.double() if prediction == "epsilon" else a_n  # ε, or the clean normalised chunk
+    expected = ((pred - target) ** 2).mean()
     assert abs(loss.item() - expected.item()) < 1e-4 * expected.item()
 
 
-def test_ddim_step_matches_diffusers_called_directly():
-    config = tiny(LoConfig(), num_inference_steps=5)
+@pytest.mark.parametrize("prediction", ["epsilon", "sample"])
+def test_ddim_step_matches_diffusers_called_directly(prediction):
+    config = tiny(LoConfig(), num_inference_steps=5, prediction_type=prediction)
     model = make_model(config).eval()
     batch = make_batch(config, batch_size=2)
     noise = torch.randn((2, 16, 10), generator=torch.Generator().manual_seed(3))
@@ -97,7 +101,7 @@ def test_ddim_step_matches_diffusers_called_directly():
         cond = model.global_cond(batch)
         ours = model.sample_normalized(cond, noise)
         # The paper's scheduler settings written out here, not read from the model.
-        sched = DDIMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", prediction_type="epsilon",
+        sched = DDIMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", prediction_type=prediction,
                               clip_sample=True, clip_sample_range=1.0)
         sched.set_timesteps(5)
         x = noise
@@ -133,7 +137,7 @@ def test_save_load_gives_bit_identical_actions(tmp_path):
     assert torch.equal(a, b)
 
 
-@pytest.mark.parametrize("mode,share", [("channels", True), ("keys", False), ("keys", True)])
+@pytest.mark.parametrize("mode,share", [("channels", True), ("keys", False), ("keys", True), ("argmin", True)])
 def test_gradient_reaches_every_parameter(mode, share):
     config = tiny(LoConfig(), heatmap_mode=mode, share_encoder=share)
     model = make_model(config).train()

@@ -111,3 +111,34 @@ class ImageEncoder(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.out(self.pool(self.trunk(x)))
+
+
+class HeatmapArgmin(nn.Module):
+    """Reads goal heatmaps without a conv net: per channel, the soft arg-min pixel in [-1, 1] and
+    the heatmap's minimum: (B, C, H, W) -> (B, 3C) as (x, y, min) per channel.
+
+    The paper's heatmaps are ``sqrt(distance to the keypoint's pixel / diagonal)``, lowest (0) at
+    the keypoint, so ``softmax(-beta * H)`` over pixels concentrates on that pixel and its mean
+    position is the keypoint's pixel, differentiably and at any resolution. The minimum says how
+    far outside the image a keypoint lies (0 when it is in view). A trained conv trunk has to learn
+    this reading first, which costs most of a CPU training budget (see docs/training.md).
+    """
+
+    def __init__(self, channels: int, beta: float = 30.0) -> None:
+        super().__init__()
+        # Learned sharpness per channel (log-parametrised, positive), as a spatial softmax's temperature.
+        self.log_beta = nn.Parameter(torch.full((channels,), float(beta)).log())
+        self.channels = channels
+
+    def forward(self, heatmaps: torch.Tensor) -> torch.Tensor:
+        b, c, h, w = heatmaps.shape
+        if c != self.channels:
+            raise ValueError(f"HeatmapArgmin was built for {self.channels} channels, got {c}")
+        flat = heatmaps.reshape(b, c, h * w)
+        attn = F.softmax(-self.log_beta.exp().view(1, c, 1) * flat, dim=-1)
+        ys = torch.linspace(-1.0, 1.0, h, device=heatmaps.device, dtype=heatmaps.dtype)
+        xs = torch.linspace(-1.0, 1.0, w, device=heatmaps.device, dtype=heatmaps.dtype)
+        gy, gx = torch.meshgrid(ys, xs, indexing="ij")
+        grid = torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1)  # (H*W, 2) as (x, y)
+        xy = attn @ grid  # (B, C, 2)
+        return torch.cat([xy, flat.amin(dim=-1, keepdim=True)], dim=-1).reshape(b, 3 * c)

@@ -8,7 +8,7 @@ from typing import Any
 from ghost_logs.errors import TrainingError
 
 ENCODERS = ("small", "resnet18")
-HEATMAP_MODES = ("none", "channels", "keys")
+HEATMAP_MODES = ("none", "channels", "keys", "argmin")
 
 
 @dataclass
@@ -32,6 +32,7 @@ class DiffusionConfig:
     heatmap_mode: str = "channels"
     cond_keys: tuple[tuple[str, int], ...] = ()
     # Vision
+    use_rgb: bool = True  # False: no image encoder at all (heatmap_mode "argmin" or "keys" only)
     encoder: str = "small"
     share_encoder: bool = True  # one encoder for every camera (and heatmap key)
     encoder_width: int = 32  # channels of the small encoder
@@ -46,13 +47,15 @@ class DiffusionConfig:
     # Noise schedule (diffusers DDPM for training, DDIM with the same betas for inference)
     num_train_timesteps: int = 100
     beta_schedule: str = "squaredcos_cap_v2"
-    prediction_type: str = "epsilon"
+    # "sample" (predict the clean chunk) on CPUs: it reaches in 250 steps what ε-prediction does
+    # in 2000 (docs/training.md); the paper preset keeps Diffusion Policy's ε.
+    prediction_type: str = "sample"
     clip_sample_range: float = 1.0
     num_inference_steps: int = 10
     mask_padding: bool = False  # exclude padded chunk steps from the loss (DP trains on them)
     # Optimisation
     batch_size: int = 64
-    lr: float = 1e-4
+    lr: float = 1e-3  # the paper's 1e-4 is for its 300k steps; CPU runs take a few thousand
     betas: tuple[float, float] = (0.95, 0.999)
     weight_decay: float = 1e-6
     lr_schedule: str = "cosine"
@@ -86,6 +89,8 @@ class DiffusionConfig:
             problems.append(f"every down_dims width must be divisible by n_groups={self.n_groups}")
         if self.heatmap_mode not in HEATMAP_MODES:
             problems.append(f"heatmap_mode {self.heatmap_mode!r} is not one of {HEATMAP_MODES}")
+        if not self.use_rgb and self.heatmap_mode not in ("argmin", "keys"):
+            problems.append("use_rgb=False leaves nothing to see: it needs heatmap_mode 'argmin' or 'keys'")
         if self.encoder not in ENCODERS:
             problems.append(f"encoder {self.encoder!r} is not one of {ENCODERS}")
         if self.encoder_width < 2 or self.encoder_width % 2:

@@ -20,7 +20,7 @@ from torch import nn
 from ghost_logs.errors import TrainingError
 from training.nn.normalize import MinMaxNormalizer
 from training.nn.unet1d import ConditionalUnet1D
-from training.nn.vision import ImageEncoder
+from training.nn.vision import HeatmapArgmin, ImageEncoder
 from training.policies.diffusion.config import DiffusionConfig
 
 
@@ -43,13 +43,15 @@ class ObservationEncoder(nn.Module):
         self.config = config
         mode = config.heatmap_mode
         # Image keys in a fixed order: (source tensors, camera index); "channels" stacks a camera's
-        # heatmaps onto its RGB, "keys" encodes them as a separate image.
+        # heatmaps onto its RGB, "keys" encodes them as a separate image, "argmin" reads them with
+        # HeatmapArgmin (no conv net) and leaves the RGB keys alone.
         keys: list[tuple[tuple[str, ...], int]] = []
         for i in range(len(config.cameras)):
             if mode == "channels":
                 keys.append((("rgb", "heatmaps"), i))
             else:
-                keys.append((("rgb",), i))
+                if config.use_rgb:
+                    keys.append((("rgb",), i))
                 if mode == "keys":
                     keys.append((("heatmaps",), i))
         self.keys = keys
@@ -66,11 +68,16 @@ class ObservationEncoder(nn.Module):
         else:
             self.encoders = nn.ModuleList([make(c) for c in channels])
             self.key_encoder = list(range(len(keys)))
-        self.out_dim = config.obs_horizon * (len(keys) * config.feature_dim + config.state_dim)
+        n_cam = len(config.cameras)
+        self.heatmap_reader = HeatmapArgmin(3 * n_cam) if mode == "argmin" else None
+        reader_dim = 9 * n_cam if self.heatmap_reader is not None else 0
+        self.out_dim = config.obs_horizon * (len(keys) * config.feature_dim + reader_dim + config.state_dim)
 
-    def _crop(self, x: torch.Tensor, random: bool, generator: torch.Generator | None) -> torch.Tensor:
+    def _crop(self, x: torch.Tensor, random: bool, generator: torch.Generator | list[torch.Generator] | None,
+              ) -> torch.Tensor:
         """Random crop (one offset per sample, the same for all its images, so a camera's heatmaps
-        stay aligned with its pixels) or the centre crop. x: (B, To, N, C, H, W)."""
+        stay aligned with its pixels) or the centre crop. x: (B, To, N, C, H, W); ``generator`` one
+        for the batch or one per sample."""
         ch, cw = self.config.crop_size
         h, w = x.shape[-2:]
         if (ch, cw) == (h, w):
@@ -80,13 +87,17 @@ class ObservationEncoder(nn.Module):
         if not random:
             top, left = (h - ch) // 2, (w - cw) // 2
             return x[..., top : top + ch, left : left + cw]
-        dev = generator.device if generator is not None else "cpu"
-        tops = torch.randint(0, h - ch + 1, (x.shape[0],), generator=generator, device=dev).tolist()
-        lefts = torch.randint(0, w - cw + 1, (x.shape[0],), generator=generator, device=dev).tolist()
+        if isinstance(generator, list):
+            tops = [int(torch.randint(0, h - ch + 1, (1,), generator=g)) for g in generator]
+            lefts = [int(torch.randint(0, w - cw + 1, (1,), generator=g)) for g in generator]
+        else:
+            dev = generator.device if generator is not None else "cpu"
+            tops = torch.randint(0, h - ch + 1, (x.shape[0],), generator=generator, device=dev).tolist()
+            lefts = torch.randint(0, w - cw + 1, (x.shape[0],), generator=generator, device=dev).tolist()
         return torch.stack([x[b, ..., t : t + ch, le : le + cw] for b, (t, le) in enumerate(zip(tops, lefts, strict=True))])
 
     def forward(self, batch: Mapping[str, torch.Tensor], state_n: torch.Tensor, random_crop: bool = False,
-                generator: torch.Generator | None = None) -> torch.Tensor:
+                generator: torch.Generator | list[torch.Generator] | None = None) -> torch.Tensor:
         cfg = self.config
         rgb = batch["rgb"]
         b, to, n = rgb.shape[:3]
@@ -100,6 +111,12 @@ class ObservationEncoder(nn.Module):
             if "heatmaps" not in batch:
                 raise TrainingError("this policy is conditioned on goal heatmaps but the batch has no 'heatmaps'")
             sources["heatmaps"] = batch["heatmaps"]
+        extra: list[torch.Tensor] = []
+        if self.heatmap_reader is not None:
+            # Read on the whole, uncropped heatmap: a crop would shift the goal's pixel, i.e. move
+            # the goal, whereas it only jitters the RGB the encoders see.
+            hm = sources.pop("heatmaps")  # (B, To, N, 3, H, W)
+            extra.append(self.heatmap_reader(hm.reshape(b * to, n * 3, *hm.shape[-2:])).reshape(b, to, -1))
         images = self._crop(torch.cat([sources[k] for k in ("rgb", "heatmaps") if k in sources], dim=3),
                             random_crop, generator)
         offsets = {"rgb": 0, "heatmaps": 3}
@@ -113,7 +130,7 @@ class ObservationEncoder(nn.Module):
             feats = encoder(x.flatten(0, 2)).reshape(b, to, len(idx), -1)
             for j, k in enumerate(idx):
                 per_key[k] = feats[:, :, j]
-        obs = torch.cat([*per_key, state_n], dim=-1)  # (B, To, K*F + state_dim)
+        obs = torch.cat([*per_key, *extra, state_n], dim=-1)  # (B, To, K*F [+ 9N] + state_dim)
         return obs.flatten(1)
 
 
@@ -136,7 +153,7 @@ class DiffusionPolicy(nn.Module):
         self.inference_scheduler = DDIMScheduler(**noise_scheduler_kwargs(config))
 
     def global_cond(self, batch: Mapping[str, torch.Tensor], random_crop: bool = False,
-                    generator: torch.Generator | None = None) -> torch.Tensor:
+                    generator: torch.Generator | list[torch.Generator] | None = None) -> torch.Tensor:
         """The U-Net's conditioning vector (B, global_cond_dim) from a batch."""
         state_n = self.state_normalizer.normalize(batch["state"])
         parts = [self.obs_encoder(batch, state_n, random_crop, generator)]
@@ -150,12 +167,25 @@ class DiffusionPolicy(nn.Module):
         return torch.cat(parts, dim=-1)
 
     def forward(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
-        """Denoising loss: MSE of the ε (or sample) prediction at a uniformly drawn diffusion step."""
+        """Denoising loss: MSE of the ε (or sample) prediction at a uniformly drawn diffusion step.
+
+        Randomness (noise, diffusion step, crop): from ``generator`` when given; else, when the
+        batch carries per-sample ``noise_seed`` (training batches do), from one CPU generator per
+        sample, so a sample's draws do not depend on its batch, its rank or the device; else torch's.
+        """
         action = self.action_normalizer.normalize(batch["action"])
-        cond = self.global_cond(batch, self.training, generator)
-        noise = torch.randn(action.shape, generator=generator, device=action.device, dtype=action.dtype)
-        t = torch.randint(0, self.config.num_train_timesteps, (action.shape[0],), generator=generator,
-                          device=action.device)
+        gen: torch.Generator | list[torch.Generator] | None = generator
+        if generator is None and "noise_seed" in batch:
+            gens = [torch.Generator().manual_seed(int(s)) for s in batch["noise_seed"].tolist()]
+            noise = torch.stack([torch.randn(action.shape[1:], generator=g) for g in gens]).to(action)
+            t = torch.cat([torch.randint(0, self.config.num_train_timesteps, (1,), generator=g) for g in gens])
+            t = t.to(action.device)
+            gen = gens
+        else:
+            noise = torch.randn(action.shape, generator=generator, device=action.device, dtype=action.dtype)
+            t = torch.randint(0, self.config.num_train_timesteps, (action.shape[0],), generator=generator,
+                              device=action.device)
+        cond = self.global_cond(batch, self.training, gen)
         noisy = self.noise_scheduler.add_noise(action, noise, t)
         pred = self.unet(noisy, t, cond)
         target = noise if self.config.prediction_type == "epsilon" else action

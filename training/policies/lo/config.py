@@ -1,7 +1,8 @@
 """π_lo configuration: a Diffusion Policy conditioned on goal end-effector heatmaps.
 
-CPU preset (the default): 48x64 px, one small conv encoder shared by every camera, each camera's
-three heatmaps stacked onto its RGB as channels 4-6, U-Net (64, 128, 256). ``paper()``: one
+CPU preset (the default): 48x64 px, one small conv encoder shared by every camera for the RGB,
+the heatmaps read by a soft arg-min (``heatmap_mode="argmin"``: each channel's goal pixel and
+minimum, no conv net), U-Net (64, 128, 256), clean-sample prediction, lr 1e-3. ``paper()``: one
 ResNet-18 (GroupNorm) per image key, the heatmaps of each camera their own key, U-Net
 (512, 1024, 2048), EMA, the appendix's optimiser and warm-up.
 """
@@ -16,12 +17,12 @@ from training.policies.diffusion.config import DiffusionConfig
 
 @dataclass
 class LoConfig(DiffusionConfig):
-    heatmap_mode: str = "channels"
+    heatmap_mode: str = "argmin"
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.heatmap_mode == "none":
-            raise TrainingError("LoConfig needs goal heatmaps: heatmap_mode 'channels' or 'keys', not 'none'")
+            raise TrainingError("LoConfig needs goal heatmaps: heatmap_mode 'argmin', 'channels' or 'keys', not 'none'")
 
     @classmethod
     def cpu(cls) -> LoConfig:
@@ -45,4 +46,6 @@ def paper_overrides() -> dict:
         "batch_size": 4,
         "warmup_steps": 500,
         "use_ema": True,
+        "prediction_type": "epsilon",
+        "lr": 1e-4,
     }
