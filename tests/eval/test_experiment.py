@@ -32,3 +32,27 @@ def test_stages_run_resume_and_refuse_another_config(tmp_path):
     other = ExperimentConfig(**{**tiny(tmp_path).__dict__, "trials": 2})
     with pytest.raises(TrainingError, match="another experiment config"):
         Experiment(other, log=False).run()
+
+
+@pytest.mark.slow
+def test_training_runs_in_parallel_workers_and_mimicplay_waits_for_its_planner(tmp_path):
+    from tests.training.train_fixtures import TINY_LO, tiny_hi
+    from training.runs import load_checkpoint
+
+    low = {k: v for k, v in TINY_LO.items() if k not in ("batch_size", "warmup_steps")}
+    cfg = ExperimentConfig(
+        workspace=str(tmp_path), robot_demos=1, human_demos=1, trials=1, width=48, height=36, max_steps=16,
+        methods=("mimicplay", "oracle"), latency_trials=0, workers=2,
+        train_steps={"dp": 2, "lo": 2, "hi": 2, "mimicplay": 2},
+        model_overrides={"dp": dict(TINY_LO), "lo": dict(TINY_LO),
+                         "mimicplay": {"hi": tiny_hi().to_dict(), "batch_size": 4, "warmup_steps": 1,
+                                       "low": {**low, "heatmap_mode": "none"}}})
+    text = Experiment(cfg, log=False).run()
+    assert "| mimicplay | mug-on-table |" in text and "| oracle | plate-on-table |" in text
+    state = tmp_path / "experiment"
+    runs = {n: json.loads((state / f"train-{n}.json").read_text())["run"] for n in ("lo", "mimicplay-high", "mimicplay")}
+    assert len(set(runs.values())) == 3  # three separate runs; nothing else was needed
+    assert not (state / "train-dp.json").exists() and not (state / "train-hi-robot.json").exists()
+    low_ck = load_checkpoint(tmp_path / "runs" / runs["mimicplay"])
+    assert low_ck["config"]["stage"] == "low" and low_ck["config"]["plan_run"] == runs["mimicplay-high"]
+    assert low_ck["config"]["batch_size"] == TINY_LO["batch_size"]  # the low level trains as DP does

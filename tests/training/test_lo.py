@@ -137,9 +137,10 @@ def test_save_load_gives_bit_identical_actions(tmp_path):
     assert torch.equal(a, b)
 
 
-@pytest.mark.parametrize("mode,share", [("channels", True), ("keys", False), ("keys", True), ("argmin", True)])
-def test_gradient_reaches_every_parameter(mode, share):
-    config = tiny(LoConfig(), heatmap_mode=mode, share_encoder=share)
+@pytest.mark.parametrize("mode,share,rgb", [("channels", True, True), ("keys", False, True), ("keys", True, True),
+                                            ("argmin", True, True), ("argmin", True, False)])
+def test_gradient_reaches_every_parameter(mode, share, rgb):
+    config = tiny(LoConfig(), heatmap_mode=mode, share_encoder=share, use_rgb=rgb)
     model = make_model(config).train()
     model(make_batch(config, batch_size=4))["loss"].backward()
     for name, p in model.named_parameters():
@@ -162,6 +163,7 @@ def test_heatmaps_are_required_and_shapes_checked():
 @pytest.mark.parametrize("bad", [
     {"heatmap_mode": "none"}, {"horizon": 10, "down_dims": (16, 32, 64)}, {"down_dims": (12, 24)},
     {"n_action_steps": 17}, {"crop_frac": 0.2}, {"encoder": "vit"}, {"cameras": ()}, {"num_inference_steps": 0},
+    {"heatmap_mode": "channels", "use_rgb": False},
 ])
 def test_invalid_configs_are_refused(bad):
     with pytest.raises(TrainingError, match="LoConfig"):

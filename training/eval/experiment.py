@@ -46,7 +46,7 @@ class ExperimentConfig:
     width: int = 160                 # camera resolution of demos and rollouts
     height: int = 120
     max_steps: int = 300             # rollout time limit, control steps (15 Hz)
-    train_steps: dict[str, int] = field(default_factory=lambda: {"dp": 2000, "lo": 2000, "hi": 1500, "mimicplay": 1500})
+    train_steps: dict[str, int] = field(default_factory=lambda: {"dp": 2000, "lo": 2000, "hi": 2500, "mimicplay": 2500})
     # model-config overrides per trained method (dp, lo, hi, mimicplay), on top of the CPU preset
     model_overrides: dict[str, dict] = field(default_factory=dict)
     workers: int = 2
@@ -133,7 +133,7 @@ class Experiment:
     # robot demos with the planner frozen (``plan_run``), as in the paper's comparison.
     RUNS = (("dp", "dp", "exp-robot", "dp"), ("lo", "lo", "exp-robot", "lo"), ("hi-robot", "hi", "exp-robot", "hi"),
             ("hi-human", "hi", "exp-robot-human", "hi"), ("mimicplay-high", "mimicplay", "exp-robot-human", "mimicplay"),
-            ("mimicplay", "mimicplay", "exp-robot", "mimicplay"))
+            ("mimicplay", "mimicplay", "exp-robot", "dp"))  # its low level is a DP: DP's steps, batch and lr
 
     def needed_runs(self) -> list[tuple[str, str, str, str]]:
         need = {"dp": {"dp"}, "ghost-robot": {"hi-robot", "lo"}, "ghost-human": {"hi-human", "lo"},
@@ -142,23 +142,61 @@ class Experiment:
         return [r for r in self.RUNS if r[0] in names]
 
     def train(self) -> dict:
-        import torch
+        """Every needed run, ``workers`` at a time in separate processes (one torch thread each);
+        MimicPlay's low level starts once its planner has finished. Each run is its own sub-stage
+        (``train-<name>.json``), so an interrupted train stage keeps the runs it finished."""
+        import concurrent.futures as cf
+        import multiprocessing as mp
 
-        from training.trainer import train
-
-        torch.set_num_threads(self.cfg.torch_threads)
-
+        needed = self.needed_runs()
         runs: dict[str, str] = {}
-        for name, method, split, key in self.needed_runs():
-            over = dict(self.cfg.model_overrides.get(key) or {})
-            if name == "mimicplay":
-                over.update(stage="low", plan_run=runs["mimicplay-high"])
-            # each run is its own sub-stage: an interrupted train stage keeps the runs it finished
-            got = self.stage(f"train-{name}", lambda m=method, s=split, k=key, o=over: {
-                "run": Path(train(m, s, self.ws, preset="cpu", steps=self.cfg.train_steps[k], overrides=o or None,
-                                  progress=self.log)).name})
-            runs[name] = got["run"]
-        return {"runs": runs}
+        todo: list[tuple[str, str, str, str]] = []
+        for r in needed:
+            marker = self.state / f"train-{r[0]}.json"
+            if marker.exists():
+                runs[r[0]] = json.loads(marker.read_text())["run"]
+                self.say(f"train-{r[0]}: done earlier, skipped ({marker})")
+            else:
+                todo.append(r)
+        deps = {"mimicplay": "mimicplay-high"}
+        # Longest and blocking runs first, so the two cores stay busy to the end.
+        order = {"mimicplay-high": 0, "dp": 1, "lo": 2, "mimicplay": 3, "hi-robot": 4, "hi-human": 5}
+        todo.sort(key=lambda r: order.get(r[0], 9))
+        ctx = mp.get_context("spawn")  # torch and MuJoCo do not survive fork well
+        with cf.ProcessPoolExecutor(max_workers=max(1, self.cfg.workers), mp_context=ctx) as pool:
+            running: dict[cf.Future, tuple[str, float]] = {}
+            while todo or running:
+                ready = [r for r in todo if deps.get(r[0]) is None or deps[r[0]] in runs]
+                while ready and len(running) < max(1, self.cfg.workers):
+                    name, method, split, key = r = ready.pop(0)
+                    todo.remove(r)
+                    # model overrides by trained method (the MimicPlay low level takes MimicPlay's)
+                    over = dict(self.cfg.model_overrides.get("mimicplay" if method == "mimicplay" else key) or {})
+                    if name == "mimicplay":
+                        from training.policies.dp.config import DpConfig
+
+                        dp = {**DpConfig().to_dict(), **(self.cfg.model_overrides.get("dp") or {})}
+                        over = {**over, "stage": "low", "plan_run": runs["mimicplay-high"],
+                                "batch_size": dp["batch_size"], "lr": dp["lr"]}
+                    self.say(f"train-{name} ...")
+                    fut = pool.submit(_train_run, method, split, str(self.ws), self.cfg.train_steps[key], over or None,
+                                      self.cfg.torch_threads)
+                    running[fut] = (name, time.perf_counter())
+                if not running:
+                    raise TrainingError(f"experiment runs {[r[0] for r in todo]} wait for runs that were not trained")
+                done, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+                for fut in done:
+                    name, t0 = running.pop(fut)
+                    run = fut.result()  # a failed run stops the stage, its error in one line
+                    runs[name] = run
+                    out = {"run": run, "seconds": time.perf_counter() - t0}
+                    self.state.mkdir(parents=True, exist_ok=True)
+                    marker = self.state / f"train-{name}.json"
+                    tmp = marker.with_suffix(".tmp")
+                    tmp.write_text(json.dumps(out, indent=2, sort_keys=True))
+                    tmp.replace(marker)
+                    self.say(f"train-{name}: {out['seconds']:.0f} s ({run})")
+        return {"runs": {r[0]: runs[r[0]] for r in needed}}
 
     def evaluate(self, runs: dict[str, str]) -> dict:
         from training.eval.config import EvalSpec, RolloutConfig
@@ -226,6 +264,16 @@ class Experiment:
                 f"{table}\n\n" + (f"latency: {lat['text']}\n" if lat else ""))
         (self.state / "report.md").write_text(text)
         return text
+
+
+def _train_run(method: str, split: str, workspace: str, steps: int, overrides: dict | None, threads: int) -> str:
+    """One training run in a worker process -> its run id."""
+    import torch
+
+    from training.trainer import train
+
+    torch.set_num_threads(threads)
+    return Path(train(method, split, workspace, preset="cpu", steps=steps, overrides=overrides, progress=False)).name
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,8 +1,9 @@
 """π_lo configuration: a Diffusion Policy conditioned on goal end-effector heatmaps.
 
-CPU preset (the default): 48x64 px, one small conv encoder shared by every camera for the RGB,
-the heatmaps read by a soft arg-min (``heatmap_mode="argmin"``: each channel's goal pixel and
-minimum, no conv net), U-Net (64, 128, 256), clean-sample prediction, lr 1e-3. ``paper()``: one
+CPU preset (the default): 48x64 px heatmaps read by a soft arg-min (``heatmap_mode="argmin"``:
+each channel's goal pixel and minimum, no conv net) and the proprioception, no RGB encoder
+(``use_rgb=True`` adds one small conv encoder shared by every camera), U-Net (64, 128, 256),
+clean-sample prediction, lr 1e-3. ``paper()``: one
 ResNet-18 (GroupNorm) per image key, the heatmaps of each camera their own key, U-Net
 (512, 1024, 2048), EMA, the appendix's optimiser and warm-up.
 """
@@ -18,6 +19,10 @@ from training.policies.diffusion.config import DiffusionConfig
 @dataclass
 class LoConfig(DiffusionConfig):
     heatmap_mode: str = "argmin"
+    # CPU preset: no RGB encoder. Measured (docs/training.md): with RGB the held-out chunk error was
+    # 2.65 vs 2.76 cm after 500 steps, at twice the cost per step; the goal the heatmaps show and
+    # the proprioception carry what the motion needs. The paper preset sees RGB.
+    use_rgb: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -30,7 +35,7 @@ class LoConfig(DiffusionConfig):
 
     @classmethod
     def paper(cls) -> LoConfig:
-        return cls(**paper_overrides(), heatmap_mode="keys")
+        return cls(**paper_overrides(), heatmap_mode="keys", use_rgb=True)
 
 
 def paper_overrides() -> dict:
