@@ -45,9 +45,12 @@ def _median_s(fn, repeats: int, device: str) -> float:
     return statistics.median(times)
 
 
-def bench(name: str, preset: str, batch: int, device: str, repeats: int) -> dict[str, float]:
+def bench(name: str, preset: str, batch: int, device: str, repeats: int,
+          overrides: dict | None = None) -> dict[str, float]:
+    from dataclasses import replace
+
     cfg_cls, model_cls = {"lo": (LoConfig, LoPolicy), "dp": (DpConfig, DpPolicy)}[name]
-    config = getattr(cfg_cls, preset)()
+    config = replace(getattr(cfg_cls, preset)(), **(overrides or {}))
     torch.manual_seed(0)
     model = model_cls(config).to(device).train()
     opt = make_optimizer(config, model)
@@ -88,12 +91,17 @@ def main() -> None:
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--repeats", type=int, default=5, help="timed repetitions (median reported)")
     p.add_argument("--models", default="lo,dp", help="comma-separated: lo, dp")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=JSON",
+                   help="override a config field of every timed model, e.g. --set use_rgb=true (repeatable)")
     a = p.parse_args()
+    import json
+
+    overrides = {k: json.loads(v) for k, v in (kv.split("=", 1) for kv in a.set)}
     if a.threads:
         torch.set_num_threads(a.threads)
-    print(f"device={a.device} threads={torch.get_num_threads()} preset={a.preset} batch={a.batch}")
+    print(f"device={a.device} threads={torch.get_num_threads()} preset={a.preset} batch={a.batch} set={overrides}")
     for name in a.models.split(","):
-        r = bench(name, a.preset, a.batch, a.device, a.repeats)
+        r = bench(name, a.preset, a.batch, a.device, a.repeats, overrides)
         print(name, "  ".join(f"{k}={v:.3g}" for k, v in r.items()), flush=True)
 
 

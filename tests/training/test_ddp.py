@@ -20,6 +20,11 @@ NO_RANDOMNESS = {
     "hi": {**tiny_hi().to_dict(), "token_drop_p": [1.0, 0.0, 0.0], "gripper_noise": {"p": 0.0},
            "image_aug": {"crop_p": 0.0, "jitter_p": 0.0, "grayscale_p": 0.0, "blur_p": 0.0}},
     # crops stay on: they are drawn per sample, so they must match across ranks too
+    # MimicPlay's planner: its KL term compares Gaussians fitted to each rank's own batch, so it is
+    # off here (a rank's half batch gives another fit than the whole batch).
+    "mimicplay": {"hi": {**tiny_hi().to_dict(), "token_drop_p": [1.0, 0.0, 0.0], "gripper_noise": {"p": 0.0},
+                         "image_aug": {"crop_p": 0.0, "jitter_p": 0.0, "grayscale_p": 0.0, "blur_p": 0.0}},
+                  "kl_weight": 0.0, "warmup_steps": 1},
     "dp": {**TINY_LO, "crop_frac": 0.9},
     "lo": {**TINY_LO, "crop_frac": 0.9, "heatmap_mode": "argmin"},
 }
@@ -33,9 +38,9 @@ def _ghost(args: list[str], nproc: int, cwd: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["hi", "dp", "lo"])
+@pytest.mark.parametrize("method", ["hi", "dp", "lo", "mimicplay"])
 def test_two_ranks_match_one_process_with_twice_the_batch(workspace, tmp_path: Path, method: str) -> None:  # noqa: F811
-    split = "all" if method == "hi" else "robot"
+    split = "all" if method in ("hi", "mimicplay") else "robot"
     base = [a for k, v in NO_RANDOMNESS[method].items() if k != "batch_size" for a in ("--set", f"{k}={json.dumps(v)}")]
     common = ["train", method, "--split", split, "-w", str(workspace), "--steps", "2", "--quiet",
               "--train-set", "log_every=1", "--train-set", "eval_every=100", "--train-set", "save_every=2"]
