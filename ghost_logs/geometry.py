@@ -163,11 +163,12 @@ def ee_heatmaps(points_px: np.ndarray, height: int, width: int) -> np.ndarray:
     """
     pts = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
     diag = np.hypot(height, width)
-    ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
+    xs = np.arange(width, dtype=np.float64)
+    ys = np.arange(height, dtype=np.float64)[:, None]
     out = np.ones((len(pts), height, width), dtype=np.float32)
     for c, (px, py) in enumerate(pts):
         if np.isfinite(px) and np.isfinite(py):
-            out[c] = np.sqrt(np.hypot(xs - px, ys - py) / diag)
+            out[c] = np.sqrt(np.hypot(xs - px, ys - py) / diag)  # broadcast (H, 1) x (W,) -> (H, W)
     return out
 
 

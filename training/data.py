@@ -216,6 +216,9 @@ class LoDataset(_Base):
                 raise TrainingError(f"{ep.path}: has no (or incomplete) /action; π_lo needs actions at every step")
         rows = [(e, t) for e, ep in enumerate(robot) for t in range(0, ep.num_steps - 1, data.stride)]
         self.samples = np.array(rows, dtype=np.int64).reshape(-1, 2)
+        # (T, 10) proprio per episode, once: recomputing a whole episode's for every sample was
+        # 80 % of a sample's loading time.
+        self.proprio = [proprio(c).astype(np.float32) for c in self.cache]
         # MimicPlay's low level: the planner's π_hi-style inputs at t, keys prefixed "hi_"
         self.hi = HiDataset.__new__(HiDataset) if hi_pre is not None else None
         if self.hi is not None:
@@ -226,7 +229,7 @@ class LoDataset(_Base):
     def stats(self) -> dict[str, dict[str, np.ndarray]]:
         """Min-max normalisation statistics of actions and proprio over the dataset's episodes."""
         acts = np.concatenate([c.action for c in self.cache])
-        states = np.concatenate([proprio(c) for c in self.cache])
+        states = np.concatenate(self.proprio)
         return {"action": {"min": acts.min(0), "max": acts.max(0)}, "state": {"min": states.min(0), "max": states.max(0)}}
 
     def __getitem__(self, key: int | tuple[int, int | None]) -> dict[str, np.ndarray]:
@@ -257,7 +260,7 @@ class LoDataset(_Base):
             # The diffusion noise, step and crop of this sample (see DiffusionPolicy.forward): keyed
             # to the sample like the augmentations, so DDP ranks and resumed runs draw the same.
             extra["noise_seed"] = np.int64(rng.integers(0, 2**62))
-        return {**extra, "rgb": rgb, "heatmaps": heat, "state": proprio(c)[obs_t].astype(np.float32),
+        return {**extra, "rgb": rgb, "heatmaps": heat, "state": self.proprio[e][obs_t],
                 "instruction_emb": self.instruction_emb[ep.instruction], "action": act, "action_is_pad": pad,
                 "goal": goal.astype(np.float32), "episode": np.int64(e), "step": np.int64(t)}
 
