@@ -46,7 +46,7 @@ class ExperimentConfig:
     width: int = 160                 # camera resolution of demos and rollouts
     height: int = 120
     max_steps: int = 300             # rollout time limit, control steps (15 Hz)
-    train_steps: dict[str, int] = field(default_factory=lambda: {"dp": 2000, "lo": 2000, "hi": 2500, "mimicplay": 2500})
+    train_steps: dict[str, int] = field(default_factory=lambda: {"dp": 1000, "lo": 1000, "hi": 2500, "mimicplay": 2500})
     # model-config overrides per trained method (dp, lo, hi, mimicplay), on top of the CPU preset
     model_overrides: dict[str, dict] = field(default_factory=dict)
     workers: int = 2
@@ -160,7 +160,7 @@ class Experiment:
                 todo.append(r)
         deps = {"mimicplay": "mimicplay-high"}
         # Longest and blocking runs first, so the two cores stay busy to the end.
-        order = {"mimicplay-high": 0, "dp": 1, "lo": 2, "mimicplay": 3, "hi-robot": 4, "hi-human": 5}
+        order = {"mimicplay-high": 0, "mimicplay": 1, "dp": 2, "lo": 3, "hi-robot": 4, "hi-human": 5}
         todo.sort(key=lambda r: order.get(r[0], 9))
         ctx = mp.get_context("spawn")  # torch and MuJoCo do not survive fork well
         with cf.ProcessPoolExecutor(max_workers=max(1, self.cfg.workers), mp_context=ctx) as pool:
