@@ -87,8 +87,11 @@ class PickAndPlace(Task):
         the props: the target first, the other two of its kind, and (default layout) one of the other kind."""
         if layout not in LAYOUTS:
             raise SimError(f"layout {layout!r} is not valid; choose one of {', '.join(LAYOUTS)}")
+        # Drawn even when given, so a seed's layout does not depend on whether its variant was
+        # drawn or named: SimEnv(seed, variant=info.variant) rebuilds the recorded scene.
+        drawn = self.variants[int(rng.integers(len(self.variants)))]
         if variant is None:
-            variant = self.variants[int(rng.integers(len(self.variants)))]
+            variant = drawn
         elif variant not in self.variants:
             raise SimError(f"task {self.name}: unknown object {variant!r}; valid: {', '.join(self.variants)}")
         order = [variant] + [v for v in self.variants if v != variant]

@@ -102,3 +102,17 @@ def test_a_new_family_is_just_a_new_module(tmp_path, monkeypatch) -> None:  # no
         sys.modules.pop("sim.tasks.wiggle", None)
     with pytest.raises(SimError, match="registered twice"):
         base.register(get_task("mug-in-bin"))
+
+
+@pytest.mark.parametrize("layout", ["default", "paper"])
+@pytest.mark.parametrize("name", PAPER_TASKS)
+def test_naming_the_drawn_variant_rebuilds_the_same_layout(name: str, layout: str) -> None:
+    # An episode's info records its variant; passing it back (to replay the episode) must not
+    # shift the seed's later draws, or the replay is another scene.
+    task = get_task(name)
+    for s in range(10):
+        drawn = task.sample_layout(np.random.default_rng(s), layout=layout)
+        named = task.sample_layout(np.random.default_rng(s), drawn.target, layout=layout)
+        assert named == drawn
+    other = next(v for v in task.variants if v != drawn.target)
+    assert task.sample_layout(np.random.default_rng(9), other, layout=layout).target == other
