@@ -18,6 +18,14 @@ def group_norm(channels: int) -> nn.GroupNorm:
     return nn.GroupNorm(max(1, channels // 16), channels)
 
 
+def pixel_grid(h: int, w: int, like: torch.Tensor) -> torch.Tensor:
+    """(H*W, 2) pixel positions as (x, y) in [-1, 1], row-major, on ``like``'s device and dtype."""
+    ys = torch.linspace(-1.0, 1.0, h, device=like.device, dtype=like.dtype)
+    xs = torch.linspace(-1.0, 1.0, w, device=like.device, dtype=like.dtype)
+    gy, gx = torch.meshgrid(ys, xs, indexing="ij")
+    return torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1)
+
+
 class SpatialSoftmax(nn.Module):
     """Per keypoint channel, the softmax-weighted mean pixel position in [-1, 1]: (B, C, H, W) -> (B, 2K)."""
 
@@ -30,11 +38,7 @@ class SpatialSoftmax(nn.Module):
         x = self.proj(x)
         b, k, h, w = x.shape
         attn = F.softmax(x.reshape(b, k, h * w), dim=-1)
-        ys = torch.linspace(-1.0, 1.0, h, device=x.device, dtype=x.dtype)
-        xs = torch.linspace(-1.0, 1.0, w, device=x.device, dtype=x.dtype)
-        gy, gx = torch.meshgrid(ys, xs, indexing="ij")
-        grid = torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1)  # (H*W, 2) as (x, y)
-        return (attn @ grid).reshape(b, 2 * k)
+        return (attn @ pixel_grid(h, w, x)).reshape(b, 2 * k)
 
 
 class BasicBlock(nn.Module):
@@ -136,9 +140,5 @@ class HeatmapArgmin(nn.Module):
             raise ValueError(f"HeatmapArgmin was built for {self.channels} channels, got {c}")
         flat = heatmaps.reshape(b, c, h * w)
         attn = F.softmax(-self.log_beta.exp().view(1, c, 1) * flat, dim=-1)
-        ys = torch.linspace(-1.0, 1.0, h, device=heatmaps.device, dtype=heatmaps.dtype)
-        xs = torch.linspace(-1.0, 1.0, w, device=heatmaps.device, dtype=heatmaps.dtype)
-        gy, gx = torch.meshgrid(ys, xs, indexing="ij")
-        grid = torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1)  # (H*W, 2) as (x, y)
-        xy = attn @ grid  # (B, C, 2)
+        xy = attn @ pixel_grid(h, w, heatmaps)  # (B, C, 2)
         return torch.cat([xy, flat.amin(dim=-1, keepdim=True)], dim=-1).reshape(b, 3 * c)
