@@ -98,12 +98,15 @@ class Experiment:
         t0 = time.perf_counter()
         out = fn() or {}
         out["seconds"] = time.perf_counter() - t0
-        self.state.mkdir(parents=True, exist_ok=True)
-        tmp = marker.with_suffix(".tmp")
-        tmp.write_text(json.dumps(out, indent=2, sort_keys=True))
-        tmp.replace(marker)
+        self._mark(name, out)
         self.say(f"{name}: {out['seconds']:.0f} s")
         return out
+
+    def _mark(self, name: str, out: dict) -> None:
+        """A finished (sub-)stage's marker, written atomically: a killed run never leaves half of one."""
+        from ghost_logs.atomic import atomic_write_text
+
+        atomic_write_text(self.state / f"{name}.json", json.dumps(out, indent=2, sort_keys=True))
 
     # ------------------------------------------------------------------ stages
     def record(self) -> dict:
@@ -190,11 +193,7 @@ class Experiment:
                     run = fut.result()  # a failed run stops the stage, its error in one line
                     runs[name] = run
                     out = {"run": run, "seconds": time.perf_counter() - t0}
-                    self.state.mkdir(parents=True, exist_ok=True)
-                    marker = self.state / f"train-{name}.json"
-                    tmp = marker.with_suffix(".tmp")
-                    tmp.write_text(json.dumps(out, indent=2, sort_keys=True))
-                    tmp.replace(marker)
+                    self._mark(f"train-{name}", out)
                     self.say(f"train-{name}: {out['seconds']:.0f} s ({run})")
         return {"runs": {r[0]: runs[r[0]] for r in needed}}
 
