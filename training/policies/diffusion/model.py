@@ -117,10 +117,12 @@ class ObservationEncoder(nn.Module):
             # the goal, whereas it only jitters the RGB the encoders see.
             hm = sources.pop("heatmaps")  # (B, To, N, 3, H, W)
             extra.append(self.heatmap_reader(hm.reshape(b * to, n * 3, *hm.shape[-2:])).reshape(b, to, -1))
+        per_key: list[torch.Tensor | None] = [None] * len(self.keys)
+        if not self.keys:  # no image encoder (argmin heatmaps, no RGB): nothing to crop
+            return torch.cat([*extra, state_n], dim=-1).flatten(1)
         images = self._crop(torch.cat([sources[k] for k in ("rgb", "heatmaps") if k in sources], dim=3),
                             random_crop, generator)
         offsets = {"rgb": 0, "heatmaps": 3}
-        per_key: list[torch.Tensor | None] = [None] * len(self.keys)
         # Keys sharing an encoder run through it as one batch.
         for e, encoder in enumerate(self.encoders):
             idx = [k for k, ke in enumerate(self.key_encoder) if ke == e]
