@@ -44,12 +44,13 @@ def _check_train_args(args: argparse.Namespace) -> Any:
     require_positive(args, "steps")
     sets, train_sets = _parse_sets(args.set), _parse_sets(args.train_set)
     if args.resume:
-        if sets or train_sets or args.config or args.preset:
-            raise TrainingError("--set / --train-set / --config / --preset do not apply to --resume: a resumed run "
-                                "keeps its config (only --steps changes its length); start a new run to change them")
+        if sets or train_sets or args.config or args.preset or args.log:
+            raise TrainingError("--set / --train-set / --config / --preset / --log do not apply to --resume: a resumed "
+                                "run keeps its config and loggers (only --steps changes its length); start a new run "
+                                "to change them")
         return TrainRequest(args.split or "", "cpu", {}, {})
     method = get_method(args.method)
-    req = resolve_request(method, args.config, args.split, args.preset, sets, train_sets)
+    req = resolve_request(method, args.config, args.split, args.preset, sets, train_sets, args.log)
     if not req.split:
         raise TrainingError("ghost train needs --split NAME (or a --config with split:, or --resume RUN)")
     fresh_settings(method, req.preset, args.steps, req.overrides, req.train_overrides, args.config)  # their types, now
@@ -66,7 +67,7 @@ def _train(args: argparse.Namespace) -> int:
     try:
         run = train(args.method, req.split, args.workspace, preset=req.preset, steps=args.steps, resume=args.resume,
                     device=args.device, overrides=req.overrides, train_overrides=req.train_overrides,
-                    progress=not args.quiet)
+                    progress=not args.quiet, log=req.log)
     except TrainingInterrupted as exc:
         if dist_info()[0] == 0:
             print(_interrupted(exc.run_dir, exc.step, args.workspace), file=sys.stderr)
@@ -198,6 +199,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=None, help="total optimiser steps (default: the preset's)")
     p.add_argument("--resume", metavar="RUN", default=None, help="continue run RUN (id or folder) from its latest checkpoint")
     p.add_argument("--device", default="cpu", help="cpu or cuda (cuda:N)")
+    p.add_argument("--log", action="append", metavar="NAMES",
+                   help="also log the metrics to tensorboard (W/runs/RUN/tensorboard/) and/or wandb-offline "
+                        "(W/runs/RUN/wandb/, never online): a comma list or repeated (default: none)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a model-config field (repeatable)")
     p.add_argument("--train-set", action="append", metavar="FIELD=VALUE",
                    help="override a run setting: eval_every, save_every, seed, num_workers, ... (repeatable)")

@@ -11,6 +11,7 @@ from typing import Any
 
 from ghost_logs.errors import TrainingError
 from training.configbase import ConfigBase, merge_fields
+from training.loggers import check_loggers, parse_log
 from training.registry import Method
 
 
@@ -57,12 +58,16 @@ class TrainOptions(ConfigBase):
     train_overrides: dict[str, Any] | None = None     # TrainConfig fields (``--train-set``)
     until: int | None = None                          # stop early at this step (the schedule still spans ``steps``)
     progress: bool = True
+    log: tuple[str, ...] = ()                         # also log metrics to these (training.loggers; ``--log``)
 
     def __post_init__(self) -> None:
         for name in ("steps", "until"):
             v = getattr(self, name)
             if v is not None and v < 1:
                 raise TrainingError(f"--{name} must be >= 1 (total optimiser steps), got {v}")
+        check_loggers(self.log)
+        if self.log and self.resume:
+            raise TrainingError("log does not apply to resume: a resumed run keeps the loggers it started with")
 
 
 def fresh_settings(method: Method, preset: str, steps: int | None, overrides: dict[str, Any] | None,
@@ -85,13 +90,15 @@ RUN_RECORD_KEYS = frozenset({"format", "run_id", "split_manifest_sha256", "prepr
 @dataclass(frozen=True)
 class RunFile(ConfigBase):
     """``ghost train --config FILE`` (YAML, or a run's own ``config.json``): the method, split,
-    preset, model-config fields (``config``, partial or whole) and run settings (``train``)."""
+    preset, model-config fields (``config``, partial or whole), run settings (``train``) and the
+    loggers (``log``: a list, or a comma list as ``--log`` takes it)."""
 
     method: str = ""
     split: str = ""
     preset: str = ""
     config: dict[str, Any] = field(default_factory=dict)
     train: dict[str, Any] = field(default_factory=dict)
+    log: list[str] | str | None = None
 
     @classmethod
     def read(cls, path: str | Path) -> RunFile:
@@ -117,15 +124,20 @@ class TrainRequest:
     preset: str
     overrides: dict[str, Any]
     train_overrides: dict[str, Any]
+    log: tuple[str, ...] = ()
 
 
 def resolve_request(method: Method, config: str | None, split: str | None, preset: str | None,
-                    sets: dict[str, Any], train_sets: dict[str, Any]) -> TrainRequest:
+                    sets: dict[str, Any], train_sets: dict[str, Any], log: list[str] | None = None) -> TrainRequest:
     """The options of a new run: the command line's (``--split``, ``--preset``, ``--set``,
-    ``--train-set``) over the ``--config`` file's, over the preset's."""
+    ``--train-set``, ``--log``) over the ``--config`` file's, over the preset's."""
     f = RunFile.read(config) if config else RunFile()
     if f.method and f.method != method.name:
         raise TrainingError(f"--config {config}: it is a {f.method!r} config, not {method.name!r}; "
                             f"run `ghost train {f.method} --config {config}`")
+    try:
+        loggers = parse_log(log if log is not None else f.log)
+    except TrainingError as exc:
+        raise TrainingError(f"--config {config}: {exc}" if log is None else str(exc)) from None
     return TrainRequest(split or f.split, preset or f.preset or "cpu", merge_fields(f.config, sets),
-                        merge_fields(f.train, train_sets))
+                        merge_fields(f.train, train_sets), loggers)

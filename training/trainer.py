@@ -24,6 +24,7 @@ from ghost_logs.errors import TrainingError
 from ghost_logs.workspace import RunLayout
 from training import runs as R
 from training.data import collate, require_cameras, split_episodes
+from training.loggers import MetricLogger, open_loggers
 from training.metrics import validation_metrics
 from training.optim import make_ema, make_lr_scheduler, make_optimizer
 from training.registry import DataRequest, Method, get_method
@@ -108,6 +109,7 @@ class TrainState:
     step: int = 0
     rows: list[dict[str, Any]] = field(default_factory=list)  # logged metrics so far
     ddp: torch.nn.Module | None = None       # the model as the loop calls it (DDP-wrapped under torchrun)
+    logger: MetricLogger | None = None       # rank 0's ``--log`` loggers: each metrics row goes to them too
 
 
 @dataclass
@@ -152,7 +154,7 @@ def train(method_name: str, split: str, workspace: str | os.PathLike[str], **opt
              _fresh(method, preset, split, steps, o.overrides, o.train_overrides))
     st = _build(method, setup, ws, device, progress)
     if not resume:
-        _start(st, ws, setup.split, preset)
+        _start(st, ws, setup.split, preset, o.log)
     st.info.update(status="running", updated_at=_now(), steps=st.tcfg.steps, train=st.tcfg.to_dict())
     if st.rank == 0:
         R.write_run(st.run_dir, st.info)
@@ -160,6 +162,8 @@ def train(method_name: str, split: str, workspace: str | os.PathLike[str], **opt
     stop = min(st.tcfg.steps, o.until or st.tcfg.steps)
     sigint = _DeferredInterrupt(st.world == 1)
     try:
+        if st.rank == 0:
+            st.logger = _open_loggers(st)
         with sigint:
             _loop(st, stop, progress, sigint)
     except BaseException as exc:
@@ -171,6 +175,9 @@ def train(method_name: str, split: str, workspace: str | os.PathLike[str], **opt
         if st.rank == 0:
             R.write_run(st.run_dir, {**st.info, "status": "failed" if st.step < stop else st.info["status"]})
         raise
+    finally:
+        if st.logger is not None:
+            st.logger.close()
     if st.rank == 0:
         final = {k: v for k, v in (st.rows[-1] if st.rows else {}).items() if v is not None}
         R.write_run(st.run_dir, {**st.info, "status": "finished" if st.step >= st.tcfg.steps else "paused",
@@ -296,7 +303,14 @@ def _restore(st: TrainState) -> None:
     st.rows = _read_metrics(st.run_dir, st.step)
 
 
-def _start(st: TrainState, ws: Path, split: str, preset: str) -> None:
+def _open_loggers(st: TrainState) -> MetricLogger:
+    """The run's ``log`` loggers; their config is what config.json holds of the run's settings."""
+    keep = ("run_id", "method", "split", "split_manifest_sha256", "preset", "config", "train", "preprocess", "log")
+    return open_loggers(st.info.get("log", ()), st.run_dir, {k: st.info[k] for k in keep if k in st.info},
+                        resume_step=st.step)
+
+
+def _start(st: TrainState, ws: Path, split: str, preset: str, log: tuple[str, ...] = ()) -> None:
     """A new run's id (agreed by every rank), folder and config.json contents."""
     run_id = R.new_run_id(st.method.name, split)
     if st.world > 1:  # every rank must agree on the run id
@@ -309,7 +323,7 @@ def _start(st: TrainState, ws: Path, split: str, preset: str) -> None:
                "train": st.tcfg.to_dict(), "preprocess": st.method.preprocess(st.cfg).to_dict(),  # type: ignore[misc]
                "created_at": _now(), "device": st.device, "world_size": st.world,
                "num_train_samples": len(st.train_ds),
-               "num_val_samples": len(st.val_ds) if st.val_ds is not None else 0}
+               "num_val_samples": len(st.val_ds) if st.val_ds is not None else 0, "log": list(log)}
 
 
 def _loop(st: TrainState, stop: int, progress: bool, sigint: _DeferredInterrupt) -> None:
@@ -389,6 +403,8 @@ def _log(st: TrainState, out: dict[str, torch.Tensor], w: _Window, stop: int, ba
                                                if "val_grasp_err_m" in row else {}))
     if st.rank == 0:
         _write_metrics(st.run_dir, st.rows)
+        if st.logger is not None:
+            st.logger.log_scalars(st.step, row)
     w.t0, w.n, w.loss_sum = time.perf_counter(), 0, 0.0
 
 

@@ -1,6 +1,6 @@
 """``ghost train`` / ``eval-goals`` / ``eval-actions`` as a user runs them: every argument is checked
 before any work starts (one line naming it, nothing written), torch included — the checks run
-even where torch cannot be imported — and a split whose episodes lack a camera the config reads
+even where torch (or tensorboard, or wandb) cannot be imported — and a split whose episodes lack a camera the config reads
 is refused before a frame is cached, with the ``--set`` that trains on the cameras it has."""
 
 from __future__ import annotations
@@ -23,7 +23,10 @@ BAD = [
     (["train", "hi", "--split", "all", "--train-set", "eval_evry=5"], "TrainConfig has no field 'eval_evry'"),
     (["train", "lo", "--split", "all", "--train-set", "seed=1.5"], "TrainConfig.seed expects int, got 1.5"),
     (["train", "hi", "--split", "nope"], "no split named 'nope'"),
-    (["train", "hi", "--resume", "some-run", "--set", "layers=2"], "--set / --train-set / --config / --preset do not apply to --resume"),
+    (["train", "hi", "--resume", "some-run", "--set", "layers=2"], "--set / --train-set / --config / --preset / --log do not apply to --resume"),
+    (["train", "hi", "--resume", "some-run", "--log", "tensorboard"], "--log do not apply to --resume"),
+    (["train", "hi", "--split", "all", "--log", "tensorboard,wandb"],
+     "--log 'wandb': no such logger; accepted: tensorboard, wandb-offline (or none)"),
     (["eval-goals", "--run", "some-run", "--split", "all", "-k", "0"], "-k must be a whole number >= 1, got 0"),
     (["eval-actions", "--run", "some-run", "--split", "all", "--stride", "0"], "--stride must be a whole number >= 1"),
 ]
@@ -36,10 +39,11 @@ def ws(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def no_torch(tmp_path_factory) -> dict[str, str]:
-    """The environment with a ``torch`` that cannot be imported first on the path."""
+    """The environment with a ``torch`` (and the ``--log`` libraries) that cannot be imported first on the path."""
     fake = tmp_path_factory.mktemp("no_torch")
-    (fake / "torch").mkdir()
-    (fake / "torch" / "__init__.py").write_text("raise ImportError('torch was imported to check an argument')\n")
+    for name in ("torch", "tensorboard", "wandb"):
+        (fake / name).mkdir()
+        (fake / name / "__init__.py").write_text(f"raise ImportError('{name} was imported to check an argument')\n")
     env = ghost_env()
     return {**env, "PYTHONPATH": os.pathsep.join([str(fake), env["PYTHONPATH"]])}
 

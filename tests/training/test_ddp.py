@@ -1,6 +1,7 @@
 """``torchrun --nproc_per_node 2`` (gloo, CPU) trains through the same entry point as one process,
 and two ranks with batch b give the same losses as one process with batch 2b: π_hi, and the
-diffusion policies, whose noise, diffusion step and crop are drawn per sample from its seed."""
+diffusion policies, whose noise, diffusion step and crop are drawn per sample from its seed.
+``--log`` under torchrun: rank 0 alone writes the events, the mean loss over the ranks."""
 
 from __future__ import annotations
 
@@ -46,7 +47,11 @@ def test_two_ranks_match_one_process_with_twice_the_batch(workspace, tmp_path: P
     common = ["train", method, "--split", split, "-w", str(workspace), "--steps", "2", "--quiet",
               "--train-set", "log_every=1", "--train-set", "eval_every=100", "--train-set", "save_every=2"]
     before = {r["run_id"] for r in list_runs(workspace)}
-    _ghost([*common, *base, "--set", "batch_size=2"], 2, tmp_path)
+    log = []
+    if method == "hi":  # only rank 0 writes events (torchrun's own parser takes --log for its --log-dir: a file's log:)
+        (tmp_path / "log.yaml").write_text("log: [tensorboard]\n")
+        log = ["--config", "log.yaml"]
+    _ghost([*common, *base, "--set", "batch_size=2", *log], 2, tmp_path)
     mid = {r["run_id"] for r in list_runs(workspace)}
     _ghost([*common, *base, "--set", "batch_size=4"], 1, tmp_path)
     after = {r["run_id"] for r in list_runs(workspace)}
@@ -62,3 +67,10 @@ def test_two_ranks_match_one_process_with_twice_the_batch(workspace, tmp_path: P
     # (weights are not compared: Adam's first update is ~lr * sign(grad), so a gradient element
     # near zero flips with summation order; the step-2 loss already depends on the step-1 update.)
     assert load_checkpoint(runs[ddp_id], 2)["world_size"] == 2
+    if log:
+        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+        assert len(list((runs[ddp_id] / "tensorboard").glob("events.out.tfevents.*"))) == 1
+        acc = EventAccumulator(str(runs[ddp_id] / "tensorboard"))
+        acc.Reload()
+        assert [e.value for e in acc.Scalars("loss")] == pytest.approx(la, rel=1e-6)
