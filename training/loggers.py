@@ -22,7 +22,7 @@ LOGGERS: dict[str, tuple[str, str]] = {
     "tensorboard": ("tensorboard", "tensorboard==2.21.0"),
     "wandb-offline": ("wandb", "wandb==0.31.0"),
 }
-WANDB_PROJECT = "ghost"  # `wandb sync --project P` files the run elsewhere
+WANDB_PROJECT = "ghost-platform"  # the package's name; `wandb sync --project P` files the run elsewhere
 
 
 class MetricLogger(Protocol):
