@@ -19,7 +19,7 @@ def _export_lerobot(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     from ghost_logs.interop.lerobot.export import PARTS
-    from ghost_logs.interop.lerobot.video import VIDEO_CHOICES
+    from ghost_logs.interop.lerobot.video import DEFAULT_VIDEO, VIDEO_CHOICES
 
     export = sub.add_parser("export", help="write a split in another project's dataset format (LeRobot v3.0)",
                             description="Write a split's episodes as another project's dataset. See docs/interop.md.")
@@ -28,8 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("split", metavar="SPLIT", help="split name (ghost split list)")
     p.add_argument("out", metavar="OUT", help="dataset folder to create (must not exist)")
     p.add_argument("--part", choices=PARTS, default="train", help="which episodes of the split (default train)")
-    p.add_argument("--video", choices=VIDEO_CHOICES, default="images",
-                   help="frames as lossless PNG in the Parquet rows (images, default) or mp4 (h264, av1: need PyAV)")
+    p.add_argument("--video", choices=VIDEO_CHOICES, default=DEFAULT_VIDEO,
+                   help=f"frames as mp4 (h264, av1; default {DEFAULT_VIDEO}) or as lossless PNG in the Parquet rows "
+                        "(images); depth is always lossless 16-bit PNG in the rows")
     p.add_argument("--cameras", nargs="+", metavar="CAM", help="export only these cameras (default: all)")
     add_options(p, workspace="holding splits/ and episodes/", quiet=True)
     p.set_defaults(func=_export_lerobot)

@@ -13,7 +13,7 @@ import os
 import shutil
 import uuid
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,15 @@ import numpy as np
 from ghost_logs.errors import GhostError
 from ghost_logs.interop.lerobot import features as F
 from ghost_logs.interop.lerobot import layout as L
-from ghost_logs.interop.lerobot.video import VIDEO_CHOICES, require_av
+from ghost_logs.interop.lerobot.video import (
+    CODECS,
+    DEFAULT_VIDEO,
+    GOP,
+    VIDEO_CHOICES,
+    VIDEO_FILES_SIZE_MB,
+    Mp4Track,
+    require_av,
+)
 from ghost_logs.log.records import CameraSpec
 from ghost_logs.workspace import Workspace
 
@@ -167,6 +175,8 @@ def _export_episode(ctx: _Ctx, path: Path, entry: dict[str, Any], index: int) ->
         t0 = int(r.step_times_ns[0])
         rows: list[dict[str, Any]] = []
         img = {c: [np.zeros(3), np.zeros(3), np.ones(3), np.zeros(3)] for c in ctx.layout.cameras}
+        for track in ctx.tracks.values():
+            track.begin()
         for step in r.iter_steps():
             if ctx.layout.state_kind == "joints" and (step.joints is None or
                                                        len(step.joints.position) != len(ctx.layout.state_names)):
@@ -181,12 +191,7 @@ def _export_episode(ctx: _Ctx, path: Path, entry: dict[str, Any], index: int) ->
             row.update(timestamp=np.float32((step.log_time_ns - t0) / 1e9), frame_index=step.index,
                        episode_index=index, index=ctx.frames + step.index, task_index=task_index)
             rows.append(row)
-            for c, acc in img.items():
-                px = step.color[c].reshape(-1, 3).astype(np.float64) / 255.0
-                acc[0] += px.sum(0)
-                acc[1] += (px**2).sum(0)
-                acc[2] = np.minimum(acc[2], px.min(0))
-                acc[3] = np.maximum(acc[3], px.max(0))
+            _add_frames(ctx, step, img)
         table = pa.Table.from_pylist(rows, schema=ctx.schema)
         chunk, file = ctx.data.write(table)
         stats = {k: F.numeric_stats(np.asarray(table.column(k).to_pylist(), dtype=np.float64))
@@ -199,10 +204,23 @@ def _export_episode(ctx: _Ctx, path: Path, entry: dict[str, Any], index: int) ->
                              "data/chunk_index": chunk, "data/file_index": file,
                              "dataset_from_index": ctx.frames, "dataset_to_index": ctx.frames + len(rows),
                              "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
+                             **{k: v for t in ctx.tracks.values() for k, v in t.end().items()},
                              **{f"stats/{k}/{s}": np.asarray(v).tolist() for k, d in stats.items() for s, v in d.items()}})
         ctx.ghost.write(json.dumps(_ghost_line(r, index, entry, ctx.layout, small)) + "\n")
         ctx.frames += len(rows)
         return len(rows)
+
+
+def _add_frames(ctx: _Ctx, step: Any, img: dict[str, list[np.ndarray]]) -> None:
+    """A step's colour frames: into the per-channel stats (sum, sum of squares, min, max) and the mp4 files."""
+    for c, acc in img.items():
+        px = step.color[c].reshape(-1, 3).astype(np.float64) / 255.0
+        acc[0] += px.sum(0)
+        acc[1] += (px**2).sum(0)
+        acc[2] = np.minimum(acc[2], px.min(0))
+        acc[3] = np.maximum(acc[3], px.max(0))
+        if c in ctx.tracks:
+            ctx.tracks[c].add(step.color[c])
 
 
 @dataclass
@@ -217,6 +235,7 @@ class _Ctx:
     tasks: dict[str, int]
     episodes: list[dict[str, Any]]
     stats: list[dict[str, Any]]
+    tracks: dict[str, Mp4Track]     # camera -> its mp4 files (empty for --video images)
     frames: int = 0
 
 
@@ -237,19 +256,28 @@ def _finish(ctx: _Ctx, split: Any, part: str, robot_type: str) -> None:
     info = {
         "codebase_version": L.CODEBASE_VERSION, "robot_type": robot_type, "total_episodes": n,
         "total_frames": ctx.frames, "total_tasks": len(ctx.tasks), "chunks_size": L.CHUNKS_SIZE,
-        "data_files_size_in_mb": L.DATA_FILES_SIZE_MB, "video_files_size_in_mb": 500, "fps": ctx.fps,
-        "splits": {"train": f"0:{n}"}, "data_path": L.DATA_PATH, "video_path": None, "features": ctx.features,
+        "data_files_size_in_mb": L.DATA_FILES_SIZE_MB, "video_files_size_in_mb": VIDEO_FILES_SIZE_MB, "fps": ctx.fps,
+        "splits": {"train": f"0:{n}"}, "data_path": L.DATA_PATH,
+        "video_path": L.VIDEO_PATH if ctx.tracks else None, "features": ctx.features,
         "ghost": {"format": L.GHOST_FORMAT, "software_version": SOFTWARE_VERSION, "split": split.name,
                   "part": part, "manifest_sha256": split.manifest_sha256, "state": ctx.layout.state_kind,
                   "cameras": first_cams, "episodes": L.GHOST_EPISODES,
-                  "depth": "observation.depth.<camera>: 16-bit PNG, millimetres, 0 = no return"},
+                  "depth": "observation.depth.<camera>: 16-bit PNG, millimetres, 0 = no return",
+                  "video": video_note(ctx.layout)},
     }
     (root / L.INFO).write_text(json.dumps(info, indent=1), encoding="utf-8")
 
 
+def video_note(layout: F.Layout) -> str:
+    if layout.video == "images":
+        return "images: PNG frames in the rows, exact"
+    c = CODECS[layout.video]
+    return f"{layout.video}: {c.encoder} crf {c.crf}, {c.pix_fmt}, a key frame every {GOP} frames"
+
+
 def export_lerobot(
     workspace: str | os.PathLike[str] | Workspace, split_name: str, out: str | os.PathLike[str], *,
-    part: str = "train", video: str = "images", cameras: Sequence[str] | None = None, progress: bool = True,
+    part: str = "train", video: str = DEFAULT_VIDEO, cameras: Sequence[str] | None = None, progress: bool = True,
 ) -> ExportResult:
     """Write split ``split_name`` (its ``part``) as a LeRobot v3.0 dataset at ``out`` (must not exist)."""
     from tqdm import tqdm
@@ -258,7 +286,6 @@ def export_lerobot(
         raise L.ExportError(f"--video {video!r} is not one of {', '.join(VIDEO_CHOICES)}")
     if video != "images":
         require_av(f"--video {video}", L.ExportError)
-        raise L.ExportError(f"--video {video}: mp4 export is not built yet; use --video images")
     out = Path(out)
     if out.exists():
         raise L.ExportError(f"{out}: already exists; give a new folder (the export never writes into an old one)")
@@ -267,19 +294,25 @@ def export_lerobot(
     ws = Workspace.of(workspace)
     split, entries = _entries(ws, split_name, part)
     layout, fps = _layout(ws.resolve(entries[0]["path"]), cameras)
+    layout = replace(layout, video=video, fps=fps)
+    _check_video_sizes(layout)
     tmp = out.parent / f".{out.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.partial"
     (tmp / L.GHOST_DIR).mkdir(parents=True)
     features = layout.features()
     schema = F.arrow_schema(features)
     try:
         with open(tmp / L.GHOST_EPISODES, "w", encoding="utf-8") as ghost:
-            ctx = _Ctx(tmp, layout, fps, features, schema, _DataFiles(tmp, schema), ghost, {}, [], [])
+            tracks = {} if video == "images" else {
+                c: Mp4Track(tmp, F.image_key(c), L.VIDEO_PATH, video, fps, hw) for c, hw in layout.cameras.items()}
+            ctx = _Ctx(tmp, layout, fps, features, schema, _DataFiles(tmp, schema), ghost, {}, [], [], tracks)
             try:
                 for i, e in enumerate(tqdm(entries, desc=f"export {split_name}", unit="episode",
                                            disable=None if progress else True)):
                     _export_episode(ctx, ws.resolve(e["path"]), e, i)
             finally:
                 ctx.data.close()
+                for t in tracks.values():
+                    t.close()
         _finish(ctx, split, part, _robot_type(entries))
         os.rename(tmp, out)
     except BaseException as exc:
@@ -290,6 +323,16 @@ def export_lerobot(
             raise L.ExportError(f"{out}: writing the dataset failed ({exc.strerror or exc}); nothing was kept") from None
         raise
     return ExportResult(out, len(entries), ctx.frames)
+
+
+def _check_video_sizes(layout: F.Layout) -> None:
+    if layout.video == "images":
+        return
+    pix = CODECS[layout.video].pix_fmt
+    odd = [f"{c} {w}x{h}" for c, (h, w) in layout.cameras.items() if pix == "yuv420p" and (h % 2 or w % 2)]
+    if odd:
+        raise L.ExportError(f"--video {layout.video} stores {pix}, which needs even frame sizes, but camera(s) "
+                            f"{', '.join(odd)} are not; use --video h264 or --video images")
 
 
 def _robot_type(entries: list[dict[str, Any]]) -> str:

@@ -2,8 +2,9 @@
 step, and the per-episode stats LeRobot normalises with.
 
 Numbers are float64 (LeRobot's own recordings use float32): the export must give back every
-state, action and keypoint exactly. Frames are PNG in the row (LeRobot's ``image`` dtype); depth is
-a 16-bit PNG of millimetres under ``observation.depth.<camera>``.
+state, action and keypoint exactly. Frames are PNG in the row (LeRobot's ``image`` dtype) or mp4
+(``video``, written by ``video.Mp4Track``); depth is always a 16-bit PNG of millimetres in the row
+under ``observation.depth.<camera>`` (lossless: no mp4 codec LeRobot reads keeps 16 bits).
 """
 
 from __future__ import annotations
@@ -48,6 +49,8 @@ class Layout:
     state_names: list[str]
     cameras: dict[str, tuple[int, int]] = field(default_factory=dict)
     depth: tuple[str, ...] = ()
+    video: str = "images"           # "images": PNG in the rows; a codec: mp4 files (``video.CODECS``)
+    fps: float = 0.0                # the mp4 files' rate (video only)
 
     def features(self) -> dict[str, dict[str, Any]]:
         f: dict[str, dict[str, Any]] = {
@@ -65,6 +68,10 @@ class Layout:
         }
         for cam, (h, w) in self.cameras.items():
             f[image_key(cam)] = {"dtype": "image", "shape": [h, w, 3], "names": ["height", "width", "channels"]}
+            if self.video != "images":
+                from ghost_logs.interop.lerobot.video import feature_info
+
+                f[image_key(cam)] |= {"dtype": "video", "info": feature_info(self.video, self.fps)}
         for cam in self.depth:
             h, w = self.cameras[cam]
             f[depth_key(cam)] = {"dtype": "image", "shape": [h, w, 1], "names": ["height", "width", "channels"],
@@ -132,7 +139,7 @@ def step_row(step: Step, layout: Layout, subgoal: tuple[int, str], outcome: int)
         OUTCOME: int(outcome),
         LOG_TIME: int(step.log_time_ns),
     }
-    for cam in layout.cameras:
+    for cam in layout.cameras if layout.video == "images" else ():  # else in the mp4 files
         row[image_key(cam)] = {"bytes": png(step.color[cam]), "path": None}
     for cam in layout.depth:
         row[depth_key(cam)] = {"bytes": png(step.depth_mm[cam]), "path": None}

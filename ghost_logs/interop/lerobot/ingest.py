@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ import numpy as np
 
 from ghost_logs.interop.lerobot import features as F
 from ghost_logs.interop.lerobot import layout as L
-from ghost_logs.interop.lerobot.video import check_mp4, require_av
+from ghost_logs.interop.lerobot.video import check_mp4, probe_mp4, read_frames, require_av
 from ghost_logs.log.records import (
     CameraSpec,
     EpisodeInfo,
@@ -45,6 +46,7 @@ class _Episode:
     file: Path
     task: str
     ghost: dict[str, Any] | None = None
+    videos: dict[str, tuple[Path, float]] = field(default_factory=dict)  # camera -> (mp4, from_timestamp s)
 
 
 @dataclass
@@ -52,8 +54,9 @@ class _Dataset:
     root: Path
     info: dict[str, Any]
     episodes: list[_Episode]
-    cameras: list[str]
+    cameras: list[str]               # colour cameras: PNG/JPEG in the rows or mp4 (``video``)
     depth: list[str]
+    video: list[str]                 # those of ``cameras`` whose frames are mp4
     specs: dict[str, CameraSpec] = field(default_factory=dict)
 
 
@@ -123,14 +126,15 @@ def inspect_dataset(root: Path) -> _Dataset:
     _check_data(root, info, episodes)
     videos = [k for k, v in feats.items() if v["dtype"] == "video"]
     if videos:
-        _check_videos(root, info, ep_files, videos)
         require_av(f"{root}: its frames are mp4 video ({', '.join(videos)}); importing them", Err)
+        _check_videos(root, info, ep_files, videos, {e.index: e for e in episodes})
     cams = [k[len("observation.images."):] for k, v in feats.items()
-            if k.startswith("observation.images.") and v["dtype"] == "image"]
+            if k.startswith("observation.images.") and v["dtype"] in ("image", "video")]
     depth = [k[len("observation.depth."):] for k, v in feats.items()
              if k.startswith("observation.depth.") and v["dtype"] == "image"]
+    video = [c for c in cams if feats[F.image_key(c)]["dtype"] == "video"]
     del tasks
-    return _Dataset(root, info, sorted(episodes, key=lambda e: e.index), cams, depth)
+    return _Dataset(root, info, sorted(episodes, key=lambda e: e.index), cams, depth, video)
 
 
 def _check_data(root: Path, info: dict[str, Any], episodes: list[_Episode]) -> None:
@@ -155,16 +159,25 @@ def _check_data(root: Path, info: dict[str, Any], episodes: list[_Episode]) -> N
                           "dataset is inconsistent — re-download or re-export it")
 
 
-def _check_videos(root: Path, info: dict[str, Any], ep_files: list[Path], videos: list[str]) -> None:
+def _check_videos(root: Path, info: dict[str, Any], ep_files: list[Path], videos: list[str],
+                  episodes: dict[int, _Episode]) -> None:
+    """Every episode's mp4 of every video feature named, present and opening as a video; notes where it starts."""
     template = info.get("video_path") or L.VIDEO_PATH
     for p in ep_files:
         t = _read_parquet(p, "episode rows")
         for key in videos:
-            cols = [f"videos/{key}/chunk_index", f"videos/{key}/file_index"]
+            cols = [f"videos/{key}/chunk_index", f"videos/{key}/file_index", f"videos/{key}/from_timestamp"]
             if any(c not in t.column_names for c in cols):
-                raise Err(f"{p}: lacks {cols[0]} for video feature {key}; re-download the dataset")
-            for chunk, file in sorted(set(zip(*(t.column(c).to_pylist() for c in cols), strict=True))):
-                check_mp4(root / template.format(video_key=key, chunk_index=chunk, file_index=file), Err)
+                raise Err(f"{p}: lacks {', '.join(c for c in cols if c not in t.column_names)} for video feature "
+                          f"{key}; re-download the dataset")
+            seen: set[Path] = set()
+            for i, chunk, file, start in zip(*(t.column(c).to_pylist() for c in ["episode_index", *cols]), strict=True):
+                mp4 = root / template.format(video_key=key, chunk_index=chunk, file_index=file)
+                if mp4 not in seen:
+                    check_mp4(mp4, Err)
+                    probe_mp4(mp4, Err)
+                    seen.add(mp4)
+                episodes[int(i)].videos[key[len("observation.images."):]] = (mp4, float(start))
 
 
 # --------------------------------------------------------------------------- per step
@@ -200,9 +213,17 @@ def _rows(ds: _Dataset, ep: _Episode) -> list[dict[str, Any]]:
     return sorted(t.to_pylist(), key=lambda r: r["frame_index"])
 
 
-def _frames(ds: _Dataset, row: dict[str, Any], ep: _Episode) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+def _video_frames(ds: _Dataset, ep: _Episode) -> dict[str, Iterator[np.ndarray]]:
+    """Per mp4 camera, the episode's frames in order, decoded one at a time as the rows are written."""
+    fps = float(ds.info["fps"])
+    return {c: read_frames(*ep.videos[c], ep.length, fps, Err, f"episode {ep.index}") for c in ds.video}
+
+
+def _frames(ds: _Dataset, row: dict[str, Any], ep: _Episode, video: dict[str, Iterator[np.ndarray]]
+            ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     where = f"{ep.file}: episode {ep.index} frame {row['frame_index']}"
-    color = {c: _image(row[F.image_key(c)], ds.root, f"{where} {F.image_key(c)}", depth=False) for c in ds.cameras}
+    color = {c: next(video[c]) if c in video else
+             _image(row[F.image_key(c)], ds.root, f"{where} {F.image_key(c)}", depth=False) for c in ds.cameras}
     depth = {c: _image(row[F.depth_key(c)], ds.root, f"{where} {F.depth_key(c)}", depth=True) for c in ds.depth}
     return color, depth
 
@@ -226,10 +247,11 @@ def _write_ours(ds: _Dataset, ep: _Episode, path: Path, progress: bool) -> None:
     state_names = ds.info["features"][F.STATE]["names"]
     joints = ds.info.get("ghost", {}).get("state") == "joints"
     cams = [ds.specs[c] for c in ds.specs]
+    video = _video_frames(ds, ep)
     with EpisodeWriter(path, info, cameras=cams, start_time_ns=int(g["record"]["start_time_ns"])) as w:
         for row in tqdm(_rows(ds, ep), desc=f"write episode {ep.index}", unit="step", leave=False,
                         disable=None if progress else True):
-            color, depth = _frames(ds, row, ep)
+            color, depth = _frames(ds, row, ep, video)
             action = np.asarray(row[F.ACTION], dtype=np.float64)
             ee = np.asarray(row[F.EE_POSE], dtype=np.float64)
             w.write_step(
@@ -289,10 +311,11 @@ def _write_foreign(ds: _Dataset, ep: _Episode, path: Path, settings: Any, progre
                               "subgoals": "gripper"})
     start = (ds.root / L.INFO).stat().st_mtime_ns  # LeRobot keeps no capture time; the dataset's date is the anchor
     n = len(rows)
+    video = _video_frames(ds, ep)
     with EpisodeWriter(path, info, cameras=list(ds.specs.values()), start_time_ns=start) as w:
         for k, row in enumerate(tqdm(rows, desc=f"write episode {ep.index}", unit="step", leave=False,
                                      disable=None if progress else True)):
-            color, depth = _frames(ds, row, ep)
+            color, depth = _frames(ds, row, ep, video)
             nxt = min(k + 1, n - 1)
             w.write_step(keypoints=keypoints[k], keypoint_source="fk", gripper_opening_m=float(opening[k]),
                          gripper_closed=bool(opening[k] < settings.closed_below_m), color=color, depth_mm=depth,
