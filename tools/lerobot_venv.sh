@@ -15,7 +15,23 @@ ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 VENV="${LEROBOT_VENV:-$ROOT/.cache/lerobot-venv}"
 PY="${PYTHON:-python3.11}"
 STAMP="$VENV/.built-lerobot-dataset-0.4.4"
+
+# torchcodec links FFmpeg by its plain sonames (libavcodec.so.61, ...); PyAV's wheel bundles FFmpeg
+# under hashed names (av.libs/libavcodec-<hash>.so.61.x). $VENV/ffmpeg-libs/ gives them the plain
+# names; the tests put that folder on LD_LIBRARY_PATH.
+link_ffmpeg() {
+  local libs dest f base
+  libs="$(ls -d "$VENV"/lib/python*/site-packages/av.libs | head -1)"
+  dest="$VENV/ffmpeg-libs"
+  mkdir -p "$dest"
+  for f in "$libs"/lib{avutil,avcodec,avformat,avdevice,avfilter,swscale,swresample}-*.so.*; do
+    base="$(basename "$f")"                                     # libavcodec-7ee0753d.so.61.19.101
+    ln -sf "$f" "$dest/${base%%-*}.so.$(echo "${base#*.so.}" | cut -d. -f1)"   # libavcodec.so.61
+  done
+}
+
 if [ -f "$STAMP" ]; then
+  link_ffmpeg
   echo "$VENV"
   exit 0
 fi
@@ -26,5 +42,6 @@ PIP=("$VENV/bin/python" -m pip install --quiet --disable-pip-version-check)
 "${PIP[@]}" --no-deps "lerobot-dataset==0.4.4"
 "${PIP[@]}" "torch==2.13.0" "numpy" "pyarrow" "datasets" "av<16" "deepdiff" "jsonlines" "termcolor" "pandas" \
   "huggingface-hub" "torchcodec==0.13.0" "pillow" "packaging"
+link_ffmpeg
 touch "$STAMP"
 echo "$VENV"

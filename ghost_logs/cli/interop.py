@@ -12,7 +12,7 @@ def _export_lerobot(args: argparse.Namespace) -> int:
     from ghost_logs.interop.lerobot.export import export_lerobot
 
     r = export_lerobot(args.workspace, args.split, args.out, part=args.part, video=args.video,
-                       cameras=args.cameras or None, progress=not args.quiet)
+                       cameras=args.cameras or None, depth=not args.no_depth, progress=not args.quiet)
     print(f"wrote {r.out}: {r.episodes} episode{'s' if r.episodes != 1 else ''}, {r.frames} frames (LeRobot v3.0)")
     return 0
 
@@ -32,5 +32,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"frames as mp4 (h264, av1; default {DEFAULT_VIDEO}) or as lossless PNG in the Parquet rows "
                         "(images); depth is always lossless 16-bit PNG in the rows")
     p.add_argument("--cameras", nargs="+", metavar="CAM", help="export only these cameras (default: all)")
+    p.add_argument("--no-depth", action="store_true", help="leave the depth frames out")
     add_options(p, workspace="holding splits/ and episodes/", quiet=True)
     p.set_defaults(func=_export_lerobot)

@@ -1,45 +1,26 @@
 """Runs INSIDE the LeRobot venv (tools/lerobot_venv.sh), not the project's: loads a dataset with
 LeRobot's own ``LeRobotDataset`` and writes what it read as JSON, for tests/interop/test_lerobot_reader.py.
 
-    python lerobot_reader.py DATASET_ROOT OUT.json
+    python lerobot_reader.py DATASET_ROOT OUT.json     # frames (uint8, round(255 x)) in OUT.npz beside it
 
-The PyPI torchvision wants CUDA torch, and LeRobot imports it at module load but needs only
-``transforms.ToTensor`` on the image path: a stub stands in for it (frames then come as LeRobot
-documents them, (C, H, W) float32 in [0, 1]).
+torchvision is stubbed as in bench/lerobot_side.py (the PyPI build wants CUDA torch).
 """
 
 from __future__ import annotations
 
-import importlib.machinery
 import json
 import sys
-import types
+from pathlib import Path
 
 import numpy as np
 import torch
 
-
-def _stub_torchvision() -> None:
-    class ToTensor:
-        def __call__(self, img: object) -> torch.Tensor:
-            a = np.asarray(img)
-            t = torch.from_numpy(a.copy()).float() / 255.0 if a.dtype == np.uint8 else torch.from_numpy(a.astype(np.float32))
-            return t.permute(2, 0, 1) if t.ndim == 3 else t[None]
-
-    class Transform(torch.nn.Module):
-        pass
-
-    tv, tr = types.ModuleType("torchvision"), types.ModuleType("torchvision.transforms")
-    v2, fn = types.ModuleType("torchvision.transforms.v2"), types.ModuleType("torchvision.transforms.v2.functional")
-    tr.ToTensor, v2.Transform, v2.functional, tr.v2, tv.transforms = ToTensor, Transform, fn, v2, tr
-    tv.set_video_backend = lambda backend: None
-    for m in (tv, tr, v2, fn):  # `datasets` asks importlib.util.find_spec("torchvision"), which wants a spec
-        m.__spec__ = importlib.machinery.ModuleSpec(m.__name__, None)
-        sys.modules[m.__name__] = m
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+from lerobot_side import stub_torchvision  # noqa: E402
 
 
 def main(root: str, out: str) -> None:
-    _stub_torchvision()
+    stub_torchvision()
     from ledataset.datasets.lerobot_dataset import LeRobotDataset
 
     ds = LeRobotDataset("ghost/export", root=root)
@@ -52,17 +33,27 @@ def main(root: str, out: str) -> None:
                                                          "frame_index", "index", "observation.keypoints")},
         "task": [it["task"] for it in items],
         "dtypes": {k: str(items[0][k].dtype) for k in ("observation.state", "action", "observation.keypoints")},
-        # frames back to uint8 as a LeRobot user would: round(255 * x)
-        "frames": {c: [torch.round(it[c] * 255).to(torch.uint8).permute(1, 2, 0).numpy().tolist() for it in items[:3]]
-                   for c in cams},
+        "video_backend": ds.video_backend, "video_keys": list(ds.meta.video_keys),
     }
+    # frames back to uint8 as a LeRobot user would: round(255 * x); (N, H, W, 3)
+    arrays = {f"frames/{c}": np.stack([_uint8(it[c]) for it in items]) for c in cams}
     f = 1.0 / ds.fps
-    dt = LeRobotDataset("ghost/export", root=root, delta_timestamps={"action": [-f, 0.0, f],
-                                                                     "observation.state": [-f, 0.0]})
-    result["delta"] = [{"index": i, "action": dt[i]["action"].tolist(), "action_is_pad": dt[i]["action_is_pad"].tolist(),
-                        "state": dt[i]["observation.state"].tolist()} for i in range(len(dt))]
+    videos = list(ds.meta.video_keys)
+    dt = LeRobotDataset("ghost/export", root=root, delta_timestamps={"action": [-f, 0.0, f], "observation.state": [-f, 0.0],
+                                                                     **{c: [-f, 0.0] for c in videos}})
+    dits = [dt[i] for i in range(len(dt))]
+    result["delta"] = [{"index": i, "action": d["action"].tolist(), "action_is_pad": d["action_is_pad"].tolist(),
+                        "state": d["observation.state"].tolist(), **{f"{c}_is_pad": d[f"{c}_is_pad"].tolist() for c in videos}}
+                       for i, d in enumerate(dits)]
+    for c in videos:  # (N, 2, H, W, 3): the previous and the current frame
+        arrays[f"delta/{c}"] = np.stack([np.stack([_uint8(x) for x in d[c]]) for d in dits])
+    np.savez(out[: -len(".json")] + ".npz", **arrays)
     with open(out, "w", encoding="utf-8") as fh:
         json.dump(result, fh)
+
+
+def _uint8(chw: torch.Tensor) -> np.ndarray:
+    return torch.round(chw * 255).to(torch.uint8).permute(1, 2, 0).numpy()
 
 
 if __name__ == "__main__":

@@ -2,7 +2,10 @@
 LeRobot's own API (``create``, ``add_frame``, ``save_episode``, ``finalize``) and the values it added
 as JSON, for tests/interop/test_lerobot_reader.py.
 
-    python lerobot_writer.py DATASET_ROOT OUT.json
+    python lerobot_writer.py DATASET_ROOT OUT.json [--video]
+
+``--video``: frames as LeRobot's own mp4 (its default codec), 64x48 (SVT-AV1's smallest is 64 wide),
+and what LeRobotDataset then decodes written to OUT.npz (``frames``, (N, H, W, 3) uint8, round(255 x)).
 """
 
 from __future__ import annotations
@@ -11,13 +14,14 @@ import json
 import sys
 
 import numpy as np
-from lerobot_reader import _stub_torchvision
+from lerobot_reader import stub_torchvision
 
-T, H, W, EPISODES = 20, 24, 32, 2
+T, EPISODES = 20, 2
 
 
-def main(root: str, out: str) -> None:
-    _stub_torchvision()
+def main(root: str, out: str, video: bool) -> None:
+    stub_torchvision()
+    H, W = (48, 64) if video else (24, 32)
     from ledataset.datasets.lerobot_dataset import LeRobotDataset
 
     names = [f"{s}_{j}" for s in ("left", "right") for j in ("waist", "shoulder", "elbow", "forearm_roll",
@@ -25,10 +29,10 @@ def main(root: str, out: str) -> None:
     features = {
         "observation.state": {"dtype": "float32", "shape": (14,), "names": names},
         "action": {"dtype": "float32", "shape": (14,), "names": names},
-        "observation.images.top": {"dtype": "image", "shape": (H, W, 3), "names": ["height", "width", "channels"]},
+        "observation.images.top": {"dtype": "video" if video else "image", "shape": (H, W, 3), "names": ["height", "width", "channels"]},
     }
     ds = LeRobotDataset.create("test/aloha", fps=50, features=features, root=root, robot_type="aloha",
-                               use_videos=False)
+                               use_videos=video)
     rng = np.random.default_rng(1)
     added: dict[str, list] = {"state": [], "action": [], "frames": [], "task": []}
     yy, xx = np.mgrid[0:H, 0:W]
@@ -50,7 +54,14 @@ def main(root: str, out: str) -> None:
     ds.finalize()
     with open(out, "w", encoding="utf-8") as fh:
         json.dump(added, fh)
+    if video:
+        import torch
+
+        back = LeRobotDataset("test/aloha", root=root)
+        frames = [torch.round(back[i]["observation.images.top"] * 255).to(torch.uint8).permute(1, 2, 0).numpy()
+                  for i in range(len(back))]
+        np.savez(out[: -len(".json")] + ".npz", frames=np.stack(frames))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2])
+    main(sys.argv[1], sys.argv[2], "--video" in sys.argv[3:])

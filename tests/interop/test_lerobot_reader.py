@@ -7,9 +7,11 @@ import os
 import subprocess
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
+from bench.lerobot_loader import reader_env
 from ghost_logs.log.reader import EpisodeReader
 from ghost_logs.workspace import Workspace
 
@@ -18,23 +20,27 @@ VENV = Path(os.environ.get("LEROBOT_VENV", ROOT / ".cache" / "lerobot-venv"))
 
 
 def _reader_env(tmp_path: Path) -> dict[str, str]:
-    libs = sorted(VENV.glob("lib/python*/site-packages/av.libs"))
-    env = {**os.environ, "HF_HOME": str(tmp_path / "hf"), "HF_HUB_OFFLINE": "1"}
-    if libs:  # torchcodec's FFmpeg: the libraries PyAV's wheel bundles
-        env["LD_LIBRARY_PATH"] = os.pathsep.join([str(libs[0]), env.get("LD_LIBRARY_PATH", "")])
-    return env
+    return reader_env(VENV, tmp_path / "hf")
 
 
-@pytest.mark.slow
-@pytest.mark.skipif(not any(VENV.glob(".built-*")),
-                    reason="LeRobot's reader venv is not built; run tools/lerobot_venv.sh (once, downloads from PyPI)")
-def test_lerobot_dataset_loads_our_export_with_every_value(exported, tmp_path):
-    ws, ds = exported
+needs_venv = pytest.mark.skipif(not any(VENV.glob(".built-*")), reason="LeRobot's reader venv is not built; run "
+                                "tools/lerobot_venv.sh (once, downloads from PyPI)")
+
+
+def _read_with_lerobot(ds: Path, tmp_path: Path) -> tuple[dict, dict[str, np.ndarray]]:
     out = tmp_path / "read.json"
     proc = subprocess.run([str(VENV / "bin" / "python"), str(Path(__file__).with_name("lerobot_reader.py")), str(ds),
                            str(out)], env=_reader_env(tmp_path), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-4000:]
-    got = json.loads(out.read_text())
+    with np.load(out.with_suffix(".npz")) as z:
+        return json.loads(out.read_text()), dict(z)
+
+
+@pytest.mark.slow
+@needs_venv
+def test_lerobot_dataset_loads_our_export_with_every_value(exported, tmp_path):
+    ws, ds = exported
+    got, arrays = _read_with_lerobot(ds, tmp_path)
     info = json.loads((ds / "meta/info.json").read_text())
     lines = [json.loads(x) for x in (ds / "meta/ghost/episodes.jsonl").read_text().splitlines()]
     assert got["fps"] == 15 and got["num_episodes"] == len(lines) == 3
@@ -59,8 +65,8 @@ def test_lerobot_dataset_loads_our_export_with_every_value(exported, tmp_path):
     assert set(got["task"]) == {"put the red mug in the bin"}
     with EpisodeReader(Workspace(ws).resolve(lines[0]["source_path"])) as r:
         for k, s in enumerate(r.iter_steps(0, 3)):
-            for cam, frames in got["frames"].items():
-                np.testing.assert_array_equal(np.asarray(frames[k], dtype=np.uint8), s.color[cam.split(".")[-1]])
+            for cam in ("left", "right"):  # --video images: exact
+                np.testing.assert_array_equal(arrays[f"frames/observation.images.{cam}"][k], s.color[cam])
     # delta_timestamps: the previous, current and next action of the same episode; padded at its ends
     dt = np.float64 if exact["action"] else np.float32
     for d in got["delta"]:
@@ -75,27 +81,36 @@ def test_lerobot_dataset_loads_our_export_with_every_value(exported, tmp_path):
         np.testing.assert_array_equal(np.asarray(d["state"], dtype=dt), np.asarray([state[prev], state[i]], dtype=dt))
 
 
-@pytest.mark.slow
-@pytest.mark.skipif(not any(VENV.glob(".built-*")),
-                    reason="LeRobot's reader venv is not built; run tools/lerobot_venv.sh (once, downloads from PyPI)")
-def test_a_dataset_written_by_lerobot_imports_with_its_values(tmp_path):
+def _write_with_lerobot(tmp_path: Path, video: bool) -> tuple[Path, dict]:
+    ds, out = tmp_path / "aloha", tmp_path / "written.json"
+    proc = subprocess.run([str(VENV / "bin" / "python"), str(Path(__file__).with_name("lerobot_writer.py")), str(ds),
+                           str(out), *(["--video"] if video else [])], env=_reader_env(tmp_path), capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return ds, json.loads(out.read_text())
+
+
+def _import_aloha(ds: Path, tmp_path: Path, hw: tuple[int, int]) -> list[Path]:
     import yaml
 
     from ghost_logs.interop.lerobot.ingest import ingest_lerobot
 
-    ds, out = tmp_path / "aloha", tmp_path / "written.json"
-    proc = subprocess.run([str(VENV / "bin" / "python"), str(Path(__file__).with_name("lerobot_writer.py")), str(ds),
-                           str(out)], env=_reader_env(tmp_path), capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    added = json.loads(out.read_text())
+    h, w = hw
     calib = tmp_path / "cams.yaml"
     calib.write_text(yaml.safe_dump({"cameras": {"top": {
-        "K": [[30.0, 0, 16], [0, 30.0, 12], [0, 0, 1]], "width": 32, "height": 24,
+        "K": [[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]], "width": w, "height": h,
         "T_world_optical": np.eye(4).tolist(), "color_format": "png"}}}))
     paths = ingest_lerobot(ds, tmp_path / "ws", calibration=calib, fk="vx300s", name="aloha", progress=False)
     assert [p.name for p in paths] == ["aloha_000.mcap", "aloha_001.mcap"]
+    return paths
+
+
+@pytest.mark.slow
+@needs_venv
+def test_a_dataset_written_by_lerobot_imports_with_its_values(tmp_path):
+    ds, added = _write_with_lerobot(tmp_path, video=False)
     k = 0
-    for e, p in enumerate(paths):
+    for e, p in enumerate(_import_aloha(ds, tmp_path, (24, 32))):
         with EpisodeReader(p) as r:
             assert r.record.info.instruction == added["task"][k] and r.record.info.fps == 50
             assert [s.step for s in r.subgoals()][:2] == [6 + e, 14]  # the gripper's close and open frames
@@ -104,3 +119,64 @@ def test_a_dataset_written_by_lerobot_imports_with_its_values(tmp_path):
                 np.testing.assert_array_equal(s.color["top"], np.asarray(added["frames"][k], dtype=np.uint8))
                 k += 1
     assert k == len(added["state"])
+
+
+@pytest.mark.slow
+@needs_venv
+def test_a_video_dataset_written_by_lerobot_imports_with_its_values(tmp_path):
+    """LeRobot's own mp4 (its default codec, episodes concatenated): our PyAV decode against its reader's."""
+    ds, added = _write_with_lerobot(tmp_path, video=True)
+    theirs = np.load(tmp_path / "written.npz")["frames"]
+    assert sorted(p.name for p in ds.rglob("*.mp4")) == ["file-000.mp4"]  # both episodes in one file
+    k, psnr, diff = 0, [], 0
+    for p in _import_aloha(ds, tmp_path, (48, 64)):
+        with EpisodeReader(p) as r:
+            for s in r.iter_steps():
+                assert r.record.info.instruction == added["task"][k]
+                np.testing.assert_array_equal(s.joints.position, np.asarray(added["state"][k], dtype=np.float32))
+                # the frame LeRobotDataset decodes for this row (colour conversion may round differently)
+                diff = max(diff, int(np.abs(s.color["top"].astype(int) - theirs[k]).max()))
+                psnr.append(cv2.PSNR(s.color["top"], np.asarray(added["frames"][k], dtype=np.uint8)))
+                k += 1
+    assert k == len(added["state"]) == len(theirs)
+    print(f"LeRobot's mp4 against what was added: PSNR mean {np.mean(psnr):.1f} dB; ours vs its reader: max {diff}")
+    assert diff <= 1  # measured 0: the same FFmpeg decodes both; 1 leaves room for the RGB conversion's rounding
+    # what was added, through LeRobot's default encoder (SVT-AV1 CRF 30, 4:2:0: 30 dB on these gradients)
+    assert np.mean(psnr) >= 25, np.mean(psnr)
+
+
+def _source(ws: Path, ds: Path) -> tuple[list[dict[str, np.ndarray]], list[np.ndarray], list[int]]:
+    """Per dataset frame, in order: our decoded colour frames, the joint state, the episode index."""
+    frames, state, ep_of = [], [], []
+    for line in (ds / "meta/ghost/episodes.jsonl").read_text().splitlines():
+        d = json.loads(line)
+        with EpisodeReader(Workspace(ws).resolve(d["source_path"])) as r:
+            for s in r.iter_steps():
+                frames.append(dict(s.color))
+                state.append(s.joints.position)
+                ep_of.append(d["episode_index"])
+    return frames, state, ep_of
+
+
+@pytest.mark.slow
+@needs_venv
+def test_lerobot_dataset_decodes_our_h264_export_within_codec_loss(sim_video_export, tmp_path):
+    ws, ds = sim_video_export
+    got, arrays = _read_with_lerobot(ds, tmp_path)
+    frames, state, ep_of = _source(ws, ds)
+    assert got["len"] == len(frames) and got["num_episodes"] == 2 and got["fps"] == 15
+    info = json.loads((ds / "meta/info.json").read_text())
+    assert got["features"] == {k: {"dtype": v["dtype"], "shape": v["shape"]} for k, v in info["features"].items()}
+    assert sorted(got["video_keys"]) == [f"observation.images.{c}" for c in sorted(frames[0])]
+    np.testing.assert_array_equal(np.asarray(got["observation.state"], np.float32), np.asarray(state, np.float32))
+    psnr = [cv2.PSNR(arrays[f"frames/{key}"][i], frames[i][key.split(".")[-1]])
+            for key in got["video_keys"] for i in range(len(frames))]
+    print(f"{got['video_backend']}: PSNR over {len(psnr)} frames mean {np.mean(psnr):.1f} dB, min {np.min(psnr):.1f} dB")
+    assert np.mean(psnr) >= 40, np.mean(psnr)
+    for key in got["video_keys"]:  # delta_timestamps [-1/fps, 0]: the previous frame of the same episode, padded at its start
+        for d in got["delta"]:
+            i = d["index"]
+            first = i == 0 or ep_of[i - 1] != ep_of[i]
+            assert d[f"{key}_is_pad"] == [first, False], i
+            np.testing.assert_array_equal(arrays[f"delta/{key}"][i, 1], arrays[f"frames/{key}"][i])
+            np.testing.assert_array_equal(arrays[f"delta/{key}"][i, 0], arrays[f"frames/{key}"][i if first else i - 1])

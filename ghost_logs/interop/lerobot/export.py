@@ -277,9 +277,11 @@ def video_note(layout: F.Layout) -> str:
 
 def export_lerobot(
     workspace: str | os.PathLike[str] | Workspace, split_name: str, out: str | os.PathLike[str], *,
-    part: str = "train", video: str = DEFAULT_VIDEO, cameras: Sequence[str] | None = None, progress: bool = True,
+    part: str = "train", video: str = DEFAULT_VIDEO, cameras: Sequence[str] | None = None, depth: bool = True,
+    progress: bool = True,
 ) -> ExportResult:
-    """Write split ``split_name`` (its ``part``) as a LeRobot v3.0 dataset at ``out`` (must not exist)."""
+    """Write split ``split_name`` (its ``part``) as a LeRobot v3.0 dataset at ``out`` (must not exist);
+    ``depth=False`` leaves the depth frames out."""
     from tqdm import tqdm
 
     if video not in VIDEO_CHOICES:
@@ -294,7 +296,7 @@ def export_lerobot(
     ws = Workspace.of(workspace)
     split, entries = _entries(ws, split_name, part)
     layout, fps = _layout(ws.resolve(entries[0]["path"]), cameras)
-    layout = replace(layout, video=video, fps=fps)
+    layout = replace(layout, video=video, fps=fps, depth=layout.depth if depth else ())
     _check_video_sizes(layout)
     tmp = out.parent / f".{out.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.partial"
     (tmp / L.GHOST_DIR).mkdir(parents=True)
