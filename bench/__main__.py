@@ -136,10 +136,25 @@ def stage_training(z: Sizes, tmp: Path) -> list[Row]:
     return out
 
 
+def stage_lerobot(z: Sizes, tmp: Path) -> list[Row]:
+    from bench import lerobot_loader as lr
+
+    r = lr.bench(lr.QUICK if z == QUICK else lr.FULL, tmp)
+    out = []
+    for name, v in r.items():
+        stage = f"loader {name} vs LeRobotDataset"
+        if v["theirs"] is None:
+            out.append(Row(stage, None, None, None, ">= 2x", "not measured", note=v["note"]))
+            continue
+        ratio = v["ours"] / v["theirs"]
+        out.append(Row(stage, v["ours"], v["theirs"], ratio, ">= 2x", _status(ratio >= 2), "samples/s",
+                       "LeRobotDataset on our h264 export of the same episodes, same batch and workers",
+                       f"{v['note']}; `python -m bench.lerobot_loader`"))
+    return out
+
+
 def not_measured() -> list[Row]:
     return [
-        Row("π_lo-shaped samples and single frames vs LeRobotDataset", None, None, None, ">= 2x", "not measured",
-            note="needs the LeRobot export of the same episodes and the lerobot package, neither present here"),
         Row("dashboard first render per page / slider step at 10^4 episodes", None, None, None, "<= 2 s / <= 200 ms",
             "not measured", note="Streamlit AppTest runs take minutes at 10^4 episodes; `python -m bench.dashboards`"),
         Row("GHOST vs DP inference per executed step", None, None, None, "<= 1.5", "not measured",
@@ -152,7 +167,7 @@ def run(z: Sizes, only: set[str] | None = None) -> list[Row]:
     stages: dict[str, Callable[[Path], list[Row]]] = {
         "sim": lambda tmp: stage_sim(z), "read": lambda tmp: stage_read(z, tmp),
         "index": lambda tmp: stage_index(z, tmp), "split": lambda tmp: stage_split(z, tmp),
-        "training": lambda tmp: stage_training(z, tmp),
+        "training": lambda tmp: stage_training(z, tmp), "lerobot": lambda tmp: stage_lerobot(z, tmp),
     }
     rows: list[Row] = []
     for name, fn in stages.items():
@@ -185,7 +200,7 @@ def markdown(rows: list[Row], machine: dict[str, object]) -> str:
         "Status: *pass* / *short* against the goal, *info* where the stage has no goal, *not measured*",
         "with the reason. Where a row is short and why: the read path in `docs/log-format.md` (Read",
         "path), the sim in `docs/sim.md` (Speed); each stage reruns alone with `python -m bench --only NAME`",
-        "or its own module (`python -m bench.sim`, `bench.read`, `bench.catalog`, `bench.training`).",
+        "or its own module (`python -m bench.sim`, `bench.read`, `bench.catalog`, `bench.training`, `bench.lerobot_loader`).",
         "",
         f"Command: `{machine['command']}` ({machine['mode']}) on {machine['cores']} cores "
         f"({machine['platform']}), Python {machine['python']}; load average {machine['load_start']} at start, "
@@ -206,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None,
                     help="folder of performance.md / .json (default: docs/ for a full run of every stage; "
                          "--quick and --only runs write nothing unless given --out, so they never replace the docs)")
-    ap.add_argument("--only", nargs="*", help="run only these stages (sim read index split training)")
+    ap.add_argument("--only", nargs="*", help="run only these stages (sim read index split training lerobot)")
     args = ap.parse_args(argv)
     load0, t0 = os.getloadavg(), time.perf_counter()
     rows = run(QUICK if args.quick else FULL, set(args.only) if args.only else None)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 SIDE = Path(__file__).with_name("lerobot_side.py")
-SHAPES = {"π_lo-shaped (2 obs + 16-action chunk)": (2, 16), "single frames": (1, 1)}
+SHAPES = {"π_lo-shaped samples (2 obs steps + 16-action chunk)": (2, 16), "single frames": (1, 1)}
 
 
 @dataclass(frozen=True)
@@ -118,13 +118,42 @@ def ours_rate(ds: object, z: LoaderSizes) -> float:
     return z.batches * z.batch / (time.perf_counter() - t)
 
 
-def theirs_rate(venv: Path, dataset: Path, obs: int, chunk: int, z: LoaderSizes, hf_home: Path) -> dict:
+def theirs_rates(venv: Path, dataset: Path, z: LoaderSizes, hf_home: Path) -> dict:
+    """LeRobotDataset's samples/s per shape ``"OBSxCHUNK"``, in one run of its venv's Python."""
     cmd = [str(venv / "bin" / "python"), str(SIDE), str(dataset), "--batch", str(z.batch), "--workers",
-           str(z.workers), "--batches", str(z.batches), "--obs", str(obs), "--chunk", str(chunk)]
+           str(z.workers), "--batches", str(z.batches), "--shapes", *(f"{o}x{c}" for o, c in SHAPES.values())]
     proc = subprocess.run(cmd, env=reader_env(venv, hf_home), capture_output=True, text=True, timeout=1200)
     if proc.returncode != 0:
         raise RuntimeError(f"LeRobotDataset run failed: {proc.stderr.strip().splitlines()[-1:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def export_psnr_db(ws: Path, dataset: Path) -> tuple[float, float]:
+    """Mean and min PSNR (dB) over every frame of every camera: the export's mp4 decoded with PyAV
+    against the episode files' own frames."""
+    import cv2
+    import numpy as np
+    import pandas as pd
+
+    from ghost_logs.errors import GhostError
+    from ghost_logs.interop.lerobot import layout as L
+    from ghost_logs.interop.lerobot.video import read_frames
+    from ghost_logs.log.reader import EpisodeReader
+    from ghost_logs.workspace import Workspace
+
+    eps = pd.read_parquet(dataset / L.EPISODES)
+    lines = [json.loads(x) for x in (dataset / L.GHOST_EPISODES).read_text().splitlines()]
+    psnr = []
+    for line, (_, ep) in zip(lines, eps.iterrows(), strict=True):
+        with EpisodeReader(Workspace(ws).resolve(line["source_path"])) as r:
+            steps = list(r.iter_steps())
+        for cam in steps[0].color:
+            k = f"videos/observation.images.{cam}"
+            mp4 = dataset / L.VIDEO_PATH.format(video_key=f"observation.images.{cam}", chunk_index=ep[f"{k}/chunk_index"],
+                                                file_index=ep[f"{k}/file_index"])
+            frames = read_frames(mp4, float(ep[f"{k}/from_timestamp"]), len(steps), r.record.info.fps, GhostError, "")
+            psnr += [cv2.PSNR(s.color[cam], f) for s, f in zip(steps, frames, strict=True)]
+    return float(np.mean(psnr)), float(np.min(psnr))
 
 
 def bench(z: LoaderSizes, tmp: Path) -> dict[str, dict]:
@@ -133,20 +162,27 @@ def bench(z: LoaderSizes, tmp: Path) -> dict[str, dict]:
 
     venv = lerobot_venv()
     ws, split = sim_split(tmp / "ws", z)
-    out: dict[str, dict] = {}
     dataset = tmp / "lerobot"
     export_lerobot(ws, split, dataset, part="all", depth=False, progress=False)  # the default codec
-    for name, (obs, chunk) in SHAPES.items():
-        ds = ours_dataset(ws, split, obs, chunk)  # builds the frame cache (untimed), as a second epoch finds it
-        ours, theirs, note = 0.0, 0.0, ""
-        for _ in range(z.repeats):
-            ours = max(ours, ours_rate(ds, z))
-            if venv is not None:
-                r = theirs_rate(venv, dataset, obs, chunk, z, tmp / "hf")
-                theirs, note = max(theirs, r["samples_per_s"]), f"LeRobot decoder {r['backend']}"
-        out[name] = {"ours": ours, "theirs": theirs if venv else None, "samples": len(ds), "note": note or
-                     "LeRobot's venv is not built (tools/lerobot_venv.sh): LeRobotDataset not measured"}
-    return out
+    psnr = export_psnr_db(ws, dataset)
+    # building the datasets fills the frame cache (untimed), as every epoch after the first finds it
+    ours_ds = {name: ours_dataset(ws, split, obs, chunk) for name, (obs, chunk) in SHAPES.items()}
+    ours = dict.fromkeys(SHAPES, 0.0)
+    theirs = dict.fromkeys(SHAPES, 0.0)
+    backend = ""
+    for _ in range(z.repeats):
+        for name in SHAPES:
+            ours[name] = max(ours[name], ours_rate(ours_ds[name], z))
+        if venv is not None:
+            r = theirs_rates(venv, dataset, z, tmp / "hf")
+            backend = r["backend"]
+            for name, (obs, chunk) in SHAPES.items():
+                theirs[name] = max(theirs[name], r["samples_per_s"][f"{obs}x{chunk}"])
+    note = (f"LeRobotDataset decodes with {backend}" if venv else
+            "LeRobot's venv is not built (tools/lerobot_venv.sh): LeRobotDataset not measured")
+    note += f"; export h264 PSNR {psnr[0]:.1f} dB mean, {psnr[1]:.1f} min"
+    return {name: {"ours": ours[name], "theirs": theirs[name] if venv else None, "samples": len(ours_ds[name]),
+                   "note": note} for name in SHAPES}
 
 
 def main() -> None:

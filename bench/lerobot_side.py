@@ -1,10 +1,10 @@
 """Runs INSIDE LeRobot's venv (tools/lerobot_venv.sh), not the project's: LeRobotDataset's samples/s
 through a torch DataLoader, for ``bench.lerobot_loader``. Prints one JSON line.
 
-    python bench/lerobot_side.py ROOT --batch B --workers W --batches N [--obs 2 --chunk 16]
+    python bench/lerobot_side.py ROOT --batch B --workers W --batches N --shapes 2x16 1x1
 
-``--obs 2 --chunk 16``: π_lo-shaped samples (the previous and the current frame of every camera and
-state, a 16-step action chunk, via ``delta_timestamps``); ``--obs 1 --chunk 1``: single frames.
+A shape OBSxCHUNK: ``2x16``: π_lo-shaped samples (the previous and the current frame of every camera
+and state, a 16-step action chunk, via ``delta_timestamps``); ``1x1``: single frames.
 
 The PyPI torchvision wants CUDA torch, and LeRobot imports it at module load but needs only
 ``transforms.ToTensor`` on the image path: :func:`stub_torchvision` stands in for it (frames then
@@ -58,31 +58,35 @@ def main() -> None:
     ap.add_argument("--batch", type=int, required=True)
     ap.add_argument("--workers", type=int, required=True)
     ap.add_argument("--batches", type=int, required=True)
-    ap.add_argument("--obs", type=int, default=2)
-    ap.add_argument("--chunk", type=int, default=16)
+    ap.add_argument("--shapes", nargs="+", default=["2x16", "1x1"])
     args = ap.parse_args()
     stub_torchvision()
-    from ledataset.datasets.lerobot_dataset import LeRobotDataMetadata, LeRobotDataset
+    from ledataset.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
-    meta = LeRobotDataMetadata("ghost/bench", root=args.root)
-    ds = LeRobotDataset("ghost/bench", root=args.root, delta_timestamps=delta_timestamps(meta, args.obs, args.chunk))
-    gen = torch.Generator().manual_seed(0)
-    loader = torch.utils.data.DataLoader(ds, batch_size=args.batch, num_workers=args.workers, shuffle=True,
-                                         generator=gen, drop_last=True, persistent_workers=args.workers > 0)
+    meta = LeRobotDatasetMetadata("ghost/bench", root=args.root)
+    out = {"backend": None, "videos": list(meta.video_keys), "samples_per_s": {}}
+    for shape in args.shapes:
+        obs, chunk = (int(x) for x in shape.split("x"))
+        ds = LeRobotDataset("ghost/bench", root=args.root, delta_timestamps=delta_timestamps(meta, obs, chunk))
+        out["backend"] = ds.video_backend
+        out["samples_per_s"][shape] = rate(ds, args.batch, args.workers, args.batches)
+    print(json.dumps(out))
+
+
+def rate(ds: torch.utils.data.Dataset, batch: int, workers: int, batches: int) -> float:
+    """Samples/s of ``batches`` shuffled batches after one warm-up batch (workers started, decoders opened)."""
+    loader = torch.utils.data.DataLoader(ds, batch_size=batch, num_workers=workers, shuffle=True, drop_last=True,
+                                         generator=torch.Generator().manual_seed(0), persistent_workers=workers > 0)
     it = iter(loader)
-    next(it)  # warm-up: workers started, decoders opened
-    n = 0
+    next(it)
     t = time.perf_counter()
-    for _ in range(args.batches):
+    for _ in range(batches):
         try:
             next(it)
         except StopIteration:
             it = iter(loader)
             next(it)
-        n += args.batch
-    dt = time.perf_counter() - t
-    print(json.dumps({"samples_per_s": n / dt, "samples": n, "backend": ds.video_backend,
-                      "videos": list(meta.video_keys)}))
+    return batches * batch / (time.perf_counter() - t)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,10 @@
 """Runs INSIDE the LeRobot venv (tools/lerobot_venv.sh), not the project's: loads a dataset with
 LeRobot's own ``LeRobotDataset`` and writes what it read as JSON, for tests/interop/test_lerobot_reader.py.
 
-    python lerobot_reader.py DATASET_ROOT OUT.json     # frames (uint8, round(255 x)) in OUT.npz beside it
+    python lerobot_reader.py DATASET_ROOT OUT.json [DATASET_ROOT OUT.json ...]
+
+frames (uint8, round(255 x)) in OUT.npz beside each OUT.json; several datasets in one run share
+its start-up (torch, datasets, LeRobot: most of a run's time).
 
 torchvision is stubbed as in bench/lerobot_side.py (the PyPI build wants CUDA torch).
 """
@@ -57,4 +60,5 @@ def _uint8(chw: torch.Tensor) -> np.ndarray:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2])
+    for k in range(1, len(sys.argv), 2):
+        main(sys.argv[k], sys.argv[k + 1])

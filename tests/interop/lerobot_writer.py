@@ -2,9 +2,9 @@
 LeRobot's own API (``create``, ``add_frame``, ``save_episode``, ``finalize``) and the values it added
 as JSON, for tests/interop/test_lerobot_reader.py.
 
-    python lerobot_writer.py DATASET_ROOT OUT.json [--video]
+    python lerobot_writer.py DATASET_ROOT OUT.json [VIDEO_DATASET_ROOT VIDEO_OUT.json]
 
-``--video``: frames as LeRobot's own mp4 (its default codec), 64x48 (SVT-AV1's smallest is 64 wide),
+The second pair: frames as LeRobot's own mp4 (its default codec), 64x48 (SVT-AV1's smallest is 64 wide),
 and what LeRobotDataset then decodes written to OUT.npz (``frames``, (N, H, W, 3) uint8, round(255 x)).
 """
 
@@ -63,5 +63,7 @@ def main(root: str, out: str, video: bool) -> None:
         np.savez(out[: -len(".json")] + ".npz", frames=np.stack(frames))
 
 
-if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2], "--video" in sys.argv[3:])
+if __name__ == "__main__":  # one run for both: its start-up (torch, datasets, LeRobot) is most of its time
+    main(sys.argv[1], sys.argv[2], False)
+    if len(sys.argv) > 3:
+        main(sys.argv[3], sys.argv[4], True)

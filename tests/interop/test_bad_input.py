@@ -84,6 +84,7 @@ def test_damaged_mp4(exported, tmp_path, capsys):
     df = pd.read_parquet(p)
     df[f"videos/{key}/chunk_index"] = 0
     df[f"videos/{key}/file_index"] = 0
+    df[f"videos/{key}/from_timestamp"] = 0.0
     df.to_parquet(p, index=False)
     mp4 = ds / f"videos/{key}/chunk-000/file-000.mp4"
     mp4.parent.mkdir(parents=True)
@@ -135,7 +136,7 @@ def test_export_failing_half_way_leaves_no_dataset(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ws"]  # no OUT, no hidden partial folder
 
 
-def test_export_refuses_an_existing_folder_and_unknown_video_without_pyav(exported_template, tmp_path, capsys):
+def test_export_refuses_an_existing_folder_and_mp4_without_pyav(exported_template, tmp_path, capsys):
     ws, _ = exported_template
     (tmp_path / "there").mkdir()
     rc = main(["export", "lerobot", "s", str(tmp_path / "there"), "-w", str(ws), "-q"])

@@ -27,20 +27,28 @@ needs_venv = pytest.mark.skipif(not any(VENV.glob(".built-*")), reason="LeRobot'
                                 "tools/lerobot_venv.sh (once, downloads from PyPI)")
 
 
-def _read_with_lerobot(ds: Path, tmp_path: Path) -> tuple[dict, dict[str, np.ndarray]]:
-    out = tmp_path / "read.json"
-    proc = subprocess.run([str(VENV / "bin" / "python"), str(Path(__file__).with_name("lerobot_reader.py")), str(ds),
-                           str(out)], env=_reader_env(tmp_path), capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-4000:]
+def _load(out: Path) -> tuple[dict, dict[str, np.ndarray]]:
     with np.load(out.with_suffix(".npz")) as z:
         return json.loads(out.read_text()), dict(z)
 
 
+@pytest.fixture(scope="module")
+def lerobot_read(exported_template, sim_video_export, tmp_path_factory) -> dict[str, tuple[dict, dict]]:
+    """What LeRobotDataset reads of our PNG export ("images") and our default h264 export ("h264"), in one run."""
+    tmp = tmp_path_factory.mktemp("lerobot-read")
+    outs = {"images": (exported_template[1], tmp / "images.json"), "h264": (sim_video_export[1], tmp / "h264.json")}
+    proc = subprocess.run([str(VENV / "bin" / "python"), str(Path(__file__).with_name("lerobot_reader.py")),
+                           *(str(x) for pair in outs.values() for x in pair)], env=_reader_env(tmp),
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return {k: _load(out) for k, (_, out) in outs.items()}
+
+
 @pytest.mark.slow
 @needs_venv
-def test_lerobot_dataset_loads_our_export_with_every_value(exported, tmp_path):
-    ws, ds = exported
-    got, arrays = _read_with_lerobot(ds, tmp_path)
+def test_lerobot_dataset_loads_our_export_with_every_value(exported_template, lerobot_read):
+    ws, ds = exported_template
+    got, arrays = lerobot_read["images"]
     info = json.loads((ds / "meta/info.json").read_text())
     lines = [json.loads(x) for x in (ds / "meta/ghost/episodes.jsonl").read_text().splitlines()]
     assert got["fps"] == 15 and got["num_episodes"] == len(lines) == 3
@@ -81,13 +89,16 @@ def test_lerobot_dataset_loads_our_export_with_every_value(exported, tmp_path):
         np.testing.assert_array_equal(np.asarray(d["state"], dtype=dt), np.asarray([state[prev], state[i]], dtype=dt))
 
 
-def _write_with_lerobot(tmp_path: Path, video: bool) -> tuple[Path, dict]:
-    ds, out = tmp_path / "aloha", tmp_path / "written.json"
-    proc = subprocess.run([str(VENV / "bin" / "python"), str(Path(__file__).with_name("lerobot_writer.py")), str(ds),
-                           str(out), *(["--video"] if video else [])], env=_reader_env(tmp_path), capture_output=True,
-                          text=True, timeout=600)
+@pytest.fixture(scope="module")
+def lerobot_written(tmp_path_factory) -> dict[str, tuple[Path, dict]]:
+    """Two datasets written by LeRobot's API in one run: PNG images ("images") and its mp4 ("video")."""
+    tmp = tmp_path_factory.mktemp("lerobot-written")
+    pairs = {k: (tmp / k, tmp / f"{k}.json") for k in ("images", "video")}
+    proc = subprocess.run([str(VENV / "bin" / "python"), str(Path(__file__).with_name("lerobot_writer.py")),
+                           *(str(x) for pair in pairs.values() for x in pair)], env=_reader_env(tmp),
+                          capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-4000:]
-    return ds, json.loads(out.read_text())
+    return {k: (ds, json.loads(out.read_text())) for k, (ds, out) in pairs.items()}
 
 
 def _import_aloha(ds: Path, tmp_path: Path, hw: tuple[int, int]) -> list[Path]:
@@ -107,8 +118,8 @@ def _import_aloha(ds: Path, tmp_path: Path, hw: tuple[int, int]) -> list[Path]:
 
 @pytest.mark.slow
 @needs_venv
-def test_a_dataset_written_by_lerobot_imports_with_its_values(tmp_path):
-    ds, added = _write_with_lerobot(tmp_path, video=False)
+def test_a_dataset_written_by_lerobot_imports_with_its_values(lerobot_written, tmp_path):
+    ds, added = lerobot_written["images"]
     k = 0
     for e, p in enumerate(_import_aloha(ds, tmp_path, (24, 32))):
         with EpisodeReader(p) as r:
@@ -123,10 +134,10 @@ def test_a_dataset_written_by_lerobot_imports_with_its_values(tmp_path):
 
 @pytest.mark.slow
 @needs_venv
-def test_a_video_dataset_written_by_lerobot_imports_with_its_values(tmp_path):
+def test_a_video_dataset_written_by_lerobot_imports_with_its_values(lerobot_written, tmp_path):
     """LeRobot's own mp4 (its default codec, episodes concatenated): our PyAV decode against its reader's."""
-    ds, added = _write_with_lerobot(tmp_path, video=True)
-    theirs = np.load(tmp_path / "written.npz")["frames"]
+    ds, added = lerobot_written["video"]
+    theirs = np.load(ds.parent / "video.npz")["frames"]
     assert sorted(p.name for p in ds.rglob("*.mp4")) == ["file-000.mp4"]  # both episodes in one file
     k, psnr, diff = 0, [], 0
     for p in _import_aloha(ds, tmp_path, (48, 64)):
@@ -160,9 +171,9 @@ def _source(ws: Path, ds: Path) -> tuple[list[dict[str, np.ndarray]], list[np.nd
 
 @pytest.mark.slow
 @needs_venv
-def test_lerobot_dataset_decodes_our_h264_export_within_codec_loss(sim_video_export, tmp_path):
+def test_lerobot_dataset_decodes_our_h264_export_within_codec_loss(sim_video_export, lerobot_read):
     ws, ds = sim_video_export
-    got, arrays = _read_with_lerobot(ds, tmp_path)
+    got, arrays = lerobot_read["h264"]
     frames, state, ep_of = _source(ws, ds)
     assert got["len"] == len(frames) and got["num_episodes"] == 2 and got["fps"] == 15
     info = json.loads((ds / "meta/info.json").read_text())
