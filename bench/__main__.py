@@ -144,7 +144,8 @@ def stage_lerobot(z: Sizes, tmp: Path) -> list[Row]:
     for name, v in r.items():
         stage = f"loader {name} vs LeRobotDataset"
         if v["theirs"] is None:
-            out.append(Row(stage, None, None, None, ">= 2x", "not measured", note=v["note"]))
+            out.append(Row(stage, None, None, None, ">= 2x", "not measured",
+                           note=f"{v['note']}; ours alone {v['ours']:.0f} samples/s"))
             continue
         ratio = v["ours"] / v["theirs"]
         out.append(Row(stage, v["ours"], v["theirs"], ratio, ">= 2x", _status(ratio >= 2), "samples/s",

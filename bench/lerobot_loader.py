@@ -1,6 +1,6 @@
 """Our loader against LeRobot's on the same episodes: ``python -m bench.lerobot_loader [--quick]``.
 
-Sim episodes (mug-in-bin, no depth in the export) are exported with ``ghost export lerobot``
+Sim episodes (mug-in-bin; ``--quick``: synthetic ones; no depth in the export) are exported with ``ghost export lerobot``
 (default ``--video h264``); then, with the same batch size, worker count and number of batches:
 
 - ours: ``training.data.LoDataset`` (frames from the frame cache, built once before timing)
@@ -34,14 +34,15 @@ class LoaderSizes:
     episodes: int
     hw: tuple[int, int]     # (H, W) of the sim's cameras
     max_steps: int
+    sim: bool               # record with the sim (camera frames as a scene gives them); else synthetic episodes
     batch: int
     workers: int
     batches: int
     repeats: int
 
 
-FULL = LoaderSizes(episodes=4, hw=(120, 160), max_steps=100, batch=32, workers=2, batches=20, repeats=2)
-QUICK = LoaderSizes(episodes=1, hw=(48, 64), max_steps=16, batch=4, workers=0, batches=2, repeats=1)
+FULL = LoaderSizes(episodes=4, hw=(120, 160), max_steps=100, sim=True, batch=32, workers=2, batches=20, repeats=2)
+QUICK = LoaderSizes(episodes=1, hw=(48, 64), max_steps=16, sim=False, batch=4, workers=0, batches=2, repeats=1)
 
 
 def lerobot_venv() -> Path | None:
@@ -60,11 +61,13 @@ def reader_env(venv: Path, hf_home: Path) -> dict[str, str]:
 
 
 def sim_split(root: Path, z: LoaderSizes) -> tuple[Path, str]:
-    """``z.episodes`` recorded mug-in-bin episodes (seeds 0..), indexed, frozen into split ``bench``."""
+    """``z.episodes`` mug-in-bin episodes (seeds 0..) recorded by the sim (or synthetic ones: ``--quick``),
+    indexed, frozen into split ``bench``."""
     from dataclasses import replace
 
     from ghost_logs.catalog.indexer import index_workspace
     from ghost_logs.catalog.splits import create_split
+    from ghost_logs.testing.episodes import default_cameras, write_synthetic_episode
     from ghost_logs.workspace import Workspace
     from sim.config import EpisodeConfig
     from sim.episode import run_episode
@@ -75,7 +78,11 @@ def sim_split(root: Path, z: LoaderSizes) -> tuple[Path, str]:
     h, w = z.hw
     cfg = EpisodeConfig(scene=replace(SceneConfig(), width=w, height=h), max_steps=z.max_steps)
     for seed in range(z.episodes):
-        run_episode("mug-in-bin", seed, "robot", cfg, ws.episodes_dir / f"b{seed}.mcap")
+        if z.sim:
+            run_episode("mug-in-bin", seed, "robot", cfg, ws.episodes_dir / f"b{seed}.mcap")
+        else:
+            write_synthetic_episode(ws.episodes_dir / f"b{seed}.mcap", seed=seed, num_steps=z.max_steps,
+                                    cameras=default_cameras(w, h))
     index_workspace(root)
     create_split(root, "bench", "", val_frac=0.0)
     return root, "bench"
