@@ -79,3 +79,19 @@ def test_a_cut_off_mp4_is_refused_naming_it(exported_template, tmp_path, capsys)
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1 and str(mp4) in err and "re-download" in err, err
     assert not (tmp_path / "w/episodes").exists() or not list((tmp_path / "w/episodes").iterdir())
+
+
+def test_an_mp4_ending_before_its_last_episode_is_named_and_nothing_is_kept(exported_template, tmp_path, capsys):
+    """Found only while writing (the earlier episodes are done by then): one line, and no episode stays."""
+    ws, _ = exported_template
+    ds = tmp_path / "ds"
+    export_lerobot(ws, "s", ds, part="all", cameras=["left"], progress=False)
+    p = ds / "meta/episodes/chunk-000/file-000.parquet"
+    eps = pd.read_parquet(p)
+    eps.loc[eps.index[-1], "videos/observation.images.left/from_timestamp"] += 5 / 15  # 5 frames past its start
+    eps.to_parquet(p, index=False)
+    rc = main(["ingest", "lerobot", str(ds), "-w", str(tmp_path / "w"), "-q"])
+    err = capsys.readouterr().err.strip()
+    mp4 = ds / "videos/observation.images.left/chunk-000/file-000.mp4"
+    assert rc == 2 and len(err.splitlines()) == 1 and str(mp4) in err and "ends after" in err, err
+    assert list((tmp_path / "w/episodes").iterdir()) == []
