@@ -233,6 +233,8 @@ class LoDataset(_Base):
     ``rgb`` (To, N, 3, H, W); ``heatmaps`` (To, N, 3, H, W) of the current sub-goal (the next one
     after t) in each camera's pose at that frame; ``state`` (To, 10) proprio (ee position, 6D
     rotation, opening); ``instruction_emb`` (384,); ``action`` (16, 10); ``action_is_pad`` (16,).
+
+    ``action`` is the label: ``/action/expert`` on the steps an episode has it, else ``/action``.
     """
 
     def __init__(self, episodes: list[EpisodeEntry], pre: PreprocessConfig, workspace: Path | str,
@@ -243,8 +245,11 @@ class LoDataset(_Base):
                                 "make a split with kind = 'teleop' episodes")
         super().__init__(robot, pre, workspace, pre.cameras, progress)
         self.data = data
-        for ep, c in zip(robot, self.cache, strict=True):
-            if c.action is None or not np.isfinite(c.action).all():
+        # The labels: the expert's /action/expert where an episode has it (DART noise, a relabelled
+        # rollout), else the executed /action; the observations are always what was executed.
+        self.labels = [c.label for c in self.cache]
+        for ep, a in zip(robot, self.labels, strict=True):
+            if a is None or not np.isfinite(a).all():
                 raise TrainingError(f"{ep.path}: has no (or incomplete) /action; π_lo needs actions at every step")
         rows = [(e, t) for e, ep in enumerate(robot) for t in range(0, ep.num_steps - 1, data.stride)]
         self.samples = np.array(rows, dtype=np.int64).reshape(-1, 2)
@@ -260,7 +265,7 @@ class LoDataset(_Base):
 
     def stats(self) -> dict[str, dict[str, np.ndarray]]:
         """Min-max normalisation statistics of actions and proprio over the dataset's episodes."""
-        acts = np.concatenate([c.action for c in self.cache])
+        acts = np.concatenate(self.labels)
         states = np.concatenate(self.proprio)
         return {"action": {"min": acts.min(0), "max": acts.max(0)}, "state": {"min": states.min(0), "max": states.max(0)}}
 
@@ -279,7 +284,7 @@ class LoDataset(_Base):
         n = c.num_steps
         idx = np.arange(t, t + self.data.chunk)
         pad = idx >= n
-        act = c.action[np.minimum(idx, n - 1)].astype(np.float32)
+        act = self.labels[e][np.minimum(idx, n - 1)].astype(np.float32)
         extra = {}
         if self.hi is not None:
             h = self.hi[i]

@@ -3,7 +3,8 @@
 Layout: ``<workspace>/cache/frames/<sha256[:24]>/<H>x<W>/`` with ``<cam>_rgb.npy`` (T, H, W, 3)
 uint8, ``<cam>_depth.npy`` (T, H, W) uint16 (cameras with depth), ``<cam>_pose.npy`` (T, 4, 4)
 world poses (cameras on the gripper move), ``calib.json`` and ``small.npz`` (keypoints, gripper,
-actions), and ``done.json`` written last. The key is the episode's content hash, so a changed file
+actions, and the expert's ``/action/expert`` labels when the episode has them), and ``done.json``
+written last. The key is the episode's content hash, so a changed file
 gets a new entry and never reads a stale one; the size is in the path, so a changed resize too.
 An entry is built in a temporary folder and renamed into place, so a crash or a concurrent
 builder (another DDP rank) never leaves a half-written entry that looks complete.
@@ -23,7 +24,7 @@ import numpy as np
 from ghost_logs.errors import TrainingError
 from training.preprocess import CameraCalib, calib_at_size, resize_depth, resize_rgb
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: small.npz holds /action/expert as expert_action
 
 
 @dataclass
@@ -38,11 +39,20 @@ class CachedEpisode:
     has_depth: dict[str, bool]
     keypoints: np.ndarray             # (T, 4, 3) m
     gripper_opening_m: np.ndarray     # (T,)
-    action: np.ndarray | None         # (T, 10) or None (human episodes)
+    action: np.ndarray | None         # (T, 10) executed, or None (human episodes)
+    expert_action: np.ndarray | None = None  # (T, 10) /action/expert, NaN where absent; None without it
 
     @property
     def num_steps(self) -> int:
         return len(self.keypoints)
+
+    @property
+    def label(self) -> np.ndarray | None:
+        """(T, 10) the action a policy learns at each step: the expert's (``/action/expert``) where
+        the episode has it, else the executed one — the observations stay what was executed."""
+        if self.expert_action is None or self.action is None:
+            return self.action if self.expert_action is None else self.expert_action
+        return np.where(np.isfinite(self.expert_action), self.expert_action, self.action)
 
     def calib(self, cam: str, t: int) -> CameraCalib:
         return CameraCalib(self.K[cam], self.poses[cam][t], self.has_depth[cam])
@@ -71,6 +81,7 @@ def open_entry(d: Path, cams: tuple[str, ...]) -> CachedEpisode | None:
     return CachedEpisode(
         d, rgb, depth, poses, {c: np.asarray(calib[c]["K"]) for c in cams}, {c: bool(calib[c]["has_depth"]) for c in cams},
         small["keypoints"], small["gripper_opening_m"], small["action"] if "action" in small.files else None,
+        small["expert_action"] if "expert_action" in small.files else None,
     )
 
 
@@ -115,8 +126,9 @@ def build_entry(episode_path: Path, d: Path, hw: tuple[int, int]) -> None:
             np.save(tmp / f"{c}_pose.npy", p)
         (tmp / "calib.json").write_text(json.dumps(calib))
         small = {"keypoints": traj["keypoints"], "gripper_opening_m": traj["gripper_opening_m"]}
-        if traj["action"] is not None:
-            small["action"] = traj["action"]
+        for key in ("action", "expert_action"):
+            if traj[key] is not None:
+                small[key] = traj[key]
         np.savez(tmp / "small.npz", **small)
         (tmp / "done.json").write_text(json.dumps({"version": CACHE_VERSION, "cameras": cams, "source": str(episode_path)}))
         try:

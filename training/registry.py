@@ -110,6 +110,7 @@ class Method:
     eval_runs: Mapping[str, str] | None = None
     policy: Callable[[dict[str, Any], str, Any], Any] | None = None
     uses_goals: bool = False                      # needs the simulator's true sub-goals in a rollout
+    goal_noise: bool = False                      # its policy displaces the true goals by RolloutConfig.goal_noise_m
     robot_only: Callable[[Any], bool] = lambda cfg: False  # cfg -> its datasets read robot episodes only
     offline_eval: str = ""                        # its held-out command: "eval-goals" | "eval-actions" | ""
     experiment: ExperimentPart = field(default_factory=ExperimentPart)

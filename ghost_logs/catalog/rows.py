@@ -2,7 +2,7 @@
 
 This is the only place the indexer reads an episode, and it reads only the summary, the
 calibration and the small topics (never an image chunk): ``EpisodeReader`` opens the summary,
-``trajectory()`` decodes ``/ee/keypoints`` and ``/action``, then sub-goals, outcomes and goal
+``trajectory()`` decodes ``/ee/keypoints``, ``/action``, ``/action/expert`` and ``/intervention``, then sub-goals, outcomes and goal
 predictions are read from their own topics.
 """
 
@@ -37,6 +37,8 @@ SCHEMAS: dict[str, dict[str, pl.DataType]] = {
         "score": pl.Float64, "failure_reason": pl.Utf8, "record_status": pl.Utf8, "num_steps": pl.Int32,
         "start_time_ns": pl.Int64, "end_time_ns": pl.Int64, "duration_s": pl.Float64, "cameras": pl.List(pl.Utf8),
         "num_subgoals": pl.Int32, "num_outcomes": pl.Int32, "num_goal_predictions": pl.Int32,
+        "has_expert_action": pl.Boolean, "dart_noise_m": pl.Float64, "recovery": pl.Utf8, "miss_prob": pl.Float64,
+        "relabelled_from": pl.Utf8, "has_intervention": pl.Boolean, "num_intervention_steps": pl.Int32,
         "recorded_at": pl.Utf8, "format_version": pl.Utf8, "software_version": pl.Utf8,
     },
     "cameras": {
@@ -152,7 +154,26 @@ def _record_fields(rec: EpisodeRecord) -> dict[str, Any]:
         steps_total=out.steps_total, score=out.score, failure_reason=out.failure_reason, record_status=rec.status,
         start_time_ns=rec.start_time_ns, end_time_ns=rec.end_time_ns, duration_s=rec.duration_s,
         recorded_at=rec.recorded_at, format_version=rec.format_version, software_version=rec.software_version,
+        dart_noise_m=_extra_float(info.extra, "dart_noise_m"), miss_prob=_extra_float(info.extra, "miss_prob"),
+        recovery=info.extra.get("recovery") or None, relabelled_from=info.extra.get("relabelled_from") or None,
     )
+
+
+def _extra_float(extra: dict[str, str], key: str) -> float | None:
+    """A numeric ``extra`` field as a number (NULL when absent or not a finite number)."""
+    try:
+        x = float(extra[key])
+    except (KeyError, TypeError, ValueError):
+        return None
+    return x if np.isfinite(x) else None
+
+
+def _recovery_columns(traj: dict[str, np.ndarray | None]) -> dict[str, Any]:
+    """The columns a split selects recovery data by that come from the episode's topics."""
+    expert, iv = traj.get("expert_action"), traj.get("intervention")
+    return {"has_expert_action": expert is not None and bool(np.isfinite(expert).all(axis=1).any()),
+            "has_intervention": iv is not None and bool(iv.any()),
+            "num_intervention_steps": 0 if iv is None else int(iv.sum())}
 
 
 def _kp_or_none(a: np.ndarray) -> list[list[float]] | None:
@@ -208,6 +229,7 @@ def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
     row.update(
         _record_fields(rec), status=status, reason=reason, num_steps=len(t), cameras=sorted(cams),
         num_subgoals=len(subgoal_rows), num_outcomes=len(outcome_rows), num_goal_predictions=len(goal_rows),
+        **_recovery_columns(traj),
     )
     try:  # outcome and metadata corrections from the episode's `.meta.json` sidecar
         row.update(episode_overrides(st.path, eid))

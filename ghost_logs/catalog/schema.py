@@ -11,7 +11,7 @@ index on 10^7 step rows would slow every insert. Units are in the column names;
 
 from __future__ import annotations
 
-SCHEMA_VERSION = 6  # 2: cameras.parent_frame / T_parent_optical; 3: steps in generation files; 4: unclosed recordings are incomplete rows; 5: goal_predictions.chosen_component_error_m; 6: findings, episode_quality
+SCHEMA_VERSION = 7  # 7: episodes' recovery-data columns (has_expert_action, dart_noise_m, recovery, has_intervention, ...); 2: cameras.parent_frame / T_parent_optical; 3: steps in generation files; 4: unclosed recordings are incomplete rows; 5: goal_predictions.chosen_component_error_m; 6: findings, episode_quality
 
 # `ghost doctor`'s findings (no image checks) and the quality score, filled by `ghost index`.
 DOCTOR_TABLES = ("findings", "episode_quality")
@@ -69,6 +69,13 @@ DDL: dict[str, str] = {
             num_subgoals INTEGER,
             num_outcomes INTEGER,
             num_goal_predictions INTEGER,
+            has_expert_action BOOLEAN,         -- carries /action/expert (the label differs from the executed action)
+            dart_noise_m DOUBLE,               -- extra.dart_noise_m: the noise injected into the executed actions
+            recovery VARCHAR,                  -- extra.recovery: the kind of recovery data ('' / NULL: none)
+            miss_prob DOUBLE,                  -- extra.miss_prob: the recorder's chance of a deliberate miss
+            relabelled_from VARCHAR,           -- extra.relabelled_from: the rollout `ghost relabel` labelled
+            has_intervention BOOLEAN,          -- any /intervention step is True (a human took over)
+            num_intervention_steps INTEGER,
             recorded_at VARCHAR,
             format_version VARCHAR,
             software_version VARCHAR

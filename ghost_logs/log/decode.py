@@ -114,6 +114,10 @@ def fill_step(step: Step, topic: str, msg: object) -> None:
         step.gripper_closed = bool(msg.gripper_closed)
     elif topic == m.TOPIC_ACTION:
         step.action = action_of(msg)
+    elif topic == m.TOPIC_ACTION_EXPERT:
+        step.expert_action = action_of(msg)
+    elif topic == m.TOPIC_INTERVENTION:
+        step.intervention = bool(msg.data)
     elif topic == m.TOPIC_JOINTS:
         step.joints = JointState(names=list(msg.name), position=np.asarray(msg.position, dtype=np.float64),
                                  velocity=np.asarray(msg.velocity, dtype=np.float64),

@@ -21,6 +21,7 @@ T_CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 T_TF = "tf2_msgs/msg/TFMessage"
 T_JOINT_STATE = "sensor_msgs/msg/JointState"
 T_STRING = "std_msgs/msg/String"
+T_BOOL = "std_msgs/msg/Bool"
 T_KEYPOINTS = f"{GHOST_PACKAGE}/msg/EndEffectorKeypoints"
 T_ACTION = f"{GHOST_PACKAGE}/msg/EndEffectorAction"
 T_SUBGOAL = f"{GHOST_PACKAGE}/msg/SubGoal"
@@ -32,6 +33,12 @@ TOPIC_TF = "/tf"
 TOPIC_JOINTS = "/joint_states"
 TOPIC_KEYPOINTS = "/ee/keypoints"
 TOPIC_ACTION = "/action"
+# The expert's action at a step whose executed /action was another (DART noise, a relabelled
+# rollout): the label a policy learns, while the observations are what was executed.
+TOPIC_ACTION_EXPERT = "/action/expert"
+# True on the steps a human took over from the policy (a takeover recorded for DAgger).
+TOPIC_INTERVENTION = "/intervention"
+ACTION_TOPICS = (TOPIC_ACTION, TOPIC_ACTION_EXPERT)
 TOPIC_LANGUAGE = "/language"
 TOPIC_SUBGOALS = "/subgoals"
 TOPIC_GOAL = "/policy/goal"

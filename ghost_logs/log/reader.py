@@ -51,7 +51,8 @@ from ghost_logs.log.records import (
 __all__ = ["EpisodeReader", "UnclosedEpisodeError", "decode_color", "decode_depth", "points_array",
            "transform_to_matrix"]
 
-SMALL_TOPICS = (m.TOPIC_KEYPOINTS, m.TOPIC_ACTION, m.TOPIC_JOINTS, m.TOPIC_TF)
+SMALL_TOPICS = (m.TOPIC_KEYPOINTS, m.TOPIC_ACTION, m.TOPIC_ACTION_EXPERT, m.TOPIC_INTERVENTION, m.TOPIC_JOINTS,
+                m.TOPIC_TF)
 
 
 def is_per_step(topic: str) -> bool:
@@ -374,11 +375,13 @@ class EpisodeReader:
         conf = np.zeros((n, 4))
         grip = np.full(n, np.nan)
         closed = np.zeros(n, dtype=bool)
-        action = np.full((n, 10), np.nan) if m.TOPIC_ACTION in self.topics else None
+        actions = {t: np.full((n, 10), np.nan) for t in m.ACTION_TOPICS if t in self.topics}
+        seen_action = {t: np.zeros(n, dtype=bool) for t in actions}
+        intervention = np.zeros(n, dtype=bool) if m.TOPIC_INTERVENTION in self.topics else None
         small = SmallTopics(trajectory={})
-        topics = [m.TOPIC_KEYPOINTS, m.TOPIC_ACTION, m.TOPIC_SUBGOALS, m.TOPIC_EVENTS, m.TOPIC_GOAL, m.TOPIC_LANGUAGE]
+        topics = [m.TOPIC_KEYPOINTS, *m.ACTION_TOPICS, m.TOPIC_INTERVENTION, m.TOPIC_SUBGOALS, m.TOPIC_EVENTS,
+                  m.TOPIC_GOAL, m.TOPIC_LANGUAGE]
         has_kp = np.zeros(n, dtype=bool)
-        has_action = np.zeros(n, dtype=bool)
         for topic, t, msg in self._messages(topics):
             try:
                 if topic == m.TOPIC_SUBGOALS:
@@ -396,9 +399,11 @@ class EpisodeReader:
                     kp[k], conf[k] = keypoints_of(msg)
                     grip[k] = msg.gripper_opening_m
                     closed[k] = msg.gripper_closed
-                elif action is not None:
-                    self._once(has_action, k, topic, t)
-                    action[k] = action_of(msg)
+                elif topic in actions:
+                    self._once(seen_action[topic], k, topic, t)
+                    actions[topic][k] = action_of(msg)
+                elif intervention is not None and topic == m.TOPIC_INTERVENTION:
+                    intervention[k] = bool(msg.data)
             except LogFormatError as exc:
                 if str(exc).startswith(str(self.path)):
                     raise
@@ -408,7 +413,8 @@ class EpisodeReader:
             self._require_keypoints(set(), k, int(self.step_times_ns[k]))
         small.subgoals.sort(key=lambda sg: (sg.index, sg.step))
         small.trajectory = {"log_time_ns": self.step_times_ns.copy(), "keypoints": kp, "keypoint_confidence": conf,
-                            "gripper_opening_m": grip, "gripper_closed": closed, "action": action}
+                            "gripper_opening_m": grip, "gripper_closed": closed, "action": actions.get(m.TOPIC_ACTION),
+                            "expert_action": actions.get(m.TOPIC_ACTION_EXPERT), "intervention": intervention}
         self._small = small
         return small
 
@@ -421,9 +427,20 @@ class EpisodeReader:
         """Per-step arrays from the small topics only (no image is read).
 
         ``log_time_ns`` (N,), ``keypoints`` (N, 4, 3), ``keypoint_confidence`` (N, 4),
-        ``gripper_opening_m`` (N,), ``gripper_closed`` (N,) bool, ``action`` (N, 10) or None.
+        ``gripper_opening_m`` (N,), ``gripper_closed`` (N,) bool, ``action`` (N, 10) or None,
+        ``expert_action`` (N, 10) or None (``/action/expert``), ``intervention`` (N,) bool or None.
+        A step without a message of an action topic holds NaN there.
         """
         return {k: None if v is None else v.copy() for k, v in self.small_topics().trajectory.items()}
+
+    def actions(self, topic: str = m.TOPIC_ACTION) -> np.ndarray | None:
+        """(N, 10) actions of one action topic (``/action``, ``/action/expert``), NaN on steps
+        without one; None when the episode has no such topic."""
+        if topic not in m.ACTION_TOPICS:
+            raise LogFormatError(f"{topic!r} is not an action topic; use one of {', '.join(m.ACTION_TOPICS)}")
+        key = "action" if topic == m.TOPIC_ACTION else "expert_action"
+        a = self.small_topics().trajectory[key]
+        return None if a is None else a.copy()
 
     def subgoals(self) -> list[SubGoal]:
         return list(self.small_topics().subgoals)

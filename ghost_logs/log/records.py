@@ -399,6 +399,8 @@ class Step:
     gripper_closed: bool | None = None
     joints: JointState | None = None
     action: np.ndarray | None = None
+    expert_action: np.ndarray | None = None  # (10,) /action/expert: the label, when it differs from the executed one
+    intervention: bool | None = None         # /intervention: a human had taken over at this step
     ee_pose: np.ndarray | None = None  # (4, 4) T_world_ee from /tf, when logged
     camera_poses: dict[str, np.ndarray] = field(default_factory=dict)  # (4, 4) T_world_optical per camera
     goal_predictions: list[GoalPrediction] = field(default_factory=list)

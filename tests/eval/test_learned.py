@@ -113,3 +113,43 @@ def test_an_action_horizon_beyond_the_runs_chunk_is_refused(trained):
         assert got.returncode == 2 and f"--action-horizon {chunk + 1}" in got.stderr, got.stderr[-2000:]
         assert f"chunks of {chunk} actions" in got.stderr and "Traceback" not in got.stderr
     assert set(ws.glob("episodes/rollouts/*")) == before  # refused before any rollout
+
+
+def test_goal_noise_oracle_gives_pi_lo_goals_displaced_by_x(trained, small):
+    """The logged true goal minus the goal π_lo was given has norm X at every keypoint of every
+    prediction (read back from the catalog); X = 0 is the plain oracle's evaluation (its folder)."""
+    import json
+
+    from ghost_logs.catalog.catalog import Catalog
+    from training.eval.config import EvalSpec
+    from training.eval.evaluate import evaluate
+    from training.eval.report import report_table
+
+    ws, runs = trained
+    cfg = replace(small, width=48, height=36, max_steps=20)
+    plain = EvalSpec("oracle", {"lo": runs["lo"]}, rollout=cfg)
+    zero = EvalSpec("oracle", {"lo": runs["lo"]}, rollout=replace(cfg, goal_noise_m=0.0))
+    noisy = EvalSpec("oracle", {"lo": runs["lo"]}, rollout=replace(cfg, goal_noise_m=0.02))
+    assert zero.tag("c") == plain.tag("c") != noisy.tag("c") and zero.label == "oracle"
+    assert noisy.label == "oracle-noise0.02"
+    folders = {}
+    for spec in (zero, noisy):
+        folders[spec.label] = evaluate(spec, ["mug-in-bin"], 1, 5, ws, progress=False).folder
+    with Catalog(ws) as cat:
+        eps = cat.episodes("kind = 'rollout' AND policy = 'oracle' AND seed IS NOT NULL", columns=["episode_id", "path", "extra_json"])
+        gp = cat.goal_predictions(columns=["episode_id", "subgoal_index", "sampled_m", "target_m"])
+    for label, x in (("oracle", 0.0), ("oracle-noise0.02", 0.02)):
+        ids = [e for e, p in zip(eps["episode_id"], eps["path"], strict=True) if folders[label].name in p]
+        g = gp.filter(pl.col("episode_id").is_in(ids))
+        assert g.height >= 2 and g["target_m"].null_count() == 0
+        d = np.array(g["target_m"].to_list(), dtype=np.float64) - np.array(g["sampled_m"].to_list(), dtype=np.float64)
+        np.testing.assert_allclose(np.linalg.norm(d, axis=2), x, atol=1e-5)  # float32 messages
+        np.testing.assert_allclose(d, np.repeat(d[:, :1], 4, axis=1), atol=1e-5)  # one rigid offset per goal
+    extra = [json.loads(x) for x, p in zip(eps["extra_json"], eps["path"], strict=True) if folders["oracle-noise0.02"].name in p]
+    assert [e["goal_noise_m"] for e in extra] == ["0.02"]
+    rep = report_table(ws, "policy = 'oracle'")
+    assert 0.02 in rep["goal_noise_m"].to_list()
+    with pytest.raises(TrainingError, match="goal_noise_m"):
+        replace(cfg, goal_noise_m=float("nan"))
+    with pytest.raises(TrainingError, match="no true goals"):
+        EvalSpec("dp", {"run": runs["dp"]}, rollout=replace(cfg, goal_noise_m=0.01))

@@ -23,12 +23,16 @@ def _eval(args: argparse.Namespace) -> int:
     from training.cli import require_positive
 
     require_positive(args, "trials", "workers", "max_steps", "action_horizon", "width", "height")
+    if not args.goal_noise_m >= 0 or args.goal_noise_m == float("inf"):  # NaN fails the first test
+        from ghost_logs.errors import TrainingError
+
+        raise TrainingError(f"--goal-noise-m {args.goal_noise_m}: give a finite distance >= 0 in metres")
     _eval_workspace(args.workspace)
     from training.eval.config import EvalSpec
     from training.eval.evaluate import evaluate
 
     cfg = RolloutConfig(max_steps=args.max_steps, action_horizon=args.action_horizon, width=args.width,
-                        height=args.height, device=args.device)
+                        height=args.height, device=args.device, goal_noise_m=args.goal_noise_m)
     spec = EvalSpec(method=args.method, runs={"hi": args.hi, "lo": args.lo, "run": args.run}, label=args.label or "",
                     rollout=cfg)
     s = evaluate(spec, args.task, args.trials, args.seed, args.workspace, workers=args.workers,
@@ -78,6 +82,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--width", type=int, default=RolloutConfig.width, help="camera width of the rollout, pixels")
     e.add_argument("--height", type=int, default=RolloutConfig.height, help="camera height of the rollout, pixels")
     e.add_argument("--device", default="cpu", help="torch device for the policies (cpu, cuda)")
+    e.add_argument("--goal-noise-m", type=float, default=0.0,
+                   help="oracle: displace each true sub-goal by this many metres in a seeded random direction "
+                        "(default label: oracle-noiseX)")
     e.set_defaults(func=_eval)
 
     r = sub.add_parser("report", help="the paper's tables from the catalog's rollout episodes")

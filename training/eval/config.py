@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import asdict, dataclass, field
 
 from ghost_logs.errors import TrainingError
@@ -21,6 +22,7 @@ class RolloutConfig(ConfigBase):
     width: int = 160                 # camera resolution of the rendered rollout, pixels
     height: int = 120
     subgoal_tol_m: float = 0.03      # oracle / true-goal tracking: a sub-goal counts as reached within this
+    goal_noise_m: float = 0.0        # the oracle's true goals displaced this far (methods with Method.goal_noise)
     device: str = "cpu"
     torch_threads: int = 1           # per rollout process: two threads per process oversubscribe shared cores
 
@@ -35,6 +37,10 @@ class RolloutConfig(ConfigBase):
             raise TrainingError(f"top_k must lie in [1, 64], got {self.top_k}")
         if not self.subgoal_tol_m > 0:
             raise TrainingError(f"subgoal_tol_m must be positive, got {self.subgoal_tol_m}")
+        if isinstance(self.goal_noise_m, bool) or not isinstance(self.goal_noise_m, int | float) \
+                or not math.isfinite(self.goal_noise_m) or self.goal_noise_m < 0:
+            raise TrainingError(f"goal_noise_m must be a finite distance >= 0 in metres, got {self.goal_noise_m!r}")
+        self.goal_noise_m = float(self.goal_noise_m)
 
     @classmethod
     def paper(cls) -> RolloutConfig:
@@ -64,14 +70,21 @@ class EvalSpec(ConfigBase):
         extra = sorted(set(k for k, v in self.runs.items() if v) - set(need))
         if extra:
             raise TrainingError(f"method {self.method!r} does not use --{' --'.join(extra)}; drop it")
+        noise = self.rollout.goal_noise_m
+        if noise and not get_method(self.method).goal_noise:
+            takes = [n for n in evaluable() if get_method(n).goal_noise]
+            raise TrainingError(f"--goal-noise-m {noise:g}: method {self.method!r} follows no true goals to displace; "
+                                f"it applies to {', '.join(takes) or 'no method'}")
         self.runs = {k: str(v) for k, v in self.runs.items() if v}
-        self.label = self.label or self.method
-        if not self.label.replace("-", "").replace("_", "").isalnum():
-            raise TrainingError(f"label {self.label!r} must be letters, digits, '-' or '_'")
+        self.label = self.label or (f"{self.method}-noise{noise:g}" if noise else self.method)
+        if not self.label.replace("-", "").replace("_", "").replace(".", "").isalnum() or self.label.startswith("."):
+            raise TrainingError(f"label {self.label!r} must be letters, digits, '-', '_' or '.'")
 
     def tag(self, checkpoints: str) -> str:
         """8 hex digits naming this (method, checkpoints, rollout config): the rollout folder, so a
         changed checkpoint or setting never resumes into an earlier evaluation's files."""
         r = {k: v for k, v in asdict(self.rollout).items() if k not in ("device", "torch_threads")}  # where, not what
+        if not r["goal_noise_m"]:  # no noise is the evaluation it always was: its folder stays the same
+            del r["goal_noise_m"]
         key = json.dumps({"m": self.method, "c": checkpoints, "r": r}, sort_keys=True)
         return hashlib.sha256(key.encode()).hexdigest()[:8]

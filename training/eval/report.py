@@ -1,6 +1,7 @@
 """``ghost report``: the paper's tables from the catalog's rollout episodes.
 
-One row per (label, checkpoint, task) — the label is ``ghost eval --label`` (default: the method),
+One row per (label, checkpoint, task, goal noise) — ``goal_noise_m`` is the oracle's displacement of
+the true goals (``ghost eval --goal-noise-m``, 0 for every other rollout); the label is ``ghost eval --label`` (default: the method),
 so two GHOST variants with different π_hi runs are two rows. Columns: trials ``n``; ``success``,
 mean ± half-width of the 95% percentile bootstrap CI clipped to [0, 100]
 (``ghost_logs.analysis.stats.bootstrap_ci``, the dashboard's one implementation); the k-step
@@ -21,7 +22,7 @@ import polars as pl
 from ghost_logs.errors import TrainingError
 
 KEYPOINTS = ("base", "left_tip", "right_tip", "center")
-GROUP = ("label", "checkpoint", "task")
+GROUP = ("label", "checkpoint", "task", "goal_noise_m")
 
 
 def report_table(workspace: str | Path, where: str | None = None, *, n_boot: int = 2000, seed: int = 0) -> pl.DataFrame:
@@ -42,16 +43,17 @@ def report_table(workspace: str | Path, where: str | None = None, *, n_boot: int
             pl.Series("label", [e.get("label") or p for e, p in zip(extra, eps["policy"].to_list(), strict=True)]),
             pl.Series("hi_ms", [float(e.get("hi_ms_per_step", "nan")) for e in extra]),
             pl.Series("lo_ms", [float(e.get("lo_ms_per_step", "nan")) for e in extra]),
+            pl.Series("goal_noise_m", [float(e.get("goal_noise_m", 0.0)) for e in extra], dtype=pl.Float64),
             pl.col("checkpoint").fill_null(""),
         )
-        ids = eps.select("episode_id", "label")
+        ids = eps.select("episode_id", "label", "goal_noise_m")
         ks = kstep_table(cat).join(ids, on="episode_id", how="inner")
         ge = goal_errors(cat).join(ids, on="episode_id", how="inner")
     rows = []
     for key, g in eps.group_by(list(GROUP), maintain_order=True):
         row: dict[str, object] = dict(zip(GROUP, key, strict=True))
         gk = ks.filter(pl.col("label") == row["label"], pl.col("checkpoint") == row["checkpoint"],
-                       pl.col("task") == row["task"])
+                       pl.col("task") == row["task"], pl.col("goal_noise_m") == row["goal_noise_m"])
         kmax = int(gk["k"].max() or 0) if gk.height else 0
         row["n"] = g.height
         for k in range(1, kmax + 1):
@@ -60,7 +62,7 @@ def report_table(workspace: str | Path, where: str | None = None, *, n_boot: int
         row["success_pct"] = row.get(f"k{kmax}_pct", float("nan"))
         row["success_hw_pct"] = row.get(f"k{kmax}_hw_pct", float("nan"))
         gg = ge.filter(pl.col("label") == row["label"], pl.col("checkpoint") == row["checkpoint"],
-                       pl.col("task") == row["task"])
+                       pl.col("task") == row["task"], pl.col("goal_noise_m") == row["goal_noise_m"])
         row["goal_predictions"] = gg.height
         for name in KEYPOINTS:
             e = gg[f"error_{name}_m"].to_numpy() if gg.height else np.array([])

@@ -90,7 +90,8 @@ def _rollout_info(env_info: Any, job: RolloutJob, policy: Policy) -> Any:
         env_info, kind="rollout", policy=job.method, checkpoint=policy.checkpoint, seed=job.seed,
         operator="", episode_id=str(uuid.uuid5(ROLLOUT_NAMESPACE, f"{job.method}/{job.tag}/{job.task}/{job.seed}")),
         extra={**dict(env_info.extra), "label": job.label or job.method, "eval_tag": job.tag, "trial": str(job.trial),
-               **{f"run_{k}": v for k, v in sorted(job.runs.items())}},
+               **{f"run_{k}": v for k, v in sorted(job.runs.items())},
+               **({"goal_noise_m": f"{job.cfg.goal_noise_m:g}"} if job.cfg.goal_noise_m else {})},
     )
 
 
