@@ -92,3 +92,48 @@ def test_ctrl_c_says_what_was_kept_and_how_to_resume(tmp_path):
     assert p.returncode == 130 and "Traceback" not in err, err[-3000:]
     assert len(lines) == 1 and lines[0].startswith("experiment: interrupted;") and "no stage finished yet" in lines[0]
     assert f"resume with `python -m training.eval.experiment {' '.join(argv)}`" in lines[0], lines[0]
+
+
+def test_protocols_and_the_eval_seed_come_from_the_command_line(tmp_path):
+    import dataclasses
+
+    from sim.record import RecordJob
+    from training.eval.experiment import config_of_args, parser
+
+    def cfg(*argv: str) -> ExperimentConfig:
+        return config_of_args(parser().parse_args(["-w", str(tmp_path), *argv]))
+
+    paper, default = cfg("--protocol", "paper"), cfg()
+    assert (paper.protocol, default.protocol) == ("paper", "default")
+    # today the default protocol records the paper's data: 20 clean demos per task, no recovery demos
+    assert (paper.robot_demos, paper.human_demos) == (default.robot_demos, default.human_demos) == (20, 20)
+    assert default.recovery_demos == 0 and default.dart_noise_m == default.miss_prob == 0
+    quick = cfg("--quick", "--protocol", "paper", "--eval-seed", "0")
+    assert (quick.protocol, quick.eval_seed, quick.robot_demos) == ("paper", 0, ExperimentConfig.quick().robot_demos)
+    assert cfg("--eval-seed", "123456").eval_seed == 123456 and json.loads(cfg("--eval-seed", "5").to_json())["eval_seed"] == 5
+    with pytest.raises(TrainingError, match="eval_seed"):
+        cfg("--eval-seed", "-1")
+    with pytest.raises(TrainingError, match="paper protocol records clean demos"):
+        ExperimentConfig(protocol="paper", recovery_demos=2, dart_noise_m=0.01)
+    with pytest.raises(TrainingError, match="miss_prob"):
+        ExperimentConfig(miss_prob=1.5)
+    takes = "dart_noise_m" in {f.name for f in dataclasses.fields(RecordJob)}
+    if takes:  # the recorder has the option: the config holds it
+        assert ExperimentConfig(recovery_demos=2, dart_noise_m=0.01).dart_noise_m == 0.01
+    else:
+        with pytest.raises(TrainingError, match="does not take this option yet"):
+            ExperimentConfig(recovery_demos=2, dart_noise_m=0.01)
+
+
+def test_a_workspace_of_another_protocol_is_refused_in_one_line(tmp_path):
+    Experiment(ExperimentConfig(workspace=str(tmp_path), protocol="paper"), log=False).check_config()
+    stored = json.loads((Workspace(tmp_path).experiment_dir / "config.json").read_text())
+    assert stored["protocol"] == "paper"
+    with pytest.raises(TrainingError) as e:
+        Experiment(ExperimentConfig(workspace=str(tmp_path)), log=False).check_config()
+    assert "'paper' protocol" in str(e.value) and "--protocol paper" in str(e.value) and "\n" not in str(e.value)
+    Experiment(ExperimentConfig(workspace=str(tmp_path), protocol="paper"), log=False).check_config()  # same: resumes
+    # a workspace started before protocols existed held the paper protocol's config
+    (Workspace(tmp_path).experiment_dir / "config.json").write_text(
+        json.dumps({k: v for k, v in stored.items() if k not in ("protocol", "recovery_demos", "dart_noise_m", "miss_prob")}))
+    Experiment(ExperimentConfig(workspace=str(tmp_path), protocol="paper"), log=False).check_config()

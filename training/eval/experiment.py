@@ -15,8 +15,13 @@ skipped next time; the eval stage resumes rollout by rollout):
    rows marked ``latency`` in the methods' protocol parts);
 6. ``report`` — the table, also written to ``<workspace>/experiment/report.md``.
 
-``--quick`` is a smaller protocol for this 2-core machine (fewer demos, steps and trials); the
-config says exactly what runs, and ``report.md`` records it beside the numbers.
+``--protocol``: ``paper`` is the paper's data (20 clean demos per task); ``default`` is the
+protocol that holds recovery data — today the paper's, plus ``recovery_demos`` per
+in-distribution task recorded with the recorder's ``dart_noise_m`` / ``miss_prob`` options (0 by
+default: none). ``--quick`` is a smaller protocol for this 2-core machine (fewer demos, steps and
+trials); the config (protocol included) says exactly what runs, is kept in
+``experiment/config.json`` (a workspace holds one config), and ``report.md`` records it beside
+the numbers. ``--eval-seed`` picks the held-out eval seeds (refused when a demo used one).
 """
 
 from __future__ import annotations
@@ -37,6 +42,10 @@ from training.registry import EvalEntry, Method, RunRecipe, methods
 ID_TASKS = ("plate-on-table", "plate-in-bin", "mug-in-bin")
 HUMAN_TASK = "mug-on-table"
 EVAL_TASKS = ("plate-on-table", "mug-on-table")
+PROTOCOLS = ("default", "paper")
+RECOVERY_SEED_OFFSET = 1  # recovery demos come from record_seed + this: other seeds, other files
+RECOVERY_OPTIONS = ("dart_noise_m", "miss_prob")  # the recorder's (RecordJob's) recovery fields
+PRE_PROTOCOL_FIELDS = {"protocol": "paper", "recovery_demos": 0, "dart_noise_m": 0.0, "miss_prob": 0.0}
 
 
 def protocol_runs() -> dict[str, tuple[Method, RunRecipe]]:
@@ -74,8 +83,13 @@ class ExperimentConfig(ConfigBase):
     torch_threads: int = 1           # training and rollouts: one thread per process on shared cores
     latency_trials: int = 3          # measured vs baseline rollouts, alternating, for the per-step latency (0: skip)
     methods: tuple[str, ...] = field(default_factory=lambda: tuple(k for k, (_, e) in protocol_rows().items() if e.default))
+    protocol: str = "default"        # default (may hold recovery data) | paper (clean demos only)
+    recovery_demos: int = 0          # default protocol: extra robot demos per in-distribution task with ...
+    dart_noise_m: float = 0.0        # ... this DART noise on the executed actions (the expert's labelled apart)
+    miss_prob: float = 0.0           # ... and this chance of a deliberate miss and re-grasp
 
     def __post_init__(self) -> None:
+        self._check_protocol()
         for what, v in (("robot_demos", self.robot_demos), ("human_demos", self.human_demos), ("trials", self.trials),
                         ("workers", self.workers)):
             if not isinstance(v, int) or v < 1:
@@ -87,12 +101,54 @@ class ExperimentConfig(ConfigBase):
         if bad:
             raise TrainingError(f"experiment train_steps must be positive integers, got {bad}")
 
+    def _check_protocol(self) -> None:
+        from training.eval.seeds import MAX_SEED
+
+        if self.protocol not in PROTOCOLS:
+            raise TrainingError(f"experiment protocol {self.protocol!r} is not one of {', '.join(PROTOCOLS)}")
+        s = self.eval_seed
+        if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= MAX_SEED:
+            raise TrainingError(f"experiment eval_seed {s!r} is not valid: use an integer from 0 to {MAX_SEED}")
+        if isinstance(self.recovery_demos, bool) or not isinstance(self.recovery_demos, int) or self.recovery_demos < 0:
+            raise TrainingError(f"experiment recovery_demos must be an integer >= 0, got {self.recovery_demos!r}")
+        for what in RECOVERY_OPTIONS:
+            v = getattr(self, what)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v < float("inf"):
+                raise TrainingError(f"experiment {what} must be a finite number >= 0, got {v!r}")
+        if self.miss_prob > 1:
+            raise TrainingError(f"experiment miss_prob is a probability in [0, 1], got {self.miss_prob!r}")
+        recovery = self.recovery_demos > 0 and any(getattr(self, w) for w in RECOVERY_OPTIONS)
+        if self.protocol == "paper" and (self.recovery_demos or any(getattr(self, w) for w in RECOVERY_OPTIONS)):
+            raise TrainingError("the paper protocol records clean demos only; set recovery_demos, dart_noise_m and "
+                                "miss_prob with --protocol default")
+        if recovery:
+            missing = [w for w in RECOVERY_OPTIONS if getattr(self, w) and w not in _recorder_options()]
+            if missing:
+                raise TrainingError(f"experiment {', '.join(missing)}: the recorder (sim.record.RecordJob) does not "
+                                    "take this option yet; leave it at 0")
+
+    @classmethod
+    def of_protocol(cls, protocol: str = "default", quick: bool = False) -> ExperimentConfig:
+        """The protocol's config (``quick``: at the 2-core machine's sizes). Today both protocols
+        record the same data; ``default`` is the one whose recovery fields may be set."""
+        cfg = cls.quick() if quick else cls()
+        return cfg.with_overrides({"protocol": protocol}, "experiment config")
+
     @classmethod
     def quick(cls) -> ExperimentConfig:
         """What fits this shared 2-core machine in well under an hour."""
         return cls(workspace="experiment_quick", robot_demos=6, human_demos=6, trials=4, width=96, height=72,
                    max_steps=150, train_steps=_merged("quick_steps"), model_overrides=_merged("quick_overrides"),
                    workers=2, latency_trials=2)
+
+
+def _recorder_options() -> set[str]:
+    """The recovery options the recorder's job accepts (the fields of ``sim.record.RecordJob``)."""
+    import dataclasses
+
+    from sim.record import RecordJob
+
+    return {f.name for f in dataclasses.fields(RecordJob)} & set(RECOVERY_OPTIONS)
 
 
 class Experiment:
@@ -137,7 +193,24 @@ class Experiment:
                 continue
             record_episodes(RecordJob(task, emb, n, c.record_seed, self.ws, workers=c.workers, width=c.width,
                                       height=c.height, overwrite=True))
-        return {"demos": {f"{t}/{e}": n for t, e, n in jobs}}
+        out: dict[str, Any] = {"demos": {f"{t}/{e}": n for t, e, n in jobs}}
+        if c.recovery_demos and any(getattr(c, w) for w in RECOVERY_OPTIONS):
+            out["recovery_demos"] = self._record_recovery()
+        return out
+
+    def _record_recovery(self) -> dict[str, int]:
+        """The default protocol's recovery demos: the recorder's options (validated by the config)."""
+        from sim.record import RecordJob, episode_path, record_episodes
+
+        c = self.cfg
+        seed = c.record_seed + RECOVERY_SEED_OFFSET
+        options = {w: getattr(c, w) for w in RECOVERY_OPTIONS if getattr(c, w)}
+        for task in ID_TASKS:
+            if all(episode_path(self.ws, task, "robot", seed, i).exists() for i in range(c.recovery_demos)):
+                continue
+            record_episodes(RecordJob(task, "robot", c.recovery_demos, seed, self.ws, workers=c.workers, width=c.width,  # type: ignore[call-arg]
+                                      height=c.height, overwrite=True, **options))
+        return {f"{t}/robot": c.recovery_demos for t in ID_TASKS}
 
     def splits(self) -> dict:
         from ghost_logs.catalog.indexer import index_workspace
@@ -259,7 +332,13 @@ class Experiment:
         path = self.state / "config.json"
         mine = self.cfg.to_json()
         if path.exists():
-            if json.loads(path.read_text()) != json.loads(mine):
+            # A config from before protocols existed held the paper's, without recovery data.
+            theirs = {**PRE_PROTOCOL_FIELDS, **json.loads(path.read_text())}
+            was = theirs["protocol"]
+            if was != self.cfg.protocol:
+                raise TrainingError(f"{self.ws} holds an experiment of the {was!r} protocol, not {self.cfg.protocol!r}; "
+                                    f"resume with --protocol {was} or use another --workspace")
+            if theirs != json.loads(mine):
                 raise TrainingError(f"{self.ws} was started with another experiment config ({path}); "
                                     "resume with the same flags or use another --workspace")
             return
@@ -299,19 +378,26 @@ def _train_run(method: str, split: str, workspace: str, steps: int, overrides: d
     return Path(train(method, split, workspace, preset="cpu", steps=steps, overrides=overrides, progress=False)).name
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m training.eval.experiment", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="the small protocol for a 2-core machine")
+    p.add_argument("--protocol", choices=PROTOCOLS, default="default",
+                   help="paper: the paper's clean demos; default: the protocol that holds recovery data")
+    p.add_argument("--eval-seed", type=int, help="override: the eval command seed (held out from every demo)")
     p.add_argument("-w", "--workspace", help="workspace folder (default: experiment_workspace, or experiment_quick)")
     p.add_argument("--trials", type=int, help="override: trials per method and eval task")
     p.add_argument("--workers", type=int, help="override: processes recording / evaluating in parallel")
     p.add_argument("--methods", help=f"override: comma-separated rows ({', '.join(protocol_rows())})")
-    args = p.parse_args(argv)
-    cfg = ExperimentConfig.quick() if args.quick else ExperimentConfig()
-    methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else None
-    over = {k: v for k, v in (("workspace", args.workspace), ("trials", args.trials), ("workers", args.workers),
-                              ("methods", methods)) if v}
-    cfg = cfg.with_overrides(over, "experiment config")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        cfg = config_of_args(args)
+    except GhostError as exc:
+        print(f"experiment: error: {exc}")
+        return 2
     exp = Experiment(cfg)
     try:
         print(exp.run())
@@ -322,6 +408,17 @@ def main(argv: list[str] | None = None) -> int:
         print(interrupted_line(exp, exc, sys.argv[1:] if argv is None else list(argv)), file=sys.stderr)
         return 130
     return 0
+
+
+def config_of_args(args: argparse.Namespace) -> ExperimentConfig:
+    """The command line's config: the protocol's (``--quick`` sizes), then the overrides."""
+    cfg = ExperimentConfig.of_protocol(args.protocol, args.quick)
+    methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else None
+    over = {k: v for k, v in (("workspace", args.workspace), ("trials", args.trials), ("workers", args.workers),
+                              ("methods", methods)) if v}
+    if args.eval_seed is not None:  # 0 is a seed
+        over["eval_seed"] = args.eval_seed
+    return cfg.with_overrides(over, "experiment config")
 
 
 def interrupted_line(exp: Experiment, exc: KeyboardInterrupt, argv: list[str]) -> str:
