@@ -19,7 +19,8 @@ import polars as pl
 from ghost_logs.catalog.catalog import Catalog
 
 GROUP_COLUMNS = ("policy", "checkpoint", "task")
-ROLLOUTS = "kind = 'rollout' AND status = 'ok'"
+# Evaluated rollouts: a relabelled copy (``ghost relabel``) is training data, not another trial.
+ROLLOUTS = "kind = 'rollout' AND status = 'ok' AND relabelled_from IS NULL"
 _IN_ROLLOUTS = f"episode_id IN (SELECT episode_id FROM episodes WHERE {ROLLOUTS})"
 KEYPOINT_NAMES = ("base", "left_tip", "right_tip", "center")
 # A goal this far (mean keypoint error, m) from the true sub-goal is "bad" when attributing failures.

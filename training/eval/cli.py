@@ -1,4 +1,4 @@
-"""``ghost eval`` and ``ghost report``, plugged in through the ``ghost.commands`` entry point."""
+"""``ghost eval``, ``ghost report`` and ``ghost relabel``, plugged in through the ``ghost.commands`` entry point."""
 
 from __future__ import annotations
 
@@ -62,6 +62,17 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _relabel(args: argparse.Namespace) -> int:
+    from training.eval.relabel import relabel
+
+    existing_workspace(args.workspace)
+    results = relabel(args.episodes, args.workspace, args.tol_m)
+    for r in results:
+        if not args.quiet or r.refused:
+            print(r.line())
+    return 1 if any(r.refused for r in results) else 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser("eval", help="roll a method out in the sim on held-out seeds; every rollout is an episode")
     e.add_argument("--method", required=True, choices=evaluable(),
@@ -91,3 +102,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_options(r, workspace="holding catalog.duckdb", table="table")
     r.add_argument("--where", help="catalog predicate over episodes narrowing the rollouts, e.g. \"task = 'mug-on-table'\"")
     r.set_defaults(func=_report)
+
+    from training.eval.relabel import REPLAY_TOL_M
+
+    lb = sub.add_parser("relabel", help="DAgger: label sim rollouts with the expert's action at every state they reached")
+    lb.add_argument("episodes", nargs="+", help="rollout episode files or folders of them")
+    add_options(lb, workspace="holding the rollouts (copies go to episodes/relabelled/)", quiet=True)
+    lb.add_argument("--tol-m", type=float, default=REPLAY_TOL_M,
+                    help="largest replayed-vs-logged keypoint distance accepted, m")
+    lb.set_defaults(func=_relabel)

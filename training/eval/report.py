@@ -33,8 +33,9 @@ def report_table(workspace: str | Path, where: str | None = None, *, n_boot: int
 
     with Catalog(workspace) as cat, cat.snapshot():
         eps = cat.episodes(where, columns=["episode_id", "kind", "status", "policy", "checkpoint", "task",
-                                           "num_steps", "extra_json"])
-        eps = eps.filter((pl.col("kind") == "rollout") & (pl.col("status") == "ok"))
+                                           "num_steps", "extra_json", "relabelled_from"])
+        # a relabelled copy (`ghost relabel`) is training data, not another trial
+        eps = eps.filter((pl.col("kind") == "rollout") & (pl.col("status") == "ok") & pl.col("relabelled_from").is_null())
         if eps.height == 0:
             raise TrainingError(f"no rollout episodes in {workspace}'s catalog"
                                 + (f" match {where!r}" if where else "") + "; run `ghost eval` first")

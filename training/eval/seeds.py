@@ -5,7 +5,7 @@ Trial ``i`` of ``ghost eval --seed S`` runs the episode seed
 keeps the first ones, so an interrupted or extended evaluation resumes), and a different stream
 from ``ghost sim record --seed S``, so the same command seed does not replay a demonstration.
 Disjointness is still checked, not assumed: :func:`check_held_out` refuses any eval seed that an
-episode of another kind in the catalog was recorded with.
+episode of another kind in the catalog was recorded with, or a relabelled rollout (training data) was.
 """
 
 from __future__ import annotations
@@ -44,7 +44,9 @@ def check_held_out(workspace: str | Path, seeds: list[int]) -> None:
     if not Workspace.of(ws).catalog_path.exists():
         return  # no episodes at all: nothing was trained here
     with Catalog(ws) as cat:
-        used = cat.episodes("kind IS DISTINCT FROM 'rollout' AND seed IS NOT NULL", columns=["seed", "path", "kind"])
+        # relabelled rollouts (`ghost relabel`) are training data too: their seeds are not held out
+        used = cat.episodes("(kind IS DISTINCT FROM 'rollout' OR relabelled_from IS NOT NULL) AND seed IS NOT NULL",
+                            columns=["seed", "path", "kind"])
         # An episode file the catalog cannot decode has no known seed: the check would be blind to it.
         blind = cat.episodes("kind IS NULL", columns=["path", "reason"])
     if blind.height:

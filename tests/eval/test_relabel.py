@@ -1,0 +1,115 @@
+"""``ghost relabel`` on a short noop rollout: the replay reproduces the logged keypoints, every
+step gets the expert's label (read back with mcap_ros2's decoder), the labels are not the executed
+actions, and from step k's state the label moves the gripper toward the true next sub-goal more
+than the executed action does (measured in the simulator, float64)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from ghost_logs.errors import TrainingError
+from ghost_logs.log.reader import EpisodeReader
+from ghost_logs.log.records import EpisodeInfo
+
+TASK = "mug-in-bin"
+
+
+def _decoded(path: Path, topic: str) -> list[object]:
+    with open(path, "rb") as f:
+        return [ros for *_, ros in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=[topic])]
+
+
+def _action(ros: object) -> np.ndarray:
+    return np.concatenate([ros.position_m, ros.rotation_6d, [ros.gripper_opening_m]])
+
+
+@pytest.fixture(scope="module")
+def relabelled(tmp_path_factory):
+    from tests.eval.conftest import SMALL
+    from training.eval.config import EvalSpec
+    from training.eval.evaluate import evaluate
+    from training.eval.relabel import relabel
+
+    ws = tmp_path_factory.mktemp("relabel")
+    s = evaluate(EvalSpec("noop", rollout=replace(SMALL, max_steps=12)), [TASK], 1, 11, ws, progress=False)
+    src = Path(s.results[0].path)
+    [res] = relabel([str(src)], ws)
+    return ws, src, res
+
+
+def test_replay_holds_and_every_step_gets_the_experts_label(relabelled):
+    from ghost_logs.catalog.catalog import Catalog
+    from training.eval.relabel import REPLAY_TOL_M, relabel
+    from training.eval.report import report_table
+
+    ws, src, res = relabelled
+    assert not res.refused, res.refused
+    assert res.replay_error_m <= REPLAY_TOL_M and res.path is not None and res.path != src
+    with EpisodeReader(src) as r:
+        n, executed, src_id = r.num_steps, r.trajectory()["action"], r.record.episode_id
+    labels = np.stack([_action(m) for m in _decoded(res.path, "/action/expert")])
+    assert res.steps == n == len(labels) and np.isfinite(labels).all()
+    assert [m.data for m in _decoded(res.path, "/intervention")] == [False] * n
+    np.testing.assert_array_equal(np.stack([_action(m) for m in _decoded(res.path, "/action")]), executed[:-1])
+    assert not np.allclose(labels[:-1], executed[:-1], atol=1e-6)  # the noop holds still; the expert does not
+    with EpisodeReader(res.path) as r:
+        assert r.record.info.kind == "rollout" and r.record.info.extra["relabelled_from"] == src_id
+    with Catalog(ws) as cat:
+        row = cat.episodes("relabelled_from IS NOT NULL", columns=["path", "has_expert_action", "has_intervention"])
+    assert row.height == 1 and row["has_expert_action"][0] and not row["has_intervention"][0]
+    assert report_table(ws)["n"].to_list() == [1]  # the copy is training data, not a second trial
+    again = relabel([str(src)], ws)
+    assert again[0].existed and again[0].path == res.path
+
+
+def test_the_label_moves_the_gripper_toward_the_true_next_subgoal(relabelled):
+    from sim.config import EpisodeConfig
+    from sim.env import SimEnv
+    from sim.model import SceneConfig
+
+    ws, src, res = relabelled
+    with EpisodeReader(src) as r:
+        executed, seed = r.trajectory()["action"], int(r.record.info.seed)
+    with EpisodeReader(res.path) as r:
+        labels = r.actions("/action/expert")
+        goals = sorted(r.subgoals(), key=lambda sg: sg.step)
+    k = 2
+    goal = next(sg for sg in goals if sg.step > k).keypoints[3].astype(np.float64)
+    after = {}
+    for name, a in (("label", labels[k]), ("executed", executed[k])):
+        cfg = EpisodeConfig(scene=SceneConfig(width=48, height=36, render=False))
+        with SimEnv(TASK, seed, "robot", cfg, render=False) as env:  # as the runner builds it, without images
+            env.reset()
+            for t in range(k):
+                env.step(executed[t])
+            obs = env.step(a)
+            after[name] = float(np.linalg.norm(np.asarray(obs.true_keypoints, dtype=np.float64)[3] - goal))
+    assert after["label"] < after["executed"], after
+
+
+def test_a_replay_that_does_not_reproduce_the_rollout_is_refused(relabelled, monkeypatch, tmp_path):
+    import shutil
+
+    import training.eval.relabel as rl
+
+    ws, src, _ = relabelled
+    other = tmp_path / "ws"
+    (other / "episodes" / "x").mkdir(parents=True)
+    copy = other / "episodes" / "x" / src.name
+    shutil.copy(src, copy)
+    real = rl.rollout_env
+    monkeypatch.setattr(rl, "rollout_env", lambda info, w, h: real(replace(info, seed=int(info.seed) + 1), w, h))
+    [res] = rl.relabel([str(copy)], other, index=False)
+    assert res.path is None and "replayed keypoints differ" in res.refused and "\n" not in res.line()
+    assert not (other / "episodes" / "relabelled").exists()
+    with pytest.raises(TrainingError, match="no such episode"):
+        rl.relabel([str(tmp_path / "missing.mcap")], other)
+    demo = EpisodeInfo(kind="teleop", source="sim", embodiment="aloha-right", task=TASK, seed=1)
+    assert "only sim rollouts" in rl._refusal(demo, np.zeros((3, 10)))
+    assert "lacks an executed /action" in rl._refusal(replace(demo, kind="rollout"), np.full((3, 10), np.nan))
