@@ -113,3 +113,27 @@ def test_a_replay_that_does_not_reproduce_the_rollout_is_refused(relabelled, mon
     demo = EpisodeInfo(kind="teleop", source="sim", embodiment="aloha-right", task=TASK, seed=1)
     assert "only sim rollouts" in rl._refusal(demo, np.zeros((3, 10)))
     assert "lacks an executed /action" in rl._refusal(replace(demo, kind="rollout"), np.full((3, 10), np.nan))
+
+
+def test_a_relabelled_split_trains_pi_lo_on_the_labels(relabelled):
+    import json
+
+    from ghost_logs.catalog.splits import create_split
+    from ghost_logs.workspace import Workspace
+    from training.data import LoDataConfig, LoDataset, split_episodes
+    from training.preprocess import PreprocessConfig
+
+    ws, _, res = relabelled
+    create_split(ws, "dagger", "relabelled_from IS NOT NULL", val_frac=0.0, seed=0)
+    _, eps = split_episodes(ws, "dagger")
+    with EpisodeReader(res.path) as r:
+        labels, instruction = r.actions("/action/expert"), r.instruction
+    cache = Workspace(ws).cache_dir / "instructions-minilm.json"  # the labels are under test, not the encoder
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    cache.write_text(json.dumps({instruction: [0.0] * 384}))
+    pre = PreprocessConfig(cameras=("left",), image_hw=(36, 48), patch_px=0, depth_cameras=())
+    ds = LoDataset(eps, pre, ws, LoDataConfig(images=()), progress=False)
+    item = ds[int(np.flatnonzero(ds.samples[:, 1] == 0)[0])]
+    n = min(16, len(labels))
+    np.testing.assert_allclose(item["action"][:n], labels[:n], atol=1e-6)
+    assert len(eps[0].subgoal_steps) >= 1  # the true sub-goals, on the rollout's steps
