@@ -113,6 +113,9 @@ def test_every_workspace_command_uses_ghost_workspace(tmp_path):
                                                       "--height", "48", "-q")
     rows = json.loads(ghost("report", "--format", "json"))
     assert [(r["label"], r["n"]) for r in rows] == [("noop", 1)]
+    # relabel writes its copies there (and the copy is training data, not another trial)
+    assert str(ws / "episodes" / "relabelled") in ghost("relabel", str(ws / "episodes" / "rollouts"))
+    assert [r["n"] for r in json.loads(ghost("report", "--format", "json"))] == [1]
 
     # the dashboard serves the environment's workspace (a missing one: it stops with an error naming it)
     ghost.env["GHOST_WORKSPACE"] = str(tmp_path / "missing-ws")

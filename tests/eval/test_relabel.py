@@ -93,7 +93,7 @@ def test_the_label_moves_the_gripper_toward_the_true_next_subgoal(relabelled):
     assert after["label"] < after["executed"], after
 
 
-def test_a_replay_that_does_not_reproduce_the_rollout_is_refused(relabelled, monkeypatch, tmp_path):
+def test_a_replay_that_does_not_reproduce_the_rollout_is_refused(relabelled, monkeypatch, tmp_path, capsys):
     import shutil
 
     import training.eval.relabel as rl
@@ -107,6 +107,11 @@ def test_a_replay_that_does_not_reproduce_the_rollout_is_refused(relabelled, mon
     monkeypatch.setattr(rl, "rollout_env", lambda info, w, h: real(replace(info, seed=int(info.seed) + 1), w, h))
     [res] = rl.relabel([str(copy)], other, index=False)
     assert res.path is None and "replayed keypoints differ" in res.refused and "\n" not in res.line()
+    from ghost_logs.cli.main import main
+
+    assert main(["relabel", str(copy), "-w", str(other), "-q"]) == 1  # the command: one line per refusal
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1 and out[0].startswith(f"refused {copy}: replayed keypoints differ")
     assert not (other / "episodes" / "relabelled").exists()
     with pytest.raises(TrainingError, match="no such episode"):
         rl.relabel([str(tmp_path / "missing.mcap")], other)
