@@ -132,9 +132,8 @@ def test_goal_noise_oracle_gives_pi_lo_goals_displaced_by_x(trained, small):
     noisy = EvalSpec("oracle", {"lo": runs["lo"]}, rollout=replace(cfg, goal_noise_m=0.02))
     assert zero.tag("c") == plain.tag("c") != noisy.tag("c") and zero.label == "oracle"
     assert noisy.label == "oracle-noise0.02"
-    folders = {}
-    for spec in (zero, noisy):
-        folders[spec.label] = evaluate(spec, ["mug-in-bin"], 1, 5, ws, progress=False).folder
+    sums = {spec.label: evaluate(spec, ["mug-in-bin"], 1, 5, ws, progress=False) for spec in (zero, noisy)}
+    folders = {label: s.folder for label, s in sums.items()}
     with Catalog(ws) as cat:
         eps = cat.episodes("kind = 'rollout' AND policy = 'oracle' AND seed IS NOT NULL", columns=["episode_id", "path", "extra_json"])
         gp = cat.goal_predictions(columns=["episode_id", "subgoal_index", "sampled_m", "target_m"])
@@ -153,3 +152,10 @@ def test_goal_noise_oracle_gives_pi_lo_goals_displaced_by_x(trained, small):
         replace(cfg, goal_noise_m=float("nan"))
     with pytest.raises(TrainingError, match="no true goals"):
         EvalSpec("dp", {"run": runs["dp"]}, rollout=replace(cfg, goal_noise_m=0.01))
+    # the bench's curve over the same two levels resumes these rollouts and tabulates their outcomes
+    from bench.goal_noise import curve, markdown
+
+    rows = curve(runs["lo"], str(ws), ("mug-in-bin",), (0.0, 0.02), trials=1, eval_seed=5, rollout=cfg, progress=False)
+    assert [(r["goal_noise_m"], r["n"]) for r in rows] == [(0.0, 1), (0.02, 1)]
+    assert [r["successes"] for r in rows] == [int(sums[x].results[0].success) for x in ("oracle", "oracle-noise0.02")]
+    assert "| mug-in-bin | 0.02 |" in markdown(rows)
