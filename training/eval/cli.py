@@ -1,4 +1,4 @@
-"""``ghost eval`` and ``ghost report``, plugged in through the ``ghost.commands`` entry point."""
+"""``ghost eval``, ``ghost report`` and ``ghost relabel``, plugged in through the ``ghost.commands`` entry point."""
 
 from __future__ import annotations
 
@@ -23,12 +23,16 @@ def _eval(args: argparse.Namespace) -> int:
     from training.cli import require_positive
 
     require_positive(args, "trials", "workers", "max_steps", "action_horizon", "width", "height")
+    if not args.goal_noise_m >= 0 or args.goal_noise_m == float("inf"):  # NaN fails the first test
+        from ghost_logs.errors import TrainingError
+
+        raise TrainingError(f"--goal-noise-m {args.goal_noise_m}: give a finite distance >= 0 in metres")
     _eval_workspace(args.workspace)
     from training.eval.config import EvalSpec
     from training.eval.evaluate import evaluate
 
     cfg = RolloutConfig(max_steps=args.max_steps, action_horizon=args.action_horizon, width=args.width,
-                        height=args.height, device=args.device)
+                        height=args.height, device=args.device, goal_noise_m=args.goal_noise_m)
     spec = EvalSpec(method=args.method, runs={"hi": args.hi, "lo": args.lo, "run": args.run}, label=args.label or "",
                     rollout=cfg)
     s = evaluate(spec, args.task, args.trials, args.seed, args.workspace, workers=args.workers,
@@ -58,6 +62,17 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _relabel(args: argparse.Namespace) -> int:
+    from training.eval.relabel import relabel
+
+    existing_workspace(args.workspace)
+    results = relabel(args.episodes, args.workspace, args.tol_m)
+    for r in results:
+        if not args.quiet or r.refused:
+            print(r.line())
+    return 1 if any(r.refused for r in results) else 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser("eval", help="roll a method out in the sim on held-out seeds; every rollout is an episode")
     e.add_argument("--method", required=True, choices=evaluable(),
@@ -78,9 +93,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--width", type=int, default=RolloutConfig.width, help="camera width of the rollout, pixels")
     e.add_argument("--height", type=int, default=RolloutConfig.height, help="camera height of the rollout, pixels")
     e.add_argument("--device", default="cpu", help="torch device for the policies (cpu, cuda)")
+    e.add_argument("--goal-noise-m", type=float, default=0.0,
+                   help="oracle: displace each true sub-goal by this many metres in a seeded random direction "
+                        "(default label: oracle-noiseX)")
     e.set_defaults(func=_eval)
 
     r = sub.add_parser("report", help="the paper's tables from the catalog's rollout episodes")
     add_options(r, workspace="holding catalog.duckdb", table="table")
     r.add_argument("--where", help="catalog predicate over episodes narrowing the rollouts, e.g. \"task = 'mug-on-table'\"")
     r.set_defaults(func=_report)
+
+    from training.eval.relabel import REPLAY_TOL_M
+
+    lb = sub.add_parser("relabel", help="DAgger: label sim rollouts with the expert's action at every state they reached")
+    lb.add_argument("episodes", nargs="+", help="rollout episode files or folders of them")
+    add_options(lb, workspace="holding the rollouts (copies go to episodes/relabelled/)", quiet=True)
+    lb.add_argument("--tol-m", type=float, default=REPLAY_TOL_M,
+                    help="largest replayed-vs-logged keypoint distance accepted, m")
+    lb.set_defaults(func=_relabel)
