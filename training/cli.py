@@ -199,9 +199,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=None, help="total optimiser steps (default: the preset's)")
     p.add_argument("--resume", metavar="RUN", default=None, help="continue run RUN (id or folder) from its latest checkpoint")
     p.add_argument("--device", default="cpu", help="cpu or cuda (cuda:N)")
-    p.add_argument("--log", action="append", metavar="NAMES",
+    p.add_argument("--log", "--loggers", dest="log", action="append", metavar="NAMES",
                    help="also log the metrics to tensorboard (W/runs/RUN/tensorboard/) and/or wandb-offline "
-                        "(W/runs/RUN/wandb/, never online): a comma list or repeated (default: none)")
+                        "(W/runs/RUN/wandb/, never online): a comma list or repeated (default: none); under torchrun spell it --loggers")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a model-config field (repeatable)")
     p.add_argument("--train-set", action="append", metavar="FIELD=VALUE",
                    help="override a run setting: eval_every, save_every, seed, num_workers, ... (repeatable)")

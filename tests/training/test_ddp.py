@@ -48,9 +48,8 @@ def test_two_ranks_match_one_process_with_twice_the_batch(workspace, tmp_path: P
               "--train-set", "log_every=1", "--train-set", "eval_every=100", "--train-set", "save_every=2"]
     before = {r["run_id"] for r in list_runs(workspace)}
     log = []
-    if method == "hi":  # only rank 0 writes events (torchrun's own parser takes --log for its --log-dir: a file's log:)
-        (tmp_path / "log.yaml").write_text("log: [tensorboard]\n")
-        log = ["--config", "log.yaml"]
+    if method == "hi":  # only rank 0 writes events (torchrun's own parser takes --log for its --log-dir: --loggers)
+        log = ["--loggers", "tensorboard"]
     _ghost([*common, *base, "--set", "batch_size=2", *log], 2, tmp_path)
     mid = {r["run_id"] for r in list_runs(workspace)}
     _ghost([*common, *base, "--set", "batch_size=4"], 1, tmp_path)
