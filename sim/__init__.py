@@ -16,8 +16,9 @@ from sim.gl import configure as _configure_gl
 _configure_gl()
 
 if TYPE_CHECKING:
-    from sim.config import MAX_SEED, EpisodeConfig, TrackerConfig, check_seed
-    from sim.env import SIM_EPOCH_NS, Expert, SimEnv
+    from sim.closed_loop import Expert
+    from sim.config import MAX_SEED, EpisodeConfig, RecoveryConfig, TrackerConfig, check_seed
+    from sim.env import SIM_EPOCH_NS, SimEnv
     from sim.episode import EpisodeResult, run_episode
     from sim.expert import ExpertConfig
     from sim.human import HumanConfig
@@ -38,8 +39,9 @@ if TYPE_CHECKING:
 
 # public name -> the module that defines it
 _LAZY = {
-    **dict.fromkeys(("MAX_SEED", "EpisodeConfig", "TrackerConfig", "check_seed"), "sim.config"),
-    **dict.fromkeys(("SIM_EPOCH_NS", "Expert", "SimEnv"), "sim.env"),
+    "Expert": "sim.closed_loop",
+    **dict.fromkeys(("MAX_SEED", "EpisodeConfig", "RecoveryConfig", "TrackerConfig", "check_seed"), "sim.config"),
+    **dict.fromkeys(("SIM_EPOCH_NS", "SimEnv"), "sim.env"),
     **dict.fromkeys(("EpisodeResult", "run_episode"), "sim.episode"),
     "ExpertConfig": "sim.expert",
     "HumanConfig": "sim.human",
@@ -55,7 +57,8 @@ _LAZY = {
 
 __all__ = [
     "EMBODIMENTS", "EpisodeConfig", "EpisodeResult", "Expert", "ExpertConfig", "HumanConfig", "MAX_SEED",
-    "Observation", "RecordJob", "RecordedEpisode", "RecordingInterrupted", "SIM_EPOCH_NS", "SceneConfig",
+    "Observation", "RecordJob", "RecordedEpisode", "RecordingInterrupted", "RecoveryConfig", "SIM_EPOCH_NS",
+    "SceneConfig",
     "SimEnv", "Task", "TrackerConfig", "all_tasks", "check_seed", "episode_id", "episode_info",
     "episode_path", "episode_seeds", "get_task", "record_episodes", "run_episode", "task_names",
     "true_subgoals", "write_observation",

@@ -23,7 +23,8 @@ def _record(args: argparse.Namespace) -> int:
     from sim.record import RecordingInterrupted, RecordJob, record_episodes
 
     job = RecordJob(args.task, args.embodiment, args.episodes, args.seed, args.workspace, args.workers,
-                    width=args.width, height=args.height, overwrite=args.overwrite, layout=args.layout)
+                    width=args.width, height=args.height, overwrite=args.overwrite, layout=args.layout,
+                    miss_prob=args.miss_prob, dart_noise_m=args.dart_noise_m)
     try:
         paths = record_episodes(job, progress=not args.quiet)
     except RecordingInterrupted as stop:
@@ -57,4 +58,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="default: bin and toy table both in the scene, mugs and plates; "
                         "paper: the paper's single receptacle at the centre-back")
     r.add_argument("--overwrite", action="store_true", help="replace existing episode files")
+    r.add_argument("--miss-prob", type=float, default=None, metavar="P",
+                   help="recovery demos: chance that an episode's first grasp is a deliberate miss, then "
+                        "re-grasped (default 0; the human's own default 0.05)")
+    r.add_argument("--dart-noise-m", type=float, default=None, metavar="SIGMA",
+                   help="recovery demos (robot): execute the expert's action plus Gaussian noise of SIGMA m on "
+                        "its position (DART); the clean action is logged on /action/expert")
     r.set_defaults(func=_record)

@@ -35,6 +35,40 @@ class TrackerConfig:
 
 
 @dataclass
+class RecoveryConfig:
+    """Recovery demonstrations and the closed-loop expert's bounds (docs/sim.md, "Recovery demos").
+
+    ``miss_prob``: chance that the expert's first grasp of an episode is a deliberate miss (it
+    closes beside and above the object, then re-grasps); 0 keeps the human's own default
+    (``HumanConfig.miss_prob``). ``dart_noise_m``: std of the Gaussian noise added per step to the
+    executed action's position (DART), with ``dart_noise_m / dart_lever_m`` rad on its rotation
+    and none on the gripper; the clean action is logged on ``/action/expert``.
+    ``max_grasp_attempts``: closes on the object (deliberate misses not counted) before the
+    expert reports that it cannot finish.
+    """
+
+    miss_prob: float = 0.0
+    dart_noise_m: float = 0.0
+    dart_lever_m: float = 0.1
+    max_grasp_attempts: int = 3
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.miss_prob, int | float) and 0 <= self.miss_prob <= 1):
+            raise SimError(f"miss probability must lie in [0, 1], got {self.miss_prob!r}")
+        if not (isinstance(self.dart_noise_m, int | float) and 0 <= self.dart_noise_m < 0.1):
+            raise SimError(f"DART noise must be a std in metres in [0, 0.1), got {self.dart_noise_m!r}")
+        if not self.dart_lever_m > 0:
+            raise SimError(f"dart_lever_m must be > 0, got {self.dart_lever_m!r}")
+        n = self.max_grasp_attempts
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise SimError(f"max_grasp_attempts must be a positive integer, got {n!r}")
+
+    @property
+    def is_default(self) -> bool:
+        return self == RecoveryConfig()
+
+
+@dataclass
 class EpisodeConfig:
     """Everything that shapes one episode. CPU-sized defaults.
 
@@ -46,6 +80,7 @@ class EpisodeConfig:
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     human: HumanConfig = field(default_factory=HumanConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     settle_steps: int = 20           # control steps before the first observation (arm reaches its start pose)
     max_steps: int = 400
     layout: str = "default"
@@ -56,6 +91,12 @@ class EpisodeConfig:
             raise SimError(f"settle_steps must be >= 0 and max_steps >= 10, got {self.settle_steps}, {self.max_steps}")
         if self.layout not in LAYOUTS:
             raise SimError(f"layout {self.layout!r} is not valid; choose one of {', '.join(LAYOUTS)}")
+
+
+def effective_miss_prob(cfg: EpisodeConfig, embodiment: str) -> float:
+    """Chance of a deliberate first miss: the recorder's option, else the human's own default."""
+    rec = cfg.recovery.miss_prob
+    return float(rec if rec > 0 or embodiment != "human" else cfg.human.miss_prob)
 
 
 def check_seed(seed: Any, what: str = "seed") -> int:

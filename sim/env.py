@@ -23,7 +23,8 @@ from ghost_logs.errors import SimError
 from ghost_logs.geometry import make_transform, matrix_from_rotation_6d, rotation_6d_from_matrix
 from ghost_logs.log.records import CameraSpec, EpisodeInfo, StepOutcome
 from ghost_logs.subgoals import DEFAULT_CLOSE_BELOW_M, DEFAULT_OPEN_ABOVE_M
-from sim.config import EpisodeConfig, TrackerConfig, check_seed
+from sim.closed_loop import Expert
+from sim.config import EpisodeConfig, TrackerConfig, check_seed, effective_miss_prob
 from sim.expert import Command, Planner, robot_action
 from sim.geometry import top_down_rotation
 from sim.gl import render_error, require_rendering
@@ -41,7 +42,8 @@ SIM_EPOCH_NS = 1_577_836_800_000_000_000
 PLACE_HOLD_STEPS = 3
 # The target below this height has fallen off the table: the episode cannot recover.
 FELL_BELOW_Z_M = -0.05
-_STREAMS = ("layout", "start", "demonstrator", "tracker")
+# Appended streams leave the earlier ones' draws as they were (SeedSequence children by index).
+_STREAMS = ("layout", "start", "demonstrator", "tracker", "recovery", "dart")
 
 
 class _Tracker:
@@ -67,34 +69,6 @@ class _Tracker:
             conf = np.clip(rng.uniform(0.85, 1.0, 4), 0, 1)
         self.last = kp
         return kp, conf
-
-
-class Expert:
-    """The embodiment's scripted demonstrator as a closed-loop policy: ``act(obs) -> (10,)``.
-
-    It reads the scene itself (a teleoperator looking at the table), so ``obs`` is not used.
-    ``done`` turns True at the first ``act`` after the plan has run out; that call returns the
-    last action again (hold still).
-    """
-
-    def __init__(self, env: SimEnv, planner: Planner) -> None:
-        self.env, self.planner = env, planner
-        self._plan = planner.run(*env.start_pose)
-        self._last: Command = planner.current()
-        self.done = False
-
-    @property
-    def events(self) -> list[tuple[int, str]]:
-        """(step, "close" | "open") as the demonstrator commanded them."""
-        return list(self.planner.events)
-
-    def act(self, obs: Observation | None = None) -> np.ndarray:
-        if not self.done:
-            try:
-                self._last = next(self._plan)
-            except StopIteration:
-                self.done = True
-        return self.env.command_action(self._last)
 
 
 class SimEnv:
@@ -264,13 +238,39 @@ class SimEnv:
     def step_index(self) -> int:
         return self._step
 
+    @property
+    def gripper_closed(self) -> bool:
+        """The commanded gripper state (closed below 10 mm, open again above 15 mm)."""
+        return self._closed
+
+    @property
+    def fell(self) -> bool:
+        """The target has fallen off the table (the episode cannot recover)."""
+        return self._fell
+
     # ------------------------------------------------------------------ the demonstrator and calibration
     def expert(self) -> Expert:
-        """The scripted demonstrator of this embodiment (teleoperator / human) as a policy. Call after reset()."""
+        """The scripted demonstrator of this embodiment (teleoperator / human) as a closed-loop
+        policy (:class:`sim.closed_loop.Expert`), planned from the state the env is in now: call
+        after reset(), at any step."""
+        if self._step < 0:
+            raise SimError("SimEnv.expert before reset(): call env.reset() first")
         rng = self._rng("demonstrator")
-        if self.human:
-            return Expert(self, HumanPlanner(self.scene, rng, self.cfg.expert, self.cfg.human))
-        return Expert(self, Planner(self.scene, rng, self.cfg.expert))
+        planner = HumanPlanner(self.scene, rng, self.cfg.expert, self.cfg.human) if self.human \
+            else Planner(self.scene, rng, self.cfg.expert)
+        return Expert(self, planner, self._rng("recovery"), miss_prob=self.miss_prob,
+                      max_grasp_attempts=self.cfg.recovery.max_grasp_attempts)
+
+    @property
+    def miss_prob(self) -> float:
+        """Chance of a deliberate first miss: the recorder's option, else the human's own default."""
+        return effective_miss_prob(self.cfg, self.embodiment)
+
+    def rng(self, stream: str) -> np.random.Generator:
+        """A fresh generator of one of the episode seed's streams (``sim.env._STREAMS``)."""
+        if stream not in _STREAMS:
+            raise SimError(f"unknown random stream {stream!r}; streams: {', '.join(_STREAMS)}")
+        return self._rng(stream)
 
     def camera_specs(self) -> list[CameraSpec]:
         """Calibration of every camera, the same objects the recorder logs."""

@@ -15,9 +15,12 @@ from typing import Any
 
 import numpy as np
 
+from ghost_logs.errors import SimError
 from ghost_logs.log.records import EpisodeInfo, EpisodeOutcome, StepOutcome, SubGoal
 from ghost_logs.subgoals import DEFAULT_CLOSE_BELOW_M, extract_subgoals, subgoals_from_events
-from sim.config import EpisodeConfig
+from sim.closed_loop import Expert
+from sim.config import EpisodeConfig, RecoveryConfig
+from sim.dart import DartNoise
 from sim.env import SimEnv
 from sim.logging import write_observation
 from sim.observation import Observation
@@ -43,6 +46,9 @@ class EpisodeResult:
     outcomes: list[StepOutcome]
     outcome: EpisodeOutcome
     path: Path | None = None
+    expert_actions: np.ndarray | None = None  # (T, 10) the clean actions, when DART noise was executed
+    recovery: list[str] = field(default_factory=list)  # (T,) the recovery kind of each step, "" none
+    expert_failure: str = ""        # why the demonstrator stopped short of the task ("" it did not)
 
     @property
     def num_steps(self) -> int:
@@ -58,13 +64,17 @@ class _Trace:
     conf: list[np.ndarray] = field(default_factory=list)
     closed: list[bool] = field(default_factory=list)
     actions: list[np.ndarray] = field(default_factory=list)
+    expert_actions: list[np.ndarray] = field(default_factory=list)
+    recovery: list[str] = field(default_factory=list)
 
-    def add(self, obs: Observation, action: np.ndarray) -> None:
+    def add(self, obs: Observation, action: np.ndarray, clean: np.ndarray, recovery: str) -> None:
         self.kp.append(obs.keypoints)
         self.true_kp.append(obs.true_keypoints)
         self.conf.append(obs.keypoint_confidence)
         self.closed.append(bool(action[9] < DEFAULT_CLOSE_BELOW_M))  # the commanded state
         self.actions.append(action)
+        self.expert_actions.append(clean)
+        self.recovery.append(recovery)
 
 
 class _StepSink:
@@ -77,14 +87,15 @@ class _StepSink:
             if writer is not None and background else None
         self._pending: Future | None = None
 
-    def put(self, obs: Observation, action: np.ndarray) -> None:
+    def put(self, obs: Observation, action: np.ndarray, expert_action: np.ndarray | None, recovery: str) -> None:
         if self.writer is None:
             return
         self.wait()  # one step in flight at most; re-raises a refused step here
+        kw = dict(action=action, expert_action=expert_action, recovery=recovery)
         if self._pool is None:
-            write_observation(self.writer, obs, action=action)
+            write_observation(self.writer, obs, **kw)
         else:
-            self._pending = self._pool.submit(write_observation, self.writer, obs, action=action)
+            self._pending = self._pool.submit(write_observation, self.writer, obs, **kw)
 
     def wait(self) -> None:
         if self._pending is not None:
@@ -121,20 +132,23 @@ def _open_writer(env: SimEnv, path: str | Path, overwrite: bool) -> Any:
                          overwrite=overwrite, recorded_at=today).open()
 
 
-def _demonstrate(env: SimEnv, max_steps: int, sink: _StepSink) -> tuple[_Trace, list[tuple[int, str]]]:
-    """The one step loop: observe, ask the expert, log, step. Returns the trace and the
-    demonstrator's own record of when it closed and opened."""
+def _demonstrate(env: SimEnv, max_steps: int, sink: _StepSink) -> tuple[_Trace, Expert]:
+    """The one step loop: observe, ask the expert, (DART: add noise,) log, step. Returns the
+    trace and the expert (its own record of when it closed and opened, its recoveries)."""
     trace = _Trace()
     obs = env.reset()
     expert = env.expert()
+    rec = env.cfg.recovery
+    dart = DartNoise(rec.dart_noise_m, rec.dart_lever_m, env.rng("dart")) if rec.dart_noise_m > 0 else None
     for _ in range(max_steps):
-        action = expert.act(obs)
+        clean = expert.act(obs)
         if expert.done:
             break
-        sink.put(obs, action)
-        trace.add(obs, action)
+        action = clean if dart is None else dart(clean)
+        sink.put(obs, action, None if dart is None else clean, expert.recovery)
+        trace.add(obs, action, clean, expert.recovery)
         obs = env.step(action)
-    return trace, expert.events
+    return trace, expert
 
 
 def _subgoals(env: SimEnv, trace: _Trace, events: list[tuple[int, str]]) -> list[SubGoal]:
@@ -158,7 +172,21 @@ def _outcome(outcomes: list[StepOutcome]) -> EpisodeOutcome:
     )
 
 
-def _finish(sink: _StepSink, subgoals: list[SubGoal], outcomes: list[StepOutcome], outcome: EpisodeOutcome) -> None:
+def recovery_extra(expert: Expert, recovery: list[str]) -> dict[str, str]:
+    """The record's ``extra`` fields of a demonstration's recoveries (none when it had none):
+    ``recovery`` the first kind ("miss": a deliberate miss, then a re-grasp; "regrasp"; "replace"),
+    ``recovery_kinds`` every kind in order, ``recovery_steps`` how many steps they took,
+    ``expert_failure`` why the expert stopped short of the task."""
+    kinds = list(dict.fromkeys(k for k in recovery if k))
+    out = {"recovery": kinds[0], "recovery_kinds": ",".join(kinds),
+           "recovery_steps": str(sum(bool(k) for k in recovery))} if kinds else {}
+    if expert.failure:
+        out["expert_failure"] = expert.failure
+    return out
+
+
+def _finish(sink: _StepSink, subgoals: list[SubGoal], outcomes: list[StepOutcome], outcome: EpisodeOutcome,
+            extra: dict[str, str]) -> None:
     if sink.writer is None:
         return
     sink.wait()
@@ -166,7 +194,14 @@ def _finish(sink: _StepSink, subgoals: list[SubGoal], outcomes: list[StepOutcome
         sink.writer.write_subgoal(sg)
     for o in outcomes:
         sink.writer.write_outcome(o)
-    sink.writer.finish(outcome)
+    sink.writer.finish(outcome, extra=extra)
+
+
+def check_recovery(rec: RecoveryConfig, embodiment: str) -> None:
+    """Refuse what a recovery option cannot do for ``embodiment`` (before any work starts)."""
+    if rec.dart_noise_m > 0 and embodiment == "human":
+        raise SimError("DART noise (--dart-noise-m) is for robot episodes: a human episode logs no action "
+                       "to label with the expert's; drop the option or record --embodiment robot")
 
 
 def run_episode(
@@ -187,17 +222,18 @@ def run_episode(
     loop that ``bench.sim`` compares recording against.
     """
     cfg = cfg or EpisodeConfig()
+    check_recovery(cfg.recovery, embodiment)
     with SimEnv(task_name, seed, embodiment, cfg, variant, render=path is not None or render_unlogged) as env:
         sink = _StepSink(_open_writer(env, path, overwrite) if path is not None else None, cfg.background_writer)
         try:
-            trace, planned = _demonstrate(env, cfg.max_steps, sink)
+            trace, expert = _demonstrate(env, cfg.max_steps, sink)
             T = len(trace.kp)
-            events = [(s, e) for s, e in planned if s < T]
+            events = [(s, e) for s, e in expert.events if s < T]
             subgoals = _subgoals(env, trace, events)
             # decided on the state after the last logged step: reported at that step
             outcomes = [replace(o, step=min(o.step, T - 1)) for o in env.step_status()]
             outcome = _outcome(outcomes)
-            _finish(sink, subgoals, outcomes, outcome)
+            _finish(sink, subgoals, outcomes, outcome, recovery_extra(expert, trace.recovery))
         except BaseException as exc:
             sink.close(exc)
             raise
@@ -210,4 +246,6 @@ def run_episode(
         gripper_opening_m=np.linalg.norm(true_kp[:, 1] - true_kp[:, 2], axis=1), commanded_opening_m=actions[:, 9],
         closed=np.array(trace.closed), actions=None if env.human else actions, events=events, subgoals=subgoals,
         outcomes=outcomes, outcome=outcome, path=None if path is None else Path(path),
+        expert_actions=np.array(trace.expert_actions) if cfg.recovery.dart_noise_m > 0 and not env.human else None,
+        recovery=list(trace.recovery), expert_failure=expert.failure,
     )

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from ghost_logs.errors import SimError
@@ -22,6 +23,8 @@ from sim.objects import PROPS, Receptacle
 from sim.scene import AlohaScene
 
 ROBOT_BASE_XY = np.array([0.469, 0.5])  # right arm base; plates are pinched at the rim facing it
+# How far the fingertips reach below the grasp centre, pointing down (measured: 14 mm robot, 12 mm hand).
+TIP_BELOW_CENTRE_M = 0.015
 
 
 @dataclass
@@ -64,6 +67,25 @@ class Command:
     event: str = ""    # "close" | "open" at the step the gripper is commanded to change
 
 
+# A prop tilted less than this lies flat for the planners (its grasp point is read as if level).
+FLAT_TILT_RAD = np.deg2rad(2.0)
+
+
+def with_tilt(R_body: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """A grasp point's offset (3,) from a prop's origin, planned as if the prop lay level, turned
+    with the prop's tilt (the rotation taking world z to its up axis): a plate resting at a slant
+    on something is pinched where its rim is. Exactly ``offset`` for a prop lying flat."""
+    up = R_body[:, 2]
+    tilt = float(np.arccos(np.clip(up[2], -1.0, 1.0)))
+    if tilt < FLAT_TILT_RAD:
+        return offset
+    axis = np.cross([0.0, 0.0, 1.0], up)
+    q, M = np.zeros(4), np.zeros(9)
+    mujoco.mju_axisAngle2Quat(q, axis / np.linalg.norm(axis), tilt)
+    mujoco.mju_quat2Mat(M, q)
+    return M.reshape(3, 3) @ offset
+
+
 def _min_jerk(s: float) -> float:
     return 10 * s**3 - 15 * s**4 + 6 * s**5
 
@@ -86,6 +108,8 @@ class Planner:
         self.closed = False
         self.step = 0
         self.events: list[tuple[int, str]] = []
+        self.phase = ""  # the segment of the last command: approach, descend, close, lift, carry, lower, ...
+        self.pre_open = min(PROPS[scene.layout.target].grasp_width_m + 0.02, MAX_OPENING_M)
 
     # -------------------------------------------------------------- motion primitives
     def _n_steps(self, dist_m: float, min_steps: int = 3) -> int:
@@ -144,7 +168,7 @@ class Planner:
             to_robot = ROBOT_BASE_XY - c[:2]
             phi = float(np.arctan2(to_robot[1], to_robot[0]) + self.rng.normal(0, 0.25))
             r = prop.grasp_offset_m[0]
-            p = np.array([c[0] + r * np.cos(phi), c[1] + r * np.sin(phi), c[2] + prop.grasp_height_m])
+            p = c + with_tilt(Rb, np.array([r * np.cos(phi), r * np.sin(phi), prop.grasp_height_m]))
             yaw = jaw_yaw(phi)
         p[:2] += self.rng.normal(0, self.cfg.aim_noise_m, 2)
         return p, yaw, prop.grasp_width_m
@@ -154,26 +178,44 @@ class Planner:
         return self.scene.receptacle
 
     def run(self, start_pos: np.ndarray, start_R: np.ndarray) -> Iterator[Command]:
-        cfg, rng, sc = self.cfg, self.rng, self.scene
+        """The whole demonstration from a start pose with the gripper open: pick, then place."""
         self.pos, self.R = start_pos.copy(), start_R.copy()
+        yield from self.pick()
+        yield from self.place()
+
+    def pick(self, miss: MissAim | None = None) -> Iterator[Command]:
+        """Approach the object where it stands now, descend and close. ``miss``: close that far
+        off and above the object instead (a deliberate miss, see :class:`MissAim`)."""
+        cfg, rng = self.cfg, self.rng
+        self.phase = "approach"
         g, yaw, width = self.grasp_target()
         R_grasp = top_down_rotation(yaw)
-        pre_open = min(width + 0.02, MAX_OPENING_M)
+        self.pre_open = pre_open = min(width + 0.02, MAX_OPENING_M)
+        if miss is not None:
+            g = miss.point(g, self.scene, TIP_BELOW_CENTRE_M)
         hover = g + np.array([0.0, 0.0, cfg.hover_m])
         # approach, maybe with a missed aim that is corrected
         if rng.random() < cfg.correction_prob:
             d = rng.normal(size=2)
             d = d / np.linalg.norm(d) * rng.uniform(*cfg.correction_m)
-            miss = hover + np.array([d[0], d[1], rng.uniform(-0.02, 0.0)])
-            yield from self.move(miss, R_grasp, pre_open)
+            off = hover + np.array([d[0], d[1], rng.uniform(-0.02, 0.0)])
+            yield from self.move(off, R_grasp, pre_open)
             yield from self.hold(int(rng.integers(1, 4)))
             yield from self.move(hover, min_steps=4)
         else:
             noisy = hover + rng.normal(0, cfg.waypoint_noise_m, 3) * np.array([1, 1, 0.5])
             yield from self.move(noisy, R_grasp, pre_open)
             yield from self.move(hover, min_steps=3)
+        self.phase = "descend"
         yield from self.move(g, min_steps=int(rng.integers(8, 13)))
+        self.phase = "close"
         yield from self.gripper(0.0, True)
+
+    def place(self) -> Iterator[Command]:
+        """With the object in hand, wherever it is: lift, carry, lower, release, retreat, settle."""
+        cfg, rng, sc = self.cfg, self.rng, self.scene
+        pre_open = self.pre_open
+        self.phase = "lift"
         # lift to a carry height that clears the receptacle with the object hanging below
         rec = self.target_receptacle()
         prop = PROPS[sc.layout.target]
@@ -183,6 +225,7 @@ class Planner:
         carry_z = max(0.17, walls + hang + 0.05)
         yield from self.move(np.array([self.pos[0], self.pos[1], carry_z]), min_steps=int(rng.integers(8, 12)))
         # transport above the place point
+        self.phase = "carry"
         in_hand = self.pos[:2] - sc.prop_pos(prop.name)[:2]
         spot = np.array(rec.pos) + np.clip(rng.normal(0, cfg.place_noise_m, 2), -0.03, 0.03)
         above = np.array([*(spot + in_hand), carry_z])
@@ -191,13 +234,58 @@ class Planner:
         yield from self.move(mid)
         yield from self.move(above, min_steps=4)
         # lower until the object is just above the surface, then release
+        self.phase = "lower"
         clearance = rng.uniform(0.006, 0.014)
         hang = self.pos[2] - sc.prop_pos(prop.name)[2]
         yield from self.move(np.array([*above[:2], rec.surface_z_m + hang + clearance]), min_steps=int(rng.integers(8, 12)))
+        self.phase = "release"
         yield from self.gripper(pre_open, False)
-        # retreat straight up, then settle
+        yield from self.withdraw()
+
+    def withdraw(self) -> Iterator[Command]:
+        """After the release: retreat straight up, then settle."""
+        rng = self.rng
+        self.phase = "retreat"
         yield from self.move(self.pos + np.array([0.0, 0.0, rng.uniform(0.08, 0.12)]), min_steps=int(rng.integers(6, 10)))
-        yield from self.hold(int(rng.integers(cfg.settle_steps[0], cfg.settle_steps[1] + 1)))
+        self.phase = "settle"
+        yield from self.hold(int(rng.integers(self.cfg.settle_steps[0], self.cfg.settle_steps[1] + 1)))
+
+    def let_go(self, rise_to_z: float) -> Iterator[Command]:
+        """Recovery: open if closed, then go straight up to ``rise_to_z`` if below it (clear of
+        the props before any sideways move)."""
+        self.phase = "open"
+        if self.closed:
+            yield from self.gripper(self.pre_open, False)
+        if self.pos[2] < rise_to_z:
+            self.phase = "rise"
+            yield from self.move(np.array([self.pos[0], self.pos[1], rise_to_z]), min_steps=4)
+
+    def hover_z(self) -> float:
+        """Height of the grasp centre from which an approach to the object starts."""
+        sc = self.scene
+        prop = PROPS[sc.layout.target]
+        return float(sc.prop_pos(prop.name)[2] + prop.height_m + TIP_BELOW_CENTRE_M + 0.03)
+
+
+@dataclass(frozen=True)
+class MissAim:
+    """A deliberate miss: close ``lateral_m`` beside the grasp point (direction ``angle_rad`` from
+    world +x) with the grasp centre ``clearance_m`` above the object's top plus the fingers' reach
+    below it, so that the fingers close on air."""
+
+    lateral_m: float
+    angle_rad: float
+    clearance_m: float
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator) -> MissAim:
+        return cls(float(rng.uniform(0.01, 0.03)), float(rng.uniform(-np.pi, np.pi)), float(rng.uniform(0.015, 0.03)))
+
+    def point(self, grasp: np.ndarray, scene: AlohaScene, reach_below_m: float) -> np.ndarray:
+        prop = PROPS[scene.layout.target]
+        top = scene.prop_pos(prop.name)[2] + prop.height_m
+        d = self.lateral_m * np.array([np.cos(self.angle_rad), np.sin(self.angle_rad)])
+        return np.array([grasp[0] + d[0], grasp[1] + d[1], top + reach_below_m + self.clearance_m])
 
 
 def robot_action(cmd: Command) -> np.ndarray:

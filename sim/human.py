@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ghost_logs.errors import SimError
-from sim.expert import Command, ExpertConfig, Planner, jaw_yaw
+from sim.expert import TIP_BELOW_CENTRE_M, Command, ExpertConfig, MissAim, Planner, jaw_yaw, with_tilt
 from sim.geometry import top_down_rotation
 from sim.model import MAX_OPENING_M
 from sim.objects import PROPS
@@ -47,6 +47,7 @@ class HumanConfig:
     pause_steps: tuple[int, int] = (2, 8)
     tilt_std_rad: float = 0.12                           # the pinch tilted about its axis and the palm normal
     place_noise_m: float = 0.02
+    miss_prob: float = 0.05                              # chance that the first pinch misses (then retried)
 
     def __post_init__(self) -> None:
         if not 0 < self.speed_mps[0] <= self.speed_mps[1]:
@@ -58,6 +59,8 @@ class HumanConfig:
             raise SimError(f"mug_grasp_probs must be 3 probabilities (body, rim, handle) summing to 1, got {self.mug_grasp_probs}")
         if not 0 <= self.pause_prob <= 1:
             raise SimError(f"pause_prob must lie in [0, 1], got {self.pause_prob}")
+        if not 0 <= self.miss_prob <= 1:
+            raise SimError(f"human miss_prob must lie in [0, 1], got {self.miss_prob}")
         for what, v in (("aim_noise_m", self.aim_noise_m), ("aim_bias_m", self.aim_bias_m),
                         ("tilt_std_rad", self.tilt_std_rad), ("place_noise_m", self.place_noise_m)):
             if v < 0:
@@ -116,7 +119,7 @@ class HumanPlanner(Planner):
             to_person = PERSON_XY - c[:2]
             phi = float(np.arctan2(to_person[1], to_person[0]) + rng.uniform(-1.0, 1.0))
             r = prop.grasp_offset_m[0]
-            p = np.array([c[0] + r * np.cos(phi), c[1] + r * np.sin(phi), c[2] + prop.grasp_height_m])
+            p = c + with_tilt(Rb, np.array([r * np.cos(phi), r * np.sin(phi), prop.grasp_height_m]))
             yaw, aperture = phi, prop.grasp_width_m + 0.03
         p[:2] += rng.normal(0, h.aim_noise_m, 2)
         if h.aim_bias_m > 0:
@@ -124,10 +127,14 @@ class HumanPlanner(Planner):
             p[:2] += h.aim_bias_m * np.array([np.cos(a), np.sin(a)])
         return p, jaw_yaw(yaw), min(aperture, MAX_OPENING_M)
 
-    def run(self, start_pos: np.ndarray, start_R: np.ndarray) -> Iterator[Command]:
-        rng, sc, h = self.rng, self.scene, self.hcfg
-        self.pos, self.R = start_pos.copy(), start_R.copy()
+    def pick(self, miss: MissAim | None = None) -> Iterator[Command]:
+        """Reach for the object where it stands now and pinch (``miss``: beside and above it)."""
+        rng, h = self.rng, self.hcfg
+        self.phase = "approach"
         g, yaw, pre_open = self.grasp_target()
+        self.pre_open = pre_open
+        if miss is not None:
+            g = miss.point(g, self.scene, TIP_BELOW_CENTRE_M)
         R_grasp = top_down_rotation(yaw) @ _tilt(rng, h.tilt_std_rad)
         # reach: to a pre-grasp point off to one side and above, then a slanted descent
         az = rng.uniform(-np.pi, np.pi)
@@ -136,8 +143,15 @@ class HumanPlanner(Planner):
         yield from self.maybe_pause()
         yield from self.move(pre, R_grasp, pre_open, min_steps=4)
         yield from self.maybe_pause()
+        self.phase = "descend"
         yield from self.move(g, min_steps=int(rng.integers(5, 10)))
+        self.phase = "close"
         yield from self.gripper(0.0, True)  # the fingers stop at the object, if it is there
+
+    def place(self) -> Iterator[Command]:
+        rng, sc, h = self.rng, self.scene, self.hcfg
+        pre_open = self.pre_open
+        self.phase = "lift"
         # lift and carry in one arc over the walls, the object hanging below the pinch
         rec = self.target_receptacle()
         prop = PROPS[sc.layout.target]
@@ -149,15 +163,24 @@ class HumanPlanner(Planner):
         above = np.array([*(spot + in_hand), carry_z])
         lift = np.array([*(self.pos[:2] + 0.25 * (above[:2] - self.pos[:2])), carry_z - rng.uniform(0.0, 0.03)])
         yield from self.move(lift, min_steps=int(rng.integers(5, 9)))
+        self.phase = "carry"
         yield from self.move(above, min_steps=5)
         yield from self.maybe_pause()
         # set it down just above the surface and let go
+        self.phase = "lower"
         hang = self.pos[2] - sc.prop_pos(prop.name)[2]
         down = np.array([*above[:2], rec.surface_z_m + hang + rng.uniform(0.004, 0.012)])
         yield from self.move(down, min_steps=int(rng.integers(5, 10)))
+        self.phase = "release"
         yield from self.gripper(pre_open, False)
-        # withdraw up and back towards the person, then rest
+        yield from self.withdraw()
+
+    def withdraw(self) -> Iterator[Command]:
+        """Withdraw up and back towards the person, then rest."""
+        rng = self.rng
+        self.phase = "retreat"
         back = PERSON_XY - self.pos[:2]
         back = back / np.linalg.norm(back) * rng.uniform(0.02, 0.08)
         yield from self.move(self.pos + np.array([*back, rng.uniform(0.07, 0.12)]), min_steps=int(rng.integers(5, 9)))
+        self.phase = "settle"
         yield from self.hold(int(rng.integers(self.cfg.settle_steps[0], self.cfg.settle_steps[1] + 1)))

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 from ghost_logs.log.records import EpisodeInfo
 from ghost_logs.version import SOFTWARE_VERSION
+from sim.config import effective_miss_prob
 
 if TYPE_CHECKING:
     from sim.config import EpisodeConfig
@@ -35,6 +36,8 @@ def data_settings(embodiment: str, cfg: EpisodeConfig, variant: str | None) -> d
         "settle_steps": cfg.settle_steps, "max_steps": cfg.max_steps, "variant": variant or "",
         "software_major": software_major_version(),
     }
+    if not cfg.recovery.is_default:  # absent at its default: the ids of plain demonstrations stay as they were
+        d["recovery"] = asdict(cfg.recovery)
     if embodiment == "human":
         d["tracker"] = asdict(cfg.tracker)
         d["human"] = asdict(cfg.human)
@@ -53,6 +56,12 @@ def episode_id(task: str, embodiment: str, seed: int, cfg: EpisodeConfig, varian
 def episode_info(task: Task, embodiment: str, seed: int, layout: Layout, cfg: EpisodeConfig,
                  variant: str | None = None) -> EpisodeInfo:
     human = embodiment == "human"
+    extra = {"family": task.family, "receptacle": layout.receptacle, "layout": layout.name,
+             "receptacles": json.dumps({n: [round(v, 4) for v in xy] for n, xy in sorted(layout.receptacles.items())})}
+    if (p := effective_miss_prob(cfg, embodiment)) > 0:
+        extra["miss_prob"] = repr(p)
+    if cfg.recovery.dart_noise_m > 0:
+        extra["dart_noise_m"] = repr(float(cfg.recovery.dart_noise_m))
     return EpisodeInfo(
         kind="human" if human else "teleop",
         embodiment="human-hand" if human else "aloha-right",
@@ -60,6 +69,5 @@ def episode_info(task: Task, embodiment: str, seed: int, layout: Layout, cfg: Ep
         variant=layout.target, source="sim", fps=cfg.scene.control_hz, seed=seed,
         operator="simulated-human" if human else "scripted-expert",
         episode_id=episode_id(task.name, embodiment, seed, cfg, variant),
-        extra={"family": task.family, "receptacle": layout.receptacle, "layout": layout.name,
-               "receptacles": json.dumps({n: [round(v, 4) for v in xy] for n, xy in sorted(layout.receptacles.items())})},
+        extra=extra,
     )

@@ -13,12 +13,15 @@ if TYPE_CHECKING:
 
 
 def write_observation(writer: EpisodeWriter, obs: Observation, *, action: np.ndarray | None = None,
-                      source: str | None = None) -> int:
+                      source: str | None = None, expert_action: np.ndarray | None = None,
+                      recovery: str = "") -> int:
     """Write ``obs`` (and the ``action`` taken from it, (10,)) as the next step, at the
     observation's simulation time; returns the step index.
 
     ``source``: the keypoints' source (``fk`` | ``tracker``), default the observation's own. A
     tracked hand logs its confidences and no pose, joints or action: a tracker measures points.
+    ``expert_action`` (10,): the demonstrator's clean action when ``action`` carries DART noise;
+    ``recovery``: the kind of recovery this step belongs to ("" none).
     """
     src = source or obs.keypoint_source
     tracked = src == "tracker"
@@ -28,5 +31,5 @@ def write_observation(writer: EpisodeWriter, obs: Observation, *, action: np.nda
         gripper_opening_m=obs.gripper_opening_m, gripper_closed=obs.gripper_closed,
         color=obs.color, depth_mm=obs.depth_mm, joints=None if tracked else obs.joints,
         action=None if tracked else action, ee_pose=None if tracked else obs.ee_pose,
-        log_time_ns=obs.time_ns,
+        log_time_ns=obs.time_ns, expert_action=None if tracked else expert_action, recovery=recovery,
     )

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from ghost_logs.errors import SimError
 from ghost_logs.workspace import Workspace
 from sim.config import EpisodeConfig, check_seed
-from sim.episode import run_episode
+from sim.episode import check_recovery, run_episode
 from sim.model import EMBODIMENTS
 from sim.tasks import get_task
 
@@ -65,7 +65,8 @@ class RecordJob:
     """One ``ghost sim record`` job: ``episodes`` demonstrations of ``task`` by ``embodiment`` from the
     command seed ``seed`` into ``workspace/episodes/``; ``workers`` > 1 records in a process pool.
 
-    ``width`` / ``height`` (pixels) and ``layout`` (``default`` | ``paper``) override ``config``'s.
+    ``width`` / ``height`` (pixels), ``layout`` (``default`` | ``paper``), ``miss_prob`` and
+    ``dart_noise_m`` (``RecoveryConfig``: recovery demonstrations) override ``config``'s.
     ``overwrite`` replaces complete episodes; an *incomplete* one (an interrupted recording) is
     always recorded again, the old file kept until the new one is finished.
     """
@@ -81,11 +82,14 @@ class RecordJob:
     config: EpisodeConfig | None = None
     overwrite: bool = False
     layout: str | None = None
+    miss_prob: float | None = None
+    dart_noise_m: float | None = None
 
     def __post_init__(self) -> None:
         get_task(self.task)  # validates the name, listing the valid ones
         if self.embodiment not in EMBODIMENTS:
             raise SimError(f"embodiment {self.embodiment!r} is not valid; choose one of {', '.join(EMBODIMENTS)}")
+        check_recovery(self.episode_config().recovery, self.embodiment)
         for what in ("episodes", "workers"):
             n = getattr(self, what)
             if isinstance(n, bool) or not isinstance(n, int) or n < 1:
@@ -96,6 +100,11 @@ class RecordJob:
         cfg = self.config or EpisodeConfig()
         if self.layout is not None:
             cfg = replace(cfg, layout=self.layout)  # validated by EpisodeConfig
+        if self.miss_prob is not None or self.dart_noise_m is not None:
+            rec = cfg.recovery
+            cfg = replace(cfg, recovery=replace(  # validated by RecoveryConfig
+                rec, miss_prob=rec.miss_prob if self.miss_prob is None else self.miss_prob,
+                dart_noise_m=rec.dart_noise_m if self.dart_noise_m is None else self.dart_noise_m))
         if self.width is not None or self.height is not None:
             cfg = replace(cfg, scene=replace(cfg.scene, width=self.width or cfg.scene.width,
                                              height=self.height or cfg.scene.height))

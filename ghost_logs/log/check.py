@@ -15,7 +15,7 @@ from ghost_logs.log.reader import EpisodeReader, decode_color, decode_depth, is_
 _EXPECTED_TYPES = {
     m.TOPIC_TF_STATIC: m.T_TF, m.TOPIC_TF: m.T_TF, m.TOPIC_JOINTS: m.T_JOINT_STATE, m.TOPIC_KEYPOINTS: m.T_KEYPOINTS,
     m.TOPIC_ACTION: m.T_ACTION, m.TOPIC_LANGUAGE: m.T_STRING, m.TOPIC_SUBGOALS: m.T_SUBGOAL, m.TOPIC_GOAL: m.T_GOAL,
-    m.TOPIC_EVENTS: m.T_OUTCOME,
+    m.TOPIC_EVENTS: m.T_OUTCOME, m.TOPIC_ACTION_EXPERT: m.T_ACTION, m.TOPIC_RECOVERY: m.T_STRING,
 }
 
 
@@ -111,7 +111,7 @@ def _check_messages(reader: EpisodeReader, deep: bool, problems: list[str]) -> C
             elif topic == m.TOPIC_KEYPOINTS:
                 if len(msg.points) != 4 or len(msg.confidence) != 4:
                     problems.append(f"{topic}: {len(msg.points)} keypoints at {t} ns, expected 4")
-            elif topic == m.TOPIC_ACTION:
+            elif topic in (m.TOPIC_ACTION, m.TOPIC_ACTION_EXPERT):
                 try:
                     action_of(msg)
                 except LogFormatError as exc:

@@ -52,12 +52,14 @@ __all__ = ["EpisodeReader", "UnclosedEpisodeError", "decode_color", "decode_dept
            "transform_to_matrix"]
 
 SMALL_TOPICS = (m.TOPIC_KEYPOINTS, m.TOPIC_ACTION, m.TOPIC_JOINTS, m.TOPIC_TF)
+# Per-step topics that only some episodes carry (recovery demonstrations), read through messages().
+OPTIONAL_PER_STEP_TOPICS = (m.TOPIC_ACTION_EXPERT, m.TOPIC_RECOVERY)
 
 
 def is_per_step(topic: str) -> bool:
     """Topics the format allows at most one message of per step, at the step's log time (keypoints:
     exactly one); docs/log-format.md, Time."""
-    return topic in SMALL_TOPICS or (topic.startswith("/cameras/") and topic.endswith("/image"))
+    return topic in SMALL_TOPICS or topic in OPTIONAL_PER_STEP_TOPICS or (topic.startswith("/cameras/") and topic.endswith("/image"))
 
 
 class UnclosedEpisodeError(LogFormatError):

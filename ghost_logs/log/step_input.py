@@ -36,6 +36,8 @@ class StepInput:
     joints: JointState | None
     action: np.ndarray | None  # (10,)
     ee_pose: np.ndarray | None  # (4, 4) T_world_ee
+    expert_action: np.ndarray | None = None  # (10,) the demonstrator's clean action (DART noise on ``action``)
+    recovery: str = ""  # the kind of recovery this step belongs to ("" none)
 
 
 
@@ -45,6 +47,7 @@ def validate_step(
     gripper_closed: bool | None, keypoint_source: str, keypoint_confidence: np.ndarray | None,
     color: dict[str, np.ndarray], depth_mm: dict[str, np.ndarray], joints: JointState | None,
     action: np.ndarray | None, ee_pose: np.ndarray | None, log_time_ns: int | None,
+    expert_action: np.ndarray | None = None, recovery: str = "",
 ) -> StepInput:
     """Step ``k`` of ``file_name`` checked and normalised; raises :class:`WriterError` first."""
     where = f"{file_name} step {k}"
@@ -69,6 +72,12 @@ def validate_step(
     _validate_images(where, cameras, color, depth_mm)
     if action is not None:
         action = as_finite(action, f"{where} action", (10,))
+    if expert_action is not None:
+        if action is None:
+            raise WriterError(f"{where}: expert_action without action; the expert's action labels an executed one")
+        expert_action = as_finite(expert_action, f"{where} expert_action", (10,))
+    if not isinstance(recovery, str):
+        raise WriterError(f"{where}: recovery must be a string (the kind, or \"\"), got {type(recovery).__name__}")
     if ee_pose is not None:
         ee_pose = as_finite(ee_pose, f"{where} ee_pose", (4, 4))
     elif mounted_cameras:
@@ -79,7 +88,8 @@ def validate_step(
         pos = as_finite(joints.position, f"{where} joint positions").reshape(-1)
         if len(pos) != len(joints.names):
             raise WriterError(f"{where}: {len(joints.names)} joint names but {len(pos)} positions")
-    return StepInput(k, t_ns, kp, conf, opening, closed, keypoint_source, color, depth_mm, joints, action, ee_pose)
+    return StepInput(k, t_ns, kp, conf, opening, closed, keypoint_source, color, depth_mm, joints, action, ee_pose,
+                     expert_action, recovery)
 
 def _validate_images(where: str, cameras: dict[str, CameraSpec], color: dict[str, np.ndarray],
                      depth_mm: dict[str, np.ndarray]) -> None:
@@ -132,11 +142,13 @@ def step_messages(
         add(small, m.TOPIC_JOINTS, m.T_JOINT_STATE, ts[m.T_JOINT_STATE](
             header=header(t_ns, ""), name=list(s.joints.names), position=arr(s.joints.position),
             velocity=arr(s.joints.velocity), effort=arr(s.joints.effort)))
-    if s.action is not None:
-        a = s.action
-        add(small, m.TOPIC_ACTION, m.T_ACTION, ts[m.T_ACTION](
-            header=header(t_ns, "world"), position_m=a[0:3].copy(), rotation_6d=a[3:9].copy(),
-            gripper_opening_m=float(a[9])))
+    for topic, a in ((m.TOPIC_ACTION, s.action), (m.TOPIC_ACTION_EXPERT, s.expert_action)):
+        if a is not None:
+            add(small, topic, m.T_ACTION, ts[m.T_ACTION](
+                header=header(t_ns, "world"), position_m=a[0:3].copy(), rotation_6d=a[3:9].copy(),
+                gripper_opening_m=float(a[9])))
+    if s.recovery:
+        add(small, m.TOPIC_RECOVERY, m.T_STRING, ts[m.T_STRING](data=s.recovery))
     if s.ee_pose is not None:
         add(small, m.TOPIC_TF, m.T_TF, ts[m.T_TF](transforms=[transform_msg(s.ee_pose, t_ns, "world", "ee")]))
     add(small, m.TOPIC_KEYPOINTS, m.T_KEYPOINTS, ts[m.T_KEYPOINTS](

@@ -260,11 +260,16 @@ class EpisodeWriter:
         action: np.ndarray | None = None,
         ee_pose: np.ndarray | None = None,
         log_time_ns: int | None = None,
+        expert_action: np.ndarray | None = None,
+        recovery: str = "",
     ) -> int:
         """Write one step; returns its index. Nothing is written when any argument is refused.
 
         ``keypoints`` (4, 3) m in world; ``color[cam]`` (H, W, 3) uint8 RGB; ``depth_mm[cam]``
-        (H, W) uint16 millimetres; ``action`` (10,); ``ee_pose`` (4, 4) ``T_world_ee``. The log time
+        (H, W) uint16 millimetres; ``action`` (10,); ``ee_pose`` (4, 4) ``T_world_ee``;
+        ``expert_action`` (10,): the demonstrator's clean action when ``action`` carries injected
+        noise (``/action/expert``); ``recovery``: the kind of recovery the step belongs to
+        (``/recovery``, nothing written when ""). The log time
         defaults to ``start_time_ns + round(k * 1e9 / fps)`` and must increase step to step.
         """
         self._check_open()
@@ -274,6 +279,7 @@ class EpisodeWriter:
             mounted_cameras=self._mounted_cameras, keypoints=keypoints, gripper_opening_m=gripper_opening_m, gripper_closed=gripper_closed,
             keypoint_source=keypoint_source, keypoint_confidence=keypoint_confidence, color=color or {},
             depth_mm=depth_mm or {}, joints=joints, action=action, ee_pose=ee_pose, log_time_ns=log_time_ns,
+            expert_action=expert_action, recovery=recovery,
         )
         with self._io_lock:  # a close from another thread (Ctrl-C in the main one) waits for this step
             self._check_open()

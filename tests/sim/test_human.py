@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ghost_logs.log.reader import EpisodeReader
-from sim.config import EpisodeConfig
+from sim.config import EpisodeConfig, RecoveryConfig
 from sim.env import SimEnv
 from sim.episode import run_episode
 from sim.geometry import top_down_rotation
@@ -53,8 +53,11 @@ def test_a_deliberately_missed_aim_fails_and_is_logged_failed(tmp_path: Path) ->
     r = run_episode("mug-on-table", 2, "human", cfg, tmp_path / "miss.mcap")
     assert not r.outcome.success and r.outcome.steps_completed == 0
     assert r.outcome.failure_reason.startswith("grasp: not held")
+    # the closed-loop expert re-aimed until its bound, then said it cannot finish
+    assert [e for _, e in r.events].count("close") == EpisodeConfig().recovery.max_grasp_attempts
     with EpisodeReader(tmp_path / "miss.mcap") as rd:
         assert rd.record.outcome.success is False and [o.success for o in rd.outcomes()] == [False, False]
+        assert rd.record.info.extra["expert_failure"] == r.expert_failure and "grasps of the" in r.expert_failure
 
 
 def _contacts(task: str, seed: int, embodiment: str) -> tuple[list[bool], list]:
@@ -113,8 +116,10 @@ def test_the_human_behaves_differently_from_the_robot() -> None:
 
 def test_default_noise_gives_a_success_rate_that_is_measured_not_built_in() -> None:
     """Tight aim: every grasp holds; the pinch tolerance is what makes wider scatter fail."""
-    tight = replace(PHYSICS, human=HumanConfig(aim_noise_m=0.0))
-    loose = replace(PHYSICS, human=HumanConfig(aim_noise_m=3 * PINCH_TOLERANCE_M))
+    # one pinch each, no deliberate miss: the aim alone decides (a missed pinch is retried otherwise)
+    one_shot = replace(PHYSICS, recovery=RecoveryConfig(max_grasp_attempts=1))
+    tight = replace(one_shot, human=HumanConfig(aim_noise_m=0.0, miss_prob=0.0))
+    loose = replace(one_shot, human=HumanConfig(aim_noise_m=3 * PINCH_TOLERANCE_M, miss_prob=0.0))
     seeds = range(6)
     ok_tight = [run_episode("mug-in-bin", s, "human", tight).outcome.success for s in seeds]
     ok_loose = [run_episode("mug-in-bin", s, "human", loose).outcome.success for s in seeds]
