@@ -14,7 +14,7 @@ budget ends). Three perturbing policies, one per seed in turn:
 
 The policy then holds its last action until the target has come to rest (at most 20 steps), and
 hands over. A case is *recoverable* when, at the hand-over, the sim says the target is on the table (not
-fallen off) and upright (``sim.checks.UPRIGHT_MIN_COS``) or held, and the task is not done yet;
+fallen off) and upright (``sim.checks.UPRIGHT_MIN_COS``, held or not), and the task is not done yet;
 success is every task step's check (``SimEnv.step_status``). Unrecoverable cases count whether
 the expert said so (``Expert.failure``). Prints one line per case to stderr and a markdown table.
 """
@@ -117,14 +117,14 @@ def run_case(task: str, embodiment: str, seed: int) -> Case:
                 break
             obs = env.step(a)
         s = prop_state(env.scene, env.layout.target)
-        held = s.held_left and s.held_right
+        held = s.held_left and s.held_right and env.gripper_closed
         if env.done:
             why = "fell off the table" if env.fell else "already done"
-        elif not held and s.up_z < UPRIGHT_MIN_COS:
-            why = f"tipped over (up z {s.up_z:.2f})"
+        elif s.up_z < UPRIGHT_MIN_COS:
+            why = f"tipped over (up z {s.up_z:.2f})" + (", held" if held else "")
         else:
-            why = "held" if held else "upright on the table"
-        recoverable = why in ("held", "upright on the table")
+            why = "held" if held else "upright, not held"
+        recoverable = why in ("held", "upright, not held")
         ex = env.expert()
         for _ in range(HANDOVER_MAX_STEPS):
             a = ex.act(obs)

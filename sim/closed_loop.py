@@ -24,7 +24,7 @@ Started at reset with nothing going wrong it streams exactly the open-loop plan 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 
@@ -32,9 +32,6 @@ from sim.checks import RESTING_SPEED_MPS, UPRIGHT_MIN_COS, prop_state
 from sim.expert import Command, MissAim, Planner
 from sim.hand import hand_keypoints
 from sim.model import GRASP_CENTRE_X, GRIPPER_BASE_X, MAX_OPENING_M
-
-if TYPE_CHECKING:
-    from sim.env import SimEnv
 
 # Steps in a row without both fingers on the target, while it should be in hand, that make a
 # miss or a drop (one step can lose a contact in a clean carry).
@@ -60,10 +57,11 @@ class Expert:
     later one return the last action again (hold still). ``recovery`` is the kind of recovery
     the last action belongs to ("miss": a deliberate miss, "regrasp": a re-grasp after a miss or a
     drop, "replace": a re-grasp of a placed object that did not stay; "" otherwise), ``kinds``
-    every kind so far in order.
+    every kind so far in order. ``env`` is the :class:`sim.env.SimEnv` it acts in (which makes
+    it: ``env.expert()``).
     """
 
-    def __init__(self, env: SimEnv, planner: Planner, recovery_rng: np.random.Generator, *,
+    def __init__(self, env: Any, planner: Planner, recovery_rng: np.random.Generator, *,
                  miss_prob: float = 0.0, max_grasp_attempts: int = 3) -> None:
         self.env, self.planner = env, planner
         self.max_grasp_attempts = max_grasp_attempts
@@ -76,8 +74,11 @@ class Expert:
         self._attempts = self._plans = self._not_held = self._waits = 0
         self._label = ""
         self._aim_xy: np.ndarray | None = None
-        planner.step = env.step_index
-        self._plan = self._plan_from_state(at_reset=env.step_index == 0)
+        at_reset = env.step_index <= 0  # made at reset (or before it: the state reset will make)
+        planner.step = max(env.step_index, 0)
+        if not at_reset:
+            self._sync_gripper()  # so that holding still, if it must, holds where the gripper is
+        self._plan = self._plan_from_state(at_reset)
         self._last: Command = planner.current()
 
     @property
@@ -103,8 +104,9 @@ class Expert:
         return self.env.layout.target
 
     def _held(self) -> bool:
+        """Closed on the target, both fingers touching it (the sim's contacts / the hand's weld)."""
         s = prop_state(self.env.scene, self._target())
-        return s.held_left and s.held_right
+        return s.held_left and s.held_right and self.env.gripper_closed
 
     def _gripper_now(self) -> tuple[np.ndarray, np.ndarray, float]:
         """Grasp centre (3,), orientation (3, 3) and opening (m) of the gripper as it is now."""
@@ -124,7 +126,10 @@ class Expert:
         if not at_reset:
             return self._replan("regrasp")
         p.pos, p.R = self.env.start_pose[0].copy(), self.env.start_pose[1].copy()
-        return self._decide(at_reset=True)
+
+        def first() -> Iterator[Command]:  # decided at the first act (made before reset, there is no state yet)
+            yield from self._decide(at_reset=True)
+        return first()
 
     def _sync_gripper(self) -> None:
         p, env = self.planner, self.env
@@ -158,7 +163,7 @@ class Expert:
             return self._fail(f"the {self._target()} fell off the table")
         if self._plans > MAX_PLANS:
             return self._fail(f"gave up after {MAX_PLANS} plans")
-        if s.held_left and s.held_right:
+        if s.held_left and s.held_right and env.gripper_closed:  # open fingers touching it: wedged, not held
             self._label = ""
             return p.place()
         if status[-1].success or env.task.check_step(len(status) - 1, env.scene)[0]:

@@ -251,10 +251,8 @@ class SimEnv:
     # ------------------------------------------------------------------ the demonstrator and calibration
     def expert(self) -> Expert:
         """The scripted demonstrator of this embodiment (teleoperator / human) as a closed-loop
-        policy (:class:`sim.closed_loop.Expert`), planned from the state the env is in now: call
-        after reset(), at any step."""
-        if self._step < 0:
-            raise SimError("SimEnv.expert before reset(): call env.reset() first")
+        policy (:class:`sim.closed_loop.Expert`), planned from the state the env is in now: at
+        any step (made before reset(), it plans from the reset state, as at step 0)."""
         rng = self._rng("demonstrator")
         planner = HumanPlanner(self.scene, rng, self.cfg.expert, self.cfg.human) if self.human \
             else Planner(self.scene, rng, self.cfg.expert)

@@ -49,7 +49,7 @@ def test_the_pinch_holds_only_what_is_between_thumb_and_index(miss_m: float, hel
 
 
 def test_a_deliberately_missed_aim_fails_and_is_logged_failed(tmp_path: Path) -> None:
-    cfg = replace(EpisodeConfig(scene=SceneConfig(width=32, height=32)), human=HumanConfig(aim_bias_m=0.2))
+    cfg = replace(EpisodeConfig(scene=SceneConfig(width=32, height=32)), human=HumanConfig(aim_bias_m=0.2, miss_prob=0.0))
     r = run_episode("mug-on-table", 2, "human", cfg, tmp_path / "miss.mcap")
     assert not r.outcome.success and r.outcome.steps_completed == 0
     assert r.outcome.failure_reason.startswith("grasp: not held")

@@ -88,6 +88,8 @@ def test_a_tipped_mug_is_reported_and_the_expert_holds_still() -> None:
         a0 = ex.act(obs)
         assert ex.done and "tipped over" in ex.failure
         np.testing.assert_array_equal(ex.act(obs), a0)
+        # holding still is holding where the gripper is (the sim's forward kinematics)
+        np.testing.assert_allclose(a0[:3], env.scene.ee_pose()[:3, 3], atol=0.01)
 
 
 @pytest.mark.parametrize("embodiment, task, seed", [("robot", "mug-in-bin", 3), ("human", "mug-on-table", 4)])
