@@ -191,3 +191,22 @@ def test_the_cli_says_what_is_wrong_in_one_line(tmp_path: Path, capsys: pytest.C
 def test_default_settings_leave_the_episode_id_as_it_was() -> None:
     assert "recovery" not in data_settings("robot", EpisodeConfig(), None)
     assert data_settings("robot", replace(EpisodeConfig(), recovery=RecoveryConfig(miss_prob=0.2)), None)["recovery"]
+
+
+def test_the_writer_refuses_an_expert_action_without_an_executed_one(tmp_path: Path) -> None:
+    from ghost_logs.errors import WriterError
+    from ghost_logs.log.writer import EpisodeWriter
+
+    with SimEnv("mug-in-bin", 0, "robot", PHYSICS) as env:
+        obs = env.reset()
+        w = EpisodeWriter(tmp_path / "e.mcap", env.info, start_time_ns=env.start_time_ns).open()
+        with pytest.raises(WriterError, match="expert_action without action"):
+            w.write_step(keypoints=obs.keypoints, gripper_opening_m=0.05, expert_action=np.zeros(10))
+        w.write_step(keypoints=obs.keypoints, gripper_opening_m=0.05, action=np.ones(10), expert_action=np.zeros(10),
+                     recovery="regrasp")
+        w.finish()
+    with EpisodeReader(tmp_path / "e.mcap") as rd:
+        assert rd.num_steps == 1
+        (_, _, msg), = rd.messages([m.TOPIC_RECOVERY])
+        assert msg.data == "regrasp"
+    assert check_file(tmp_path / "e.mcap") == []

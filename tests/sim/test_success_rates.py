@@ -2,8 +2,9 @@
 layout. The robot's scripted teleoperator must succeed on >= 95 %; the simulated human, whose
 pinch holds only what lies between thumb and index, must succeed on >= 85 % per task and must
 miss some pinches over all tasks (a rate measured, not built in): failed episodes, or pinches
-that missed by the aim (not the deliberate misses of ``HumanConfig.miss_prob``) and were re-grasped. The figures are in docs/sim.md:
-``python -m pytest -q -s tests/sim/test_success_rates.py`` prints them.
+that missed by the aim (not the deliberate misses of ``HumanConfig.miss_prob``) and were
+re-grasped. The figures are in docs/sim.md: ``python -m pytest -q -s
+tests/sim/test_success_rates.py`` prints them.
 """
 
 from __future__ import annotations
