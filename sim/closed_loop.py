@@ -11,8 +11,8 @@ gripper is and whether it is closed — and picks the part of the plan that fits
 - tipped over or fallen off the table: the task cannot be finished (``failure`` says why) and it
   holds still.
 
-While acting it watches the state: a grasp that holds nothing (a miss), an object lost while
-carrying (a drop) or knocked over, or a plan that ended without the place check passing, make
+While acting it watches the state: a grasp that holds nothing (a miss: the object stays as the
+gripper rises), an object lost while carrying (a drop: it falls away from the fingers) or knocked over, or a plan that ended without the place check passing, make
 it plan again from the state as it is now. Grasps are bounded (``RecoveryConfig.max_grasp_attempts``):
 a target that three fresh aims could not hold is out of the expert's reach, and each attempt
 costs about 5 s of the episode's step budget.
@@ -33,9 +33,11 @@ from sim.expert import Command, MissAim, Planner
 from sim.hand import hand_keypoints
 from sim.model import GRASP_CENTRE_X, GRIPPER_BASE_X, MAX_OPENING_M
 
-# Steps in a row without both fingers on the target, while it should be in hand, that make a
-# miss or a drop (one step can lose a contact in a clean carry).
-NOT_HELD_STEPS = 2
+# While it should be in hand, the target has moved this far (m) relative to the grasp centre since
+# the lift began: it is not held (a miss: it stays as the gripper rises; a drop: it falls). Not the
+# finger contacts, which flicker in a clean carry; a held plate swings by at most 1.7 cm (measured
+# over clean demonstrations of both layouts and embodiments).
+LOST_M = 0.035
 # The target moved this far (m, horizontally) while the gripper approached it: knocked, aim again.
 KNOCKED_M = 0.03
 # Steps to wait, after letting go, for a moving target to come to rest before deciding what to do.
@@ -71,7 +73,8 @@ class Expert:
         self.failure = ""
         self.recovery = ""
         self.kinds: list[str] = []
-        self._attempts = self._plans = self._not_held = self._waits = 0
+        self._attempts = self._plans = self._waits = 0
+        self._hold_ref: np.ndarray | None = None
         self._label = ""
         self._aim_xy: np.ndarray | None = None
         at_reset = env.step_index <= 0  # made at reset (or before it: the state reset will make)
@@ -209,14 +212,16 @@ class Expert:
             self._plan = self._fail(f"the {self._target()} fell off the table")
             return
         if phase in HOLDING_PHASES:
-            self._not_held = 0 if self._held() else self._not_held + 1
-            if self._not_held >= NOT_HELD_STEPS:
-                self._not_held = 0
+            rel = env.scene.prop_pos(self._target()) - self._gripper_now()[0]
+            if self._hold_ref is None:
+                self._hold_ref = rel  # where the object sat relative to the grasp centre as the lift began
+            if float(np.linalg.norm(rel - self._hold_ref)) > LOST_M or not env.gripper_closed:
+                self._hold_ref = None
                 self._plan = self._replan("regrasp")
             elif phase != "lift" and self._label in ("miss", "regrasp", "replace"):
                 self._label = ""  # carried: the recovery is over
             return
-        self._not_held = 0
+        self._hold_ref = None
         if phase in REACHING_PHASES and self._aim_xy is not None:
             s = prop_state(env.scene, self._target())
             moved = float(np.linalg.norm(s.pos[:2] - self._aim_xy))
