@@ -12,10 +12,11 @@ gripper is and whether it is closed — and picks the part of the plan that fits
   holds still.
 
 While acting it watches the state: a grasp that holds nothing (a miss: the object stays as the
-gripper rises), an object lost while carrying (a drop: it falls away from the fingers) or knocked over, or a plan that ended without the place check passing, make
-it plan again from the state as it is now. Grasps are bounded (``RecoveryConfig.max_grasp_attempts``):
-a target that three fresh aims could not hold is out of the expert's reach, and each attempt
-costs about 5 s of the episode's step budget.
+gripper rises), an object lost while carrying (a drop: it falls away from the fingers) or knocked
+over, or a plan that ended without the place check passing, make it plan again from the state
+as it is now. Grasps are bounded (``RecoveryConfig.max_grasp_attempts``): a target that three
+fresh aims could not hold is out of the expert's reach, and each attempt takes 25-35 steps
+(about 2 s) of the episode's 400.
 
 Started at reset with nothing going wrong it streams exactly the open-loop plan of
 :meth:`sim.expert.Planner.run`: its checks draw no random numbers and change nothing.
@@ -33,11 +34,12 @@ from sim.expert import Command, MissAim, Planner
 from sim.hand import hand_keypoints
 from sim.model import GRASP_CENTRE_X, GRIPPER_BASE_X, MAX_OPENING_M
 
-# While it should be in hand, the target has moved this far (m) relative to the grasp centre since
-# the lift began: it is not held (a miss: it stays as the gripper rises; a drop: it falls). Not the
-# finger contacts, which flicker in a clean carry; a held plate swings by at most 1.7 cm (measured
-# over clean demonstrations of both layouts and embodiments).
+# While it should be in hand, the target is lost (a miss: it stays as the gripper rises; a drop: it
+# falls) when, for NOT_HELD_STEPS steps in a row, it has moved this far (m) relative to the grasp
+# centre since the lift began *and* the fingers do not both touch it. Either alone happens in a
+# clean carry: the contacts flicker (a plate held by its rim), a mug slips in the jaws and stays held.
 LOST_M = 0.035
+NOT_HELD_STEPS = 2
 # The target moved this far (m, horizontally) while the gripper approached it: knocked, aim again.
 KNOCKED_M = 0.03
 # Steps to wait, after letting go, for a moving target to come to rest before deciding what to do.
@@ -73,7 +75,7 @@ class Expert:
         self.failure = ""
         self.recovery = ""
         self.kinds: list[str] = []
-        self._attempts = self._plans = self._waits = 0
+        self._attempts = self._plans = self._waits = self._not_held = 0
         self._hold_ref: np.ndarray | None = None
         self._label = ""
         self._aim_xy: np.ndarray | None = None
@@ -215,13 +217,15 @@ class Expert:
             rel = env.scene.prop_pos(self._target()) - self._gripper_now()[0]
             if self._hold_ref is None:
                 self._hold_ref = rel  # where the object sat relative to the grasp centre as the lift began
-            if float(np.linalg.norm(rel - self._hold_ref)) > LOST_M or not env.gripper_closed:
-                self._hold_ref = None
+            away = float(np.linalg.norm(rel - self._hold_ref)) > LOST_M
+            self._not_held = self._not_held + 1 if away and not self._held() else 0
+            if self._not_held >= NOT_HELD_STEPS or not env.gripper_closed:
+                self._hold_ref, self._not_held = None, 0
                 self._plan = self._replan("regrasp")
             elif phase != "lift" and self._label in ("miss", "regrasp", "replace"):
                 self._label = ""  # carried: the recovery is over
             return
-        self._hold_ref = None
+        self._hold_ref, self._not_held = None, 0
         if phase in REACHING_PHASES and self._aim_xy is not None:
             s = prop_state(env.scene, self._target())
             moved = float(np.linalg.norm(s.pos[:2] - self._aim_xy))
