@@ -39,6 +39,7 @@ TOPIC_ACTION_EXPERT = "/action/expert"
 # True on the steps a human took over from the policy (a takeover recorded for DAgger).
 TOPIC_INTERVENTION = "/intervention"
 ACTION_TOPICS = (TOPIC_ACTION, TOPIC_ACTION_EXPERT)
+TOPIC_RECOVERY = "/recovery"  # std_msgs/String per step of a recovery: its kind ("miss", "regrasp", ...)
 TOPIC_LANGUAGE = "/language"
 TOPIC_SUBGOALS = "/subgoals"
 TOPIC_GOAL = "/policy/goal"

@@ -36,8 +36,9 @@ class StepInput:
     joints: JointState | None
     action: np.ndarray | None  # (10,)
     ee_pose: np.ndarray | None  # (4, 4) T_world_ee
-    expert_action: np.ndarray | None = None  # (10,) the label, /action/expert
+    expert_action: np.ndarray | None = None  # (10,) the label, /action/expert (DART noise on ``action``, relabelling)
     intervention: bool | None = None         # /intervention
+    recovery: str = ""                       # the kind of recovery this step belongs to ("" none)
 
 
 
@@ -47,7 +48,7 @@ def validate_step(
     gripper_closed: bool | None, keypoint_source: str, keypoint_confidence: np.ndarray | None,
     color: dict[str, np.ndarray], depth_mm: dict[str, np.ndarray], joints: JointState | None,
     action: np.ndarray | None, ee_pose: np.ndarray | None, log_time_ns: int | None,
-    expert_action: np.ndarray | None = None, intervention: bool | None = None,
+    expert_action: np.ndarray | None = None, intervention: bool | None = None, recovery: str = "",
 ) -> StepInput:
     """Step ``k`` of ``file_name`` checked and normalised; raises :class:`WriterError` first."""
     where = f"{file_name} step {k}"
@@ -76,6 +77,8 @@ def validate_step(
         expert_action = as_finite(expert_action, f"{where} expert_action", (10,))
     if intervention is not None and not isinstance(intervention, bool | np.bool_):
         raise WriterError(f"{where}: intervention must be True, False or None, got {intervention!r}")
+    if not isinstance(recovery, str):
+        raise WriterError(f"{where}: recovery must be a string (the kind, or \"\"), got {type(recovery).__name__}")
     if ee_pose is not None:
         ee_pose = as_finite(ee_pose, f"{where} ee_pose", (4, 4))
     elif mounted_cameras:
@@ -87,7 +90,7 @@ def validate_step(
         if len(pos) != len(joints.names):
             raise WriterError(f"{where}: {len(joints.names)} joint names but {len(pos)} positions")
     return StepInput(k, t_ns, kp, conf, opening, closed, keypoint_source, color, depth_mm, joints, action, ee_pose,
-                     expert_action, None if intervention is None else bool(intervention))
+                     expert_action, None if intervention is None else bool(intervention), recovery)
 
 def _validate_images(where: str, cameras: dict[str, CameraSpec], color: dict[str, np.ndarray],
                      depth_mm: dict[str, np.ndarray]) -> None:
@@ -147,6 +150,8 @@ def step_messages(
                 gripper_opening_m=float(a[9])))
     if s.intervention is not None:
         add(small, m.TOPIC_INTERVENTION, m.T_BOOL, ts[m.T_BOOL](data=s.intervention))
+    if s.recovery:
+        add(small, m.TOPIC_RECOVERY, m.T_STRING, ts[m.T_STRING](data=s.recovery))
     if s.ee_pose is not None:
         add(small, m.TOPIC_TF, m.T_TF, ts[m.T_TF](transforms=[transform_msg(s.ee_pose, t_ns, "world", "ee")]))
     add(small, m.TOPIC_KEYPOINTS, m.T_KEYPOINTS, ts[m.T_KEYPOINTS](
