@@ -1,15 +1,25 @@
-"""Altair charts the pages share; every axis says its unit."""
+"""Altair charts the pages share; every axis says its unit, every time axis carries the step cursor."""
 
 from __future__ import annotations
 
 import altair as alt
 import polars as pl
 
+# What each mark of the timeline is, one legend for all of them (and none shares the line's blue).
+MARKS = {"gripper opening": "#4c78a8", "gripper closed": "#e45756", "sub-goal (gripper)": "#b279a2",
+         "sub-goal (annotation)": "#f58518", "sub-goal (true)": "#72b7b2", "step succeeded": "#54a24b",
+         "step failed": "#d62728", "current step": "#222222"}
+
+
+def _marks(field: str = "what") -> alt.Color:
+    return alt.Color(f"{field}:N", title=None, scale=alt.Scale(domain=list(MARKS), range=list(MARKS.values())),
+                     legend=alt.Legend(orient="bottom", columns=4, labelLimit=220, symbolType="square"))
+
 
 def count_bars(df: pl.DataFrame, column: str, title: str | None = None) -> alt.Chart:
     """Horizontal bars of ``count`` per ``column`` value (a facet's counts)."""
     return alt.Chart(df.to_pandas()).mark_bar().encode(
-        x=alt.X("count:Q", title="episodes"),
+        x=alt.X("count:Q", title="episodes", axis=alt.Axis(tickMinStep=1, format="d")),
         # No vertical axis title: a rotated word longer than the plot squeezes the bars (the page's
         # caption names the facet); ``title`` still labels it where a caller asks.
         y=alt.Y(f"{column}:N", sort="-x", title=title),
@@ -19,45 +29,71 @@ def count_bars(df: pl.DataFrame, column: str, title: str | None = None) -> alt.C
     ).properties(height=60 + 26 * max(df.height, 1))
 
 
-def timeline(tl: pl.DataFrame, subgoals: pl.DataFrame, outcomes: pl.DataFrame, confidence: bool) -> alt.LayerChart | alt.VConcatChart:
-    """Gripper opening (mm) and closed state over steps, sub-goals by source, outcomes; with
+def cursor(step: int | None) -> list[alt.Chart]:
+    """The current step as a dark rule (none when ``step`` is None)."""
+    if step is None:
+        return []
+    return [alt.Chart(pl.DataFrame({"step": [step], "what": ["current step"]}).to_pandas()).mark_rule(
+        strokeWidth=2, strokeDash=[4, 2]).encode(x="step:Q", color=_marks(), tooltip=["step"])]
+
+
+def timeline(tl: pl.DataFrame, subgoals: pl.DataFrame, outcomes: pl.DataFrame, confidence: bool,
+             step: int | None = None) -> alt.LayerChart | alt.VConcatChart:
+    """Gripper opening (mm) and closed steps, sub-goals by source, outcomes, the step cursor; with
     ``confidence`` (tracked hands) the keypoint confidence below. Selection ``t``: the clicked step."""
-    base = alt.Chart(tl.to_pandas())
-    opening = base.mark_line(color="#4c78a8").encode(
-        x=alt.X("step:Q", title="step"), y=alt.Y("gripper_opening_mm:Q", title="gripper opening (mm)"),
-        tooltip=["step", "time_s", "gripper_opening_mm", "gripper_closed"])
-    closed = base.transform_filter("datum.gripper_closed").mark_tick(color="#e45756", thickness=2).encode(
-        x="step:Q", y=alt.value(4), tooltip=[alt.Tooltip("step:Q", title="closed at step")])
+    x = alt.X("step:Q", title="step", scale=alt.Scale(domain=[0, max(tl.height - 1, 1)], nice=False))
+    base = alt.Chart(tl.with_columns(pl.lit("gripper opening").alias("what")).to_pandas())
+    opening = base.mark_line().encode(
+        x=x, y=alt.Y("gripper_opening_mm:Q", title="gripper opening (mm)", axis=alt.Axis(titleLimit=400)),
+        color=_marks(), tooltip=["step", "time_s", "gripper_opening_mm", "gripper_closed"])
+    closed = base.transform_filter("datum.gripper_closed").transform_calculate(what="'gripper closed'").mark_tick(
+        thickness=3, size=10).encode(x="step:Q", y=alt.value(4), color=_marks(),
+                                     tooltip=[alt.Tooltip("step:Q", title="closed at step")])
     pick = alt.selection_point(name="t", fields=["step"], nearest=True, on="click")
     targets = base.mark_point(opacity=0).encode(x="step:Q", y="gripper_opening_mm:Q").add_params(pick)
     layers: list[alt.Chart] = [opening, closed, targets]
     if subgoals.height:
-        sg = alt.Chart(subgoals.select("step", "label", "source").to_pandas())
-        layers.append(sg.mark_rule(strokeWidth=2).encode(
-            x="step:Q", color=alt.Color("source:N", title="sub-goal source"), tooltip=["label", "source", "step"]))
+        sg = subgoals.select("step", "label", "source", pl.format("sub-goal ({})", "source").alias("what"))
+        layers.append(alt.Chart(sg.to_pandas()).mark_rule(strokeWidth=2).encode(
+            x="step:Q", color=_marks(), tooltip=["label", "source", "step"]))
     if outcomes.height:
-        oc = outcomes.select("step", "label", "success", "failure_reason").to_pandas()
-        layers.append(alt.Chart(oc).mark_point(size=120, filled=True).encode(
-            x="step:Q", y=alt.value(12),
-            shape=alt.Shape("success:N", title="step outcome"),
-            fill=alt.Fill("success:N", scale=alt.Scale(domain=[True, False], range=["#54a24b", "#e45756"]),
-                          legend=None),
-            tooltip=["label", "success", "failure_reason", "step"]))
-    top = alt.layer(*layers).properties(height=180).resolve_scale(color="independent", shape="independent")
+        oc = outcomes.select("step", "label", "success", "failure_reason",
+                             pl.when(pl.col("success")).then(pl.lit("step succeeded")).otherwise(pl.lit("step failed"))
+                             .alias("what"))
+        layers.append(alt.Chart(oc.to_pandas()).mark_point(size=120, filled=True, shape="diamond").encode(
+            x="step:Q", y=alt.value(14), color=_marks(), tooltip=["label", "success", "failure_reason", "step"]))
+    top = alt.layer(*layers, *cursor(step)).properties(height=200)
     if not (confidence and tl.height):
         return top
-    conf = base.mark_line(color="#72b7b2").encode(
-        x=alt.X("step:Q", title="step"),
-        y=alt.Y("min_keypoint_confidence:Q", title="keypoint confidence (0–1, min of 4)", scale=alt.Scale(domain=[0, 1])),
+    conf = alt.Chart(tl.to_pandas()).mark_line(color="#72b7b2").encode(
+        x=x, y=alt.Y("min_keypoint_confidence:Q", title="keypoint confidence (0–1, min of 4)",
+                     scale=alt.Scale(domain=[0, 1]), axis=alt.Axis(titleLimit=400)),
         tooltip=["step", "min_keypoint_confidence"])
-    return alt.vconcat(top, conf.properties(height=90))
+    return alt.vconcat(top, alt.layer(conf, *cursor(step)).properties(height=100))
 
 
-def goal_error_over_time(df: pl.DataFrame) -> alt.LayerChart:
-    pdf = df.to_pandas()
+def goal_error_over_time(df: pl.DataFrame, num_steps: int, step: int | None = None) -> alt.LayerChart:
+    pdf = df.with_columns(pl.format("sub-goal {}", "subgoal_index").alias("sub-goal")).to_pandas()
+    x = alt.X("step:Q", title="step", scale=alt.Scale(domain=[0, max(num_steps - 1, 1)], nice=False))
     line = alt.Chart(pdf).mark_line(point=True).encode(
-        x=alt.X("step:Q", title="step"), y=alt.Y("mean_error_m:Q", title="goal error (m)"),
-        color=alt.Color("subgoal_index:N", title="sub-goal"),
+        x=x, y=alt.Y("mean_error_m:Q", title="goal error (m)"),
+        color=alt.Color("sub-goal:N", title="sampled goal, per", legend=alt.Legend(orient="right")),
         tooltip=["step", "subgoal_index", "mean_error_m", "best_component_error_m"])
     best = alt.Chart(pdf).mark_line(strokeDash=[2, 2], color="gray").encode(x="step:Q", y="best_component_error_m:Q")
-    return alt.layer(line, best).properties(height=160, title="mean keypoint error of the sampled goal; dashed: best component")
+    return alt.layer(line, best, *cursor(step)).properties(
+        height=200, title=alt.TitleParams("mean keypoint error of the sampled goal (dashed: best component)",
+                                          anchor="start", orient="top"))
+
+
+def signals(long: pl.DataFrame, num_steps: int, step: int | None = None) -> alt.FacetChart | alt.LayerChart:
+    """Per-step signals in long form (``group``, ``signal``, ``step``, ``value``), one row per group
+    (its unit in the group's name), the step cursor across all."""
+    x = alt.X("step:Q", title="step", scale=alt.Scale(domain=[0, max(num_steps - 1, 1)], nice=False))
+    lines = alt.Chart().mark_line().encode(x=x, y=alt.Y("value:Q", title=None),
+                                           color=alt.Color("signal:N", legend=alt.Legend(orient="right")),
+                                           tooltip=["group", "signal", "step", alt.Tooltip("value:Q", format=".4f")])
+    layers = [lines] + ([alt.Chart().mark_rule(color=MARKS["current step"], strokeDash=[4, 2]).encode(
+        x=alt.datum(step))] if step is not None else [])
+    return alt.layer(*layers, data=long.to_pandas()).properties(height=110).facet(
+        row=alt.Row("group:N", title=None, header=alt.Header(labelAngle=0, labelAlign="left", labelLimit=300)),
+    ).resolve_scale(y="independent", color="independent")

@@ -1,23 +1,23 @@
 """Episodes: a faceted table of the catalog, and the episode view (cameras with calibrated overlays,
-timeline, GMM predictions for rollouts, sub-goal annotation, Rerun export).
+timeline, GMM predictions for rollouts, sub-goal annotation, a second episode side by side, Rerun export).
 
-Query parameters ``?episode=<id>&step=<k>`` open an episode at a step (the failure page links here).
+Query parameters ``?episode=<id>&step=<k>&compare=<id>`` open an episode at a step, optionally with
+a second one beside it (the failure page links here); the URL follows the slider.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import tempfile
-import time
 from pathlib import Path
 
 import polars as pl
 import streamlit as st
 
-from dashboards import charts
 from dashboards.context import catalog_version, header, open_catalog, show_error, workspace
+from dashboards.episode_step import step_view
 from ghost_logs.analysis import browse
-from ghost_logs.analysis.episode_view import EpisodeView, Overlays
+from ghost_logs.analysis.episode_view import EpisodeView
 from ghost_logs.errors import GhostError
 
 FILTER_FACETS = ("task", "kind", "embodiment", "source", "status", "outcome", "variant", "policy")
@@ -62,14 +62,14 @@ def filters(values: dict[str, list[str]], lengths: tuple[int, int]) -> browse.Ep
     return flt
 
 
-def episode_list(ws) -> str | None:
-    """The table and facet counts; returns the chosen episode id."""
+def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
+    """The table and facet counts; returns the chosen episode id and the ids and labels offered."""
     version = catalog_version(ws)
     values, lengths = _facet_values(str(ws.root), version)
     if not any(values.values()):
         st.info("The catalog has no episodes yet. Record some (`ghost sim record`) or import them (`ghost ingest`), "
                 "then run `ghost index`.")
-        return None
+        return None, [], {}
     table = _table(str(ws.root), version, filters(values, lengths))
     st.subheader(f"{table.height} episodes")
     # With an episode open, the list folds away so the episode view is what the page shows first.
@@ -111,10 +111,11 @@ def episode_list(ws) -> str | None:
         else:
             st.query_params["episode"] = pick
         st.query_params.pop("step", None)
-    return pick
+        st.query_params.pop("compare", None)
+    return pick, ids, labels
 
 
-def episode_view(ws, cat, episode_id: str) -> None:
+def episode_view(ws, cat, episode_id: str, ids: list[str], labels: dict[str, str]) -> None:
     try:
         view = _view(str(ws.root), catalog_version(ws), episode_id)
     except GhostError as exc:
@@ -135,128 +136,35 @@ def episode_view(ws, cat, episode_id: str) -> None:
         st.info(f"This episode has {what}.")
     if view.num_steps == 0:
         return
-    images, plots = st.container(), st.container()
-    with plots:  # drawn first, shown below: a click on the timeline picks the step the images show
-        jump = timeline_section(view)
-    if jump is not None and jump != st.session_state.get("_jump"):
-        st.session_state["_jump"] = jump
-        st.session_state["step"] = jump
-    with images:
-        step_view(ws, view)
+    other = compare_pick(ws, episode_id, ids, labels)
+    step_view(ws, view, other, refresh=lambda: (_view.clear(), _table.clear()))
     rrd_export(view)
 
 
-def timeline_section(view: EpisodeView) -> int | None:
-    """The timeline and goal-error charts (outside the step fragment: a slider move does not redraw
-    them); returns the step of a clicked point."""
-    event = st.altair_chart(charts.timeline(view.timeline(), view.subgoals, view.outcomes,
-                                            confidence=view.row["kind"] == "human"),
-                            width="stretch", on_select="rerun", key="timeline")
-    picked = (getattr(event, "selection", None) or {}).get("t") or []
-    if view.is_rollout and view.goals.height:
-        st.subheader("Goal error over time")
-        st.altair_chart(charts.goal_error_over_time(view.goal_error_timeline()), width="stretch")
-    st.caption("click a point of the timeline to show that step")
-    return int(picked[0]["step"]) if picked and picked[0].get("step") is not None else None
-
-
-@st.fragment
-def step_view(ws, view: EpisodeView) -> None:
-    """Everything that depends on the step: moving the slider reruns only this part of the page."""
-    step = step_controls(view)
-    show_step(view, step)
-    annotation_tools(ws, view, step)
-    if st.session_state.get("playing"):  # play: advance one step per rerun of this fragment
-        time.sleep(0.1)
-        st.rerun(scope="fragment")
-
-
-def step_controls(view: EpisodeView) -> int:
-    n = view.num_steps
-    want = st.query_params.get("step")
-    if want is not None and st.session_state.get("_step_from_url") != (view.episode_id, want):
-        st.session_state["_step_from_url"] = (view.episode_id, want)  # open at the linked step once
-        st.session_state["step"] = min(max(int(want), 0), n - 1) if want.isdigit() else 0
-    if st.session_state.get("step", 0) >= n:
-        st.session_state["step"] = 0
-    c1, c2 = st.columns([6, 1])
-    with c2:
-        playing = st.toggle("play", key="playing")
-    if playing:
-        st.session_state["step"] = (st.session_state.get("step", 0) + 1) % n
-    with c1:
-        return st.slider("step", 0, max(n - 1, 1), key="step", disabled=n < 2)
-
-
-def show_step(view: EpisodeView, step: int) -> None:
-    c = st.columns(4)
-    ov = Overlays(keypoints=c[0].toggle("keypoints", True, key="ov_kp"),
-                  subgoal=c[1].toggle("next sub-goal", True, key="ov_sg"),
-                  heatmap=c[2].toggle("goal heatmaps", False, key="ov_hm"),
-                  gmm=c[3].toggle("GMM prediction", view.is_rollout, key="ov_gmm", disabled=not view.is_rollout))
+def compare_pick(ws, episode_id: str, ids: list[str], labels: dict[str, str]) -> EpisodeView | None:
+    """The second episode of the side-by-side view (``?compare=<id>`` in the URL), or None."""
+    url = st.query_params.get("compare")
+    if url != st.session_state.get("_url_compare"):
+        st.session_state["_url_compare"] = url
+        st.session_state["compare"] = url
+    options = [None, *[i for i in ids if i != episode_id]]
+    if st.session_state.get("compare") not in options:
+        options.insert(1, st.session_state["compare"])
+    pick = st.selectbox("Side by side with", options, key="compare",
+                        format_func=lambda i: "—" if i is None else labels.get(i, i))
+    if pick != url:
+        st.session_state["_url_compare"] = pick
+        if pick is None:
+            st.query_params.pop("compare", None)
+        else:
+            st.query_params["compare"] = pick
+    if pick is None:
+        return None
     try:
-        frames = view.frames(step, ov)
+        return _view(str(ws.root), catalog_version(ws), pick)
     except GhostError as exc:
         show_error(exc)
-        return
-    nxt = view.next_subgoal(step)
-    tl = view.timeline()
-    t_s = float(tl["time_s"][step]) if step < tl.height else 0.0
-    target = "none" if nxt is None else f"{nxt['label']} at step {nxt['step']} ({nxt['source']})"
-    st.caption(f"step {step} · t = {t_s:.2f} s · next sub-goal: {target} · legend: dots = keypoints (base red, "
-               "left tip green, right tip blue, centre yellow), magenta = next sub-goal, orange = sampled goal, "
-               "cyan = true goal, white rings = GMM components (size = weight)")
-    if frames:
-        for col, f in zip(st.columns(len(frames)), frames, strict=True):
-            with col:
-                st.image(f.rgb, caption=f"{f.camera} (colour)", width="stretch", output_format="JPEG")
-                if f.depth_rgb is not None:
-                    st.image(f.depth_rgb, caption=f"{f.camera} depth {f.depth_range_mm[0]}–{f.depth_range_mm[1]} mm",
-                             width="stretch", output_format="JPEG")
-                for note in f.notes:
-                    st.caption(note)
-    if view.is_rollout and view.goals.height:
-        g = view.goal_at(step)
-        if g is not None:
-            st.caption(f"goal prediction in force: made at step {g['step']} for sub-goal {g['subgoal_index']}: error "
-                       f"{_m(g['mean_error_m'])} m "
-                       f"(best component {_m(g['best_component_error_m'])} m), "
-                       f"{g['num_components']} components, weights {[round(w, 3) for w in g['weights']]}")
-
-
-def _m(x: float | None) -> str:
-    return "n/a" if x is None else f"{x:.3f}"
-
-
-def annotation_tools(ws, view: EpisodeView, step: int) -> None:
-    from ghost_logs.catalog.annotations import annotate
-    from ghost_logs.catalog.indexer import index_workspace
-
-    with st.expander("Sub-goal annotations"):
-        ann = view.subgoals.filter(pl.col("source") == "annotation").select("index", "step", "label", "origin")
-        st.dataframe(ann, hide_index=True) if ann.height else st.caption("no annotations yet")
-        label = st.text_input("label", key="ann_label", placeholder="e.g. grasp")
-        move_to = st.number_input("move to step", 0, max(view.num_steps - 1, 0), step, key="ann_move")
-        b1, b2, b3 = st.columns(3)
-        action = None
-        if b1.button(f"add at step {step}", key="ann_add"):
-            action = {"label": label}
-        if b2.button(f"move step {step} → {int(move_to)}", key="ann_mv"):
-            action = {"move_to": int(move_to), "label": label or None}
-        if b3.button(f"remove at step {step}", key="ann_rm"):
-            action = {"remove": True}
-        if action is not None:
-            try:
-                side = annotate(view.path, step, annotator="dashboard", workspace=ws, **action)
-                index_workspace(ws)  # the catalog re-reads this episode's sub-goals
-                _view.clear()
-                _table.clear()
-                st.session_state["ann_done"] = f"saved {side.name}; catalog refreshed"
-                st.rerun()
-            except GhostError as exc:
-                show_error(exc)
-        if msg := st.session_state.pop("ann_done", None):
-            st.success(msg)
+        return None
 
 
 def rrd_export(view: EpisodeView) -> None:
@@ -282,9 +190,9 @@ def main() -> None:
     header("Episodes", ws)
     cat = open_catalog(ws)
     try:
-        episode_id = episode_list(ws)
+        episode_id, ids, labels = episode_list(ws)
         if episode_id:
             st.divider()
-            episode_view(ws, cat, episode_id)
+            episode_view(ws, cat, episode_id, ids, labels)
     except GhostError as exc:
         show_error(exc)

@@ -1,5 +1,6 @@
-"""Failure analysis over rollouts: k-step success with 95% bootstrap CIs, failure reasons, goal-prediction
-errors, success against goal error, and the episodes behind every bar (opened at the failing step)."""
+"""Failure analysis over rollouts: k-step success with 95% Wilson intervals and n, failure reasons,
+goal-prediction errors, bad goal or bad execution judged against the same scene's oracle, and the
+episodes behind every bar (opened at the failing step). One colour per method (``dashboards.palette``)."""
 
 from __future__ import annotations
 
@@ -8,12 +9,14 @@ import polars as pl
 import streamlit as st
 
 from dashboards.context import catalog_version, header, open_catalog, show_error, workspace
+from dashboards.palette import method_color
+from ghost_logs.analysis import attribution as T
 from ghost_logs.analysis import stats as A
 from ghost_logs.errors import GhostError
 
 
 @st.cache_data(max_entries=4, show_spinner="computing k-step success…")
-def _tables(root: str, version: tuple[int, int], by: tuple[str, ...]) -> dict[str, pl.DataFrame]:
+def _tables(root: str, version: tuple[int, int], by: tuple[str, ...], bad_goal_m: float) -> dict[str, pl.DataFrame]:
     from dashboards.context import _catalog
 
     cat = _catalog(root)
@@ -21,21 +24,34 @@ def _tables(root: str, version: tuple[int, int], by: tuple[str, ...]) -> dict[st
         errors, table = A.goal_errors(cat), A.kstep_table(cat)
         return {"kstep": A.kstep_success(cat, by=by, table=table),
                 "reasons": A.failure_reasons(cat, by=("policy",), table=table), "errors": errors,
-                "attributed": A.success_vs_goal_error(cat, errors=errors), "table": table}
+                "attributed": T.attribute(cat, bad_goal_m, errors=errors), "table": table}
+
+
+def _method(df: pl.DataFrame, by: tuple[str, ...]) -> pl.DataFrame:
+    return df.with_columns(pl.concat_str([pl.col(c) for c in by if c != "task"], separator=" · ").alias("method"))
+
+
+def small_n_warning(n: pl.Series, what: str) -> None:
+    small = int(n.min()) if n.len() else 0
+    if n.len() and small < A.SMALL_N:
+        st.warning(f"small n: {what} rest on as few as {small} trials (< {A.SMALL_N}); the 95% Wilson intervals "
+                   "are wide — read the bounds, not the point estimate")
 
 
 def kstep_section(t: dict[str, pl.DataFrame], by: tuple[str, ...]) -> None:
-    st.subheader("k-step success (mean ± 95% bootstrap CI)")
-    ks = t["kstep"].with_columns(pl.concat_str([pl.col(c) for c in by if c != "task"], separator=" · ").alias("method"))
+    st.subheader("k-step success (95% Wilson interval, n trials)")
+    ks = _method(t["kstep"], by)
+    small_n_warning(ks["n"], "these rates")
     base = alt.Chart(ks.to_pandas()).encode(x=alt.X("k:O", title="k (task steps)"), xOffset="method:N",
-                                            color=alt.Color("method:N", title="method"))
+                                            color=method_color(), detail="method:N")
     pick = alt.selection_point(name="bar", fields=["method", "task", "k"])
-    # success falls with k: a curve per method, its points clickable, the CI as error bars
+    # success falls with k: a curve per method, its points clickable, the interval as error bars
     line = base.mark_line().encode(y=alt.Y("mean_pct:Q", title="success (%)", scale=alt.Scale(domain=[0, 100])))
     bars = base.mark_point(filled=True, size=90).encode(
         y="mean_pct:Q", opacity=alt.condition(pick, alt.value(1.0), alt.value(0.6)),
-        tooltip=["method", "task", "k", "n", "successes", alt.Tooltip("mean_pct:Q", format=".1f"),
-                 alt.Tooltip("half_width_pct:Q", format=".1f", title="± (%)")]).add_params(pick)
+        tooltip=["method", "task", "k", "n", "successes", alt.Tooltip("mean_pct:Q", format=".1f", title="success (%)"),
+                 alt.Tooltip("low_pct:Q", format=".1f", title="95% low (%)"),
+                 alt.Tooltip("high_pct:Q", format=".1f", title="95% high (%)")]).add_params(pick)
     err = base.mark_errorbar(ticks=True).encode(y=alt.Y("low_pct:Q", title="success (%)"), y2="high_pct:Q")
     chart = alt.layer(line, err, bars).properties(height=220, width=260).facet(column=alt.Column("task:N", title="task"))
     event = st.altair_chart(chart, on_select="rerun", key="kstep_chart")
@@ -45,8 +61,8 @@ def kstep_section(t: dict[str, pl.DataFrame], by: tuple[str, ...]) -> None:
         st.session_state["drill_task"] = s.get("task")
         st.session_state["drill_k"] = int(s.get("k", 1))
         st.session_state["drill_method"] = s.get("method")
-    table = ks.with_columns(pl.format("{} ± {}", pl.col("mean_pct").round(1), pl.col("half_width_pct").round(1))
-                            .alias("success (%)"))
+    table = ks.with_columns(pl.format("{} [{}, {}]", pl.col("mean_pct").round(1), pl.col("low_pct").round(1),
+                                      pl.col("high_pct").round(1)).alias("success (%)"))
     st.dataframe(table.select(*by, "k", "n", "successes", "success (%)"), hide_index=True, key="kstep_table")
 
 
@@ -57,9 +73,10 @@ def reasons_section(t: dict[str, pl.DataFrame]) -> None:
         st.caption("no failed rollouts")
         return
     st.altair_chart(alt.Chart(r.to_pandas()).mark_bar().encode(
-        x=alt.X("count:Q", title="failed rollouts"), y=alt.Y("failure_reason:N", title=None, sort="-x"),
-        color=alt.Color("policy:N", title="method"), tooltip=["policy", "failure_reason", "count"]),
-        width="stretch")
+        x=alt.X("count:Q", title="failed rollouts", axis=alt.Axis(tickMinStep=1, format="d")),
+        y=alt.Y("failure_reason:N", title=None, sort="-x", axis=alt.Axis(labelLimit=520)),
+        color=method_color(), tooltip=["policy", "failure_reason", "count"]
+    ).properties(height=40 + 28 * r["failure_reason"].n_unique()), width="stretch")
 
 
 def goal_error_section(t: dict[str, pl.DataFrame]) -> None:
@@ -72,28 +89,46 @@ def goal_error_section(t: dict[str, pl.DataFrame]) -> None:
     st.dataframe(A.goal_error_summary(e, by=("policy", "checkpoint")), hide_index=True, key="goal_summary")
     long = A.goal_errors_long(e)
     c1, c2 = st.columns(2)
-    c1.altair_chart(box_chart(A.box_stats(long, "error_m", ["run", "keypoint"]), "keypoint:N", "keypoint",
+    c1.altair_chart(box_chart(A.box_stats(long, "error_m", ["policy", "run", "keypoint"]), "keypoint:N", "keypoint",
                               "error of the sampled goal (m)"), width="stretch")
-    c2.altair_chart(box_chart(A.box_stats(e, "mean_error_m", ["run", "subgoal_index"]), "subgoal_index:O",
+    c2.altair_chart(box_chart(A.box_stats(e, "mean_error_m", ["policy", "run", "subgoal_index"]), "subgoal_index:O",
                               "sub-goal index", "goal error (m)"), width="stretch")
     shown = A.sample_rows(e)
     if shown.height < e.height:
         st.caption(f"scatter plots show a seeded sample of {shown.height} of {e.height} predictions")
-    pdf = shown.filter(pl.col("time_to_subgoal_s").is_not_nan()).to_pandas()
     c3, c4 = st.columns(2)
-    pick = alt.selection_point(name="pt", fields=["episode_id", "step"])
     with c3:
-        event = st.altair_chart(alt.Chart(pdf).mark_circle(opacity=0.6, size=40).encode(
-            x=alt.X("time_to_subgoal_s:Q", title="time to the sub-goal (s)"),
-            y=alt.Y("mean_error_m:Q", title="goal error (m)"), color=alt.Color("run:N", title="run"),
-            tooltip=["path", "step", "subgoal_index", "mean_error_m"]).add_params(pick),
-            width="stretch", on_select="rerun", key="error_scatter")
-        point_links(event)
-    c4.altair_chart(alt.Chart(shown.to_pandas()).mark_circle(opacity=0.6).encode(
-        x=alt.X("best_component_error_m:Q", title="best GMM component error (m)"),
-        y=alt.Y("chosen_component_error_m:Q", title="chosen component error (m)"),
-        color=alt.Color("run:N", title="run"), tooltip=["path", "step", "chosen_component_error_m",
-                                                        "best_component_error_m"]), width="stretch")
+        timed = shown.filter(pl.col("time_to_subgoal_s").is_not_nan())
+        if timed.height == 0:
+            st.caption("time to the sub-goal: no prediction has a gripper sub-goal of its index to time it against")
+        else:
+            point_links(st.altair_chart(scatter(timed, "time_to_subgoal_s", "time to the sub-goal (s)", "mean_error_m",
+                                                "goal error (m)"), width="stretch", on_select="rerun",
+                                        key="error_scatter"))
+    with c4:
+        point_links(st.altair_chart(chosen_vs_best(shown), width="stretch", on_select="rerun", key="chosen_scatter"))
+
+
+def scatter(df: pl.DataFrame, x: str, x_title: str, y: str, y_title: str) -> alt.Chart:
+    pick = alt.selection_point(name="pt", fields=["episode_id", "step"])
+    return alt.Chart(df.to_pandas()).mark_circle(opacity=0.6, size=40).encode(
+        x=alt.X(f"{x}:Q", title=x_title), y=alt.Y(f"{y}:Q", title=y_title), color=method_color(),
+        tooltip=["path", "step", "subgoal_index", x, y]).add_params(pick)
+
+
+def chosen_vs_best(df: pl.DataFrame) -> alt.LayerChart:
+    """Equal scales and the diagonal: far above it, π_hi knew a good goal but sampled a bad one."""
+    hi = float(max(df["chosen_component_error_m"].max() or 0, df["best_component_error_m"].max() or 0, 0.01)) * 1.05
+    scale = alt.Scale(domain=[0, hi], nice=False)
+    dots = scatter(df, "best_component_error_m", "best GMM component error (m)", "chosen_component_error_m",
+                   "chosen component error (m)").encode(x=alt.X("best_component_error_m:Q", scale=scale,
+                                                                title="best GMM component error (m)"),
+                                                        y=alt.Y("chosen_component_error_m:Q", scale=scale,
+                                                                title="chosen component error (m)"))
+    diag = alt.Chart(pl.DataFrame({"a": [0.0, hi]}).to_pandas()).mark_line(color="gray", strokeDash=[4, 4]).encode(
+        x="a:Q", y="a:Q")
+    return alt.layer(diag, dots).properties(height=320, title=alt.TitleParams(
+        "chosen against best component (dashed: equal)", anchor="start"))
 
 
 def point_links(event: object) -> None:
@@ -107,38 +142,63 @@ def point_links(event: object) -> None:
 
 
 def box_chart(stats: pl.DataFrame, x: str, x_title: str, y_title: str) -> alt.LayerChart:
-    """Boxes from precomputed quartiles (whiskers min..max), one per run side by side."""
-    base = alt.Chart(stats.to_pandas()).encode(x=alt.X(x, title=x_title), xOffset="run:N",
-                                               color=alt.Color("run:N", title="run"))
+    """Boxes from precomputed quartiles (whiskers min..max), one per run side by side, the median white."""
+    base = alt.Chart(stats.to_pandas()).encode(x=alt.X(x, title=x_title), xOffset="run:N", color=method_color())
     whisker = base.mark_rule().encode(y=alt.Y("min:Q", title=y_title), y2="max:Q")
     box = base.mark_bar(size=14).encode(y="q1:Q", y2="q3:Q", tooltip=["run", "n", "min", "q1", "median", "q3", "max"])
-    median = base.mark_tick(color="black", size=14).encode(y="median:Q")
-    return alt.layer(whisker, box, median)
+    median = base.mark_tick(color="white", size=14, thickness=2).encode(y="median:Q", tooltip=["run", "median"])
+    return alt.layer(whisker, box, median).properties(height=240)
 
 
-def attribution_section(t: dict[str, pl.DataFrame]) -> None:
-    st.subheader("Per-step success against goal error: bad goals or bad execution?")
+def attribution_section(t: dict[str, pl.DataFrame], bad_goal_m: float) -> None:
+    st.subheader("Bad goal or bad execution? (against the same scene's oracle)")
     a = t["attributed"]
     if a.height == 0:
         st.caption("no task step has both an outcome and goal predictions")
         return
+    st.caption("A failed step counts as a **bad goal** when the oracle — the same π_lo on the same scene (task, "
+               "eval seed) with the true goals — succeeded at it, as **bad execution** when the oracle failed it "
+               f"too; without an oracle, a goal more than the task's precision off is a bad goal (precision from the "
+               f"goal-noise oracle curve where one exists, else {bad_goal_m * 100:.0f} cm, set above).")
     pick = alt.selection_point(name="pt", fields=["episode_id", "step"])
-    event = st.altair_chart(alt.Chart(A.sample_rows(a).to_pandas()).mark_tick(thickness=2).encode(
+    shown = A.sample_rows(a).with_columns(pl.when(pl.col("success")).then(pl.lit("succeeded"))
+                                          .otherwise(pl.lit("failed")).alias("step outcome"))
+    dots = alt.Chart(shown.to_pandas()).mark_tick(thickness=4, size=22).encode(
         x=alt.X("goal_error_m:Q", title="mean goal error for the step (m)"),
-        y=alt.Y("success:N", title="step succeeded"), color=alt.Color("policy:N", title="method"),
-        tooltip=["path", "subgoal_index", "step", "goal_error_m", "attribution"]).add_params(pick),
-        width="stretch", on_select="rerun", key="attribution_chart")
-    point_links(event)
-    st.caption(f"a failure after a goal more than {A.BAD_GOAL_M * 100:.0f} cm off counts as a bad goal")
-    counts = a.group_by("policy", "attribution").len("steps").sort("policy", "attribution")
-    st.dataframe(counts.pivot("attribution", index="policy", values="steps").fill_null(0), hide_index=True,
-                 key="attribution")
+        y=alt.Y("step outcome:N", title=None), color=method_color(),
+        tooltip=["path", "subgoal_index", "step", "goal_error_m", "attribution", "oracle_path"]).add_params(pick)
+    rule = alt.Chart(pl.DataFrame({"m": [bad_goal_m]}).to_pandas()).mark_rule(color="#222", strokeDash=[4, 3]).encode(
+        x="m:Q", tooltip=[alt.Tooltip("m:Q", title="default bad-goal threshold (m)")])
+    point_links(st.altair_chart(alt.layer(dots, rule).properties(height=120), width="stretch", on_select="rerun",
+                                key="attribution_chart"))
+    counts = T.attribution_counts(a)
+    small_n_warning(counts["failed steps"], "these shares")
+    st.dataframe(counts, hide_index=True, key="attribution_table")
+    oracle_pairs(a)
+
+
+def oracle_pairs(a: pl.DataFrame) -> None:
+    """Every failed step with a prediction, its oracle beside it (links to both, and to both side by side)."""
+    failed = a.filter(~pl.col("success")).sort("policy", "task", "seed", "subgoal_index")
+    st.markdown(f"**Failed steps and their oracle** ({failed.height}; "
+                f"{failed['oracle_episode_id'].is_not_null().sum()} with an oracle rollout)")
+    for r in failed.head(30).iter_rows(named=True):
+        c = st.columns([3, 3, 2])
+        q = {"episode": r["episode_id"], "step": str(r["step"])}
+        c[0].page_link("pages/episodes.py", label=f"{r['policy']} {r['path']} · step {r['subgoal_index']} "
+                       f"({r['goal_error_m']:.3f} m off): {r['attribution']}", query_params=q)
+        if r["oracle_episode_id"] is None:
+            c[1].caption("no oracle rollout of this scene and π_lo")
+            continue
+        verdict = "succeeded" if r["oracle_success"] else "failed"
+        c[1].page_link("pages/episodes.py", label=f"oracle {r['oracle_path']}: {verdict}",
+                       query_params={"episode": r["oracle_episode_id"], "step": str(r["oracle_step"] or 0)})
+        c[2].page_link("pages/episodes.py", label="side by side", query_params={**q, "compare": r["oracle_episode_id"]})
 
 
 def drill_down(t: dict[str, pl.DataFrame], by: tuple[str, ...]) -> None:
     st.subheader("Episodes behind a bar")
-    table = t["table"].with_columns(pl.concat_str([pl.col(c) for c in by if c != "task"], separator=" · ")
-                                    .alias("method"))
+    table = _method(t["table"], by)
     methods, tasks = sorted(table["method"].unique().to_list()), sorted(table["task"].unique().to_list())
     ks = sorted(table["k"].unique().to_list())
     for key, options in (("drill_method", methods), ("drill_task", tasks), ("drill_k", ks)):
@@ -162,9 +222,12 @@ def main() -> None:
     ws = workspace()
     header("Failure analysis", ws)
     open_catalog(ws)  # says what is missing (workspace, catalog) and stops the page
-    by = ("policy", "checkpoint", "task") if st.toggle("split methods by checkpoint", key="by_ckpt") else ("policy", "task")
+    c1, c2 = st.columns(2)
+    by = ("policy", "checkpoint", "task") if c1.toggle("split methods by checkpoint", key="by_ckpt") else ("policy", "task")
+    bad_goal_m = c2.number_input("bad-goal threshold without an oracle (m)", 0.001, 1.0, A.BAD_GOAL_M, 0.005,
+                                 format="%.3f", key="bad_goal_m")
     try:
-        t = _tables(str(ws.root), catalog_version(ws), by)
+        t = _tables(str(ws.root), catalog_version(ws), by, float(bad_goal_m))
     except GhostError as exc:
         show_error(exc)
         return
@@ -177,5 +240,5 @@ def main() -> None:
     kstep_section(t, by)
     reasons_section(t)
     goal_error_section(t)
-    attribution_section(t)
+    attribution_section(t, float(bad_goal_m))
     drill_down(t, by)

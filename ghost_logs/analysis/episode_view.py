@@ -30,6 +30,7 @@ SAMPLED_RGB = (255, 140, 0)
 TRUE_RGB = (0, 255, 255)
 COMPONENT_RGB = (255, 255, 255)
 HEATMAP_WIDTH_PX = 128
+SOURCE_ORDER = {"gripper": 0, "annotation": 1, "true": 2}  # which sub-goal is "next" when two share a step
 
 
 @dataclass
@@ -76,7 +77,7 @@ class EpisodeView:
         self.outcomes = catalog.outcomes("episode_id = $id", params)
         self.goals = catalog.goal_predictions("episode_id = $id", params)
         self.steps = catalog.steps("episode_id = $id", params, columns=[
-            "step", "time_s", "gripper_opening_m", "gripper_closed", "keypoint_confidence"])
+            "step", "time_s", "gripper_opening_m", "gripper_closed", "keypoint_confidence", "keypoints_m", "action"])
         self.num_steps = int(self.row["num_steps"] or 0)
         self._reader = None
         self._lock = threading.Lock()  # one reader, shared by the reruns of a dashboard session
@@ -102,10 +103,44 @@ class EpisodeView:
         return out
 
     def next_subgoal(self, step: int, source: str | None = None) -> dict | None:
-        """The first sub-goal at or after ``step`` (gripper sub-goals win over annotations when both)."""
+        """The first sub-goal at or after ``step`` of ``source``; by default a gripper or annotated one
+        (gripper first at a shared step), a rollout's true sub-goal only where neither is ahead."""
         sg = self.subgoals if source is None else self.subgoals.filter(pl.col("source") == source)
-        ahead = sg.filter(pl.col("step") >= step).sort(["step", "source"])
+        rank = pl.col("source").replace_strict(SOURCE_ORDER, default=len(SOURCE_ORDER), return_dtype=pl.Int32)
+        ahead = sg.filter(pl.col("step") >= step).with_columns(rank.alias("_rank"))
+        if source is None and (ahead["_rank"] < SOURCE_ORDER["true"]).any():
+            ahead = ahead.filter(pl.col("_rank") < SOURCE_ORDER["true"])
+        ahead = ahead.sort("step", "_rank").drop("_rank")
         return ahead.row(0, named=True) if ahead.height else None
+
+    def same_subgoal_step(self, other: EpisodeView, step: int) -> int:
+        """The step of this episode that matches ``other``'s ``step`` by sub-goal: as many steps before
+        this episode's sub-goal of the same source and index as ``step`` is before ``other``'s next
+        one (clipped to the episode); ``step`` itself when either has no such sub-goal."""
+        nxt = other.next_subgoal(step)
+        if nxt is None:
+            return min(step, max(self.num_steps - 1, 0))
+        mine = self.subgoals.filter((pl.col("source") == nxt["source"]) & (pl.col("index") == nxt["index"]))
+        if mine.height == 0:
+            return min(step, max(self.num_steps - 1, 0))
+        return int(min(max(int(mine["step"][0]) - (int(nxt["step"]) - step), 0), max(self.num_steps - 1, 0)))
+
+    def signals(self) -> pl.DataFrame:
+        """Per-step signals in long form (``group`` with its unit, ``signal``, ``step``, ``value``): the
+        commanded action (position, 6D rotation, gripper) and the grasp-centre keypoint (world)."""
+        s = self.steps.select("step", "keypoints_m", "action")
+        parts = []
+        names = [("action: position (m)", ("x", "y", "z"), 0), ("action: rotation (6D, unitless)",
+                 tuple(f"r{i}" for i in range(6)), 3), ("action: gripper (m)", ("opening",), 9)]
+        for group, sigs, first in names:
+            for i, name in enumerate(sigs):
+                parts.append(s.select("step", pl.col("action").arr.get(first + i, null_on_oob=True).alias("value"))
+                             .with_columns(pl.lit(group).alias("group"), pl.lit(name).alias("signal")))
+        for i, name in enumerate(("x", "y", "z")):
+            parts.append(s.select("step", pl.col("keypoints_m").arr.get(3, null_on_oob=True).arr.get(i, null_on_oob=True)
+                                  .alias("value")).with_columns(pl.lit("grasp centre, world (m)").alias("group"),
+                                                                pl.lit(name).alias("signal")))
+        return pl.concat(parts).select("group", "signal", "step", "value").drop_nulls("value")
 
     def goal_at(self, step: int) -> dict | None:
         """The latest goal prediction made at or before ``step``."""

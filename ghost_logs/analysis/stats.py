@@ -1,8 +1,13 @@
-"""Failure analysis over rollout episodes: k-step success with bootstrap CIs, goal-prediction errors.
+"""Failure analysis over rollout episodes: k-step success with Wilson intervals, goal-prediction errors.
 
 Everything here reads the catalog through :class:`~ghost_logs.catalog.catalog.Catalog` (the
 ``episodes``, ``outcomes``, ``goal_predictions`` and ``subgoals`` tables) and returns Polars frames,
 so ``ghost report`` and the dashboard's failure-analysis page print the same numbers.
+
+Proportions (k-step success, any rate of n trials) carry a 95% **Wilson score** interval
+(:func:`wilson_ci`), which stays inside [0, 1] and keeps a real width at small n and at 0 or n
+successes (the percentile bootstrap gives 0 ± 0 for 2 failures out of 2); below
+:data:`SMALL_N` trials the pages say that the interval is wide.
 
 Conventions: success rates are percentages; an episode's *k-step success* is 1 when its first
 ``k`` task steps (outcomes with ``subgoal_index < k``) all succeeded — a step that never got an
@@ -11,7 +16,9 @@ outcome (the rollout ended first) counts as failed. Goal errors are metres.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import numpy as np
 import polars as pl
@@ -22,8 +29,46 @@ GROUP_COLUMNS = ("policy", "checkpoint", "task")
 ROLLOUTS = "kind = 'rollout' AND status = 'ok'"
 _IN_ROLLOUTS = f"episode_id IN (SELECT episode_id FROM episodes WHERE {ROLLOUTS})"
 KEYPOINT_NAMES = ("base", "left_tip", "right_tip", "center")
-# A goal this far (mean keypoint error, m) from the true sub-goal is "bad" when attributing failures.
+# A goal this far (mean keypoint error, m) from the true sub-goal is "bad" when attributing failures
+# and no oracle rollout or goal-noise curve says otherwise (ghost_logs.analysis.attribution).
 BAD_GOAL_M = 0.05
+# Fewer trials than this per group: the pages warn that the interval is wide (Wilson half-width
+# at p = 0.5 is still ~0.2 at n = 20).
+SMALL_N = 20
+
+
+@dataclass(frozen=True)
+class Proportion:
+    """``successes`` of ``n`` trials: the rate and its Wilson score interval, in percent."""
+
+    successes: int
+    n: int
+    pct: float
+    low_pct: float
+    high_pct: float
+
+    def __str__(self) -> str:
+        if self.n == 0:
+            return "– (n = 0)"
+        return f"{self.pct:.1f} [{self.low_pct:.1f}, {self.high_pct:.1f}] (n = {self.n})"
+
+
+def wilson_ci(successes: int, n: int, level: float = 0.95) -> Proportion:
+    """The Wilson score interval of ``successes`` / ``n`` (Wilson 1927):
+    ``(p + z²/2n ± z·sqrt(p(1-p)/n + z²/4n²)) / (1 + z²/n)`` with ``z`` the normal quantile at
+    ``(1 + level) / 2``. ``n = 0`` gives NaNs."""
+    if not 0 < level < 1:
+        raise ValueError(f"wilson_ci: level must be in (0, 1), got {level}")
+    if n < 0 or not 0 <= successes <= max(n, 0):
+        raise ValueError(f"wilson_ci: need 0 <= successes <= n, got {successes} of {n}")
+    if n == 0:
+        nan = float("nan")
+        return Proportion(0, 0, nan, nan, nan)
+    z = NormalDist().inv_cdf((1 + level) / 2)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return Proportion(int(successes), int(n), 100 * p, 100 * max(0.0, centre - half), 100 * min(1.0, centre + half))
 
 
 @dataclass(frozen=True)
@@ -111,22 +156,21 @@ def kstep_table(catalog: Catalog) -> pl.DataFrame:
     return pl.DataFrame(rows, schema=schema, orient="row")
 
 
-def kstep_success(catalog: Catalog, by: tuple[str, ...] = ("policy", "task"), *, n_boot: int = 2000,
-                  seed: int = 0, table: pl.DataFrame | None = None) -> pl.DataFrame:
-    """k-step success per group: ``n``, ``successes``, ``mean_pct``, ``half_width_pct``, ``low_pct``,
-    ``high_pct`` (95% percentile bootstrap, see :func:`bootstrap_ci`). ``table``: a :func:`kstep_table`."""
+def kstep_success(catalog: Catalog, by: tuple[str, ...] = ("policy", "task"), *,
+                  table: pl.DataFrame | None = None) -> pl.DataFrame:
+    """k-step success per group: ``n``, ``successes``, ``mean_pct`` and its 95% Wilson interval
+    ``low_pct`` .. ``high_pct`` (:func:`wilson_ci`). ``table``: a :func:`kstep_table`."""
     table = kstep_table(catalog) if table is None else table
     cols = [*by, "k"]
     out_schema = {**{c: pl.Utf8 for c in by}, "k": pl.Int32, "n": pl.Int64, "successes": pl.Int64,
-                  "mean_pct": pl.Float64, "half_width_pct": pl.Float64, "low_pct": pl.Float64, "high_pct": pl.Float64}
+                  "mean_pct": pl.Float64, "low_pct": pl.Float64, "high_pct": pl.Float64}
     if table.height == 0:
         return pl.DataFrame(schema=out_schema)
     rows = []
     for key, g in table.group_by(cols, maintain_order=True):
-        ci = bootstrap_ci(g["success"].to_numpy(), n_boot=n_boot, seed=seed)
-        rows.append({**dict(zip(cols, key, strict=True)), "n": ci.n, "successes": int(g["success"].sum()),
-                     "mean_pct": ci.mean_pct, "half_width_pct": ci.half_width_pct, "low_pct": ci.low_pct,
-                     "high_pct": ci.high_pct})
+        ci = wilson_ci(int(g["success"].sum()), g.height)
+        rows.append({**dict(zip(cols, key, strict=True)), "n": ci.n, "successes": ci.successes,
+                     "mean_pct": ci.pct, "low_pct": ci.low_pct, "high_pct": ci.high_pct})
     return pl.DataFrame(rows, schema=out_schema, orient="row").sort(cols)
 
 
@@ -197,31 +241,6 @@ def goal_error_summary(errors: pl.DataFrame, by: tuple[str, ...] = ("policy", "c
         pl.col("chosen_component_error_m").mean().alias("chosen_component_error_m"),
         pl.col("best_component_error_m").mean().alias("best_component_error_m"),
     ).sort(list(by))
-
-
-def success_vs_goal_error(catalog: Catalog, bad_goal_m: float = BAD_GOAL_M, *,
-                          errors: pl.DataFrame | None = None) -> pl.DataFrame:
-    """One row per (rollout, task step) that has both an outcome and goal predictions: ``success``,
-    ``goal_error_m`` (mean over that step's predictions), and ``attribution``: ``success``,
-    ``bad goal`` (failed after a goal worse than ``bad_goal_m``) or ``bad execution``.
-    ``errors``: a :func:`goal_errors` already computed."""
-    errors = goal_errors(catalog) if errors is None else errors
-    outs = catalog.outcomes(_IN_ROLLOUTS, columns=["episode_id", "subgoal_index", "step", "success"])
-    schema = {"episode_id": pl.Utf8, "path": pl.Utf8, **{c: pl.Utf8 for c in GROUP_COLUMNS},
-              "subgoal_index": pl.Int32, "step": pl.Int32, "success": pl.Boolean, "goal_error_m": pl.Float64,
-              "attribution": pl.Utf8}
-    if errors.height == 0 or outs.height == 0:
-        return pl.DataFrame(schema=schema)
-    per_step = errors.group_by(["episode_id", "path", *GROUP_COLUMNS, "subgoal_index"]).agg(
-        pl.col("mean_error_m").mean().alias("goal_error_m"))
-    outs = outs.unique(["episode_id", "subgoal_index"], keep="first", maintain_order=True)
-    df = per_step.join(outs, on=["episode_id", "subgoal_index"], how="inner")
-    df = df.with_columns(
-        pl.when(pl.col("success")).then(pl.lit("success"))
-        .when(pl.col("goal_error_m") > bad_goal_m).then(pl.lit("bad goal"))
-        .otherwise(pl.lit("bad execution")).alias("attribution")
-    )
-    return df.select(list(schema)).cast(schema).sort(["episode_id", "subgoal_index"])  # type: ignore[arg-type]
 
 
 def box_stats(df: pl.DataFrame, value: str, by: list[str]) -> pl.DataFrame:

@@ -19,6 +19,7 @@ import numpy as np
 import polars as pl
 
 from ghost_logs.catalog.annotations import read_annotations
+from ghost_logs.catalog.derived_subgoals import trajectory_subgoal_rows, true_subgoal_rows
 from ghost_logs.catalog.metadata import episode_overrides
 from ghost_logs.errors import GhostError
 from ghost_logs.log.records import EpisodeRecord
@@ -200,8 +201,12 @@ def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
         subgoal_rows = _subgoal_rows(st, eid, file_subgoals, traj, t0)
     except GhostError as exc:
         return invalid_rows(st, str(exc), now, episode_id=eid)
+    if rec.info.kind == "rollout" and not any(r["source"] == "gripper" for r in subgoal_rows):
+        subgoal_rows = trajectory_subgoal_rows(eid, traj, t0) + subgoal_rows  # the runner records none
     outcome_rows = _outcome_rows(eid, outcomes, t0)
     goal_rows = _goal_rows(eid, goals, subgoal_rows, t0)
+    if rec.info.kind == "rollout":  # after _goal_rows: a prediction is never scored against its own target
+        subgoal_rows += true_subgoal_rows(eid, goals, traj, t0)
     status, reason = ("ok", "") if rec.status == "complete" else (
         "incomplete", f"{st.path}: the record says '{rec.status}' (recovered from an unclosed recording)")
     row = _base_row(st, now)

@@ -11,7 +11,7 @@ index on 10^7 step rows would slow every insert. Units are in the column names;
 
 from __future__ import annotations
 
-SCHEMA_VERSION = 6  # 2: cameras.parent_frame / T_parent_optical; 3: steps in generation files; 4: unclosed recordings are incomplete rows; 5: goal_predictions.chosen_component_error_m; 6: findings, episode_quality
+SCHEMA_VERSION = 7  # 2: cameras.parent_frame / T_parent_optical; 3: steps in generation files; 4: unclosed recordings are incomplete rows; 5: goal_predictions.chosen_component_error_m; 6: findings, episode_quality; 7: rollouts' derived sub-goals (gripper from the trajectory, true from goal predictions)
 
 # `ghost doctor`'s findings (no image checks) and the quality score, filled by `ghost index`.
 DOCTOR_TABLES = ("findings", "episode_quality")
@@ -89,8 +89,8 @@ DDL: dict[str, str] = {
     "subgoals": """
         CREATE TABLE subgoals (
             episode_id VARCHAR NOT NULL,
-            source VARCHAR NOT NULL,           -- gripper | annotation
-            origin VARCHAR NOT NULL,           -- file | sidecar (where the sub-goal was read from)
+            source VARCHAR NOT NULL,           -- gripper | annotation | true (a rollout's scored targets)
+            origin VARCHAR NOT NULL,           -- file | sidecar | trajectory | goal_predictions (where it came from)
             "index" INTEGER NOT NULL,          -- 0-based order within (episode, source)
             step INTEGER NOT NULL,
             log_time_ns BIGINT,

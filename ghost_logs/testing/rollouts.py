@@ -13,7 +13,10 @@ reports built on them need no change for real rollouts. What each one holds is d
 - every ``predict_every`` steps a prediction of the current sub-goal: the sampled goal is the true
   one shifted by ``goal_offset_m`` along world x (so every keypoint's error is exactly
   ``goal_offset_m``); components: the sampled goal (weight 0.6), the true goal (0.3) and one
-  10 cm off in z (0.1) — so the chosen component's error is ``goal_offset_m`` and the best one's 0.
+  10 cm off in z (0.1) — so the chosen component's error is ``goal_offset_m`` and the best one's 0;
+  ``with_goals=False`` logs none (a method without π_hi: the oracle, DP);
+- no ``/subgoals`` records unless ``with_subgoals`` (the real runner writes none: the catalog
+  derives a rollout's sub-goals from its gripper command and its goal predictions).
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ from ghost_logs.log.records import (
     SubGoal,
 )
 from ghost_logs.log.writer import EpisodeWriter
-from ghost_logs.testing.episodes import default_cameras, synthetic_trajectory
+from ghost_logs.testing.episodes import OPEN_M, default_cameras, synthetic_trajectory
 
 LABELS = ("grasp", "release", "final")
 WEIGHTS = (0.6, 0.3, 0.1)
@@ -61,7 +64,8 @@ class RolloutSpec:
     num_steps: int = 24
     predict_every: int = 4
     with_depth: bool = True
-    with_subgoals: bool = True
+    with_subgoals: bool = False
+    with_goals: bool = True
     wrist_camera: bool = False
     width: int = 32
     height: int = 24
@@ -130,10 +134,11 @@ def write_synthetic_rollout(path: str | Path, spec: RolloutSpec | None = None, *
                 if c.has_depth:
                     depth[c.name] = np.full((c.height, c.width), 600 + 5 * k, np.uint16)
             action = np.concatenate([pos[min(k + 1, n - 1)], rotation_6d_from_matrix(R_DOWN), [opening[k]]])
-            w.write_step(keypoints=kps[k], gripper_opening_m=float(opening[k]), color=color, depth_mm=depth,
-                         action=action, ee_pose=T)
+            # closed = the commanded state, as the simulator logs it (the fingers stop at the object's width)
+            w.write_step(keypoints=kps[k], gripper_opening_m=float(opening[k]), gripper_closed=bool(opening[k] < OPEN_M),
+                         color=color, depth_mm=depth, action=action, ee_pose=T)
             current = next((i for i, s in enumerate(subgoal_steps) if s >= k), len(subgoal_steps) - 1)
-            if k % spec.predict_every == 0:
+            if spec.with_goals and k % spec.predict_every == 0:
                 w.write_goal_prediction(_prediction(k, current, kps[subgoal_steps[current]], spec))
             if k in subgoal_steps:
                 i = subgoal_steps.index(k)

@@ -4,6 +4,7 @@ and goal predictions, an episode without depth, one without sub-goals, a file de
 from __future__ import annotations
 
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -14,11 +15,21 @@ from ghost_logs.workspace import Workspace
 
 TELEOP_TASKS = ("mug-in-bin", "plate-on-table", "plate-in-bin")
 NUM_TELEOP, NUM_HUMAN = 3, 2
-SPECS = default_rollout_specs(good="ghost", bad="dp")
+LO = "lo=run-lo@200"  # the π_lo checkpoint GHOST and its oracle share (the runner's `role=run@step` form)
+SPECS = [replace(s, checkpoint=f"hi=run-hi@200,{LO}") if s.policy == "ghost" else s
+         for s in default_rollout_specs(good="ghost", bad="dp")]
+# The oracle (π_lo with the true goals, no predictions) on the scenes of GHOST's failures: it fails
+# the first one too (so GHOST's failure there is bad execution) and succeeds on the second (bad goal).
+ORACLE_SPECS = [
+    RolloutSpec(policy="oracle", checkpoint=LO, task=g.task, seed=g.seed, with_goals=False, failure_reason="mug dropped",
+                steps_completed=1 if g.task == "mug-in-bin" else 2)
+    for g in SPECS if g.policy == "ghost" and not g.success
+]
 EXTRA_SPECS = [  # the bad-input cases, one rollout each
     RolloutSpec(policy="oracle", checkpoint="", task="mug-in-bin", seed=900, with_depth=False, wrist_camera=True,
                 goal_offset_m=0.0),
-    RolloutSpec(policy="oracle", checkpoint="", task="mug-in-bin", seed=901, with_subgoals=False),
+    RolloutSpec(policy="oracle", checkpoint="", task="mug-in-bin", seed=901, with_subgoals=True),  # file sub-goals
+    *ORACLE_SPECS,
 ]
 
 

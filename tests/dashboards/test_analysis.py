@@ -1,14 +1,15 @@
-"""Failure analysis numbers against the rollout specs they were written from, and the bootstrap CI
-against a direct computation."""
+"""Failure analysis numbers against the rollout specs they were written from, the bootstrap CI
+against a direct computation, the Wilson interval against scipy's."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from ghost_logs.analysis import attribution as T
 from ghost_logs.analysis import stats as A
 from ghost_logs.catalog.catalog import Catalog
-from tests.dashboards.conftest import EXTRA_SPECS, SPECS
+from tests.dashboards.conftest import EXTRA_SPECS, ORACLE_SPECS, SPECS
 
 
 def direct_bootstrap(x: np.ndarray, n_boot: int, seed: int) -> tuple[float, float]:
@@ -45,9 +46,21 @@ def test_bootstrap_ci_width_follows_the_binomial_standard_error():
     assert np.isnan(A.bootstrap_ci([]).mean_pct)
 
 
+@pytest.mark.parametrize("k,n", [(0, 2), (2, 2), (1, 3), (7, 20), (0, 1), (51, 60)])
+def test_wilson_interval_matches_scipy(k, n):
+    from scipy.stats import binomtest
+
+    want = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    got = A.wilson_ci(k, n)
+    assert (got.low_pct, got.high_pct) == pytest.approx((100 * want.low, 100 * want.high), abs=1e-9)
+    assert got.pct == pytest.approx(100 * k / n) and got.n == n
+    assert str(A.wilson_ci(0, 2)).endswith("(n = 2)") and A.wilson_ci(0, 2).high_pct > 50  # 0 of 2 is no certainty
+    assert np.isnan(A.wilson_ci(0, 0).pct)
+
+
 def test_kstep_success_counts_match_the_specs(template_ws):
     with Catalog(template_ws) as cat:
-        table = A.kstep_success(cat, by=("policy", "task"), n_boot=200)
+        table = A.kstep_success(cat, by=("policy", "task"))
     specs = SPECS + EXTRA_SPECS
     groups = {(s.policy, s.task) for s in specs}
     assert set(zip(table["policy"], table["task"], strict=True)) == groups
@@ -76,7 +89,6 @@ def test_failure_reasons_and_the_episodes_behind_a_bar(template_ws):
 def test_goal_errors_are_the_specs_offsets(template_ws):
     with Catalog(template_ws) as cat:
         errors = A.goal_errors(cat)
-        attributed = A.success_vs_goal_error(cat)
     offsets = {s.policy: s.goal_offset_m for s in SPECS}
     for policy, off in offsets.items():
         e = errors.filter(policy=policy)
@@ -86,19 +98,53 @@ def test_goal_errors_are_the_specs_offsets(template_ws):
         assert np.allclose(e["best_component_error_m"].to_numpy(), 0.0, atol=1e-6)
     long = A.goal_errors_long(errors)
     assert long.height == 4 * errors.height and set(long["keypoint"]) == set(A.KEYPOINT_NAMES)
+
+
+def test_attribution_puts_the_same_scenes_oracle_first(template_ws):
+    """GHOST's failures have the oracle (same task, seed and π_lo) beside them: where the oracle
+    failed too it is bad execution, where it succeeded a bad goal — whatever the 1 cm error says.
+    DP has no oracle: its 8 cm goals exceed the 5 cm default; with a 10 cm threshold they do not."""
+    with Catalog(template_ws) as cat:
+        attributed = T.attribute(cat)
+        loose = T.attribute(cat, bad_goal_m=0.10)
     failed = attributed.filter(~attributed["success"])
-    assert set(failed.filter(policy="dp")["attribution"]) == {"bad goal"}        # 8 cm goals
-    assert set(failed.filter(policy="ghost")["attribution"]) == {"bad execution"}  # 1 cm goals
+    oracles = {(o.task, o.seed): o for o in ORACLE_SPECS}
+    ghost = failed.filter(policy="ghost")
+    assert ghost.height == len(oracles)
+    for r in ghost.iter_rows(named=True):
+        o = oracles[(r["task"], r["seed"])]
+        assert r["oracle_path"].endswith(f"rollout-oracle-{o.task}-{o.seed}.mcap")
+        assert r["oracle_success"] == o.kstep_success(r["subgoal_index"] + 1)
+        assert r["attribution"] == ("bad goal" if r["oracle_success"] else "bad execution")
+    assert set(ghost["attribution"]) == {"bad goal", "bad execution"}  # one of each in the fixture
+    dp = failed.filter(policy="dp")
+    assert dp["oracle_path"].null_count() == dp.height and set(dp["attribution"]) == {"bad goal"}
+    assert set(dp["precision_source"]) == {"default"} and set(dp["precision_m"]) == {A.BAD_GOAL_M}
+    assert set(loose.filter(policy="dp", success=False)["attribution"]) == {"bad execution"}
+    counts = T.attribution_counts(attributed).filter(policy="ghost").row(0, named=True)
+    assert (counts["failed steps"], counts["bad goal"], counts["with oracle"]) == (2, 1, 2)
+    assert counts["bad goal % [95% Wilson]"] == "50 [9, 91]"  # Wilson 1 of 2: 9.5 %..90.5 %
+
+
+def test_required_precision_reads_the_goal_noise_curve():
+    import polars as pl
+
+    curve = pl.DataFrame({"task": ["t"] * 4 + ["u"], "lo": ["a"] * 4 + ["a"],
+                          "goal_noise_m": [0.0, 0.01, 0.02, 0.04, 0.0], "pct": [80.0, 72.0, 60.0, 20.0, 50.0]})
+    got = T.required_precision(curve, keep=0.8)
+    assert got.to_dicts() == [{"task": "t", "lo": "a", "precision_m": 0.01}]  # 72 >= 0.8 * 80 > 60; u: no noise
+    assert T.checkpoint_roles("hi=a@2,lo=b@3") == {"hi": "a@2", "lo": "b@3"} and T.checkpoint_roles("run-x/7") == {}
 
 
 def test_time_to_subgoal_is_the_subgoal_step_minus_the_prediction_step(template_ws):
+    """Rollout files record no sub-goals (but 901's): the catalog derives the gripper ones from the
+    recorded gripper state, at the spec's grasp and release steps, and never twice."""
     with Catalog(template_ws) as cat:
         errors = A.goal_errors(cat)
-    with_sg = errors.filter(errors["policy"] != "oracle")
+        sg = cat.subgoals("source = 'gripper'", columns=["episode_id", "index", "origin"])
     grasp_step, release_step = 10, 20  # synthetic_trajectory's transitions for 24 steps
     want = [((grasp_step if i == 0 else release_step) - s) / 15.0
-            for s, i in zip(with_sg["step"], with_sg["subgoal_index"], strict=True)]
-    assert np.allclose(with_sg["time_to_subgoal_s"].to_numpy(), want)
-    no_sg = errors.filter(errors["policy"] == "oracle")
-    without = no_sg.filter(no_sg["path"].str.contains("oracle-mug-in-bin-901"))  # written with_subgoals=False
-    assert without.height and np.isnan(without["time_to_subgoal_s"].to_numpy()).all()
+            for s, i in zip(errors["step"], errors["subgoal_index"], strict=True)]
+    assert errors.height and np.allclose(errors["time_to_subgoal_s"].to_numpy(), want)
+    assert sg.unique(["episode_id", "index"]).height == sg.height
+    assert set(sg["origin"]) == {"trajectory", "file"}

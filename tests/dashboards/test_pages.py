@@ -12,7 +12,7 @@ from streamlit.testing.v1 import AppTest
 import dashboards
 from ghost_logs.catalog.catalog import Catalog
 from ghost_logs.catalog.splits import load_split
-from tests.dashboards.conftest import EXTRA_SPECS, NUM_HUMAN, NUM_TELEOP, SPECS
+from tests.dashboards.conftest import EXTRA_SPECS, NUM_HUMAN, NUM_TELEOP, ORACLE_SPECS, SPECS
 
 APP = str(Path(dashboards.__file__).with_name("app.py"))
 NUM_ROLLOUTS = len(SPECS) + len(EXTRA_SPECS)
@@ -80,13 +80,14 @@ def test_episode_view_of_a_rollout_opens_at_the_linked_step(monkeypatch, ws):
     assert not at.exception
 
 
-def test_episode_without_depth_or_subgoals_says_so(monkeypatch, ws):
+def test_episode_without_depth_or_predictions_says_so(monkeypatch, ws):
     at = run_page(monkeypatch, ws, episode=episode_id(ws, "oracle-mug-in-bin-900"))
     assert "This episode has no depth stream on any camera." in texts(at.info)
     assert len(at.image) == 3  # left, right and the wrist camera, colour only
-    at = run_page(monkeypatch, ws, episode=episode_id(ws, "oracle-mug-in-bin-901"))
-    assert "This episode has no sub-goals (neither from the gripper nor annotated)." in texts(at.info)
-    assert "next sub-goal: none" in " ".join(texts(at.caption))
+    # a rollout of a method without predictions: sub-goals still (from its gripper), no GMM to draw
+    at = run_page(monkeypatch, ws, episode=episode_id(ws, "oracle-mug-in-bin-102"), step="3")
+    assert "next sub-goal: grasp at step 10 (gripper)" in " ".join(texts(at.caption))
+    assert at.toggle(key="ov_gmm").disabled and not at.toggle(key="ov_hm").disabled
 
 
 def test_deleted_file_missing_workspace_empty_and_unindexed(monkeypatch, ws, empty_ws, tmp_path):
@@ -160,7 +161,7 @@ def test_failure_analysis_numbers(monkeypatch, ws):
     for row in table.iter_rows(named=True):
         mine = [s for s in specs if (s.policy, s.task) == (row["policy"], row["task"])]
         want = 100 * sum(s.kstep_success(row["k"]) for s in mine) / len(mine)
-        assert row["success (%)"].split(" ± ")[0] == f"{round(want, 1)}", row
+        assert row["success (%)"].split(" [")[0] == f"{round(want, 1)}", row
     summary = pl.from_pandas(next(d.value for d in at.dataframe if "median_error_m" in d.value.columns))
     for s in SPECS:
         assert summary.filter(policy=s.policy)["median_error_m"][0] == pytest.approx(s.goal_offset_m)
@@ -168,6 +169,13 @@ def test_failure_analysis_numbers(monkeypatch, ws):
                                      and "bad goal" in d.value.columns))
     dp_failures = sum(1 for s in SPECS if s.policy == "dp" and not s.success)
     assert attributed.filter(policy="dp")["bad goal"][0] == dp_failures
+    ghost = attributed.filter(policy="ghost").row(0, named=True)  # one oracle failed too, one succeeded
+    assert (ghost["bad goal"], ghost["bad execution"], ghost["with oracle"]) == (1, 1, len(ORACLE_SPECS))
+    assert any("small n" in w for w in texts(at.warning))
+    links = [e.proto for e in at.get("page_link")]
+    pairs = [p for p in links if p.label == "side by side"]
+    oracles = {episode_id(ws, f"rollout-oracle-{o.task}-{o.seed}") for o in ORACLE_SPECS}
+    assert {p.query_string.split("compare=")[1] for p in pairs} == oracles
 
 
 def test_failure_drill_down_links_to_the_failing_step(monkeypatch, ws):
@@ -179,6 +187,7 @@ def test_failure_drill_down_links_to_the_failing_step(monkeypatch, ws):
     assert f"{n} failed rollouts of dp on mug-in-bin at k = 1" in texts(at.caption)
     links = [e for e in at.main if type(e).__name__ == "UnknownElement" and e.type == "page_link"] or \
         at.get("page_link")
+    links = [link for link in links if " — step " in link.proto.label]  # the drill-down's own
     assert len(links) == n
     assert "step 10 missed grasp" in links[0].proto.label
     assert not at.exception

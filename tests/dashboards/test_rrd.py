@@ -29,7 +29,7 @@ def rows_per_entity(rrd: Path) -> dict[str, int]:
 
 
 def test_rollout_rrd_has_gmm_components_goals_and_annotations(tmp_path):
-    spec = RolloutSpec(num_steps=24, predict_every=4, goal_offset_m=0.02)
+    spec = RolloutSpec(num_steps=24, predict_every=4, goal_offset_m=0.02, with_subgoals=True)  # the file's own
     ep = write_synthetic_rollout(tmp_path / "rollout.mcap", spec)
     annotate(ep, 3, "touch")
     annotate(ep, 7, "lift")
