@@ -11,6 +11,12 @@ MARKS = {"gripper opening": "#4c78a8", "gripper closed": "#e45756", "sub-goal (g
          "step failed": "#d62728", "current step": "#222222"}
 
 
+def fit_x(chart: alt.TopLevelMixin) -> alt.TopLevelMixin:
+    """Stretch to the container's width, but keep ``height`` the plot's own: Streamlit's default
+    ("fit", padding included) squeezes the plot to what a legend and axes leave of the height."""
+    return chart.properties(autosize=alt.AutoSizeParams(type="fit-x", contains="padding"))
+
+
 def _marks(field: str = "what") -> alt.Color:
     return alt.Color(f"{field}:N", title=None, scale=alt.Scale(domain=list(MARKS), range=list(MARKS.values())),
                      legend=alt.Legend(orient="bottom", columns=4, labelLimit=220, symbolType="square"))
@@ -29,12 +35,14 @@ def count_bars(df: pl.DataFrame, column: str, title: str | None = None) -> alt.C
     ).properties(height=60 + 26 * max(df.height, 1))
 
 
-def cursor(step: int | None) -> list[alt.Chart]:
-    """The current step as a dark rule (none when ``step`` is None)."""
+def cursor(step: int | None, legend: bool = False) -> list[alt.Chart]:
+    """The current step as a dark dashed rule (none when ``step`` is None); ``legend``: an entry in
+    the timeline's marks legend (other charts colour by their own field, so a fixed colour there)."""
     if step is None:
         return []
-    return [alt.Chart(pl.DataFrame({"step": [step], "what": ["current step"]}).to_pandas()).mark_rule(
-        strokeWidth=2, strokeDash=[4, 2]).encode(x="step:Q", color=_marks(), tooltip=["step"])]
+    rule = alt.Chart(pl.DataFrame({"step": [step], "what": ["current step"]}).to_pandas()).mark_rule(
+        strokeWidth=2, strokeDash=[4, 2], color=MARKS["current step"])
+    return [rule.encode(x="step:Q", tooltip=["step"], **({"color": _marks()} if legend else {}))]
 
 
 def timeline(tl: pl.DataFrame, subgoals: pl.DataFrame, outcomes: pl.DataFrame, confidence: bool,
@@ -62,14 +70,14 @@ def timeline(tl: pl.DataFrame, subgoals: pl.DataFrame, outcomes: pl.DataFrame, c
                              .alias("what"))
         layers.append(alt.Chart(oc.to_pandas()).mark_point(size=120, filled=True, shape="diamond").encode(
             x="step:Q", y=alt.value(14), color=_marks(), tooltip=["label", "success", "failure_reason", "step"]))
-    top = alt.layer(*layers, *cursor(step)).properties(height=200)
+    top = alt.layer(*layers, *cursor(step, legend=True)).properties(height=180)
     if not (confidence and tl.height):
-        return top
+        return fit_x(top)
     conf = alt.Chart(tl.to_pandas()).mark_line(color="#72b7b2").encode(
         x=x, y=alt.Y("min_keypoint_confidence:Q", title="keypoint confidence (0–1, min of 4)",
                      scale=alt.Scale(domain=[0, 1]), axis=alt.Axis(titleLimit=400)),
         tooltip=["step", "min_keypoint_confidence"])
-    return alt.vconcat(top, alt.layer(conf, *cursor(step)).properties(height=100))
+    return alt.vconcat(top, alt.layer(conf, *cursor(step)).properties(height=90))
 
 
 def goal_error_over_time(df: pl.DataFrame, num_steps: int, step: int | None = None) -> alt.LayerChart:
@@ -77,11 +85,11 @@ def goal_error_over_time(df: pl.DataFrame, num_steps: int, step: int | None = No
     x = alt.X("step:Q", title="step", scale=alt.Scale(domain=[0, max(num_steps - 1, 1)], nice=False))
     line = alt.Chart(pdf).mark_line(point=True).encode(
         x=x, y=alt.Y("mean_error_m:Q", title="goal error (m)"),
-        color=alt.Color("sub-goal:N", title="sampled goal, per", legend=alt.Legend(orient="right")),
+        color=alt.Color("sub-goal:N", title="sampled goal for", legend=alt.Legend(orient="right")),
         tooltip=["step", "subgoal_index", "mean_error_m", "best_component_error_m"])
     best = alt.Chart(pdf).mark_line(strokeDash=[2, 2], color="gray").encode(x="step:Q", y="best_component_error_m:Q")
-    return alt.layer(line, best, *cursor(step)).properties(
-        height=200, title=alt.TitleParams("mean keypoint error of the sampled goal (dashed: best component)",
+    return fit_x(alt.layer(line, best, *cursor(step))).properties(
+        height=180, title=alt.TitleParams("mean keypoint error of the sampled goal (dashed: best component)",
                                           anchor="start", orient="top"))
 
 

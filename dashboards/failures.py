@@ -4,10 +4,13 @@ episodes behind every bar (opened at the failing step). One colour per method (`
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import altair as alt
 import polars as pl
 import streamlit as st
 
+from dashboards.charts import fit_x
 from dashboards.context import catalog_version, header, open_catalog, show_error, workspace
 from dashboards.palette import method_color
 from ghost_logs.analysis import attribution as T
@@ -72,11 +75,11 @@ def reasons_section(t: dict[str, pl.DataFrame]) -> None:
     if r.height == 0:
         st.caption("no failed rollouts")
         return
-    st.altair_chart(alt.Chart(r.to_pandas()).mark_bar().encode(
+    st.altair_chart(fit_x(alt.Chart(r.to_pandas()).mark_bar().encode(
         x=alt.X("count:Q", title="failed rollouts", axis=alt.Axis(tickMinStep=1, format="d")),
         y=alt.Y("failure_reason:N", title=None, sort="-x", axis=alt.Axis(labelLimit=520)),
         color=method_color(), tooltip=["policy", "failure_reason", "count"]
-    ).properties(height=40 + 28 * r["failure_reason"].n_unique()), width="stretch")
+    ).properties(height=28 * r["failure_reason"].n_unique())), width="stretch")
 
 
 def goal_error_section(t: dict[str, pl.DataFrame]) -> None:
@@ -90,7 +93,7 @@ def goal_error_section(t: dict[str, pl.DataFrame]) -> None:
     long = A.goal_errors_long(e)
     c1, c2 = st.columns(2)
     c1.altair_chart(box_chart(A.box_stats(long, "error_m", ["policy", "run", "keypoint"]), "keypoint:N", "keypoint",
-                              "error of the sampled goal (m)"), width="stretch")
+                              "sampled-goal error (m)"), width="stretch")
     c2.altair_chart(box_chart(A.box_stats(e, "mean_error_m", ["policy", "run", "subgoal_index"]), "subgoal_index:O",
                               "sub-goal index", "goal error (m)"), width="stretch")
     shown = A.sample_rows(e)
@@ -102,11 +105,12 @@ def goal_error_section(t: dict[str, pl.DataFrame]) -> None:
         if timed.height == 0:
             st.caption("time to the sub-goal: no prediction has a gripper sub-goal of its index to time it against")
         else:
-            point_links(st.altair_chart(scatter(timed, "time_to_subgoal_s", "time to the sub-goal (s)", "mean_error_m",
-                                                "goal error (m)"), width="stretch", on_select="rerun",
+            point_links(st.altair_chart(fit_x(scatter(timed, "time_to_subgoal_s", "time to the sub-goal (s)",
+                                                      "mean_error_m", "goal error (m)").properties(height=300)),
+                                        width="stretch", on_select="rerun",
                                         key="error_scatter"))
     with c4:
-        point_links(st.altair_chart(chosen_vs_best(shown), width="stretch", on_select="rerun", key="chosen_scatter"))
+        point_links(st.altair_chart(chosen_vs_best(shown), width="content", on_select="rerun", key="chosen_scatter"))
 
 
 def scatter(df: pl.DataFrame, x: str, x_title: str, y: str, y_title: str) -> alt.Chart:
@@ -127,8 +131,8 @@ def chosen_vs_best(df: pl.DataFrame) -> alt.LayerChart:
                                                                 title="chosen component error (m)"))
     diag = alt.Chart(pl.DataFrame({"a": [0.0, hi]}).to_pandas()).mark_line(color="gray", strokeDash=[4, 4]).encode(
         x="a:Q", y="a:Q")
-    return alt.layer(diag, dots).properties(height=320, title=alt.TitleParams(
-        "chosen against best component (dashed: equal)", anchor="start"))
+    return alt.layer(diag, dots).properties(width=300, height=300, title=alt.TitleParams(
+        "chosen vs best component (dashed: equal)", anchor="start"))
 
 
 def point_links(event: object) -> None:
@@ -142,12 +146,12 @@ def point_links(event: object) -> None:
 
 
 def box_chart(stats: pl.DataFrame, x: str, x_title: str, y_title: str) -> alt.LayerChart:
-    """Boxes from precomputed quartiles (whiskers min..max), one per run side by side, the median white."""
+    """Boxes from precomputed quartiles (whiskers min..max), one per run side by side, the median a dark tick."""
     base = alt.Chart(stats.to_pandas()).encode(x=alt.X(x, title=x_title), xOffset="run:N", color=method_color())
     whisker = base.mark_rule().encode(y=alt.Y("min:Q", title=y_title), y2="max:Q")
     box = base.mark_bar(size=14).encode(y="q1:Q", y2="q3:Q", tooltip=["run", "n", "min", "q1", "median", "q3", "max"])
-    median = base.mark_tick(color="white", size=14, thickness=2).encode(y="median:Q", tooltip=["run", "median"])
-    return alt.layer(whisker, box, median).properties(height=240)
+    median = base.mark_tick(color="#222", size=14, thickness=2).encode(y="median:Q", tooltip=["run", "median"])
+    return fit_x(alt.layer(whisker, box, median).properties(height=220))
 
 
 def attribution_section(t: dict[str, pl.DataFrame], bad_goal_m: float) -> None:
@@ -169,7 +173,7 @@ def attribution_section(t: dict[str, pl.DataFrame], bad_goal_m: float) -> None:
         tooltip=["path", "subgoal_index", "step", "goal_error_m", "attribution", "oracle_path"]).add_params(pick)
     rule = alt.Chart(pl.DataFrame({"m": [bad_goal_m]}).to_pandas()).mark_rule(color="#222", strokeDash=[4, 3]).encode(
         x="m:Q", tooltip=[alt.Tooltip("m:Q", title="default bad-goal threshold (m)")])
-    point_links(st.altair_chart(alt.layer(dots, rule).properties(height=120), width="stretch", on_select="rerun",
+    point_links(st.altair_chart(fit_x(alt.layer(dots, rule).properties(height=90)), width="stretch", on_select="rerun",
                                 key="attribution_chart"))
     counts = T.attribution_counts(a)
     small_n_warning(counts["failed steps"], "these shares")
@@ -183,15 +187,15 @@ def oracle_pairs(a: pl.DataFrame) -> None:
     st.markdown(f"**Failed steps and their oracle** ({failed.height}; "
                 f"{failed['oracle_episode_id'].is_not_null().sum()} with an oracle rollout)")
     for r in failed.head(30).iter_rows(named=True):
-        c = st.columns([3, 3, 2])
+        c = st.columns([5, 4, 2])
         q = {"episode": r["episode_id"], "step": str(r["step"])}
-        c[0].page_link("pages/episodes.py", label=f"{r['policy']} {r['path']} · step {r['subgoal_index']} "
+        c[0].page_link("pages/episodes.py", label=f"{Path(r['path']).name} · task step {r['subgoal_index']} "
                        f"({r['goal_error_m']:.3f} m off): {r['attribution']}", query_params=q)
         if r["oracle_episode_id"] is None:
             c[1].caption("no oracle rollout of this scene and π_lo")
             continue
         verdict = "succeeded" if r["oracle_success"] else "failed"
-        c[1].page_link("pages/episodes.py", label=f"oracle {r['oracle_path']}: {verdict}",
+        c[1].page_link("pages/episodes.py", label=f"oracle {Path(r['oracle_path']).name}: {verdict}",
                        query_params={"episode": r["oracle_episode_id"], "step": str(r["oracle_step"] or 0)})
         c[2].page_link("pages/episodes.py", label="side by side", query_params={**q, "compare": r["oracle_episode_id"]})
 
