@@ -1,9 +1,9 @@
 """The episode view's step fragment: slider and playback, the URL's step, every camera at the step
 (and a second episode beside it), the timeline and signals with the step cursor, annotations.
 
-Moving the slider reruns only this fragment. The URL follows it (``?episode=<id>&step=<k>``, one
-browser-history entry per step, so Back/Forward walk the steps); a step typed or linked into the
-URL, or a click on a timeline, moves the slider.
+Moving the slider reruns only this fragment. The slider is bound to the URL's ``step``
+(``?episode=<id>&step=<k>``; Streamlit drops it at step 0), so the URL follows it, and a step typed
+or linked into the URL moves it, as does a click on a timeline.
 """
 
 from __future__ import annotations
@@ -21,14 +21,6 @@ LEGEND = ("dots = keypoints (base red, left tip green, right tip blue, centre ye
           "orange = sampled goal, cyan = true goal, white rings = GMM components (size = weight)")
 
 
-def _url_step(view: EpisodeView) -> None:
-    """A step from the URL (a link, a reload, Back/Forward) moves the slider, once per value."""
-    want = st.query_params.get("step")
-    if want is not None and st.session_state.get("_step_from_url") != (view.episode_id, want):
-        st.session_state["_step_from_url"] = (view.episode_id, want)
-        st.session_state["step"] = min(max(int(want), 0), view.num_steps - 1) if want.isdigit() else 0
-
-
 def _clicked_step() -> None:
     """A point clicked on a timeline (its selection, kept under the chart's key) moves the slider."""
     for key in ("timeline", "goal_timeline"):
@@ -41,7 +33,6 @@ def _clicked_step() -> None:
 
 def step_controls(view: EpisodeView) -> int:
     n = view.num_steps
-    _url_step(view)
     _clicked_step()
     if st.session_state.get("step", 0) >= n:
         st.session_state["step"] = 0
@@ -51,11 +42,9 @@ def step_controls(view: EpisodeView) -> int:
     if playing:
         st.session_state["step"] = (st.session_state.get("step", 0) + 1) % n
     with c1:
-        step = st.slider("step", 0, max(n - 1, 1), key="step", disabled=n < 2)
-    if st.query_params.get("step") != str(step):  # the URL follows the slider
-        st.session_state["_step_from_url"] = (view.episode_id, str(step))
-        st.query_params["step"] = str(step)
-    return step
+        # bound to the URL's ``step``: the browser updates the URL as the slider moves (one history
+        # entry per move), and a linked, reloaded or Back-navigated URL sets the slider
+        return st.slider("step", 0, max(n - 1, 1), key="step", disabled=n < 2, bind="query-params")
 
 
 def overlay_toggles(view: EpisodeView) -> Overlays:

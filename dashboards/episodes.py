@@ -14,6 +14,7 @@ from pathlib import Path
 import polars as pl
 import streamlit as st
 
+from dashboards import shortcuts
 from dashboards.context import catalog_version, header, open_catalog, show_error, workspace
 from dashboards.episode_step import step_view
 from ghost_logs.analysis import browse
@@ -110,7 +111,7 @@ def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
             st.query_params.pop("episode", None)
         else:
             st.query_params["episode"] = pick
-        st.query_params.pop("step", None)
+        st.session_state["step"] = 0  # a new episode opens at its start (the slider owns the URL's step)
         st.query_params.pop("compare", None)
     return pick, ids, labels
 
@@ -137,6 +138,7 @@ def episode_view(ws, cat, episode_id: str, ids: list[str], labels: dict[str, str
     if view.num_steps == 0:
         return
     other = compare_pick(ws, episode_id, ids, labels)
+    shortcuts.install()
     step_view(ws, view, other, refresh=lambda: (_view.clear(), _table.clear()))
     rrd_export(view)
 

@@ -1,21 +1,24 @@
 """A real browser on the served dashboard: Debian's chromium, headless, driven by playwright.
 
 Every page is opened, left to render, checked for the numbers it must show and for any exception
-(Streamlit's exception box or a JavaScript page error), and screenshotted under the test's tmp
-folder. Without chromium the test skips (``.ci/run`` installs it, and sets GHOST_REQUIRE_BROWSER=1
-so that there it fails instead).
+(Streamlit's exception box or a JavaScript page error), and screenshotted under
+``$GHOST_TEST_ARTIFACTS/browser`` (else the test's tmp folder). Then what only a browser shows: the
+step cursor on the timeline, the URL following the slider (→ key) and Back returning to the step,
+the failure page's oracle pairs opening both episodes side by side. Without chromium the test
+skips (``.ci/run`` installs it, and sets GHOST_REQUIRE_BROWSER=1 so that there it fails instead).
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+from pathlib import Path
 
 import polars as pl
 import pytest
 
 from ghost_logs.catalog.catalog import Catalog
-from tests.dashboards.conftest import EXTRA_SPECS, NUM_HUMAN, NUM_TELEOP, SPECS
+from tests.dashboards.conftest import EXTRA_SPECS, NUM_HUMAN, NUM_TELEOP, ORACLE_SPECS, SPECS
 from tests.dashboards.server import dashboard
 
 CHROMIUM = "/usr/bin/chromium"
@@ -23,6 +26,17 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
          "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 NUM_ROLLOUTS = len(SPECS) + len(EXTRA_SPECS)
 NUM_FILES = NUM_TELEOP + NUM_HUMAN + NUM_ROLLOUTS + 1
+IDLE = ("() => !document.querySelector(\"[data-testid='stStatusWidget']\")"  # Streamlit done running,
+        " && !document.querySelector(\"[data-testid='stSkeleton']\")")     # and every element drawn
+
+
+def _artifacts(tmp_path) -> Path:
+    root = os.environ.get("GHOST_TEST_ARTIFACTS")
+    out = (Path(root) / "browser") if root else tmp_path / "screenshots"
+    out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("*.png"):
+        old.unlink()
+    return out
 
 
 def _browser_or_skip() -> str:
@@ -52,8 +66,7 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
         ("failures", "failures", ["rollouts", str(NUM_ROLLOUTS), "k-step success", "Goal-prediction error"]),
         ("runs", "runs", ["No training runs in the catalog yet"]),
     ]
-    shots = tmp_path / "screenshots"
-    shots.mkdir()
+    shots = _artifacts(tmp_path)
     with dashboard(template_ws, log=tmp_path / "server.log") as (_, port), sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=executable, args=FLAGS, headless=True)
         try:
@@ -65,14 +78,15 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
                 page.wait_for_selector("[data-testid='stMain']", timeout=60_000)
                 for text in expected:
                     page.get_by_text(text, exact=False).first.wait_for(timeout=60_000)
-                page.wait_for_function(  # Streamlit is done when its "running" status widget is gone
-                    "() => !document.querySelector(\"[data-testid='stStatusWidget']\")", timeout=60_000)
+                page.wait_for_function(IDLE, timeout=90_000)
                 page.screenshot(path=str(shots / f"{name}.png"), full_page=True)
                 body = page.inner_text("body")
                 missing = [t for t in expected if t not in body]
                 assert not missing, f"{name}: {missing} not on the page"
                 exceptions = page.locator("[data-testid='stException']")
                 assert exceptions.count() == 0, f"{name}: {exceptions.first.inner_text()}"
+            url_cursor_and_back(page, port, rollout, shots)
+            oracle_side_by_side(page, port, shots)
             # click-through: the first failing rollout behind the default bar opens at its failing step
             page.goto(f"http://127.0.0.1:{port}/failures", wait_until="domcontentloaded", timeout=60_000)
             link = page.get_by_role("link", name="step 10 missed grasp").first
@@ -89,4 +103,34 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
             assert not js_errors, js_errors
         finally:
             browser.close()
-    assert sorted(p.name for p in shots.iterdir()) == sorted([f"{n}.png" for n, _, _ in pages] + ["click-through.png"])
+    assert sorted(p.name for p in shots.iterdir()) == sorted([f"{n}.png" for n, _, _ in pages] + [
+        "click-through.png", "step-6.png", "side-by-side.png"])
+
+
+def url_cursor_and_back(page, port: int, rollout: str, shots: Path) -> None:
+    """The timeline's legend names the step cursor; → moves the slider and the URL with it; Back returns."""
+    page.goto(f"http://127.0.0.1:{port}/?episode={rollout}&step=5", wait_until="domcontentloaded", timeout=60_000)
+    page.get_by_text("step 5 · t = 0.33 s").first.wait_for(timeout=60_000)
+    page.wait_for_function(IDLE, timeout=90_000)
+    assert page.locator("svg text", has_text="current step").count() >= 1  # the cursor's legend entry
+    page.locator("body").press("ArrowRight")  # the page's shortcut: → is one step
+    page.get_by_text("step 6 · t = 0.40 s").first.wait_for(timeout=60_000)
+    page.wait_for_function("() => location.search.includes('step=6')", timeout=30_000)
+    page.wait_for_function(IDLE, timeout=90_000)
+    page.screenshot(path=str(shots / "step-6.png"), full_page=True)
+    page.go_back()
+    page.wait_for_function("() => location.search.includes('step=5')", timeout=30_000)
+    page.get_by_text("step 5 · t = 0.33 s").first.wait_for(timeout=60_000)
+
+
+def oracle_side_by_side(page, port: int, shots: Path) -> None:
+    """Each GHOST failure is listed with the same scene's oracle; 'side by side' opens both."""
+    page.goto(f"http://127.0.0.1:{port}/failures", wait_until="domcontentloaded", timeout=60_000)
+    page.get_by_text(f"{len(ORACLE_SPECS)} with an oracle rollout").first.wait_for(timeout=60_000)
+    o = ORACLE_SPECS[0]
+    page.get_by_role("link", name=f"oracle rollout-oracle-{o.task}-{o.seed}.mcap").first.wait_for(timeout=60_000)
+    page.get_by_role("link", name="side by side").first.click()
+    page.get_by_text(f"oracle · rollout-oracle-{o.task}-{o.seed}.mcap · step").first.wait_for(timeout=60_000)
+    page.get_by_text(f"ghost · rollout-ghost-{o.task}-{o.seed}.mcap · step").first.wait_for(timeout=60_000)
+    page.wait_for_function(IDLE, timeout=90_000)
+    page.screenshot(path=str(shots / "side-by-side.png"), full_page=True)
