@@ -126,16 +126,21 @@ def rollout_episodes(catalog: Catalog) -> pl.DataFrame:
 
 def kstep_table(catalog: Catalog) -> pl.DataFrame:
     """One row per (rollout episode, k): ``success`` (bool) of the first k task steps, and the
-    ``failing_step`` (episode step of the first failed outcome, else the last step) to open."""
+    ``failing_step`` to open: where the first failed task step was tried (the gripper sub-goal of its
+    label, e.g. the close of a failed grasp, at or before the failed outcome — a runner logs failed
+    outcomes when the rollout ends), else that outcome's step, else the last step."""
     eps = rollout_episodes(catalog)
     schema = {"episode_id": pl.Utf8, "path": pl.Utf8, **{c: pl.Utf8 for c in GROUP_COLUMNS}, "k": pl.Int32,
               "success": pl.Boolean, "failing_step": pl.Int32, "failure_reason": pl.Utf8}
     if eps.height == 0:
         return pl.DataFrame(schema=schema)
-    outs = catalog.outcomes(_IN_ROLLOUTS, columns=["episode_id", "subgoal_index", "step", "success", "failure_reason"])
+    outs = catalog.outcomes(_IN_ROLLOUTS, columns=["episode_id", "subgoal_index", "step", "success", "failure_reason",
+                                                   "label"])
+    attempts = _gripper_attempts(catalog)
     by_ep: dict[str, dict[int, tuple[bool, int, str]]] = {}
     for r in outs.iter_rows(named=True):  # the first outcome of a task step decides it
-        by_ep.setdefault(r["episode_id"], {}).setdefault(r["subgoal_index"], (r["success"], r["step"],
+        step = r["step"] if r["success"] else _attempt_step(attempts.get(r["episode_id"], []), r["label"], r["step"])
+        by_ep.setdefault(r["episode_id"], {}).setdefault(r["subgoal_index"], (r["success"], step,
                                                                                r["failure_reason"]))
     rows = []
     for e in eps.iter_rows(named=True):
@@ -154,6 +159,22 @@ def kstep_table(catalog: Catalog) -> pl.DataFrame:
                          "failing_step": None if ok_so_far else fail_step,
                          "failure_reason": "" if ok_so_far else reason})
     return pl.DataFrame(rows, schema=schema, orient="row")
+
+
+def _gripper_attempts(catalog: Catalog) -> dict[str, list[tuple[int, str]]]:
+    """(step, label) of every rollout's gripper sub-goals, in step order."""
+    sg = catalog.subgoals(f"source = 'gripper' AND {_IN_ROLLOUTS}", columns=["episode_id", "step", "label"])
+    out: dict[str, list[tuple[int, str]]] = {}
+    for r in sg.sort("episode_id", "step").iter_rows(named=True):
+        out.setdefault(r["episode_id"], []).append((int(r["step"]), r["label"]))
+    return out
+
+
+def _attempt_step(attempts: list[tuple[int, str]], label: str, outcome_step: int) -> int:
+    """Where a failed task step was tried: the last gripper sub-goal of its label (a failed grasp: the
+    gripper's close) at or before the outcome, which a runner logs when the rollout ends."""
+    tried = [s for s, lab in attempts if lab == label and s <= outcome_step]
+    return tried[-1] if tried else outcome_step
 
 
 def kstep_success(catalog: Catalog, by: tuple[str, ...] = ("policy", "task"), *,

@@ -70,7 +70,7 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
     with dashboard(template_ws, log=tmp_path / "server.log") as (_, port), sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=executable, args=FLAGS, headless=True)
         try:
-            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            page = browser.new_page(viewport={"width": 1400, "height": 2400})  # the page scrolls inside: tall shots
             js_errors: list[str] = []
             page.on("pageerror", lambda exc: js_errors.append(str(exc)))
             for name, path, expected in pages:
