@@ -130,8 +130,9 @@ def bench_pages(ws: Path, repeats: int, steps: int) -> None:
     # so this script is the fragment's call on the cached episode view).
     fragment = AppTest.from_string(
         "from dashboards.context import catalog_version, workspace\n"
-        "from dashboards.episodes import _view, step_view\n"
-        f"ws = workspace()\nstep_view(ws, _view(str(ws.root), catalog_version(ws), {rollout!r}))\n",
+        "from dashboards.episode_step import step_view\n"
+        "from dashboards.episodes import _view\n"
+        f"ws = workspace()\nstep_view(ws, _view(str(ws.root), catalog_version(ws), {rollout!r}), None, lambda: None)\n",
         default_timeout=120)
     whole = _fresh_app(app, episode=rollout, step="0")
     for name, at in (("step fragment rerun", fragment), ("whole page rerun (upper bound)", whole)):

@@ -35,14 +35,37 @@ def count_bars(df: pl.DataFrame, column: str, title: str | None = None) -> alt.C
     ).properties(height=60 + 26 * max(df.height, 1))
 
 
+CURSOR = "cursor_step"  # the Vega parameter that places the cursor: a slider move changes only it
+
+
 def cursor(step: int | None, legend: bool = False) -> list[alt.Chart]:
-    """The current step as a dark dashed rule (none when ``step`` is None); ``legend``: an entry in
-    the timeline's marks legend (other charts colour by their own field, so a fixed colour there)."""
+    """The current step as a dark dashed rule at the value of parameter :data:`CURSOR` (none when
+    ``step`` is None); ``legend``: an entry in the timeline's marks legend (other charts colour by
+    their own field, so a fixed colour there)."""
     if step is None:
         return []
-    rule = alt.Chart(pl.DataFrame({"step": [step], "what": ["current step"]}).to_pandas()).mark_rule(
-        strokeWidth=2, strokeDash=[4, 2], color=MARKS["current step"])
-    return [rule.encode(x="step:Q", tooltip=["step"], **({"color": _marks()} if legend else {}))]
+    rule = alt.Chart(pl.DataFrame({"what": ["current step"]}).to_pandas()).transform_calculate(
+        step=CURSOR).mark_rule(strokeWidth=2, strokeDash=[4, 2], color=MARKS["current step"])
+    return [rule.encode(x="step:Q", tooltip=["step:Q"], **({"color": _marks()} if legend else {}))
+            .add_params(alt.param(name=CURSOR, value=step))]
+
+
+def at_step(spec: dict, step: int) -> dict:
+    """A chart's Vega-Lite dict with the cursor moved to ``step`` (no rebuild, no re-validation)."""
+    import copy
+
+    out = copy.deepcopy(spec)
+    stack = [out]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, dict):
+            for p in node.get("params", []) if isinstance(node.get("params"), list) else []:
+                if isinstance(p, dict) and p.get("name") == CURSOR:
+                    p["value"] = step
+            stack.extend(v for k, v in node.items() if k not in ("datasets", "data"))
+        elif isinstance(node, list):
+            stack.extend(node)
+    return out
 
 
 def timeline(tl: pl.DataFrame, subgoals: pl.DataFrame, outcomes: pl.DataFrame, confidence: bool,
@@ -100,8 +123,9 @@ def signals(long: pl.DataFrame, num_steps: int, step: int | None = None) -> alt.
     lines = alt.Chart().mark_line().encode(x=x, y=alt.Y("value:Q", title=None),
                                            color=alt.Color("signal:N", legend=alt.Legend(orient="right")),
                                            tooltip=["group", "signal", "step", alt.Tooltip("value:Q", format=".4f")])
-    layers = [lines] + ([alt.Chart().mark_rule(color=MARKS["current step"], strokeDash=[4, 2]).encode(
-        x=alt.datum(step))] if step is not None else [])
-    return alt.layer(*layers, data=long.to_pandas()).properties(height=110).facet(
+    layers = [lines] + ([alt.Chart().transform_aggregate(n="count()", groupby=["group"]).transform_calculate(step=CURSOR).mark_rule(
+        color=MARKS["current step"], strokeDash=[4, 2]).encode(x="step:Q")] if step is not None else [])
+    chart = alt.layer(*layers, data=long.to_pandas()).properties(height=110).facet(
         row=alt.Row("group:N", title=None, header=alt.Header(labelAngle=0, labelAlign="left", labelLimit=300)),
     ).resolve_scale(y="independent", color="independent")
+    return chart.add_params(alt.param(name=CURSOR, value=step)) if step is not None else chart

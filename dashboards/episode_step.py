@@ -93,18 +93,30 @@ def _m(x: float | None) -> str:
     return "n/a" if x is None else f"{x:.3f}"
 
 
+def _spec(view: EpisodeView, name: str, build) -> dict:  # noqa: ANN001 - build: () -> alt chart
+    """The chart's Vega-Lite dict, built once per episode view (Altair's build and validation cost
+    tens of ms a chart); a slider move only moves its cursor (:func:`charts.at_step`)."""
+    specs = view.__dict__.setdefault("_chart_specs", {})
+    if name not in specs:
+        specs[name] = build().to_dict()
+    return specs[name]
+
+
 def plots(view: EpisodeView, step: int) -> None:
     """Timeline, goal error and signals, each with the step cursor; a click picks the step."""
-    st.altair_chart(charts.timeline(view.timeline(), view.subgoals, view.outcomes,
-                                    confidence=view.row["kind"] == "human", step=step),
-                    width="stretch", on_select="rerun", key="timeline")
+    tl = _spec(view, "timeline", lambda: charts.timeline(view.timeline(), view.subgoals, view.outcomes,
+                                                        confidence=view.row["kind"] == "human", step=0))
+    st.vega_lite_chart(charts.at_step(tl, step), width="stretch", on_select="rerun", key="timeline")
     st.caption("click a point of the timeline to show that step")
     if view.is_rollout and view.goals.height:
-        st.altair_chart(charts.goal_error_over_time(view.goal_error_timeline(), view.num_steps, step), width="stretch")
-    with st.expander("signals: commanded action and grasp-centre position"):
+        ge = _spec(view, "goal_error", lambda: charts.goal_error_over_time(view.goal_error_timeline(),
+                                                                           view.num_steps, 0))
+        st.vega_lite_chart(charts.at_step(ge, step), width="stretch")
+    if st.toggle("signals: commanded action and grasp-centre position", key="show_signals"):
         sig = view.signals()
         if sig.height:
-            st.altair_chart(charts.signals(sig, view.num_steps, step), width="stretch")
+            spec = _spec(view, "signals", lambda: charts.signals(sig, view.num_steps, 0))
+            st.vega_lite_chart(charts.at_step(spec, step), width="stretch")
         else:
             st.caption("no action or keypoints logged")
 

@@ -32,7 +32,9 @@ SCRIPT = """<script>
   doc.addEventListener('keydown', (e) => {
     const t = e.target;
     if (e.altKey || e.ctrlKey || e.metaKey) return;
-    if (t && (t.tagName === 'INPUT' || t.tagName === 'TEXTAREA' || t.isContentEditable)) return;
+    const typing = t && ((t.tagName === 'INPUT' && !['checkbox', 'radio'].includes(t.type))
+                         || t.tagName === 'TEXTAREA' || t.isContentEditable);
+    if (typing) return;
     if (e.key === ' ') {
       const play = [...doc.querySelectorAll('label')].find(l => (l.innerText || '').trim() === 'play');
       if (play) { e.preventDefault(); play.click(); }
