@@ -1,4 +1,4 @@
-"""Runs: config, split and loss curves of training runs, side by side."""
+"""Runs: config (and what differs between the chosen runs), split, curves and final values of training runs."""
 
 from __future__ import annotations
 
@@ -29,11 +29,18 @@ def main() -> None:
     chosen = st.multiselect("compare runs", runs["run_id"].to_list(), default=runs["run_id"].to_list()[:3], key="runs")
     if not chosen:
         return
+    configs = {}
     for col, rid in zip(st.columns(len(chosen)), chosen, strict=True):
         row = runs.filter(runs["run_id"] == rid).row(0, named=True)
+        configs[rid] = browse.run_config(row)
         with col:
             st.markdown(f"**{rid}** · {row['method'] or '?'} · split `{row['split'] or '?'}` · {row['status'] or ''}")
-            st.json(browse.run_config(row), expanded=False)
+            st.json(configs[rid], expanded=False)
+    if len(chosen) > 1:
+        diff = browse.config_diff(configs)
+        st.markdown(f"**config differences** ({diff.height} keys differ)")
+        if diff.height:
+            st.dataframe(diff, hide_index=True, key="config_diff")
     evals = browse.run_evaluations([runs.filter(runs["run_id"] == rid).row(0, named=True) for rid in chosen])
     if evals.height:
         st.markdown("**offline evaluations** (`ghost eval-actions`: metres and degrees, beside holding still)")
@@ -45,7 +52,10 @@ def main() -> None:
     for problem in metrics["problem"].drop_nulls().unique().to_list():
         st.warning(problem)
     data = metrics.drop_nulls("value")
-    chart = alt.Chart(data.to_pandas()).mark_line().encode(
+    st.markdown("**final values** (last logged step of each metric)")
+    st.dataframe(browse.final_values(data), hide_index=True, key="final_values")
+    # points on the lines: a validation metric logged every few hundred steps shows as its points
+    chart = alt.Chart(data.to_pandas()).mark_line(point=True).encode(
         x=alt.X("step:Q", title="training step"), y=alt.Y("value:Q", title="value (loss: unitless)"),
         color=alt.Color("run_id:N", title="run"), tooltip=["run_id", "metric", "step", "value"],
     ).properties(height=200).facet(facet=alt.Facet("metric:N", title=None), columns=2).resolve_scale(y="independent")

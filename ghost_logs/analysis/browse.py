@@ -207,3 +207,35 @@ def run_metrics(workspace: str | os.PathLike[str] | Workspace, run_ids: Sequence
         parts.append(long.with_columns(pl.lit(rid).alias("run_id"), pl.lit(None, pl.Utf8).alias("problem"))
                      .select(list(schema)).cast(schema))  # type: ignore[arg-type]
     return pl.concat(parts) if parts else pl.DataFrame(schema=schema)
+
+
+def _flat(value: Any, prefix: str = "") -> dict[str, Any]:
+    """``{"a.b": 1}`` of ``{"a": {"b": 1}}``; lists and scalars are leaves."""
+    if isinstance(value, dict) and value:
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            out.update(_flat(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: value}
+
+
+def config_diff(configs: Mapping[str, Mapping[str, Any]]) -> pl.DataFrame:
+    """The config keys (dotted paths) whose values differ between runs: ``key`` and one text column
+    per run (``–`` where a run lacks the key), sorted by key. Nothing differs: no rows."""
+    import json
+
+    flat = {rid: _flat(dict(cfg)) for rid, cfg in configs.items()}
+    keys = sorted(set().union(*(f.keys() for f in flat.values()))) if flat else []
+    rows = []
+    for key in keys:
+        cells = {rid: (json.dumps(f[key], sort_keys=True, default=str) if key in f else "–") for rid, f in flat.items()}
+        if len(set(cells.values())) > 1:
+            rows.append({"key": key, **cells})
+    return pl.DataFrame(rows, schema={"key": pl.Utf8, **{rid: pl.Utf8 for rid in flat}}, orient="row")
+
+
+def final_values(metrics: pl.DataFrame) -> pl.DataFrame:
+    """Per run and metric of :func:`run_metrics`: the last logged ``step`` and its ``value``."""
+    m = metrics.drop_nulls("value")
+    return m.sort("step").group_by("run_id", "metric", maintain_order=True).last().select(
+        "run_id", "metric", "step", "value").sort("metric", "run_id")

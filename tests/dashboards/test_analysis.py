@@ -148,3 +148,20 @@ def test_time_to_subgoal_is_the_subgoal_step_minus_the_prediction_step(template_
     assert errors.height and np.allclose(errors["time_to_subgoal_s"].to_numpy(), want)
     assert sg.unique(["episode_id", "index"]).height == sg.height
     assert set(sg["origin"]) == {"trajectory", "file"}
+
+
+def test_config_diff_lists_only_what_differs_and_final_values_are_the_last_step():
+    import polars as pl
+
+    from ghost_logs.analysis import browse
+
+    a = {"model": {"lr": 0.001, "layers": 2}, "split": "s", "only_a": True}
+    b = {"model": {"lr": 0.0003, "layers": 2}, "split": "s"}
+    diff = browse.config_diff({"a": a, "b": b})
+    assert diff.to_dicts() == [{"key": "model.lr", "a": "0.001", "b": "0.0003"},
+                               {"key": "only_a", "a": "true", "b": "–"}]
+    assert browse.config_diff({"a": a, "b": dict(a)}).height == 0
+    m = pl.DataFrame({"run_id": ["a", "a", "a", "b"], "metric": ["loss", "loss", "val", "loss"],
+                      "step": [2, 10, 5, 3], "value": [1.0, 0.5, 0.7, None]})
+    assert browse.final_values(m).to_dicts() == [{"run_id": "a", "metric": "loss", "step": 10, "value": 0.5},
+                                                 {"run_id": "a", "metric": "val", "step": 5, "value": 0.7}]

@@ -249,6 +249,13 @@ def test_runs_page_empty_and_with_runs(monkeypatch, empty_ws, tmp_path):
     expected = {(c, int(s), float(v)) for c in numeric for s, v in zip(metrics["step"], metrics[c], strict=True)
                 if v is not None}
     assert {(r["metric"], r["step"], r["value"]) for r in rows} == expected and "loss" in numeric
+    diff = pl.from_pandas(next(d.value for d in at.dataframe if "key" in d.value.columns))
+    assert "status" in diff["key"].to_list()  # finished vs paused, read from the two run folders
+    assert dict(zip(diff["key"], diff[done.name], strict=True))["status"] == '"finished"'
+    final = pl.from_pandas(next(d.value for d in at.dataframe if set(d.value.columns) == {"run_id", "metric", "step",
+                                                                                          "value"}))
+    last = metrics.sort("step").tail(1)
+    assert final.filter(run_id=done.name, metric="loss")["step"].to_list() == [int(last["step"][0])]
 
 
 def test_human_demo_shows_annotated_subgoals_and_confidence(monkeypatch, ws):
