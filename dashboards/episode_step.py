@@ -179,6 +179,7 @@ def step_view(ws, view: EpisodeView, other: EpisodeView | None, refresh) -> None
     plots(view, step)
     annotation_tools(ws, view, step, refresh)
     if st.session_state.get("playing"):  # play at the recording's rate: one step per 1/fps, decode included
+        view.prefetch([(step + i) % view.num_steps for i in (1, 2, 3)], ov)  # decoded while this one shows
         fps = float(view.row["fps"] or 15.0)
         time.sleep(max(0.0, 1.0 / fps - (time.monotonic() - started)))
         st.rerun(scope="fragment")

@@ -165,3 +165,12 @@ def test_config_diff_lists_only_what_differs_and_final_values_are_the_last_step(
                       "step": [2, 10, 5, 3], "value": [1.0, 0.5, 0.7, None]})
     assert browse.final_values(m).to_dicts() == [{"run_id": "a", "metric": "loss", "step": 10, "value": 0.5},
                                                  {"run_id": "a", "metric": "val", "step": 5, "value": 0.7}]
+
+
+def test_a_failed_step_opens_where_its_gripper_tried_it():
+    from ghost_logs.analysis.stats import _attempt_step
+
+    attempts = [(10, "grasp"), (14, "release"), (17, "grasp"), (23, "final")]
+    assert _attempt_step(attempts, "grasp", 23) == 17  # the last close before the runner's end-of-rollout outcome
+    assert _attempt_step(attempts, "grasp", 12) == 10
+    assert _attempt_step(attempts, "place", 23) == 23  # no sub-goal of that label: the outcome's own step
