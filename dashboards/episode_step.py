@@ -176,7 +176,10 @@ def step_view(ws, view: EpisodeView, other: EpisodeView | None, refresh) -> None
             compare(view, other, step, ov)
     else:
         show_step(view, step, ov)
-    plots(view, step)
+    if st.session_state.get("playing"):  # a chart re-embedded per step costs the browser more than the images
+        st.caption("charts pause while playing; pause to see them at the current step")
+    else:
+        plots(view, step)
     annotation_tools(ws, view, step, refresh)
     if st.session_state.get("playing"):  # play at the recording's rate: one step per 1/fps, decode included
         view.prefetch([(step + i) % view.num_steps for i in (1, 2, 3)], ov)  # decoded while this one shows
