@@ -70,7 +70,7 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
     with dashboard(template_ws, log=tmp_path / "server.log") as (_, port), sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=executable, args=FLAGS, headless=True)
         try:
-            page = browser.new_page(viewport={"width": 1400, "height": 2400})  # the page scrolls inside: tall shots
+            page = browser.new_page(viewport={"width": 1400, "height": 1000})
             js_errors: list[str] = []
             page.on("pageerror", lambda exc: js_errors.append(str(exc)))
             for name, path, expected in pages:
@@ -117,7 +117,9 @@ def url_cursor_and_back(page, port: int, rollout: str, shots: Path) -> None:
     page.get_by_text("step 6 · t = 0.40 s").first.wait_for(timeout=60_000)
     page.wait_for_function("() => location.search.includes('step=6')", timeout=30_000)
     page.wait_for_function(IDLE, timeout=90_000)
-    page.screenshot(path=str(shots / "step-6.png"), full_page=True)
+    page.set_viewport_size({"width": 1400, "height": 2400})  # the page scrolls inside itself: a tall shot
+    page.screenshot(path=str(shots / "step-6.png"))
+    page.set_viewport_size({"width": 1400, "height": 1000})
     page.go_back()
     page.wait_for_function("() => location.search.includes('step=5')", timeout=30_000)
     page.get_by_text("step 5 · t = 0.33 s").first.wait_for(timeout=60_000)
@@ -133,4 +135,6 @@ def oracle_side_by_side(page, port: int, shots: Path) -> None:
     page.get_by_text(f"oracle · rollout-oracle-{o.task}-{o.seed}.mcap · step").first.wait_for(timeout=60_000)
     page.get_by_text(f"ghost · rollout-ghost-{o.task}-{o.seed}.mcap · step").first.wait_for(timeout=60_000)
     page.wait_for_function(IDLE, timeout=90_000)
-    page.screenshot(path=str(shots / "side-by-side.png"), full_page=True)
+    page.set_viewport_size({"width": 1400, "height": 2400})
+    page.screenshot(path=str(shots / "side-by-side.png"))
+    page.set_viewport_size({"width": 1400, "height": 1000})
