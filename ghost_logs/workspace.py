@@ -19,6 +19,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+from ghost_logs import storage
 from ghost_logs.errors import CatalogError
 
 EPISODE_SUFFIX = ".mcap"
@@ -54,13 +55,31 @@ def default_workspace() -> Path:
 
 @dataclass(frozen=True)
 class Workspace:
+    """``root``: the local folder. A workspace on object storage (``remote``, an fsspec URL) keeps
+    its episodes there and its catalog, lock and splits in ``root``, a local cache folder
+    (:func:`ghost_logs.storage.cache_dir`)."""
+
     root: Path
+    remote: str | None = None
 
     @classmethod
     def of(cls, root: str | os.PathLike[str] | Workspace | None) -> Workspace:
         if isinstance(root, Workspace):
             return root
-        return cls(Path(root) if root is not None else default_workspace())
+        where = storage.location(root) if root is not None else default_workspace()
+        if isinstance(where, str):
+            return cls(storage.cache_dir(where), remote=where)
+        return cls(where)
+
+    @property
+    def name(self) -> str:
+        """How messages name the workspace: its URL when remote, else its folder."""
+        return self.remote or str(self.root)
+
+    @property
+    def episodes_location(self) -> storage.Location:
+        """``episodes/`` of the workspace: a local folder, or the URL prefix of a remote workspace."""
+        return storage.join(self.remote, EPISODES_DIR) if self.remote else self.episodes_dir
 
     @property
     def episodes_dir(self) -> Path:
@@ -113,9 +132,14 @@ class Workspace:
         The file's own location, not its symlink target: a link ``episodes/l.mcap`` is named
         ``episodes/l.mcap`` wherever it points, so nothing later acts on the target by mistake.
         """
+        if isinstance(path, str) and storage.is_url(path):
+            return path  # remote objects are named by their URL
         return location_key(self.root, path)
 
     def resolve(self, key: str) -> Path:
+        """Where the catalog's ``key`` is now; a URL key stays a URL (``str``)."""
+        if storage.is_url(key):
+            return storage.location(key)  # type: ignore[return-value]
         p = Path(key)
         return p if p.is_absolute() else self.root / p
 
@@ -133,6 +157,15 @@ def annotations_path(episode: Path) -> Path:
 def meta_path(episode: Path) -> Path:
     """``ep.mcap`` -> ``ep.meta.json`` beside it (outcome and metadata corrections)."""
     return episode.with_name(episode_stem(episode) + META_SUFFIX)
+
+
+def find_remote_episodes(ws: Workspace, extra: Iterable[str | os.PathLike[str]] = ()) -> dict[str, storage.Stat]:
+    """``{url: Stat}`` of every ``.mcap`` under a remote workspace's episodes (and each extra URL
+    prefix or object): one listing per prefix, no request per object."""
+    found: dict[str, storage.Stat] = {}
+    for prefix in [str(ws.episodes_location), *(os.fspath(e) for e in extra)]:
+        found.update(storage.list_files(prefix, EPISODE_SUFFIX))
+    return dict(sorted(found.items()))
 
 
 def find_episode_files(ws: Workspace, extra: Iterable[str | os.PathLike[str]] = ()) -> list[Path]:

@@ -6,6 +6,10 @@ writes the same episodes, and asking for more episodes keeps the first ones unch
 is simulation time and the record keeps only the date, so the same command writes the same bytes
 (on the same day); the episode id is a uuid5 of the task, embodiment, seed and every setting that
 changes the data (``sim.info``).
+
+A workspace on object storage (``s3://bucket/prefix``) is recorded into its local cache folder and
+each finished episode is uploaded (:func:`ghost_logs.storage.publish`: whole or not at all); an
+upload that fails stops the command with one line, the episode kept locally.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ghost_logs import storage
 from ghost_logs.errors import SimError
 from ghost_logs.workspace import Workspace
 from sim.config import EpisodeConfig, check_seed
@@ -106,8 +111,11 @@ class RecordJob:
                 for i in range(self.episodes)]
 
 
-def record_episodes(job: RecordJob, *, progress: bool = True) -> list[Path]:
-    """Record ``job``'s demonstrations; returns the paths in episode order."""
+def record_episodes(job: RecordJob, *, progress: bool = True) -> list[Path] | list[str]:
+    """Record ``job``'s demonstrations; returns the paths (URLs for a remote workspace) in episode order."""
+    ws = Workspace.of(job.workspace)
+    if ws.remote:
+        return _record_remote(job, ws, progress)
     cfg = job.episode_config()
     paths = job.paths()
     replace_paths = _paths_to_replace(paths, job.overwrite)
@@ -125,6 +133,21 @@ def record_episodes(job: RecordJob, *, progress: bool = True) -> list[Path]:
     finally:
         bar.close()
     return [r.path for r in sorted(done, key=lambda r: paths.index(r.path))]
+
+
+def _record_remote(job: RecordJob, ws: Workspace, progress: bool) -> list[str]:
+    """Record into the workspace's local cache folder, then upload each episode and drop the local copy."""
+    assert ws.remote is not None
+    urls = [str(storage.join(ws.remote, p.relative_to(ws.root).as_posix())) for p in replace(job, workspace=ws.root).paths()]
+    existing = [] if job.overwrite else [u for u in urls if storage.stat(u) is not None]
+    if existing:
+        raise SimError(f"{existing[0]} already exists ({len(existing)} of {len(urls)} objects); pass --overwrite "
+                       "or use another --seed/--workspace")
+    local = record_episodes(replace(job, workspace=ws.root, overwrite=True), progress=progress)
+    for p, url in zip(local, urls, strict=True):
+        storage.publish(Path(p), url)
+        Path(p).unlink()
+    return urls
 
 
 def _paths_to_replace(paths: list[Path], overwrite: bool) -> set[Path]:

@@ -4,6 +4,11 @@
 partition column joined in from ``episodes`` so all tables partition alike. An empty table is one
 empty ``OUT/<table>/data_0.parquet`` with the table's columns, so every table reads back. The export is
 written beside ``OUT`` and renamed into place, so a reader never sees half an export.
+
+``OUT`` may be an object-storage URL (``s3://bucket/prefix``): the export is written in the
+workspace's local folder first and then uploaded file by file (each object whole or absent; an
+export being replaced is deleted first, so readers should not read it while it is re-exported).
+DuckDB reads it through fsspec (``con.register_filesystem``), Polars through its own S3 reader.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from pathlib import Path
 
 import duckdb
 
+from ghost_logs import storage
 from ghost_logs.catalog.sandbox import attach_catalog
 from ghost_logs.catalog.schema import EPISODE_TABLES
 from ghost_logs.errors import CatalogError
@@ -33,9 +39,12 @@ def export_parquet(
     partition_by: str | None = "task",
     overwrite: bool = False,
 ) -> dict[str, int]:
-    """Write every table to ``out``; returns rows per table."""
+    """Write every table to ``out`` (a folder or an object-storage URL); returns rows per table."""
     ws = Workspace.of(workspace)
-    out = Path(out)
+    where = storage.location(out)
+    if isinstance(where, str):
+        return _export_remote(ws, where, partition_by, overwrite)
+    out = where
     if partition_by is not None and partition_by not in PARTITION_COLUMNS:
         raise CatalogError(f"--partition-by {partition_by!r} is not one of {', '.join(PARTITION_COLUMNS)} (or none)")
     if not ws.catalog_path.exists():
@@ -80,4 +89,27 @@ def export_parquet(
     if out.exists():
         shutil.rmtree(out)
     os.replace(tmp, out)
+    return counts
+
+
+def _export_remote(ws: Workspace, url: str, partition_by: str | None, overwrite: bool) -> dict[str, int]:
+    """Export into a local staging folder, then upload it under ``url``."""
+    fs, path = storage.filesystem(url)
+    try:
+        exists = bool(fs.exists(path) and fs.ls(path))
+    except FileNotFoundError:
+        exists = False
+    except OSError as exc:
+        raise storage.failure(url, "looking up the export", exc) from None
+    if exists and not overwrite:
+        raise CatalogError(f"{url}: exists; pass --overwrite to replace the export")
+    staging = ws.root / f".export-{os.getpid()}"
+    shutil.rmtree(staging, ignore_errors=True)
+    try:
+        counts = export_parquet(ws, staging, partition_by=partition_by)
+        if exists:
+            storage.remove_tree(url)
+        storage.publish_tree(staging, url)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return counts

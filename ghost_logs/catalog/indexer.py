@@ -41,6 +41,7 @@ from typing import Any
 
 import duckdb
 
+from ghost_logs import storage
 from ghost_logs.catalog.rows import EpisodeRows, FileStat, invalid_rows, read_episode_rows
 from ghost_logs.catalog.runs_index import runs_fingerprint, stored_fingerprint
 from ghost_logs.catalog.sandbox import sandboxed_connect
@@ -50,7 +51,13 @@ from ghost_logs.catalog.steps import generation_damage, generations
 from ghost_logs.catalog.store import collect_leftovers, write_catalog, writer_lock
 from ghost_logs.errors import CatalogError
 from ghost_logs.log.integrity import file_digest, tolerated
-from ghost_logs.workspace import EPISODE_SUFFIX, Workspace, annotations_path, find_episode_files
+from ghost_logs.workspace import (
+    EPISODE_SUFFIX,
+    Workspace,
+    annotations_path,
+    find_episode_files,
+    find_remote_episodes,
+)
 
 HASH_THREADS = 2
 
@@ -59,7 +66,7 @@ Progress = Callable[[int, int, str], None]
 
 @dataclass
 class IndexReport:
-    workspace: Path
+    workspace: Path | str
     added: list[str] = field(default_factory=list)
     updated: list[str] = field(default_factory=list)
     removed: list[str] = field(default_factory=list)
@@ -146,8 +153,19 @@ def _known_state(catalog: Path) -> _Known | None:
                   {n: (s, m) for n, s, m in splits}, gens, generation_damage(catalog, listed))
 
 
-def _digest(path: Path) -> _Digest:
-    """sha256 and full CRC verification in one streamed pass (run on the hash threads)."""
+def _digest(path: Path | str) -> _Digest:
+    """sha256 and full CRC verification in one streamed pass (run on the hash threads).
+
+    A remote object uploaded by ghost carries its sha256 in its metadata (one HEAD request, no
+    body read); the reader then verifies the summary and every chunk it reads, and the full
+    check is ``ghost split check --full`` / ``ghost logs check``. Any other object is read in full."""
+    if isinstance(path, str):
+        try:
+            sha = storage.recorded_sha256(path)
+        except storage.StorageError as exc:
+            return _Digest(None, str(exc))
+        if sha is not None:
+            return _Digest(sha, None)
     try:
         sha, problem = file_digest(path)
     except FileNotFoundError:
@@ -159,14 +177,16 @@ def _digest(path: Path) -> _Digest:
 
 def _dangling(ws: Workspace) -> list[tuple[str, str]]:
     """``*.mcap`` symlinks under ``episodes/`` that point nowhere (the resolver skips them)."""
-    if not ws.episodes_dir.is_dir():
+    if ws.remote or not ws.episodes_dir.is_dir():
         return []
     return [(ws.key(p.parent) + "/" + p.name, f"dangling symlink to {os.readlink(p)}")
             for p in sorted(ws.episodes_dir.rglob(f"*{EPISODE_SUFFIX}")) if p.is_symlink() and not p.exists()]
 
 
-def _sidecar(path: Path) -> tuple[Path | None, str | None]:
+def _sidecar(path: Path | str) -> tuple[Path | None, str | None]:
     """The annotation sidecar (if any) and one hash over all sidecars (annotations, metadata)."""
+    if isinstance(path, str):
+        return None, None  # remote episodes have no sidecars
     side = annotations_path(path)
     return (side if os.path.lexists(side) else None), sidecar_digest(path)  # a folder there is refused, not skipped
 
@@ -182,6 +202,27 @@ def _split_files(ws: Workspace) -> dict[str, tuple[Path, int, int]]:
             continue
         out[p.stem] = (p, st.st_size, st.st_mtime_ns)
     return out
+
+
+def _episode_files(ws: Workspace, paths: Iterable[str | os.PathLike[str]], before: dict[str, dict[str, Any]]
+                   ) -> tuple[dict[str, Path | str], dict[str, storage.Stat]]:
+    """``{key: location}`` of every episode file to consider, and the stats a listing already gave
+    (a remote workspace: one listing, no request per object)."""
+    if ws.remote:
+        listed = find_remote_episodes(ws, paths)
+        return {url: url for url in listed}, listed
+    files: dict[str, Path | str] = {ws.key(p): p for p in find_episode_files(ws, paths)}
+    for key in before:  # files indexed from extra paths stay while they exist, --full or not
+        if key not in files and ws.resolve(key).is_file():
+            files[key] = ws.resolve(key)
+    return files, {}
+
+
+def _stat(path: Path | str) -> storage.Stat:
+    st = storage.stat(path)
+    if st is None:
+        raise FileNotFoundError(path)
+    return st
 
 
 @dataclass
@@ -210,9 +251,11 @@ def index_workspace(
     """
     t_start = time.perf_counter()
     ws = Workspace.of(workspace)
+    if ws.remote:
+        ws.root.mkdir(parents=True, exist_ok=True)  # the local cache folder of the remote workspace
     if not ws.root.is_dir():
         raise CatalogError(f"{ws.root}: workspace folder does not exist; create it with an episodes/ folder inside")
-    report = IndexReport(ws.root)
+    report = IndexReport(ws.remote or ws.root)
     report.orphaned = [ws.key(p) for p in orphaned_sidecars(ws)]
     try:
         with writer_lock(ws, wait_s):
@@ -265,24 +308,22 @@ def _plan(ws: Workspace, paths: Iterable[str | os.PathLike[str]], known: dict[st
     """Which files to read, touch or leave; starts the hashes of the files that changed.
 
     ``known``: rows to build on (empty for a rebuild); ``before``: rows of the catalog as it is."""
-    files = {ws.key(p): p for p in find_episode_files(ws, paths)}
-    for key in before:  # files indexed from extra paths stay while they exist, --full or not
-        if key not in files and ws.resolve(key).is_file():
-            files[key] = ws.resolve(key)
+    files, listed = _episode_files(ws, paths, before)
     report.skipped = _dangling(ws)
     plan = _Plan()
     undecided: list[FileStat] = []
     for key, path in sorted(files.items()):
         try:
-            st = path.stat()  # taken before hash and read: a later edit shows up as a change next run
+            # taken before hash and read: a later edit shows up as a change next run
+            st = listed[key] if key in listed else _stat(path)
             side, side_hash = _sidecar(path)
         except FileNotFoundError:
             report.vanished.append(key)
             files.pop(key)
             continue
         old = known.get(key)
-        fs = FileStat(key, path, st.st_size, st.st_mtime_ns, "", side, side_hash)
-        if old is not None and old["size_bytes"] == st.st_size and old["mtime_ns"] == st.st_mtime_ns:
+        fs = FileStat(key, path, st.size_bytes, st.mtime_ns, "", side, side_hash)
+        if old is not None and old["size_bytes"] == st.size_bytes and old["mtime_ns"] == st.mtime_ns:
             fs.sha256 = old["sha256"]  # size and mtime unchanged: trust the stored hash, do not open the file
             if old["annotations_sha256"] != side_hash:
                 plan.to_read.append(fs)
@@ -325,7 +366,7 @@ def _read_verified(plan: _Plan, now: _dt.datetime, jobs: int | None, progress: P
             progress(i, len(plan.to_read), fs.key)
         report.files_read += 1
         digest = plan.digests[fs.key].result() if fs.key in plan.digests else None
-        if (digest is not None and digest.vanished) or not os.path.lexists(fs.path):
+        if (digest is not None and digest.vanished) or (isinstance(fs.path, Path) and not os.path.lexists(fs.path)):
             report.vanished.append(fs.key)
             continue
         if digest is not None:
@@ -379,7 +420,7 @@ def _claim_ids(results: list[EpisodeRows], known: dict[str, dict[str, Any]], rer
 
 def _filestat(row: dict[str, Any]) -> FileStat:
     side = row.get("annotations_path")
-    return FileStat(row["path"], Path(row["path"]), row["size_bytes"], row["mtime_ns"], row["sha256"],
+    return FileStat(row["path"], storage.location(row["path"]), row["size_bytes"], row["mtime_ns"], row["sha256"],
                     Path(side) if side else None, row.get("annotations_sha256"))
 
 

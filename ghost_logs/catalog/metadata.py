@@ -131,8 +131,11 @@ def set_episode_meta(
     return side
 
 
-def episode_overrides(episode: Path, episode_id: str) -> dict[str, Any]:
-    """The ``episodes`` columns the episode's sidecar overrides (``{}`` without one)."""
+def episode_overrides(episode: Path | str, episode_id: str) -> dict[str, Any]:
+    """The ``episodes`` columns the episode's sidecar overrides (``{}`` without one; a remote
+    episode, a URL, has no sidecars)."""
+    if isinstance(episode, str):
+        return {}
     side = meta_path(episode)
     if not os.path.lexists(side):  # a folder or a dangling link in its place is refused by the read
         return {}

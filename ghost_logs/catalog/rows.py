@@ -97,7 +97,7 @@ def frame(table: str, rows: list[dict[str, Any]]) -> pl.DataFrame:
 @dataclass
 class FileStat:
     key: str                # catalog path
-    path: Path              # where it is now
+    path: Path | str        # where it is now: a local path, or a URL (ghost_logs.storage)
     size_bytes: int
     mtime_ns: int
     sha256: str

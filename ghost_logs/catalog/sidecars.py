@@ -42,12 +42,14 @@ def _hash(path: Path) -> str:
     return hashlib.sha256(f"not a regular file: {path.name}".encode()).hexdigest()
 
 
-def sidecar_digest(episode: Path) -> str | None:
+def sidecar_digest(episode: Path | str) -> str | None:
     """One hash over the episode's sidecars (``None`` without any); a change to either re-reads it.
 
     With only an annotation sidecar it is that file's sha256, as catalogs and splits made before
-    the metadata sidecar recorded it.
+    the metadata sidecar recorded it. A remote episode (a URL) has none: sidecars are local edits.
     """
+    if isinstance(episode, str):
+        return None
     ann, meta = annotations_path(episode), meta_path(episode)
     have = [p for p in (ann, meta) if os.path.lexists(p)]
     if not have:

@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from ghost_logs import storage
 from ghost_logs.atomic import atomic_write_text
 from ghost_logs.catalog.catalog import Catalog
 from ghost_logs.catalog.query import check_predicate
-from ghost_logs.catalog.rows import sha256_file
 from ghost_logs.catalog.schema import SCHEMA_VERSION
 from ghost_logs.catalog.sidecars import sidecar_digest
 from ghost_logs.catalog.split_manifest import FORMAT, entry_counts, read_manifest_hashed
@@ -250,12 +250,11 @@ def _stale(ws: Workspace, df: Any) -> list[str]:
     out = []
     for r in df.select("path", "size_bytes", "mtime_ns", "annotations_sha256").iter_rows(named=True):
         p = ws.resolve(r["path"])
-        try:
-            st = p.stat()
-        except FileNotFoundError:
+        st = storage.stat(p)
+        if st is None:
             out.append(f"{r['path']}: gone")
             continue
-        if (st.st_size, st.st_mtime_ns) != (r["size_bytes"], r["mtime_ns"]):
+        if (st.size_bytes, st.mtime_ns) != (r["size_bytes"], r["mtime_ns"]):
             out.append(f"{r['path']}: changed")
         elif sidecar_digest(p) != r["annotations_sha256"]:
             out.append(f"{r['path']}: sidecars changed")
@@ -288,6 +287,8 @@ def check_split(
 
     A file whose size and mtime match the split is trusted without hashing (the indexer's rule);
     otherwise, or with ``full=True``, it is hashed. Training calls this and refuses on failure.
+    A remote episode (URL) is looked up by one request; its mtime is the object's LastModified,
+    which every write of the object sets, and hashing it downloads it.
     """
     ws = Workspace.of(workspace)
     split = load_split(ws, name)
@@ -295,15 +296,19 @@ def check_split(
     for e in split.episodes:
         p = ws.resolve(e["path"])
         try:
-            st = p.stat()
+            st = p.stat() if isinstance(p, Path) else storage.stat(p)
         except FileNotFoundError:
+            st = None
+        if st is None:
             result.missing.append(e["path"])
             continue
-        if not stat.S_ISREG(st.st_mode):  # a folder, a FIFO (reading one would block) or a device
-            result.changed.append((e["path"], "not a regular file"))
-            continue
-        if full or st.st_size != e["size_bytes"] or st.st_mtime_ns != e["mtime_ns"]:
-            if st.st_size != e["size_bytes"] or sha256_file(p) != e["sha256"]:
+        if isinstance(st, os.stat_result):
+            if not stat.S_ISREG(st.st_mode):  # a folder, a FIFO (reading one would block) or a device
+                result.changed.append((e["path"], "not a regular file"))
+                continue
+            st = storage.Stat(st.st_size, st.st_mtime_ns)
+        if full or st.size_bytes != e["size_bytes"] or st.mtime_ns != e["mtime_ns"]:
+            if st.size_bytes != e["size_bytes"] or storage.sha256_of(p) != e["sha256"]:
                 result.changed.append((e["path"], "content changed (sha256 differs)"))
                 continue
         if sidecar_digest(p) != e.get("annotations_sha256"):
@@ -324,7 +329,7 @@ def _moved(ws: Workspace, split: Split, missing: list[str]) -> dict[str, str]:
                               columns=["path", "sha256"])
     except CatalogError:
         return {}
-    now = {h: p for p, h in df.iter_rows() if ws.resolve(p).is_file()}
+    now = {h: p for p, h in df.iter_rows() if storage.stat(ws.resolve(p)) is not None}
     return {p: now[h] for p, h in want.items() if h in now}
 
 

@@ -94,7 +94,14 @@ def quiet_libraries(quiet: bool) -> Iterator[None]:
 
 
 def existing_workspace(workspace: str) -> Path:
-    root = Path(workspace)
+    """The workspace's local folder (for one on object storage: its cache folder, made by ``ghost index``)."""
+    from ghost_logs.workspace import Workspace
+
+    ws = Workspace.of(workspace)
+    root = ws.root
+    if ws.remote and not root.is_dir():
+        raise CatalogError(f"{ws.remote}: no local catalog of this remote workspace yet; run "
+                           f"`ghost index --workspace {ws.remote}` first")
     if not root.is_dir():
         raise CatalogError(f"{root}: workspace folder does not exist; pass --workspace DIR (or set GHOST_WORKSPACE)")
     return root

@@ -385,11 +385,14 @@ def tolerated(problem: str | None, format_version: str) -> bool:
     return problem is not None and NO_DATA_CRC in problem and format_version in UNSEALED_FORMAT_VERSIONS
 
 
-def file_digest(path: Path) -> tuple[str, str | None]:
+def file_digest(path: Path | str) -> tuple[str, str | None]:
     """``(sha256 of the file, problem)``, streamed in one pass: the problem is None when the
-    data-section CRC (every byte before the summary) matches, else what is wrong."""
+    data-section CRC (every byte before the summary) matches, else what is wrong. ``path`` may be
+    a remote URL (:mod:`ghost_logs.storage`; read in full)."""
+    from ghost_logs import storage
+
     h = hashlib.sha256()
-    with open(path, "rb") as f:
+    with storage.open_read(storage.location(path)) as f:
         size = f.seek(0, io.SEEK_END)
         try:
             footer = read_footer(f, size, path)
@@ -424,7 +427,7 @@ class CountingReader:
     the stream when they are collected.
     """
 
-    def __init__(self, raw: io.BufferedReader) -> None:
+    def __init__(self, raw: io.BufferedReader | io.RawIOBase) -> None:
         self._raw = raw
         self.bytes_read = 0
 

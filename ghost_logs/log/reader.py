@@ -18,6 +18,7 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
+from ghost_logs import storage
 from ghost_logs.errors import GhostError, LogFormatError
 from ghost_logs.log import integrity
 from ghost_logs.log import messages as m
@@ -88,18 +89,20 @@ class TopicInfo:
 
 
 class EpisodeReader:
-    """Read a GHOST episode file. Use as a context manager (or call :meth:`close`)."""
+    """Read a GHOST episode file, local or remote (an fsspec URL such as ``s3://bucket/ep.mcap``,
+    read by range requests: :mod:`ghost_logs.storage`). Use as a context manager (or call :meth:`close`)."""
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
-        self.path = Path(path)
+        self.path: Path | str = storage.location(path)
         try:
-            raw = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+            raw = storage.open_read(self.path)
         except FileNotFoundError:
             raise LogFormatError(f"{self.path}: no such file") from None
         except IsADirectoryError:
             raise LogFormatError(f"{self.path}: is a directory, not an .mcap episode file") from None
         except OSError as exc:
             raise LogFormatError(f"{self.path}: cannot be opened ({exc.strerror or exc})") from None
+        self._remote = raw if isinstance(raw, storage.RangeReader) else None
         self._stream = CountingReader(raw)
         self._small: SmallTopics | None = None
         self._chunks = integrity.ChunkCache()
@@ -114,7 +117,7 @@ class EpisodeReader:
 
     # ------------------------------------------------------------------ opening
     def _open(self) -> None:
-        self._size = size = os.fstat(self._stream.fileno()).st_size
+        self._size = size = self._remote.size if self._remote else os.fstat(self._stream.fileno()).st_size
         if size == 0:
             raise LogFormatError(f"{self.path}: the file is empty (0 bytes)")
         if self._stream.read(8) != integrity.MAGIC:
@@ -139,7 +142,9 @@ class EpisodeReader:
         if summary is None or summary.statistics is None:
             raise LogFormatError(f"{self.path}: the MCAP file has no summary section; rewrite it with indexes")
         self._summary = summary
-        unlisted = integrity.unindexed_chunks(self._stream, summary, footer, self.path)
+        # The walk over every record header costs a request per chunk remotely; there the full
+        # check (`verify`, a download) covers the data section instead.
+        unlisted = [] if self._remote else integrity.unindexed_chunks(self._stream, summary, footer, self.path)
         if unlisted:
             raise LogFormatError(
                 f"{self.path}: {len(unlisted)} chunk(s) of the data section (first at offset {unlisted[0]}) are not in "
@@ -271,8 +276,19 @@ class EpisodeReader:
         return self._stream.bytes_read
 
     @property
+    def bytes_fetched(self) -> int:
+        """Bytes that came from storage so far: over the network for a remote file (read-ahead
+        included), else the bytes read."""
+        return self._remote.bytes_fetched if self._remote else self._stream.bytes_read
+
+    @property
+    def requests(self) -> int:
+        """Range requests made so far (remote files; 0 for local ones)."""
+        return self._remote.requests if self._remote else 0
+
+    @property
     def file_size(self) -> int:
-        return os.path.getsize(self.path)
+        return self._size if self._remote else os.path.getsize(self.path)
 
     @property
     def instruction(self) -> str:

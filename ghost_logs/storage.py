@@ -1,0 +1,288 @@
+"""Where an episode's bytes live: a local path or an object-storage URL (``s3://bucket/key``, any
+fsspec protocol), and the few operations the platform needs on either.
+
+The one owner of remote I/O: the reader opens, the indexer lists, the recorder and the export
+upload through here. ``file://`` URLs and plain paths are local and behave exactly as a path
+did before. Credentials and an S3-compatible endpoint come from where the engines look
+(``AWS_ACCESS_KEY_ID``/``AWS_SECRET_ACCESS_KEY``, ``AWS_ENDPOINT_URL``, ``~/.aws``, fsspec's
+config and ``FSSPEC_S3_*`` variables); nothing here reads a credential.
+
+Remote reads are range requests through fsspec's read-ahead cache: a miss fetches what was asked
+plus ``READ_AHEAD`` bytes, so a walk of record headers or a sequential read of chunks is one
+request per chunk, and a random read costs the record plus at most ``READ_AHEAD``. Uploads are
+single PUTs or multipart uploads (s3fs: above 2 x 50 MiB parts), which S3 makes visible under
+the final name only when complete; a failed multipart upload is aborted, and one left by a killed
+process is aborted before the next upload of the same key.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import io
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ghost_logs.errors import GhostError
+
+READ_AHEAD = 16 << 10   # bytes fetched beyond a miss: one request per chunk when reading in order
+HASH_BLOCK = 1 << 20
+SHA256_METADATA = "ghost-sha256"  # object metadata an upload sets, so indexing needs no full read
+# OSError covers aiohttp/botocore connection failures as s3fs re-raises them; the rest are the
+# engines' own types, named here so that no caller catches a bare Exception.
+_ENGINE_ERRORS: tuple[type[BaseException], ...] = (OSError, TimeoutError)
+try:
+    from botocore.exceptions import BotoCoreError, ClientError
+
+    _ENGINE_ERRORS = (*_ENGINE_ERRORS, BotoCoreError, ClientError)
+except ImportError:  # pragma: no cover - s3fs brings botocore
+    pass
+
+Location = Path | str  # a local path, or a remote URL (str, protocol kept)
+
+
+class StorageError(GhostError):
+    """Object storage could not be reached or refused a request."""
+
+
+def is_url(location: str | os.PathLike[str]) -> bool:
+    """Whether ``location`` names remote storage (``s3://``, ``gs://``, ...); ``file://`` is local."""
+    text = os.fspath(location)
+    return "://" in text and not text.startswith("file://")
+
+
+def location(value: str | os.PathLike[str]) -> Location:
+    """A :class:`Path` for local paths and ``file://`` URLs, the URL text (no trailing ``/``) otherwise."""
+    text = os.fspath(value)
+    if text.startswith("file://"):
+        return Path(text[len("file://"):])
+    return text.rstrip("/") if is_url(text) else Path(text)
+
+
+def join(base: Location, *parts: str) -> Location:
+    """``base / parts`` for either kind of location."""
+    if isinstance(base, Path):
+        return base.joinpath(*parts)
+    return "/".join([base.rstrip("/"), *(p.strip("/") for p in parts)])
+
+
+def filesystem(url: str) -> tuple[Any, str]:
+    """(fsspec filesystem, path inside it) for ``url``; listings are never served from a cache."""
+    import fsspec
+
+    try:
+        fs, path = fsspec.core.url_to_fs(url, use_listings_cache=False)
+    except (ImportError, ValueError) as exc:
+        raise StorageError(f"{url}: no storage engine for this URL ({exc}); install s3fs for s3://") from None
+    return fs, path
+
+
+def failure(url: str, what: str, exc: BaseException) -> StorageError:
+    """One line for a failed remote operation: which URL, what was attempted, the engine's reason."""
+    reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return StorageError(f"{url}: {what} failed ({type(exc).__name__}: {reason}); check the endpoint "
+                        "(AWS_ENDPOINT_URL), the credentials and the bucket, then run the command again")
+
+
+@dataclass(frozen=True)
+class Stat:
+    size_bytes: int
+    mtime_ns: int      # local: st_mtime_ns; remote: LastModified (set by every write of the object)
+    etag: str = ""     # remote only: the object's ETag
+
+
+def _remote_stat(info: dict[str, Any]) -> Stat:
+    modified = info.get("LastModified") or info.get("mtime") or info.get("updated")
+    if isinstance(modified, str):
+        modified = _dt.datetime.fromisoformat(modified.replace("Z", "+00:00"))
+    ns = int(modified.timestamp() * 1e9) if isinstance(modified, _dt.datetime) else 0
+    return Stat(int(info.get("size") or 0), ns, str(info.get("ETag") or info.get("etag") or "").strip('"'))
+
+
+def stat(where: Location) -> Stat | None:
+    """Size and modification time of a regular file / object; None when there is none."""
+    if isinstance(where, Path):
+        try:
+            st = where.stat()
+        except (FileNotFoundError, NotADirectoryError):
+            return None
+        return Stat(st.st_size, st.st_mtime_ns) if where.is_file() else None
+    fs, path = filesystem(where)
+    try:
+        info = fs.info(path)
+    except FileNotFoundError:
+        return None
+    except _ENGINE_ERRORS as exc:
+        raise failure(where, "looking up the object", exc) from None
+    return _remote_stat(info) if info.get("type") == "file" else None
+
+
+def list_files(url: str, suffix: str) -> dict[str, Stat]:
+    """``{url: Stat}`` of every object under ``url`` whose name ends in ``suffix``: one listing
+    (paged by the engine), no per-object request."""
+    fs, path = filesystem(url)
+    protocol = url.split("://", 1)[0]
+    try:
+        found = fs.find(path, detail=True)
+    except FileNotFoundError:
+        return {}
+    except _ENGINE_ERRORS as exc:
+        raise failure(url, "listing", exc) from None
+    return {f"{protocol}://{name}": _remote_stat(info) for name, info in sorted(found.items())
+            if name.endswith(suffix) and info.get("type") == "file"}
+
+
+class RangeReader(io.RawIOBase):
+    """A seekable read-only view of a remote object by range requests through fsspec's read-ahead
+    cache. ``bytes_fetched`` / ``requests`` count what went over the network."""
+
+    def __init__(self, url: str, read_ahead: int = READ_AHEAD) -> None:
+        from fsspec.caching import ReadAheadCache
+
+        super().__init__()
+        self.url = url
+        self._fs, self._path = filesystem(url)
+        st = stat(url)
+        if st is None:
+            raise FileNotFoundError(url)
+        self.size = st.size_bytes
+        self._pos = 0
+        self.bytes_fetched = 0
+        self.requests = 0
+        self._cache = ReadAheadCache(read_ahead, self._fetch, self.size)
+
+    def _fetch(self, start: int, end: int) -> bytes:
+        if start >= end:
+            return b""
+        try:
+            data = self._fs.cat_file(self._path, start=start, end=end)
+        except _ENGINE_ERRORS as exc:
+            raise failure(self.url, f"reading bytes {start}..{end}", exc) from None
+        self.requests += 1
+        self.bytes_fetched += len(data)
+        return data
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        base = {io.SEEK_SET: 0, io.SEEK_CUR: self._pos, io.SEEK_END: self.size}[whence]
+        self._pos = max(0, base + offset)
+        return self._pos
+
+    def tell(self) -> int:
+        return self._pos
+
+    def read(self, size: int | None = -1) -> bytes:
+        end = self.size if size is None or size < 0 else min(self.size, self._pos + size)
+        if end <= self._pos:
+            return b""
+        data = self._cache._fetch(self._pos, end)
+        self._pos += len(data)
+        return data
+
+    def readinto(self, b: bytearray | memoryview) -> int:  # type: ignore[override]
+        data = self.read(len(b))
+        b[: len(data)] = data
+        return len(data)
+
+
+def open_read(where: Location) -> io.RawIOBase | io.BufferedReader:
+    """A seekable binary reader of a local file or a remote object (:class:`RangeReader`)."""
+    if isinstance(where, Path):
+        return open(where, "rb")  # noqa: SIM115 - the caller closes it
+    return RangeReader(where)
+
+
+def sha256_of(where: Location) -> str:
+    """sha256 of the whole file or object, streamed (a remote object is read in full)."""
+    h = hashlib.sha256()
+    with open_read(where) as f:
+        while block := f.read(HASH_BLOCK):
+            h.update(block)
+    return h.hexdigest()
+
+
+def recorded_sha256(url: str) -> str | None:
+    """The sha256 an upload by :func:`publish` stored in the object's metadata (one HEAD request)."""
+    fs, path = filesystem(url)
+    try:
+        meta = fs.metadata(path) if hasattr(fs, "metadata") else {}
+    except FileNotFoundError:
+        return None
+    except _ENGINE_ERRORS as exc:
+        raise failure(url, "reading the object's metadata", exc) from None
+    value = str(meta.get(SHA256_METADATA, ""))
+    return value if len(value) == 64 else None
+
+
+def abort_stale_uploads(url: str) -> int:
+    """Abort multipart uploads left unfinished under ``url``'s key (a killed upload); how many."""
+    fs, path = filesystem(url)
+    if not hasattr(fs, "list_multipart_uploads"):
+        return 0
+    bucket, key = path.split("/", 1)
+    try:
+        uploads = [u for u in fs.list_multipart_uploads(bucket) if u.get("Key") == key]
+        for u in uploads:
+            fs.call_s3("abort_multipart_upload", Bucket=bucket, Key=key, UploadId=u["UploadId"])
+    except _ENGINE_ERRORS as exc:
+        raise failure(url, "cleaning up unfinished uploads", exc) from None
+    return len(uploads)
+
+
+MIN_PART_BYTES = 5 << 20  # S3's smallest multipart part
+
+
+def publish(local: Path, url: str, *, callback: Any = None, part_bytes: int | None = None) -> str:
+    """Upload ``local`` to ``url`` so the object appears whole or not at all; the sha256 of the
+    bytes goes into the object's metadata. A file of at least 2 x ``part_bytes`` (default 50 MiB,
+    at least 5 MiB) goes up in parts. The local file is never removed here. Returns the sha256."""
+    from fsspec.callbacks import DEFAULT_CALLBACK
+
+    digest = sha256_of(local)
+    fs, path = filesystem(url)
+    abort_stale_uploads(url)
+    extra: dict[str, Any] = {}
+    if type(fs).__name__ == "S3FileSystem":
+        extra = {"Metadata": {SHA256_METADATA: digest}}
+        if part_bytes is not None:
+            extra["chunksize"] = max(part_bytes, MIN_PART_BYTES)
+    try:
+        fs.put_file(str(local), path, callback=callback or DEFAULT_CALLBACK, **extra)
+    except _ENGINE_ERRORS as exc:
+        raise StorageError(f"{failure(url, 'uploading', exc)}; the local copy is kept at {local}") from None
+    return digest
+
+
+def publish_tree(local_dir: Path, url: str) -> list[str]:
+    """Upload every file under ``local_dir`` to the same relative keys under ``url``."""
+    out = []
+    for p in sorted(q for q in local_dir.rglob("*") if q.is_file()):
+        target = join(url, p.relative_to(local_dir).as_posix())
+        publish(p, str(target))
+        out.append(str(target))
+    return out
+
+
+def remove_tree(url: str) -> None:
+    """Delete every object under ``url`` (an export being replaced)."""
+    fs, path = filesystem(url)
+    try:
+        if fs.exists(path):
+            fs.rm(path, recursive=True)
+    except _ENGINE_ERRORS as exc:
+        raise failure(url, "deleting", exc) from None
+
+
+def cache_dir(url: str) -> Path:
+    """The local folder that holds what a remote workspace keeps locally (its catalog, its splits):
+    ``$GHOST_CACHE/remote/<url as a folder name>``, ``$GHOST_CACHE`` defaulting to ``~/.cache/ghost``."""
+    root = Path(os.environ.get("GHOST_CACHE") or Path.home() / ".cache" / "ghost")
+    name = url.replace("://", "/").strip("/")
+    return root / "remote" / name

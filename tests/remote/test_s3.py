@@ -1,0 +1,130 @@
+"""Episodes, catalog, splits and exports on an S3 API (moto on loopback, see conftest)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ghost_logs import storage
+from ghost_logs.testing.episodes import write_synthetic_episode
+
+pytestmark = pytest.mark.slow
+
+
+def _upload_synthetic(tmp_path: Path, url: str, n: int, *, images: bool = False, steps: int = 12) -> list[str]:
+    out = []
+    for i in range(n):
+        p = write_synthetic_episode(tmp_path / f"syn{i}.mcap", num_steps=steps, seed=i, task="mug-in-bin",
+                                    with_images=images)
+        out.append(f"{url}/episodes/syn{i}.mcap")
+        storage.publish(Path(p), out[-1])
+    return out
+
+
+def test_record_index_split_export_on_s3(bucket_url: str, tmp_path: Path) -> None:
+    import duckdb
+    import polars as pl
+
+    from ghost_logs.catalog.catalog import Catalog
+    from ghost_logs.catalog.export import export_parquet
+    from ghost_logs.catalog.indexer import index_workspace
+    from ghost_logs.catalog.splits import check_split, create_split
+    from ghost_logs.log.reader import EpisodeReader
+    from sim.config import EpisodeConfig, SceneConfig
+    from sim.record import RecordJob, record_episodes
+
+    urls = record_episodes(RecordJob("mug-in-bin", "robot", 1, 3, bucket_url,
+                                     config=EpisodeConfig(scene=SceneConfig(width=32, height=32))), progress=False)
+    assert urls[0].startswith(bucket_url + "/episodes/")
+    urls += _upload_synthetic(tmp_path, bucket_url, 2)
+    report = index_workspace(bucket_url)
+    assert sorted(report.added) == sorted(urls) and not report.invalid
+    with Catalog(bucket_url) as cat:
+        rows = cat.episodes("true", columns=["path", "sha256", "num_steps"]).sort("path")
+    for path, sha, steps in rows.iter_rows():  # the catalog's hash is of the bytes on the server
+        assert sha == storage.sha256_of(path)
+        with EpisodeReader(path) as r:
+            assert r.num_steps == steps
+    again = index_workspace(bucket_url)
+    assert (again.files_read, again.hashed, again.unchanged) == (0, 0, len(urls))
+
+    split = create_split(bucket_url, "all", "true", val_frac=0.34)
+    assert {e["path"] for e in split.episodes} == set(urls)
+    assert check_split(bucket_url, "all", full=True).ok
+
+    out = f"{bucket_url}/export"
+    counts = export_parquet(bucket_url, out, partition_by="task")
+    fs, _ = storage.filesystem(out)
+    con = duckdb.connect()
+    con.register_filesystem(fs)
+    got = con.execute(f"SELECT count(*), count(DISTINCT task) FROM read_parquet('{out}/episodes/**/*.parquet', "
+                      "hive_partitioning = true)").fetchone()
+    assert got == (counts["episodes"], 1) and counts["episodes"] == len(urls)
+    with fs.open(fs.glob(f"{out}/steps/**/*.parquet")[0], "rb") as f:
+        steps = pl.read_parquet(f)
+    assert steps.height > 0
+
+
+def test_random_step_reads_about_its_chunks(bucket_url: str, tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    from ghost_logs.log.reader import EpisodeReader
+
+    url = _upload_synthetic(tmp_path, bucket_url, 1, images=True, steps=30)[0]
+    with open(tmp_path / "syn0.mcap", "rb") as f:  # the chunk index, by the mcap library
+        chunks = make_reader(f).get_summary().chunk_indexes
+    rng = np.random.default_rng(0)
+    with EpisodeReader(url) as r:
+        for k in rng.choice(r.num_steps, 3, replace=False):
+            t = int(r.step_times_ns[k])
+            held = sum(c.chunk_length for c in chunks if c.message_start_time <= t <= c.message_end_time)
+            before = r.bytes_fetched
+            local = EpisodeReader(tmp_path / "syn0.mcap").step(int(k))
+            step = r.step(int(k))
+            assert r.bytes_fetched - before <= 1.5 * held
+            np.testing.assert_array_equal(step.keypoints, local.keypoints)
+            assert all(np.array_equal(step.color[c], local.color[c]) for c in local.color)
+
+
+def test_upload_cut_off_leaves_no_object_and_keeps_the_local_file(s3, bucket_url: str, tmp_path: Path) -> None:
+    from fsspec.callbacks import Callback
+
+    local = tmp_path / "big.mcap"
+    local.write_bytes(np.random.default_rng(0).bytes(11 << 20))  # > 2 x 5 MiB: a multipart upload
+    url = f"{bucket_url}/episodes/big.mcap"
+
+    class StopServer(Callback):
+        def relative_update(self, inc: int = 1) -> None:
+            if s3.running:
+                s3.stop()  # once part of the upload arrived
+
+    try:
+        with pytest.raises(storage.StorageError) as err:
+            storage.publish(local, url, callback=StopServer(), part_bytes=5 << 20)
+    finally:
+        s3.start()
+    assert "\n" not in str(err.value) and url in str(err.value) and str(local) in str(err.value)
+    assert storage.stat(url) is None and local.is_file()
+    fs, path = storage.filesystem(url)
+    bucket, key = path.split("/", 1)
+    storage.publish(local, url)  # the next upload of the key aborts what the cut-off one left
+    assert storage.stat(url).size_bytes == local.stat().st_size
+    assert not [u for u in fs.list_multipart_uploads(bucket) if u["Key"] == key]
+
+
+def test_split_check_names_an_episode_damaged_after_indexing(bucket_url: str, tmp_path: Path) -> None:
+    from ghost_logs.catalog.indexer import index_workspace
+    from ghost_logs.catalog.splits import check_split, create_split
+
+    urls = _upload_synthetic(tmp_path, bucket_url, 2)
+    index_workspace(bucket_url)
+    create_split(bucket_url, "s", "true", val_frac=0.5)
+    damaged = bytearray((tmp_path / "syn1.mcap").read_bytes())
+    damaged[len(damaged) // 2] ^= 0xFF
+    (tmp_path / "bad.mcap").write_bytes(bytes(damaged))
+    storage.publish(tmp_path / "bad.mcap", urls[1])
+    check = check_split(bucket_url, "s")
+    assert not check.ok and [p for p, _ in check.changed] == [urls[1]]
+    assert urls[1] in check.summary()
