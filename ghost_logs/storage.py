@@ -135,12 +135,16 @@ def list_files(url: str, suffix: str) -> dict[str, Stat]:
 
 
 class RangeReader(io.RawIOBase):
-    """A seekable read-only view of a remote object by range requests through fsspec's read-ahead
-    cache. ``bytes_fetched`` / ``requests`` count what went over the network."""
+    """A seekable read-only view of a remote object by range requests. ``bytes_fetched`` /
+    ``requests`` count what went over the network.
+
+    It keeps the last ``MAX_REGIONS`` fetched ranges (the file's head, its summary and the chunk
+    in use stay cached together). A miss fetches exactly what was asked, plus ``read_ahead``
+    bytes when it starts at or just after the previous fetch (a sequential read)."""
+
+    MAX_REGIONS = 4
 
     def __init__(self, url: str, read_ahead: int = READ_AHEAD) -> None:
-        from fsspec.caching import ReadAheadCache
-
         super().__init__()
         self.url = url
         self._fs, self._path = filesystem(url)
@@ -149,13 +153,13 @@ class RangeReader(io.RawIOBase):
             raise FileNotFoundError(url)
         self.size = st.size_bytes
         self._pos = 0
+        self._read_ahead = read_ahead
+        self._regions: list[tuple[int, bytes]] = []  # (start, bytes), most recent last
+        self._last_end = -1
         self.bytes_fetched = 0
         self.requests = 0
-        self._cache = ReadAheadCache(read_ahead, self._fetch, self.size)
 
     def _fetch(self, start: int, end: int) -> bytes:
-        if start >= end:
-            return b""
         try:
             data = self._fs.cat_file(self._path, start=start, end=end)
         except _ENGINE_ERRORS as exc:
@@ -163,6 +167,20 @@ class RangeReader(io.RawIOBase):
         self.requests += 1
         self.bytes_fetched += len(data)
         return data
+
+    def _get(self, start: int, end: int) -> bytes:
+        for i, (r0, data) in enumerate(self._regions):
+            if r0 <= start and end <= r0 + len(data):
+                self._regions.append(self._regions.pop(i))
+                return data[start - r0:end - r0]
+        # the tail of a cached region that the read begins in need not be fetched again
+        head = next((data[start - r0:] for r0, data in self._regions if r0 <= start < r0 + len(data)), b"")
+        at = start + len(head)
+        sequential = self._last_end <= at <= self._last_end + self._read_ahead
+        data = self._fetch(at, min(self.size, end + (self._read_ahead if sequential else 0)))
+        self._last_end = at + len(data)
+        self._regions = [*self._regions, (at, data)][-self.MAX_REGIONS:]
+        return (head + data)[: end - start]
 
     def readable(self) -> bool:
         return True
@@ -182,7 +200,7 @@ class RangeReader(io.RawIOBase):
         end = self.size if size is None or size < 0 else min(self.size, self._pos + size)
         if end <= self._pos:
             return b""
-        data = self._cache._fetch(self._pos, end)
+        data = self._get(self._pos, end)
         self._pos += len(data)
         return data
 

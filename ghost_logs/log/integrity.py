@@ -97,11 +97,14 @@ def _read_record(f: BinaryIO, offset: int, opcode: int, length: int | None, size
     if offset < len(MAGIC) or offset + 9 > size:
         raise LogFormatError(f"{path}: {what} at offset {offset} lies outside the file")
     f.seek(offset)
-    head = f.read(9)
+    # With the length known from an index, header and body come in one read (one range request
+    # on object storage); it is checked against the header all the same.
+    whole = f.read(length) if length is not None and 9 <= length <= size - offset else None
+    head = whole[:9] if whole is not None else f.read(9)
     body_len = struct.unpack_from("<Q", head, 1)[0]
     if head[0] != opcode or offset + 9 + body_len > size or (length is not None and 9 + body_len != length):
         raise LogFormatError(f"{path}: {what} at offset {offset} is damaged (wrong record type or length)")
-    return f.read(body_len)
+    return whole[9:] if whole is not None else f.read(body_len)
 
 
 def read_chunk(f: BinaryIO, idx: ChunkIndex, size: int, path: Path, *,
