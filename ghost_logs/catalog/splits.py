@@ -30,7 +30,7 @@ from ghost_logs.catalog.sidecars import sidecar_digest
 from ghost_logs.catalog.split_manifest import FORMAT, entry_counts, read_manifest_hashed
 from ghost_logs.errors import CatalogError
 from ghost_logs.text import printable
-from ghost_logs.workspace import Workspace, contained
+from ghost_logs.workspace import Workspace, contained, find_remote_episodes
 
 NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")  # checked with fullmatch: `$` allows a trailing "\n"
 STRATIFY_COLUMNS = ("task", "embodiment", "kind", "source", "variant", "policy")
@@ -248,9 +248,10 @@ def _matching(ws: Workspace, catalog: Catalog | None, pred: str, params: Mapping
 def _stale(ws: Workspace, df: Any) -> list[str]:
     """Rows whose file or sidecars differ from what the catalog recorded: ``"path: why"``."""
     out = []
+    listed = _listed(ws)
     for r in df.select("path", "size_bytes", "mtime_ns", "annotations_sha256").iter_rows(named=True):
         p = ws.resolve(r["path"])
-        st = storage.stat(p)
+        st = listed[r["path"]] if r["path"] in listed else storage.stat(p)
         if st is None:
             out.append(f"{r['path']}: gone")
             continue
@@ -259,6 +260,12 @@ def _stale(ws: Workspace, df: Any) -> list[str]:
         elif sidecar_digest(p) != r["annotations_sha256"]:
             out.append(f"{r['path']}: sidecars changed")
     return out
+
+
+def _listed(ws: Workspace) -> dict[str, storage.Stat]:
+    """A remote workspace's episodes by one listing (``{}`` for a local one), so that checking a
+    split of N remote episodes costs N / 1000 listing requests, not N lookups."""
+    return find_remote_episodes(ws) if ws.remote else {}
 
 
 def load_split(workspace: str | os.PathLike[str] | Workspace, name: str) -> Split:
@@ -293,10 +300,11 @@ def check_split(
     ws = Workspace.of(workspace)
     split = load_split(ws, name)
     result = SplitCheck(name, True, len(split.episodes))
+    listed = _listed(ws)
     for e in split.episodes:
         p = ws.resolve(e["path"])
         try:
-            st = p.stat() if isinstance(p, Path) else storage.stat(p)
+            st = listed.get(e["path"]) if e["path"] in listed else p.stat() if isinstance(p, Path) else storage.stat(p)
         except FileNotFoundError:
             st = None
         if st is None:

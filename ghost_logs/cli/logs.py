@@ -13,6 +13,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from ghost_logs import storage
 from ghost_logs.cli.common import add_options
 from ghost_logs.errors import LogFormatError
 from ghost_logs.log.check import check_file
@@ -52,7 +53,11 @@ def _info(args: argparse.Namespace) -> int:
 def _episode_files(paths: list[str]) -> list[str]:
     """Files as given; a folder stands for every ``.mcap`` under it (recursively)."""
     out: list[str] = []
-    for p in map(Path, paths):
+    for text in paths:
+        if storage.is_url(text):  # an object, or a prefix standing for every .mcap under it
+            out += [text] if text.endswith(".mcap") else sorted(storage.list_files(text, ".mcap"))
+            continue
+        p = Path(text)
         if p.is_dir():
             found = sorted(str(q) for q in p.rglob("*.mcap") if q.is_file())
             if not found:

@@ -136,20 +136,17 @@ class EpisodeReader:
                 f"`ghost logs recover {self.path} OUT.mcap`"
             ) from None
         integrity.verify_summary_crc(self._stream, footer, self.path)
+        self._footer = footer
         self._stream.seek(0)
         self._reader = SeekingReader(self._stream, record_size_limit=size)
         summary = self._reader.get_summary()
         if summary is None or summary.statistics is None:
             raise LogFormatError(f"{self.path}: the MCAP file has no summary section; rewrite it with indexes")
         self._summary = summary
-        # The walk over every record header costs a request per chunk remotely; there the full
-        # check (`verify`, a download) covers the data section instead.
-        unlisted = [] if self._remote else integrity.unindexed_chunks(self._stream, summary, footer, self.path)
-        if unlisted:
-            raise LogFormatError(
-                f"{self.path}: {len(unlisted)} chunk(s) of the data section (first at offset {unlisted[0]}) are not in "
-                "the summary's chunk index, so readers would not see them; the file was damaged or rewritten wrongly"
-            )
+        # The walk over every record header costs a request per chunk remotely; there it is part
+        # of the full check (`verify`) instead.
+        if not self._remote:
+            self._refuse_unlisted_chunks()
         self._read_record()
         self._channels: dict[int, Channel] = dict(summary.channels)
         self._schemas: dict[int, Schema] = dict(summary.schemas)
@@ -161,6 +158,14 @@ class EpisodeReader:
         }
         self.cameras: dict[str, CameraSpec] = self._read_cameras()
         self._per_step = frozenset(t for t in self.topics if is_per_step(t))  # looked up per message
+
+    def _refuse_unlisted_chunks(self) -> None:
+        unlisted = integrity.unindexed_chunks(self._stream, self._summary, self._footer, self.path)
+        if unlisted:
+            raise LogFormatError(
+                f"{self.path}: {len(unlisted)} chunk(s) of the data section (first at offset {unlisted[0]}) are not in "
+                "the summary's chunk index, so readers would not see them; the file was damaged or rewritten wrongly"
+            )
 
     def _read_record(self) -> None:
         metas = {md.name: md.metadata for md in integrity.read_metadata(self._stream, self._summary, self._size, self.path)}
@@ -229,6 +234,8 @@ class EpisodeReader:
         _, problem = integrity.file_digest(self.path)
         if problem and not integrity.tolerated(problem, self.record.format_version):
             raise LogFormatError(problem)
+        if self._remote:
+            self._refuse_unlisted_chunks()
         for idx in self._summary.chunk_indexes if chunks else ():
             integrity.read_chunk(self._stream, idx, self._size, self.path)
 

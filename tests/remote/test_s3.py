@@ -128,3 +128,22 @@ def test_split_check_names_an_episode_damaged_after_indexing(bucket_url: str, tm
     check = check_split(bucket_url, "s")
     assert not check.ok and [p for p, _ in check.changed] == [urls[1]]
     assert urls[1] in check.summary()
+
+
+def test_cli_commands_take_s3_urls(bucket_url: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from ghost_logs.cli.main import main
+
+    urls = _upload_synthetic(tmp_path, bucket_url, 2)
+    assert main(["index", "-w", bucket_url, "-q"]) == 0
+    assert main(["split", "create", "cli", "--where", "true", "-w", bucket_url, "-q"]) == 0
+    assert main(["split", "check", "cli", "-w", bucket_url]) == 0
+    assert main(["logs", "check", f"{bucket_url}/episodes"]) == 0
+    assert main(["logs", "info", urls[0]]) == 0
+    out = capsys.readouterr().out
+    assert f"{urls[1]}: ok" in out and urls[0] in out
+    cut = (tmp_path / "syn1.mcap").read_bytes()[:-100]  # a truncated upload from another tool
+    (tmp_path / "cut.mcap").write_bytes(cut)
+    storage.publish(tmp_path / "cut.mcap", urls[1])
+    assert main(["logs", "check", urls[1]]) != 0
+    assert main(["split", "check", "cli", "-w", bucket_url]) != 0
+    assert urls[1] in capsys.readouterr().out
