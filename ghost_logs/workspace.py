@@ -66,7 +66,8 @@ class Workspace:
     def of(cls, root: str | os.PathLike[str] | Workspace | None) -> Workspace:
         if isinstance(root, Workspace):
             return root
-        where = storage.location(root) if root is not None else default_workspace()
+        # $GHOST_WORKSPACE may be a URL too
+        where = storage.location(root if root is not None else os.environ.get("GHOST_WORKSPACE") or DEFAULT_WORKSPACE)
         if isinstance(where, str):
             return cls(storage.cache_dir(where), remote=where)
         return cls(where)
