@@ -89,16 +89,21 @@ def failure(url: str, what: str, exc: BaseException) -> StorageError:
 @dataclass(frozen=True)
 class Stat:
     size_bytes: int
-    mtime_ns: int      # local: st_mtime_ns; remote: LastModified (set by every write of the object)
+    mtime_ns: int      # local: st_mtime_ns; remote: a version stamp from LastModified and the ETag
     etag: str = ""     # remote only: the object's ETag
 
 
 def _remote_stat(info: dict[str, Any]) -> Stat:
+    """S3 gives LastModified to the whole second, so two writes within a second (same size) would
+    look alike: the stamp's sub-second digits are a hash of the ETag instead, which makes every
+    rule that compares (size, mtime_ns) compare the ETag too, without another catalog column."""
     modified = info.get("LastModified") or info.get("mtime") or info.get("updated")
     if isinstance(modified, str):
         modified = _dt.datetime.fromisoformat(modified.replace("Z", "+00:00"))
-    ns = int(modified.timestamp() * 1e9) if isinstance(modified, _dt.datetime) else 0
-    return Stat(int(info.get("size") or 0), ns, str(info.get("ETag") or info.get("etag") or "").strip('"'))
+    seconds = int(modified.timestamp()) if isinstance(modified, _dt.datetime) else 0
+    etag = str(info.get("ETag") or info.get("etag") or "").strip('"')
+    stamp = int.from_bytes(hashlib.sha256(etag.encode()).digest()[:8], "little") % 1_000_000_000
+    return Stat(int(info.get("size") or 0), seconds * 1_000_000_000 + stamp, etag)
 
 
 def stat(where: Location) -> Stat | None:

@@ -294,8 +294,8 @@ def check_split(
 
     A file whose size and mtime match the split is trusted without hashing (the indexer's rule);
     otherwise, or with ``full=True``, it is hashed. Training calls this and refuses on failure.
-    A remote episode (URL) is looked up by one request; its mtime is the object's LastModified,
-    which every write of the object sets, and hashing it downloads it.
+    A remote episode (URL) is found in one listing of the workspace; its mtime is a version stamp
+    of LastModified and the ETag (:mod:`ghost_logs.storage`), and hashing it downloads it.
     """
     ws = Workspace.of(workspace)
     split = load_split(ws, name)
