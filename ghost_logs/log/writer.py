@@ -50,6 +50,7 @@ import numpy as np
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 
+from ghost_logs import storage
 from ghost_logs.errors import WriterError
 from ghost_logs.log import messages as m
 from ghost_logs.log.records import (
@@ -106,6 +107,9 @@ class EpisodeWriter:
         overwrite: bool = False,
         recorded_at: str | None = None,
     ) -> None:
+        if storage.is_url(path):  # Path() would fold `s3://b/k` into a local folder `s3:/b/k`
+            raise WriterError(f"{path}: the writer writes local files; write the episode locally and upload it "
+                              "with ghost_logs.storage.publish (`ghost sim record -w s3://…` does both)")
         self.path = Path(path)
         if self.path.exists() and not overwrite:  # refused early; open() checks again
             raise WriterError(f"{self.path}: already exists; pass overwrite=True or choose another path")
