@@ -8,7 +8,7 @@ written beside ``OUT`` and renamed into place, so a reader never sees half an ex
 ``OUT`` may be an object-storage URL (``s3://bucket/prefix``): the export is written in the
 workspace's local folder first and then uploaded file by file (each object whole or absent; an
 export being replaced is deleted first, so readers should not read it while it is re-exported).
-DuckDB reads it through fsspec (``con.register_filesystem``), Polars through its own S3 reader.
+DuckDB reads it through fsspec (``con.register_filesystem``), Polars from fsspec file objects.
 """
 
 from __future__ import annotations
