@@ -21,16 +21,16 @@ from typing import Any
 
 import numpy as np
 
+from ghost_logs import storage
 from ghost_logs.atomic import atomic_write_text
 from ghost_logs.catalog.catalog import Catalog
 from ghost_logs.catalog.query import check_predicate
-from ghost_logs.catalog.rows import sha256_file
 from ghost_logs.catalog.schema import SCHEMA_VERSION
 from ghost_logs.catalog.sidecars import sidecar_digest
 from ghost_logs.catalog.split_manifest import FORMAT, entry_counts, read_manifest_hashed
 from ghost_logs.errors import CatalogError
 from ghost_logs.text import printable
-from ghost_logs.workspace import Workspace, contained
+from ghost_logs.workspace import Workspace, contained, find_remote_episodes
 
 NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")  # checked with fullmatch: `$` allows a trailing "\n"
 STRATIFY_COLUMNS = ("task", "embodiment", "kind", "source", "variant", "policy")
@@ -248,18 +248,24 @@ def _matching(ws: Workspace, catalog: Catalog | None, pred: str, params: Mapping
 def _stale(ws: Workspace, df: Any) -> list[str]:
     """Rows whose file or sidecars differ from what the catalog recorded: ``"path: why"``."""
     out = []
+    listed = _listed(ws)
     for r in df.select("path", "size_bytes", "mtime_ns", "annotations_sha256").iter_rows(named=True):
         p = ws.resolve(r["path"])
-        try:
-            st = p.stat()
-        except FileNotFoundError:
+        st = listed[r["path"]] if r["path"] in listed else storage.stat(p)
+        if st is None:
             out.append(f"{r['path']}: gone")
             continue
-        if (st.st_size, st.st_mtime_ns) != (r["size_bytes"], r["mtime_ns"]):
+        if (st.size_bytes, st.mtime_ns) != (r["size_bytes"], r["mtime_ns"]):
             out.append(f"{r['path']}: changed")
         elif sidecar_digest(p) != r["annotations_sha256"]:
             out.append(f"{r['path']}: sidecars changed")
     return out
+
+
+def _listed(ws: Workspace) -> dict[str, storage.Stat]:
+    """A remote workspace's episodes by one listing (``{}`` for a local one), so that checking a
+    split of N remote episodes costs N / 1000 listing requests, not N lookups."""
+    return find_remote_episodes(ws) if ws.remote else {}
 
 
 def load_split(workspace: str | os.PathLike[str] | Workspace, name: str) -> Split:
@@ -288,22 +294,29 @@ def check_split(
 
     A file whose size and mtime match the split is trusted without hashing (the indexer's rule);
     otherwise, or with ``full=True``, it is hashed. Training calls this and refuses on failure.
+    A remote episode (URL) is found in one listing of the workspace; its mtime is a version stamp
+    of LastModified and the ETag (:mod:`ghost_logs.storage`), and hashing it downloads it.
     """
     ws = Workspace.of(workspace)
     split = load_split(ws, name)
     result = SplitCheck(name, True, len(split.episodes))
+    listed = _listed(ws)
     for e in split.episodes:
         p = ws.resolve(e["path"])
         try:
-            st = p.stat()
+            st = listed.get(e["path"]) if e["path"] in listed else p.stat() if isinstance(p, Path) else storage.stat(p)
         except FileNotFoundError:
+            st = None
+        if st is None:
             result.missing.append(e["path"])
             continue
-        if not stat.S_ISREG(st.st_mode):  # a folder, a FIFO (reading one would block) or a device
-            result.changed.append((e["path"], "not a regular file"))
-            continue
-        if full or st.st_size != e["size_bytes"] or st.st_mtime_ns != e["mtime_ns"]:
-            if st.st_size != e["size_bytes"] or sha256_file(p) != e["sha256"]:
+        if isinstance(st, os.stat_result):
+            if not stat.S_ISREG(st.st_mode):  # a folder, a FIFO (reading one would block) or a device
+                result.changed.append((e["path"], "not a regular file"))
+                continue
+            st = storage.Stat(st.st_size, st.st_mtime_ns)
+        if full or st.size_bytes != e["size_bytes"] or st.mtime_ns != e["mtime_ns"]:
+            if st.size_bytes != e["size_bytes"] or storage.sha256_of(p) != e["sha256"]:
                 result.changed.append((e["path"], "content changed (sha256 differs)"))
                 continue
         if sidecar_digest(p) != e.get("annotations_sha256"):
@@ -324,7 +337,7 @@ def _moved(ws: Workspace, split: Split, missing: list[str]) -> dict[str, str]:
                               columns=["path", "sha256"])
     except CatalogError:
         return {}
-    now = {h: p for p, h in df.iter_rows() if ws.resolve(p).is_file()}
+    now = {h: p for p, h in df.iter_rows() if storage.stat(ws.resolve(p)) is not None}
     return {p: now[h] for p, h in want.items() if h in now}
 
 

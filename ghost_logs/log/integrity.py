@@ -97,11 +97,14 @@ def _read_record(f: BinaryIO, offset: int, opcode: int, length: int | None, size
     if offset < len(MAGIC) or offset + 9 > size:
         raise LogFormatError(f"{path}: {what} at offset {offset} lies outside the file")
     f.seek(offset)
-    head = f.read(9)
+    # With the length known from an index, header and body come in one read (one range request
+    # on object storage); it is checked against the header all the same.
+    whole = f.read(length) if length is not None and 9 <= length <= size - offset else None
+    head = whole[:9] if whole is not None else f.read(9)
     body_len = struct.unpack_from("<Q", head, 1)[0]
     if head[0] != opcode or offset + 9 + body_len > size or (length is not None and 9 + body_len != length):
         raise LogFormatError(f"{path}: {what} at offset {offset} is damaged (wrong record type or length)")
-    return f.read(body_len)
+    return whole[9:] if whole is not None else f.read(body_len)
 
 
 def read_chunk(f: BinaryIO, idx: ChunkIndex, size: int, path: Path, *,
@@ -385,11 +388,14 @@ def tolerated(problem: str | None, format_version: str) -> bool:
     return problem is not None and NO_DATA_CRC in problem and format_version in UNSEALED_FORMAT_VERSIONS
 
 
-def file_digest(path: Path) -> tuple[str, str | None]:
+def file_digest(path: Path | str) -> tuple[str, str | None]:
     """``(sha256 of the file, problem)``, streamed in one pass: the problem is None when the
-    data-section CRC (every byte before the summary) matches, else what is wrong."""
+    data-section CRC (every byte before the summary) matches, else what is wrong. ``path`` may be
+    a remote URL (:mod:`ghost_logs.storage`; read in full)."""
+    from ghost_logs import storage
+
     h = hashlib.sha256()
-    with open(path, "rb") as f:
+    with storage.open_read(storage.location(path)) as f:
         size = f.seek(0, io.SEEK_END)
         try:
             footer = read_footer(f, size, path)
@@ -424,7 +430,7 @@ class CountingReader:
     the stream when they are collected.
     """
 
-    def __init__(self, raw: io.BufferedReader) -> None:
+    def __init__(self, raw: io.BufferedReader | io.RawIOBase) -> None:
         self._raw = raw
         self.bytes_read = 0
 
