@@ -35,6 +35,7 @@ class HiConfig(ConfigBase):
     registers: int = 4
     num_embodiments: int = 2
     instruction_dim: int = 384
+    instruction_film: bool = False         # FiLM the patch features by the instruction (cpu preset: on)
     variances: tuple[float, ...] = (0.01, 0.05, 0.1, 0.25, 0.5)   # sigma^2, m^2
     uniform_weight: float = 0.1
     log_weight_floor: float = -10.0

@@ -118,6 +118,14 @@ class HiPolicy(nn.Module):
         self.camera_emb = nn.Parameter(torch.randn(n_cam, c.d_model) * 0.02)
         self.gripper_tok = mlp(10, c.d_model, c.d_model)
         self.instruction_tok = mlp(c.instruction_dim, c.d_model, c.d_model)
+        # FiLM of the patch features by the instruction: which object is meant ("the pink plate") is
+        # a per-patch question; one instruction token among ~100 patch tokens is a weak way to ask it
+        # (π_hi trained that way picks the named object at chance on unseen layouts, docs/training.md).
+        self.film = None
+        if c.instruction_film:
+            self.film = mlp(c.instruction_dim, c.d_model, 2 * self.backbone.out_dim)
+            nn.init.zeros_(self.film[-1].weight)   # starts as the identity
+            nn.init.zeros_(self.film[-1].bias)
         self.embodiment_tok = nn.Embedding(c.num_embodiments, c.d_model)
         self.registers = nn.Parameter(torch.randn(c.registers, c.d_model) * 0.02)
         layer = nn.TransformerEncoderLayer(c.d_model, c.heads, c.d_model * c.ff_mult, c.dropout, "gelu",
@@ -139,6 +147,9 @@ class HiPolicy(nn.Module):
         feats = self.backbone(rgb.flatten(0, 1))                         # (B*N, P, Cb)
         P = feats.shape[1]
         feats = feats.view(B, N, P, -1)
+        if self.film is not None:
+            gamma, beta = self.film(batch["instruction_emb"]).chunk(2, -1)      # (B, Cb) each
+            feats = feats * (1 + gamma[:, None, None]) + beta[:, None, None]
         pos = self.pos_mlp(xyz)                                          # (B, N, P, pos_dim)
         pos = torch.where(valid[..., None], pos, self.no_depth)          # a flag, not a point at the camera
         patches = self.patch_proj(torch.cat([feats, pos], -1)) + self.camera_emb[None, :, None]
