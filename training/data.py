@@ -158,6 +158,17 @@ class HiDataConfig(ConfigBase):
     gripper_noise: GripperNoiseConfig = field(default_factory=GripperNoiseConfig)
     waypoints: int = 10                     # MimicPlay: future grasp-centre waypoints ...
     waypoint_every: int = 7                 # ... every this many steps
+    # The first ``start_steps`` steps of every episode appear ``start_repeat`` times. Later the
+    # gripper's own heading tells which object is meant; only at the start must π_hi read the
+    # instruction, and trained on all steps alike it learns the heading and picks the named object
+    # at chance on unseen layouts (docs/training.md, "Grounding").
+    start_steps: int = 0
+    start_repeat: int = 1
+
+    def __post_init__(self) -> None:
+        if self.stride < 1 or self.start_steps < 0 or self.start_repeat < 1:
+            raise TrainingError(f"π_hi data: stride and start_repeat must be >= 1 and start_steps >= 0, "
+                                f"got {self.stride}, {self.start_repeat}, {self.start_steps}")
 
 
 class HiDataset(_Base):
@@ -180,7 +191,8 @@ class HiDataset(_Base):
         rows = []
         for e, ep in enumerate(episodes):
             last = int(ep.subgoal_steps[-1]) if len(ep.subgoal_steps) else -1
-            rows += [(e, t) for t in range(0, min(last, ep.num_steps), data.stride)]
+            for t in range(0, min(last, ep.num_steps), data.stride):
+                rows += [(e, t)] * (data.start_repeat if t < data.start_steps else 1)
         self.samples = np.array(rows, dtype=np.int64).reshape(-1, 2)
 
     def __getitem__(self, key: int | tuple[int, int | None]) -> dict[str, np.ndarray]:

@@ -42,6 +42,23 @@ def test_hi_target_is_the_first_subgoal_strictly_after_t(workspace) -> None:  # 
     assert checked[0] > 0 and checked[1] > 0
 
 
+def test_the_episode_start_is_repeated_and_nothing_else(workspace) -> None:  # noqa: F811
+    """Each of an episode's first K steps is a row R times, every other step before its last
+    sub-goal (the catalog's) once; the default config (validation's) repeats nothing."""
+    _, eps = split_episodes(workspace, "all")
+    K, R = 3, 4
+    ds = HiDataset(eps, TINY_PRE, workspace, HiDataConfig(start_steps=K, start_repeat=R), progress=False)
+    plain = HiDataset(eps, TINY_PRE, workspace, HiDataConfig(), progress=False)
+    with Catalog(workspace) as cat:
+        sg = cat.subgoals().to_dicts()
+    for e, ep in enumerate(ds.episodes):
+        source = "annotation" if ep.kind == "human" else "gripper"
+        last = max(r["step"] for r in sg if r["episode_id"] == ep.episode_id and r["source"] == source)
+        counts = np.bincount(ds.samples[ds.samples[:, 0] == e, 1], minlength=last)
+        assert len(counts) == last and np.all(counts[:K] == R) and np.all(counts[K:] == 1), ep.episode_id
+        assert np.all(np.bincount(plain.samples[plain.samples[:, 0] == e, 1]) == 1)
+
+
 def test_heatmap_minimum_lands_on_the_projected_target(workspace) -> None:  # noqa: F811
     """The heatmaps the π_lo dataset feeds the model: each channel's minimum is the pixel of that
     keypoint of the sample's goal, projected by hand with the recording's intrinsics scaled to

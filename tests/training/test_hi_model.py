@@ -82,3 +82,25 @@ def test_token_dropout_fractions() -> None:
     expected_none = 0.6 + 0.3 * (1 - 0.7 ** (T + 1)) / (0.3 * (T + 1))
     assert abs(none.float().mean() - expected_none) < 0.03
     assert abs(whole_cam.float().mean() - 0.1) < 0.03
+
+
+def test_instruction_film_starts_as_the_identity_and_then_conditions_the_patches() -> None:
+    """``instruction_film``: at init the mixture equals the model without FiLM (same other weights);
+    once its output layer (and the zero-initialised head) is nonzero, two instructions give
+    different mixtures even with the instruction token itself silenced."""
+    from dataclasses import replace
+
+    torch.manual_seed(0)
+    cfg = replace(tiny_hi(), instruction_film=True)
+    film, plain = HiPolicy(cfg).eval(), HiPolicy(replace(cfg, instruction_film=False)).eval()
+    plain.load_state_dict({k: v for k, v in film.state_dict().items() if not k.startswith("film.")})
+    b = batch(cfg)
+    with torch.no_grad():
+        for got, want in zip(film.mixture(b), plain.mixture(b), strict=True):
+            assert torch.equal(got, want)
+        torch.nn.init.normal_(film.film[-1].weight, std=0.5)
+        torch.nn.init.normal_(film.head.weight, std=0.5)  # the head starts at zero: nothing would show
+        for p in film.instruction_tok.parameters():
+            p.zero_()
+        other = dict(b, instruction_emb=torch.roll(b["instruction_emb"], 1, dims=-1))
+        assert not torch.allclose(film.mixture(b)[0], film.mixture(other)[0])

@@ -17,7 +17,8 @@ def _model(cfg: HiConfig, stats: dict[str, Any]) -> Any:
 def _datasets(cfg: HiConfig, req: DataRequest) -> tuple[Any, Any]:
     from training.data import HiDataConfig, hi_datasets
 
-    return hi_datasets(req, cfg.pre, HiDataConfig(image_aug=cfg.image_aug, gripper_noise=cfg.gripper_noise),
+    return hi_datasets(req, cfg.pre, HiDataConfig(image_aug=cfg.image_aug, gripper_noise=cfg.gripper_noise,
+                                                  start_steps=cfg.start_steps, start_repeat=cfg.start_repeat),
                        HiDataConfig(stride=req.val_stride))
 
 

@@ -35,7 +35,12 @@ class HiConfig(ConfigBase):
     registers: int = 4
     num_embodiments: int = 2
     instruction_dim: int = 384
-    instruction_film: bool = False         # FiLM the patch features by the instruction (cpu preset: on)
+    instruction_film: bool = False         # FiLM the patch features by the instruction
+    # Training rows: the episode's first start_steps steps repeated start_repeat times
+    # (training.data.HiDataConfig says why). Off (0, 1) for checkpoints made before it; the cpu
+    # preset turns it on (docs/training.md, "Grounding").
+    start_steps: int = 0
+    start_repeat: int = 1
     variances: tuple[float, ...] = (0.01, 0.05, 0.1, 0.25, 0.5)   # sigma^2, m^2
     uniform_weight: float = 0.1
     log_weight_floor: float = -10.0
@@ -64,6 +69,9 @@ class HiConfig(ConfigBase):
             raise TrainingError(f"π_hi variances must be positive, got {self.variances}")
         if abs(sum(self.token_drop_p) - 1) > 1e-6 or min(self.token_drop_p) < 0:
             raise TrainingError(f"π_hi token_drop_p must be 3 probabilities summing to 1, got {self.token_drop_p}")
+        if self.start_steps < 0 or self.start_repeat < 1:
+            raise TrainingError(f"π_hi start_steps must be >= 0 and start_repeat >= 1, got "
+                                f"{self.start_steps}, {self.start_repeat}")
         for name in ("batch_size", "layers"):
             if getattr(self, name) <= 0:
                 raise TrainingError(f"π_hi {name} must be > 0, got {getattr(self, name)}")
@@ -80,4 +88,4 @@ class HiConfig(ConfigBase):
 
     @classmethod
     def cpu(cls) -> HiConfig:
-        return cls()
+        return cls(start_steps=8, start_repeat=20)
