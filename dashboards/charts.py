@@ -5,10 +5,13 @@ from __future__ import annotations
 import altair as alt
 import polars as pl
 
+from dashboards.palette import SEVERITY_COLOURS
+
 # What each mark of the timeline is, one legend for all of them (and none shares the line's blue).
 MARKS = {"gripper opening": "#4c78a8", "gripper closed": "#e45756", "sub-goal (gripper)": "#b279a2",
          "sub-goal (annotation)": "#f58518", "sub-goal (true)": "#72b7b2", "step succeeded": "#54a24b",
-         "step failed": "#d62728", "current step": "#222222"}
+         "step failed": "#d62728", "current step": "#222222",
+         **{f"finding ({sev})": c for sev, c in SEVERITY_COLOURS.items()}}
 
 
 def fit_x(chart: alt.TopLevelMixin) -> alt.TopLevelMixin:
@@ -68,10 +71,28 @@ def at_step(spec: dict, step: int) -> dict:
     return out
 
 
+def finding_bands(findings: pl.DataFrame, num_steps: int) -> list[alt.Chart]:
+    """`ghost doctor`'s findings as translucent bands over their steps (a whole-episode finding spans
+    the axis), coloured by severity, rule and message in the tooltip; none without findings."""
+    if not findings.height:
+        return []
+    last = max(num_steps - 1, 0)
+    df = findings.select(
+        "rule", "severity", "message", pl.format("finding ({})", "severity").alias("what"),
+        pl.col("first_step").fill_null(0).alias("from_step"), pl.col("last_step").fill_null(last).alias("to_step"),
+    ).with_columns((pl.col("from_step") - 0.5).clip(0, last).alias("x0"),  # a one-step finding is one step wide
+                   (pl.col("to_step") + 0.5).clip(0, max(last, 1)).alias("x1"))
+    return [alt.Chart(df.to_pandas()).mark_rect(opacity=0.25).encode(
+        x="x0:Q", x2="x1:Q", color=_marks(),
+        tooltip=["rule", "severity", alt.Tooltip("from_step:Q", title="first step"),
+                 alt.Tooltip("to_step:Q", title="last step"), "message"])]
+
+
 def timeline(tl: pl.DataFrame, subgoals: pl.DataFrame, outcomes: pl.DataFrame, confidence: bool,
-             step: int | None = None) -> alt.LayerChart | alt.VConcatChart:
-    """Gripper opening (mm) and closed steps, sub-goals by source, outcomes, the step cursor; with
-    ``confidence`` (tracked hands) the keypoint confidence below. Selection ``t``: the clicked step."""
+             step: int | None = None, findings: pl.DataFrame | None = None) -> alt.LayerChart | alt.VConcatChart:
+    """Gripper opening (mm) and closed steps, sub-goals by source, outcomes, `ghost doctor`'s findings
+    as bands, the step cursor; with ``confidence`` (tracked hands) the keypoint confidence below.
+    Selection ``t``: the clicked step."""
     x = alt.X("step:Q", title="step", scale=alt.Scale(domain=[0, max(tl.height - 1, 1)], nice=False))
     base = alt.Chart(tl.with_columns(pl.lit("gripper opening").alias("what")).to_pandas())
     opening = base.mark_line().encode(
@@ -82,7 +103,9 @@ def timeline(tl: pl.DataFrame, subgoals: pl.DataFrame, outcomes: pl.DataFrame, c
                                      tooltip=[alt.Tooltip("step:Q", title="closed at step")])
     pick = alt.selection_point(name="t", fields=["step"], nearest=True, on="click")
     targets = base.mark_point(opacity=0).encode(x="step:Q", y="gripper_opening_mm:Q").add_params(pick)
-    layers: list[alt.Chart] = [opening, closed, targets]
+    # bands first, so the line and the click targets lie above them
+    layers: list[alt.Chart] = [*finding_bands(findings if findings is not None else pl.DataFrame(), tl.height),
+                               opening, closed, targets]
     if subgoals.height:
         sg = subgoals.select("step", "label", "source", pl.format("sub-goal ({})", "source").alias("what"))
         layers.append(alt.Chart(sg.to_pandas()).mark_rule(strokeWidth=2).encode(

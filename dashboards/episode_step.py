@@ -105,7 +105,8 @@ def _spec(view: EpisodeView, name: str, build) -> dict:  # noqa: ANN001 - build:
 def plots(view: EpisodeView, step: int) -> None:
     """Timeline, goal error and signals, each with the step cursor; a click picks the step."""
     tl = _spec(view, "timeline", lambda: charts.timeline(view.timeline(), view.subgoals, view.outcomes,
-                                                        confidence=view.row["kind"] == "human", step=0))
+                                                        confidence=view.row["kind"] == "human", step=0,
+                                                        findings=view.findings))
     st.vega_lite_chart(charts.at_step(tl, step), width="stretch", on_select="rerun", key="timeline")
     st.caption("click a point of the timeline to show that step")
     if view.is_rollout and view.goals.height:

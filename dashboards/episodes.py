@@ -17,7 +17,7 @@ import streamlit as st
 from dashboards import shortcuts
 from dashboards.context import catalog_version, header, open_catalog, show_error, workspace
 from dashboards.episode_step import step_view
-from ghost_logs.analysis import browse
+from ghost_logs.analysis import browse, findings
 from ghost_logs.analysis.episode_view import EpisodeView
 from ghost_logs.errors import GhostError
 
@@ -47,6 +47,27 @@ def _table(root: str, version: tuple[int, int], flt: browse.EpisodeFilter) -> pl
     return browse.episode_table(_catalog(root), flt)
 
 
+@st.cache_data(max_entries=4, show_spinner=False)
+def _quality(root: str, version: tuple[int, int]) -> tuple[pl.DataFrame, pl.DataFrame]:
+    """Per-episode worst severity and quality score, and every finding's (episode_id, rule, severity)."""
+    from dashboards.context import _catalog
+
+    cat = _catalog(root)
+    return findings.episode_quality(cat), cat.query("findings", columns=["episode_id", "rule", "severity"])
+
+
+def findings_filter(rules: list[str]) -> findings.FindingsFilter:
+    """The sidebar's facet by `ghost doctor`'s findings (severities and rules; with or without)."""
+    sb = st.sidebar
+    sb.header("Doctor findings")
+    sev = sb.multiselect("severity", list(findings.SEVERITIES), key="find_sev")
+    picked = sb.multiselect("rule", rules, key="find_rule", disabled=not rules,
+                            help=None if rules else "no episode has findings")
+    having = sb.radio("keep episodes", ["with such findings", "without such findings"], key="find_having",
+                      horizontal=True, disabled=not (sev or picked))
+    return findings.FindingsFilter(severities=sev, rules=picked, having=having == "with such findings")
+
+
 def filters(values: dict[str, list[str]], lengths: tuple[int, int]) -> browse.EpisodeFilter:
     sb = st.sidebar
     sb.header("Filter")
@@ -71,21 +92,30 @@ def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
         st.info("The catalog has no episodes yet. Record some (`ghost sim record`) or import them (`ghost ingest`), "
                 "then run `ghost index`.")
         return None, [], {}
-    table = _table(str(ws.root), version, filters(values, lengths))
+    quality, found = _quality(str(ws.root), version)
+    flt = filters(values, lengths)
+    table = findings.with_findings(_table(str(ws.root), version, flt), quality, found,
+                                   findings_filter(findings.rule_ids(found)))
     st.subheader(f"{table.height} episodes")
     # With an episode open, the list folds away so the episode view is what the page shows first.
     with st.expander("episode list and facet counts", expanded=not st.query_params.get("episode")):
         counts = browse.facet_counts(table, ("task", "kind", "embodiment", "status", "outcome"))
+        counts["worst severity"] = findings.severity_counts(table).rename({"worst severity": "value"})
         for col, (facet, df) in zip(st.columns(len(counts)), counts.items(), strict=True):
             with col:
                 st.caption(facet)
                 st.dataframe(df.rename({"value": facet}), hide_index=True, height=min(35 * (df.height + 1) + 3, 220))
         shown = table.select("path", "status", "kind", "embodiment", "task", "variant", "policy", "outcome",
-                             "steps_completed", "steps_total", "num_steps", "duration_s", "recorded_at", "reason",
-                             "episode_id")
+                             "worst_severity", "quality_score", "steps_completed", "steps_total", "num_steps",
+                             "duration_s", "recorded_at", "reason", "episode_id")
         event = st.dataframe(shown, hide_index=True, on_select="rerun", selection_mode="single-row", key="table",
                              column_config={"duration_s": st.column_config.NumberColumn("duration (s)", format="%.1f"),
-                                            "num_steps": st.column_config.NumberColumn("steps")})
+                                            "num_steps": st.column_config.NumberColumn("steps"),
+                                            "worst_severity": st.column_config.TextColumn(
+                                                "worst finding", help="`ghost doctor`'s worst severity"),
+                                            "quality_score": st.column_config.NumberColumn(
+                                                "quality", format="%.2f", help="0.5^errors × 0.9^warnings "
+                                                "(distinct rules); 1 = clean")})
     url = st.query_params.get("episode")
     if url != st.session_state.get("_url_episode"):  # a link or a typed URL: the selection follows it
         st.session_state["_url_episode"] = url
@@ -135,12 +165,29 @@ def episode_view(ws, cat, episode_id: str, ids: list[str], labels: dict[str, str
         st.warning(f"failure reason: {r['failure_reason']}")
     for what in view.missing():
         st.info(f"This episode has {what}.")
+    findings_table(view)
     if view.num_steps == 0:
         return
     other = compare_pick(ws, episode_id, ids, labels)
     shortcuts.install()
     step_view(ws, view, other, refresh=lambda: (_view.clear(), _table.clear()))
     rrd_export(view)
+
+
+def findings_table(view: EpisodeView) -> None:
+    """`ghost doctor`'s findings of the episode (also bands on the timeline), or a one-line caption."""
+    f = view.findings
+    if not f.height:
+        st.caption("doctor: no findings in this episode")
+        return
+    worst = f["severity"][0]
+    st.caption(f"doctor: {f.height} finding{'s' * (f.height != 1)}, worst {worst} — bands on the timeline; "
+               "`ghost doctor` on the file tells more (docs/doctor.md)")
+    steps = pl.when(pl.col("first_step").is_null()).then(pl.lit("whole episode")).otherwise(
+        pl.format("{}–{}", "first_step", "last_step"))
+    st.dataframe(f.select("rule", "severity", steps.alias("steps"), "value", "expected", "message",
+                          pl.col("fix").alias("what to do")), hide_index=True, key="findings",
+                 height=min(35 * (f.height + 1) + 3, 250))
 
 
 def compare_pick(ws, episode_id: str, ids: list[str], labels: dict[str, str]) -> EpisodeView | None:

@@ -41,3 +41,6 @@ def method_color(field: str = "policy", title: str = "method", **legend: object)
     c = colours(methods())
     return alt.Color(f"{field}:N", title=title, scale=alt.Scale(domain=list(c), range=list(c.values())),
                      legend=alt.Legend(labelLimit=320, **legend))  # type: ignore[arg-type]
+
+# `ghost doctor`'s severities (the episode timeline's finding bands, the Episodes page's column).
+SEVERITY_COLOURS = {"error": "#c51b7d", "warn": "#eeca3b", "info": "#bab0ac"}

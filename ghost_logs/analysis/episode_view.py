@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
+from ghost_logs.analysis.findings import episode_findings
 from ghost_logs.catalog.annotations import read_annotations
 from ghost_logs.catalog.catalog import Catalog
 from ghost_logs.errors import CatalogError, GhostError
@@ -80,6 +81,7 @@ class EpisodeView:
         self.steps = catalog.steps("episode_id = $id", params, columns=[
             "step", "time_s", "gripper_opening_m", "gripper_closed", "keypoint_confidence", "keypoints_m", "action"])
         self.num_steps = int(self.row["num_steps"] or 0)
+        self.findings = episode_findings(catalog, episode_id)  # `ghost doctor`'s, worst first
         self._reader = None
         self._lock = threading.Lock()  # one reader, shared by the reruns of a dashboard session
         self._ahead: dict[tuple[int, tuple], Future] = {}  # frames decoded ahead (playback), by step and overlays

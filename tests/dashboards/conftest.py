@@ -75,3 +75,26 @@ def empty_ws(tmp_path) -> Path:
     Workspace(root).episodes_dir.mkdir(parents=True)
     index_workspace(root)
     return root
+
+
+def _chatter(k: int, kw: dict) -> None:
+    """The gripper flips every step from 5 to 11 (as tests/doctor's ROB001 case)."""
+    if 5 <= k < 12:
+        kw["gripper_closed"] = bool(k % 2)
+
+
+@pytest.fixture(scope="session")
+def findings_ws(tmp_path_factory) -> Path:
+    """A clean episode, one `ghost doctor` flags as an error (30 Hz stamps declared as 15 Hz) and one
+    with a chattering gripper (steps 5–12) and no outcome, built and indexed as tests/doctor does."""
+    from ghost_logs.catalog.indexer import index_workspace
+    from tests.doctor.builders import START_NS, EpisodeSpec, write
+
+    root = tmp_path_factory.mktemp("findings") / "ws"
+    eps = Workspace(root).episodes_dir
+    write(eps / "clean.mcap", EpisodeSpec(num_steps=30))
+    write(eps / "fast.mcap", EpisodeSpec(num_steps=30, seed=2, times_ns=[START_NS + k * round(1e9 / 30)
+                                                                        for k in range(30)]))
+    write(eps / "chatter.mcap", EpisodeSpec(num_steps=30, seed=1, success=None, edit=_chatter))
+    index_workspace(root)
+    return root
