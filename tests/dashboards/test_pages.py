@@ -275,3 +275,51 @@ def test_rrd_export_offers_the_recording_and_writes_nothing_in_the_workspace(mon
     assert not at.exception and not at.error
     assert any("rerun rollout-ghost-mug-in-bin-100.rrd" in c for c in texts(at.caption))
     assert sorted(p.relative_to(ws) for p in ws.rglob("*")) == before
+
+
+# ------------------------------------------------------------------------ doctor findings
+def test_episode_view_lists_the_findings_and_draws_them_on_the_timeline(monkeypatch, findings_ws):
+    at = run_page(monkeypatch, findings_ws, episode=episode_id(findings_ws, "chatter.mcap"))
+    shown = pl.from_pandas(next(d.value for d in at.dataframe if "what to do" in d.value.columns))
+    with Catalog(findings_ws) as cat:
+        stored = cat.query("findings", "episode_id = $id", {"id": episode_id(findings_ws, "chatter.mcap")})
+    assert sorted(shown["rule"]) == sorted(stored["rule"]) and "ROB001" in shown["rule"].to_list()
+    rob = stored.filter(rule="ROB001").row(0, named=True)
+    assert rob["first_step"] == 5  # the first flip the fixture wrote
+    assert shown.filter(rule="ROB001")["steps"].to_list() == [f"5–{rob['last_step']}"]
+    import pyarrow as pa
+
+    chart = next(c for c in _charts(at) if "gripper opening" in c.proto.spec)
+    data = [pl.from_arrow(pa.ipc.open_stream(d.data.data).read_all()) for d in chart.proto.datasets]
+    bands = next(d for d in data if "rule" in d.columns)  # the chart's own data, as Arrow
+    assert sorted(bands["rule"]) == sorted(stored["rule"]) and "finding (warn)" in chart.proto.spec
+    band = bands.filter(rule="ROB001").row(0, named=True)
+    assert (band["x0"], band["x1"]) == (4.5, rob["last_step"] + 0.5) and band["message"] == rob["message"]
+    at = run_page(monkeypatch, findings_ws, episode=episode_id(findings_ws, "clean.mcap"))
+    assert "doctor: no findings in this episode" in texts(at.caption)
+    assert not any("what to do" in d.value.columns for d in at.dataframe)
+
+
+def test_episodes_page_facet_by_findings(monkeypatch, findings_ws):
+    at = run_page(monkeypatch, findings_ws)
+    assert dict(frame_of(at, "worst severity").iter_rows()) == {"error": 1, "warn": 1, "clean": 1}
+
+    def paths() -> list[str]:
+        table = pl.from_pandas(next(d.value for d in at.dataframe if "quality_score" in d.value.columns))
+        return sorted(Path(p).stem for p in table["path"])
+
+    at.multiselect(key="find_sev").set_value(["error"]).run()
+    assert "1 episodes" in texts(at.subheader) and paths() == ["fast"]
+    at.radio(key="find_having").set_value("without such findings").run()
+    assert paths() == ["chatter", "clean"]
+    at.multiselect(key="find_sev").set_value([]).run()
+    at.multiselect(key="find_rule").set_value(["ROB001"]).run()
+    assert paths() == ["clean", "fast"]
+    at.radio(key="find_having").set_value("with such findings").run()
+    table = pl.from_pandas(next(d.value for d in at.dataframe if "quality_score" in d.value.columns))
+    assert Path(table["path"][0]).stem == "chatter" and table.height == 1
+    with Catalog(findings_ws) as cat:
+        q = cat.query("episode_quality", "episode_id = $id", {"id": table["episode_id"][0]})
+    assert (table["worst_severity"][0], table["quality_score"][0]) == ("warn", q["quality_score"][0])
+    assert q["quality_score"][0] == pytest.approx(0.9 ** 2)  # two warning rules: ROB001, SUB004
+    assert not at.exception
