@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -45,6 +46,13 @@ def ghost_script() -> str:
     script = shutil.which("ghost", path=str(Path(sys.executable).parent)) or shutil.which("ghost")
     assert script, "the ghost entry point is not installed"
     return script
+
+
+def default_sigint() -> None:
+    """``preexec_fn`` of a child sent a real Ctrl-C: SIGINT back to its default disposition, so Python
+    in the child raises KeyboardInterrupt on it even when the test run itself ignores SIGINT (a
+    background or ``nohup`` job starts so, and children inherit an ignored signal)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def ghost_env(**extra: str) -> dict[str, str]:

@@ -77,12 +77,13 @@ def test_ctrl_c_says_what_was_kept_and_how_to_resume(tmp_path):
     import sys
     import time
 
-    from tests.cli.parsers import ghost_env
+    from tests.cli.parsers import default_sigint, ghost_env
 
     ws = tmp_path / "exp"
     argv = ["--quick", "-w", str(ws), "--workers", "1", "--methods", "noop"]
     p = subprocess.Popen([sys.executable, "-m", "training.eval.experiment", *argv], cwd=tmp_path, env=ghost_env(),
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=default_sigint)
     episodes = Workspace(ws).episodes_dir
     while p.poll() is None and not (episodes.is_dir() and any(episodes.rglob("*.mcap*"))):  # a demo is being written
         time.sleep(0.05)

@@ -20,6 +20,7 @@ from ghost_logs.log.reader import EpisodeReader
 from ghost_logs.log.recover import recover
 from ghost_logs.log.writer import EpisodeWriter, partial_files
 from ghost_logs.testing.episodes import default_cameras
+from tests.cli.parsers import default_sigint
 
 HERE = Path(__file__).parent
 
@@ -59,7 +60,7 @@ def test_sigint_at_a_random_moment_leaves_a_valid_incomplete_episode(tmp_path, d
     path = tmp_path / "live.mcap"
     env = {**os.environ, "PYTHONPATH": str(HERE.parent.parent)}
     proc = subprocess.Popen([sys.executable, str(HERE / "interrupt_writer.py"), str(path)],
-                            stdout=subprocess.PIPE, text=True, env=env)
+                            stdout=subprocess.PIPE, text=True, env=env, preexec_fn=default_sigint)
     assert proc.stdout is not None
     proc.stdout.readline()  # one step is written: the writer is open
     time.sleep(delay_s)

@@ -20,6 +20,7 @@ from sim import env as sim_env
 from sim.config import EpisodeConfig
 from sim.model import SceneConfig
 from sim.record import RecordingInterrupted, RecordJob, episode_seeds, record_episodes
+from tests.cli.parsers import default_sigint
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = EpisodeConfig(scene=SceneConfig(width=32, height=32))
@@ -71,7 +72,8 @@ def test_a_real_sigint_to_the_command(tmp_path: Path) -> None:
     cmd = [sys.executable, "-c", "import sys; from ghost_logs.cli.main import main; sys.exit(main(sys.argv[1:]))",
            "sim", "record", "--task", "plate-in-bin", "--episodes", "4", "--seed", "1", "--workspace", str(tmp_path),
            "--width", "32", "--height", "32", "-q"]
-    proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE, text=True,
+                            preexec_fn=default_sigint)
     second = Workspace(tmp_path).episodes_dir / "plate-in-bin_robot_s1_0001.mcap"
     deadline = time.monotonic() + 240
     while not partial_files(second) and time.monotonic() < deadline and proc.poll() is None:
@@ -96,7 +98,7 @@ def test_ctrl_c_to_a_worker_pool_stops_it_and_keeps_what_ran(tmp_path: Path) -> 
            "sim", "record", "--task", "plate-in-bin", "--episodes", "6", "--workers", "2", "--seed", "1",
            "-w", str(tmp_path), "--width", "32", "--height", "32", "-q"]
     proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=default_sigint)
     episodes = Workspace(tmp_path).episodes_dir
     deadline = time.monotonic() + 300
     # an episode's file takes its name when it ends: count the ones being written (hidden temporary

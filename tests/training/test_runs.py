@@ -16,7 +16,7 @@ import torch
 
 from ghost_logs.errors import GhostError, TrainingError
 from ghost_logs.workspace import RunLayout, Workspace
-from tests.cli.parsers import ghost_env, ghost_script, run_ghost
+from tests.cli.parsers import default_sigint, ghost_env, ghost_script, run_ghost
 from tests.training.train_fixtures import TINY_LO, make_workspace, tiny_hi, workspace  # noqa: F401
 from training.runs import list_runs, load_checkpoint, load_policy
 from training.trainer import train
@@ -75,7 +75,7 @@ def _ghost_train_until_interrupted(ws: Path, sets: list[str], steps: int) -> tup
     before = set(runs.iterdir()) if runs.exists() else set()
     cmd = [ghost_script(), "train", "hi", "--split", "all", "-w", str(ws), "--steps", str(steps), "-q", *sets]
     p = subprocess.Popen(cmd, env=ghost_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
+                         start_new_session=True, preexec_fn=default_sigint)
     new: list[Path] = []
     while p.poll() is None:
         new = [r for r in runs.iterdir() if r not in before] if runs.exists() else []
