@@ -13,6 +13,11 @@ path (``training.live.learned.LiveInputs``, the rollout's own), and compares wit
   quarter to a third of the time.
 
 No rollout runs; a trial costs one expert replay (the true sub-goals) and one π_hi call per run.
+
+``--compare-inputs`` also records the demonstration of the first trial's scene (same seed, same
+layout) into a temporary workspace and prints, input by input, the largest and mean absolute
+difference between π_hi's live batch at the first call and the dataset's sample at step 0 of that
+recording: the check that the live path feeds π_hi what training fed it.
 """
 
 from __future__ import annotations
@@ -70,6 +75,42 @@ def first_calls(runs: list[str], workspace: str, tasks: tuple[str, ...] = TASKS,
              "mode_named": float(np.mean(d["mn"]))} for (run, task), d in acc.items()]
 
 
+def compare_inputs(run: str, workspace: str, task: str, seed: int, width: int = 160, height: int = 120
+                   ) -> dict[str, tuple[float, float]]:
+    """``{input: (max abs diff, mean abs diff)}`` between the live first-call batch and the dataset
+    sample at step 0 of the demo recorded from the same seed (``seed``: an episode seed)."""
+    import tempfile
+    from pathlib import Path
+
+    from ghost_logs.catalog.indexer import index_workspace
+    from ghost_logs.catalog.splits import create_split
+    from sim.config import EpisodeConfig
+    from sim.env import SimEnv
+    from sim.episode import run_episode
+    from sim.model import SceneConfig
+    from training.data import HiDataConfig, HiDataset, split_episodes
+    from training.live.learned import LiveInputs
+    from training.runs import load_policy
+
+    cfg = EpisodeConfig(scene=SceneConfig(width=width, height=height))
+    pol = load_policy(run, workspace)
+    with SimEnv(task, seed, "robot", cfg) as env:
+        live = LiveInputs(env, workspace, "cpu").hi_batch(pol.preprocess, env.reset())
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "episodes").mkdir()
+        run_episode(task, seed, "robot", cfg, Path(tmp) / "episodes" / "demo.mcap")
+        index_workspace(tmp)
+        create_split(tmp, "demo", "true", val_frac=0.0, seed=0)
+        _, eps = split_episodes(tmp, "demo")
+        ds = HiDataset(eps, pol.preprocess, tmp, HiDataConfig(), progress=False)
+        sample = ds[int(np.flatnonzero(ds.samples[:, 1] == 0)[0])]
+    out = {}
+    for key in ("rgb", "patch_xyz", "patch_valid", "gripper", "instruction_emb", "embodiment"):
+        d = np.abs(np.asarray(sample[key], np.float64) - live[key][0].double().numpy())
+        out[key] = (float(d.max()), float(d.mean()))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.first_call", description=__doc__.split("\n\n")[0])
     p.add_argument("--hi", required=True, help="π_hi run(s), comma-separated (ids or folders)")
@@ -77,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval-seed", type=int, default=7_300_000)
     p.add_argument("--trials", type=int, default=30)
     p.add_argument("--task", action="append", help="task (repeat; default plate-on-table and mug-on-table)")
+    p.add_argument("--compare-inputs", action="store_true",
+                   help="also compare the first run's live inputs with the recorded demo of the first scene")
     a = p.parse_args(argv)
     try:
         import torch
@@ -87,6 +130,13 @@ def main(argv: list[str] | None = None) -> int:
     except GhostError as exc:
         print(f"first_call: error: {exc}", file=sys.stderr)
         return 2
+    if a.compare_inputs:
+        from training.eval.seeds import eval_seeds
+
+        task = (a.task or TASKS)[0]
+        diffs = compare_inputs(a.hi.split(",")[0], a.workspace, task, eval_seeds(a.eval_seed, 1)[0])
+        print(f"inputs at the first call vs step 0 of the recorded demo ({task}, first scene): "
+              + "; ".join(f"{k} max {mx:.4g} mean {mn:.4g}" for k, (mx, mn) in diffs.items()))
     print("| π_hi run | task | n | grasp err sampled / top cm | named object picked, sampled / top |")
     print("|---|---|---|---|---|")
     for r in rows:
