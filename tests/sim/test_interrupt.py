@@ -106,6 +106,7 @@ def test_ctrl_c_to_a_worker_pool_stops_it_and_keeps_what_ran(tmp_path: Path) -> 
     while (not episodes.exists() or len(list(episodes.glob("*.mcap"))) + len(list(episodes.glob(".*.partial"))) < 3) \
             and time.monotonic() < deadline:
         time.sleep(0.02)
+    time.sleep(0.5)  # some steps into it: an episode interrupted before its first step leaves no file
     os.killpg(proc.pid, signal.SIGINT)
     out, _ = proc.communicate(timeout=180)
     assert proc.returncode == 130, out
