@@ -24,6 +24,15 @@ from ghost_logs.errors import GhostError
 FILTER_FACETS = ("task", "kind", "embodiment", "source", "status", "outcome", "variant", "policy")
 
 
+def _to_url(name: str, value: str | None) -> None:
+    """The URL (and the session's copy of it) holds ``name=value``; None removes it."""
+    st.session_state[f"_url_{name}"] = value
+    if value is None:
+        st.query_params.pop(name, None)
+    else:
+        st.query_params[name] = value
+
+
 @st.cache_resource(max_entries=8, show_spinner=False)
 def _view(root: str, version: tuple[int, int], episode_id: str) -> EpisodeView:
     from dashboards.context import _catalog
@@ -136,11 +145,7 @@ def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
     pick = st.selectbox("Open episode", [None, *ids], format_func=lambda i: "—" if i is None else labels.get(i, i),
                         key="open_episode")
     if pick != url:
-        st.session_state["_url_episode"] = pick
-        if pick is None:
-            st.query_params.pop("episode", None)
-        else:
-            st.query_params["episode"] = pick
+        _to_url("episode", pick)
         st.session_state["step"] = 0  # a new episode opens at its start (the slider owns the URL's step)
         st.query_params.pop("compare", None)
     return pick, ids, labels
@@ -202,11 +207,7 @@ def compare_pick(ws, episode_id: str, ids: list[str], labels: dict[str, str]) ->
     pick = st.selectbox("Side by side with", options, key="compare",
                         format_func=lambda i: "—" if i is None else labels.get(i, i))
     if pick != url:
-        st.session_state["_url_compare"] = pick
-        if pick is None:
-            st.query_params.pop("compare", None)
-        else:
-            st.query_params["compare"] = pick
+        _to_url("compare", pick)
     if pick is None:
         return None
     try:
