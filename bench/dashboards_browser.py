@@ -81,7 +81,9 @@ def bench_steps(browser, base: str, rollout: str, repeats: int, play_s: float) -
     page.get_by_text("play", exact=True).click()
     seen, t0 = set(), time.perf_counter()
     while time.perf_counter() - t0 < play_s:
-        seen.add(page.evaluate("() => [...document.querySelectorAll('[data-testid=stCaptionContainer]')]"
+        # the step label of the page's player (or of a step caption while the server steps it)
+        seen.add(page.evaluate("() => [...document.querySelectorAll('[data-testid=ghost-player-step],"
+                               " [data-testid=stCaptionContainer]')]"
                                ".map(e => e.innerText).find(s => /^step \\d+ · t =/.test(s)) || ''"))
         time.sleep(0.01)
     page.get_by_text("play", exact=True).click()

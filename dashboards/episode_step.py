@@ -13,7 +13,7 @@ import time
 import polars as pl
 import streamlit as st
 
-from dashboards import charts
+from dashboards import charts, player
 from ghost_logs.analysis.episode_view import EpisodeView, Overlays
 from ghost_logs.errors import GhostError
 
@@ -39,8 +39,11 @@ def step_controls(view: EpisodeView) -> int:
     c1, c2 = st.columns([6, 1])
     with c2:
         playing = st.toggle("play", key="playing", help="space: play/pause · ←/→: one step")
-    if playing:
-        st.session_state["step"] = (st.session_state.get("step", 0) + 1) % n
+    if playing and "_play_next" in st.session_state:  # the next window of playback starts here
+        st.session_state["step"] = st.session_state.pop("_play_next") % n
+    elif not playing and "_play_at" in st.session_state:  # paused: stay at the step the page showed
+        steps, sent, fps = st.session_state.pop("_play_at")
+        st.session_state["step"] = steps[min(int((time.monotonic() - sent) * fps), len(steps) - 1)] % n
     with c1:
         # bound to the URL's ``step``: the browser updates the URL as the slider moves (one history
         # entry per move), and a linked, reloaded or Back-navigated URL sets the slider
@@ -165,10 +168,13 @@ def annotation_tools(ws, view: EpisodeView, step: int, refresh) -> None:  # noqa
 @st.fragment
 def step_view(ws, view: EpisodeView, other: EpisodeView | None, refresh) -> None:  # noqa: ANN001
     """Everything that depends on the step: moving the slider reruns only this part of the page."""
-    started = time.monotonic()
     step = step_controls(view)
     ov = overlay_toggles(view)
     st.caption(f"legend: {LEGEND}")
+    if st.session_state.get("playing"):
+        play(view, other, step, ov)
+        return
+    st.session_state.pop("_play_next", None)
     if other is not None:
         left, right = st.columns(2)
         with left:
@@ -177,13 +183,45 @@ def step_view(ws, view: EpisodeView, other: EpisodeView | None, refresh) -> None
             compare(view, other, step, ov)
     else:
         show_step(view, step, ov)
-    if st.session_state.get("playing"):  # a chart re-embedded per step costs the browser more than the images
-        st.caption("charts pause while playing; pause to see them at the current step")
-    else:
-        plots(view, step)
+    plots(view, step)
     annotation_tools(ws, view, step, refresh)
-    if st.session_state.get("playing"):  # play at the recording's rate: one step per 1/fps, decode included
-        view.prefetch([(step + i) % view.num_steps for i in (1, 2, 3)], ov)  # decoded while this one shows
-        fps = float(view.row["fps"] or 15.0)
-        time.sleep(max(0.0, 1.0 / fps - (time.monotonic() - started)))
-        st.rerun(scope="fragment")
+
+
+def _images(view: EpisodeView, step: int, ov: Overlays, prefix: str = "") -> list[tuple[str, object]]:
+    out = []
+    for f in view.frames(step, ov):
+        out.append((f"{prefix}{f.camera} (colour)", f.rgb))
+        if f.depth_rgb is not None:
+            out.append((f"{prefix}{f.camera} depth {f.depth_range_mm[0]}–{f.depth_range_mm[1]} mm", f.depth_rgb))
+    return out
+
+
+def play(view: EpisodeView, other: EpisodeView | None, step: int, ov: Overlays) -> None:
+    """Play at the recording's rate: a window of steps goes to the page at once (:mod:`dashboards.player`),
+    the next is composed meanwhile and sent before this one ends; then the fragment reruns from there."""
+    fps = float(view.row["fps"] or 15.0)
+    w = player.plan(step, view.num_steps, fps, first="_play_at" not in st.session_state)
+    try:
+        frames = []
+        for k in w.steps:
+            row = _images(view, k, ov)
+            if other is not None:  # the second episode at the same step (held at its last)
+                row += _images(other, min(k, other.num_steps - 1), ov, prefix="B · ")
+            frames.append(row)
+    except GhostError as exc:
+        st.error(str(exc))
+        return
+    view.prefetch(player.plan(w.next_start, view.num_steps, fps).steps, ov)  # decoded while this one plays
+    tl = view.timeline()
+    times = [float(tl["time_s"][k]) if k < tl.height else k / fps for k in w.steps]
+    title = f"{view.row['policy'] or view.row['kind']} · " if other is not None else ""
+    st.html(player.html(frames, w, times, fps, view.num_steps, title=title), unsafe_allow_javascript=True)
+    st.session_state["_play_at"] = (w.steps[w.start_index:], time.monotonic(), fps)
+    st.caption("charts and annotations pause while playing; pause to see them at the step shown")
+    tick = st.empty()  # each update lets Streamlit stop this run at once when the user pauses
+    until = time.monotonic() + w.send_next_after_s
+    while (left := until - time.monotonic()) > 0:
+        time.sleep(min(0.1, left))
+        tick.empty()
+    st.session_state["_play_next"] = w.next_start
+    st.rerun(scope="fragment")

@@ -11,6 +11,7 @@ skips (``.ci/run`` installs it, and sets GHOST_REQUIRE_BROWSER=1 so that there i
 from __future__ import annotations
 
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -95,10 +96,15 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
             page.get_by_text("step 10 · t = 0.67 s · next sub-goal: grasp at step 10 (gripper)").first.wait_for(
                 timeout=60_000)
             page.screenshot(path=str(shots / "click-through.png"))
-            # play advances the step (the step fragment reruns itself)
+            # play: the page's player swaps composed frames at the recording's rate (10 -> wraps to 0 -> 3)
             page.get_by_text("play", exact=True).click()
-            page.get_by_text("step 3 · t = 0.20 s").first.wait_for(timeout=60_000)  # 10 -> wraps to 0 -> 3
-            page.get_by_text("play", exact=True).click()
+            label = page.locator("[data-testid='ghost-player-step']")
+            label.get_by_text("step 3 · t = 0.20 s").wait_for(timeout=60_000)
+            srcs = page.eval_on_selector_all(".ghost-player img", "els => els.map(e => e.src.slice(0, 23))")
+            assert srcs and set(srcs) == {"data:image/jpeg;base64,"}, srcs
+            page.get_by_text("play", exact=True).click()  # paused: the step view is back, no player left
+            page.wait_for_function("() => !document.querySelector('.ghost-player')", timeout=60_000)
+            page.get_by_text(re.compile(r"^step \d+ · t = ")).first.wait_for(timeout=60_000)
             assert page.locator("[data-testid='stException']").count() == 0
             assert not js_errors, js_errors
         finally:
