@@ -159,12 +159,13 @@ def episode_view(ws, cat, episode_id: str, ids: list[str], labels: dict[str, str
         return
     r = view.row
     st.header(f"{r['task']} · {r['kind']} · {Path(r['path']).name}")
-    cols = st.columns(6)
+    # names (embodiment, policy) go in a caption: a metric cuts a long value ("aloha-r…")
+    st.caption(f"embodiment {r['embodiment']} · policy {r['policy'] or '—'} · source {r['source'] or '—'}")
+    cols = st.columns(4)
     outcome = "success" if r["success"] else ("failure" if r["success"] is False else "unknown")
     for col, (label, value) in zip(cols, [("steps", r["num_steps"]), ("duration (s)", f"{r['duration_s'] or 0:.1f}"),
-                                          ("embodiment", r["embodiment"]), ("outcome", outcome),
-                                          ("task steps", f"{r['steps_completed']}/{r['steps_total']}"),
-                                          ("policy", r["policy"] or "—")], strict=True):
+                                          ("outcome", outcome),
+                                          ("task steps", f"{r['steps_completed']}/{r['steps_total']}")], strict=True):
         col.metric(label, value)
     if r["failure_reason"]:
         st.warning(f"failure reason: {r['failure_reason']}")

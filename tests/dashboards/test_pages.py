@@ -260,7 +260,7 @@ def test_runs_page_empty_and_with_runs(monkeypatch, empty_ws, tmp_path):
 
 def test_human_demo_shows_annotated_subgoals_and_confidence(monkeypatch, ws):
     at = run_page(monkeypatch, ws, episode=episode_id(ws, "human0"), step="0")
-    assert {m.label: m.value for m in at.metric}["embodiment"] == "human-hand"
+    assert any(t.startswith("embodiment human-hand · policy —") for t in texts(at.caption))  # under the title
     # write_synthetic_episode stores a human demo's sub-goals as annotations: grasp at its first transition
     assert "next sub-goal: grasp at step 5 (annotation)" in " ".join(texts(at.caption))
     charts = [e for e in at.main if type(e).__name__ == "UnknownElement" and e.type == "vega_lite_chart"] or \
