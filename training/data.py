@@ -29,7 +29,7 @@ from training.augment import (
     photometric,
 )
 from training.configbase import ConfigBase
-from training.frame_cache import CachedEpisode, load_cached
+from training.frame_cache import CachedEpisode, CacheShard, fill_cache, load_cached
 from training.preprocess import (
     Frames,
     PreprocessConfig,
@@ -45,7 +45,7 @@ from training.text import InstructionCache
 @dataclass
 class EpisodeEntry:
     episode_id: str
-    path: Path
+    path: Path | str                # a local path, or the URL of an episode on object storage
     sha256: str
     task: str
     embodiment: str
@@ -77,7 +77,7 @@ def require_cameras(split_name: str, episodes: list[EpisodeEntry], cameras: tupl
         return
     common = sorted(set.intersection(*(set(e.cameras) for e in episodes)))
     fix = f"train on the cameras every episode has: {set_arg(common)}" if common else "leave those episodes out of the split"
-    shown = "; ".join(f"{e.path.name} has {list(e.cameras)}" for e in bad[:3]) + (" ..." if len(bad) > 3 else "")
+    shown = "; ".join(f"{str(e.path).rsplit('/', 1)[-1]} has {list(e.cameras)}" for e in bad[:3]) + (" ..." if len(bad) > 3 else "")
     raise TrainingError(f"split {split_name!r}: {len(bad)} episode(s) lack a camera of {list(cameras)} ({shown}); {fix}")
 
 
@@ -101,7 +101,7 @@ def split_episodes(workspace: Path | str, split_name: str) -> tuple[object, list
     for e in split.episodes:
         row = info.get(e["episode_id"])
         if row is None or row["sha256"] != e["sha256"] or row["annotations_sha256"] != e.get("annotations_sha256"):
-            raise TrainingError(f"split {split_name!r}: episode {e['path']} is not in the catalog as frozen; run `ghost index -w {ws.root}`")
+            raise TrainingError(f"split {split_name!r}: episode {e['path']} is not in the catalog as frozen; run `ghost index -w {ws.name}`")
         human = embodiment_id(e["embodiment"], e["kind"]) == 1
         rows = [r for r in by_ep.get(e["episode_id"], []) if r["source"] == ("annotation" if human else "gripper")]
         rows.sort(key=lambda r: r["step"])
@@ -119,24 +119,33 @@ def cache_root(workspace: Path | str) -> Path:
     return Workspace.of(workspace).frame_cache_dir
 
 
+def _instruction_table(workspace: Path | str, texts: list[str]) -> np.ndarray:
+    """(len(texts), 384) embeddings, from the workspace's instruction cache (encoding the new ones)."""
+    return InstructionCache(Workspace.of(workspace).cache_dir).get(texts) if texts else np.zeros((0, 384), np.float32)
+
+
 def _rgb_tensor(img: np.ndarray) -> np.ndarray:
     """(H, W, 3) uint8 -> (3, H, W) float32 0..1."""
     return np.ascontiguousarray(img.transpose(2, 0, 1), dtype=np.float32) / 255.0
 
 
 class _Base(torch.utils.data.Dataset):
-    def __init__(self, episodes: list[EpisodeEntry], pre: PreprocessConfig, workspace: Path | str,
-                 cams_needed: tuple[str, ...], progress: bool = True) -> None:
-        from tqdm import tqdm
+    """``shard`` (local rank, local rank count): under torchrun the ranks of a machine decode their
+    own share of the episodes and local rank 0 the instruction embeddings, then each opens all."""
 
+    def __init__(self, episodes: list[EpisodeEntry], pre: PreprocessConfig, workspace: Path | str,
+                 cams_needed: tuple[str, ...], progress: bool = True, shard: tuple[int, int] = (0, 1)) -> None:
         self.episodes = episodes
         self.pre = pre
-        self.cache: list[CachedEpisode] = []
-        root = cache_root(workspace)
-        for ep in tqdm(episodes, desc="frame cache", disable=not progress, leave=False):
-            self.cache.append(load_cached(root, ep.path, ep.sha256, pre.image_hw, cams_needed))
+        root, sh = cache_root(workspace), CacheShard(*shard)
+        built = fill_cache(root, [(ep.path, ep.sha256) for ep in episodes], pre.image_hw, cams_needed, sh, progress)
         texts = sorted({ep.instruction for ep in episodes})
-        table = InstructionCache(Workspace.of(workspace).cache_dir).get(texts) if texts else np.zeros((0, 384), np.float32)
+        table = _instruction_table(workspace, texts) if sh.rank == 0 else None
+        sh.wait()
+        self.cache: list[CachedEpisode] = [
+            built[i] if i in built else load_cached(root, ep.path, ep.sha256, pre.image_hw, cams_needed)
+            for i, ep in enumerate(episodes)]
+        table = _instruction_table(workspace, texts) if table is None else table
         self.instruction_emb = {t: table[i] for i, t in enumerate(texts)}
         self.samples: np.ndarray = np.zeros((0, 2), dtype=np.int64)
 
@@ -180,8 +189,8 @@ class HiDataset(_Base):
     """
 
     def __init__(self, episodes: list[EpisodeEntry], pre: PreprocessConfig, workspace: Path | str,
-                 data: HiDataConfig = HiDataConfig(), progress: bool = True) -> None:
-        super().__init__(episodes, pre, workspace, pre.cameras, progress)
+                 data: HiDataConfig = HiDataConfig(), progress: bool = True, shard: tuple[int, int] = (0, 1)) -> None:
+        super().__init__(episodes, pre, workspace, pre.cameras, progress, shard)
         self.data = data
         for ep, c in zip(episodes, self.cache, strict=True):
             missing = [cam for cam in pre.depth_cameras if not c.has_depth[cam]]
@@ -250,12 +259,13 @@ class LoDataset(_Base):
     """
 
     def __init__(self, episodes: list[EpisodeEntry], pre: PreprocessConfig, workspace: Path | str,
-                 data: LoDataConfig = LoDataConfig(), progress: bool = True, hi_pre: PreprocessConfig | None = None) -> None:
+                 data: LoDataConfig = LoDataConfig(), progress: bool = True, hi_pre: PreprocessConfig | None = None,
+                 shard: tuple[int, int] = (0, 1)) -> None:
         robot = [ep for ep in episodes if ep.is_robot]
         if not robot:
             raise TrainingError("the split has no robot episodes; π_lo and DP learn from robot actions — "
                                 "make a split with kind = 'teleop' episodes")
-        super().__init__(robot, pre, workspace, pre.cameras, progress)
+        super().__init__(robot, pre, workspace, pre.cameras, progress, shard)
         self.data = data
         # The labels: the expert's /action/expert where an episode has it (DART noise, a relabelled
         # rollout), else the executed /action; the observations are always what was executed.
@@ -271,7 +281,7 @@ class LoDataset(_Base):
         # MimicPlay's low level: the planner's π_hi-style inputs at t, keys prefixed "hi_"
         self.hi = HiDataset.__new__(HiDataset) if hi_pre is not None else None
         if self.hi is not None:
-            _Base.__init__(self.hi, robot, hi_pre, workspace, hi_pre.cameras, progress)
+            _Base.__init__(self.hi, robot, hi_pre, workspace, hi_pre.cameras, progress, shard)
             self.hi.data = HiDataConfig()
             self.hi.samples = self.samples
 
@@ -350,8 +360,8 @@ def hi_datasets(req: DataRequest, pre: PreprocessConfig, train: HiDataConfig, va
                 ) -> tuple[HiDataset, HiDataset | None]:
     """π_hi-style datasets of a split: every training episode, and the val part (``req.val_stride``)."""
     val_eps = req.part("val")
-    return (HiDataset(req.part("train"), pre, req.workspace, train, req.progress),
-            HiDataset(val_eps, pre, req.workspace, val, req.progress) if val_eps else None)
+    return (HiDataset(req.part("train"), pre, req.workspace, train, req.progress, req.shard),
+            HiDataset(val_eps, pre, req.workspace, val, req.progress, req.shard) if val_eps else None)
 
 
 def lo_datasets(req: DataRequest, pre: PreprocessConfig, obs_horizon: int, chunk: int,
@@ -361,7 +371,8 @@ def lo_datasets(req: DataRequest, pre: PreprocessConfig, obs_horizon: int, chunk
     ``keys`` (what the model reads) only (``hi_pre``: also the frozen planner's inputs, MimicPlay's low level)."""
     lo = LoDataConfig(obs_horizon=obs_horizon, chunk=chunk, images=tuple(k for k in ("rgb", "heatmaps") if k in keys))
     val_robot = [e for e in req.part("val") if e.is_robot]
-    train = LoDataset(req.part("train"), pre, req.workspace, lo, req.progress, hi_pre=hi_pre)
-    val = (LoDataset(val_robot, pre, req.workspace, replace(lo, stride=req.val_stride), req.progress, hi_pre=hi_pre)
+    train = LoDataset(req.part("train"), pre, req.workspace, lo, req.progress, hi_pre=hi_pre, shard=req.shard)
+    val = (LoDataset(val_robot, pre, req.workspace, replace(lo, stride=req.val_stride), req.progress, hi_pre=hi_pre,
+                     shard=req.shard)
            if val_robot else None)
     return train, val

@@ -8,6 +8,11 @@ written last. The key is the episode's content hash, so a changed file
 gets a new entry and never reads a stale one; the size is in the path, so a changed resize too.
 An entry is built in a temporary folder and renamed into place, so a crash or a concurrent
 builder (another DDP rank) never leaves a half-written entry that looks complete.
+
+Under ``torchrun`` the ranks of a machine share the decoding (:class:`CacheShard`): each builds
+the entries of its own share of a dataset's episodes, then all wait at one barrier and open every
+entry (memory maps: a rank reads only the frames its samples touch). The episode may be a URL
+(``s3://...``, read through ``ghost_logs.storage``); the cache is always a local folder.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ghost_logs.errors import TrainingError
+from ghost_logs.storage import Location
 from training.preprocess import CameraCalib, calib_at_size, resize_depth, resize_rgb
 
 CACHE_VERSION = 2  # 2: small.npz holds /action/expert as expert_action
@@ -85,7 +91,7 @@ def open_entry(d: Path, cams: tuple[str, ...]) -> CachedEpisode | None:
     )
 
 
-def build_entry(episode_path: Path, d: Path, hw: tuple[int, int]) -> None:
+def build_entry(episode_path: Location, d: Path, hw: tuple[int, int]) -> None:
     """Decode every frame of the episode once, resize, and write the entry (atomic rename)."""
     from ghost_logs.log.reader import EpisodeReader
 
@@ -140,7 +146,7 @@ def build_entry(episode_path: Path, d: Path, hw: tuple[int, int]) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def load_cached(cache_root: Path, episode_path: Path, sha256: str, hw: tuple[int, int], cams: tuple[str, ...]) -> CachedEpisode:
+def load_cached(cache_root: Path, episode_path: Location, sha256: str, hw: tuple[int, int], cams: tuple[str, ...]) -> CachedEpisode:
     """The episode's entry at size ``hw``, building it first when absent."""
     d = entry_dir(cache_root, sha256, hw)
     entry = open_entry(d, cams)
@@ -153,3 +159,44 @@ def load_cached(cache_root: Path, episode_path: Path, sha256: str, hw: tuple[int
         if entry is None:
             raise TrainingError(f"{episode_path}: has no camera among {list(cams)} to cache; check the policy's cameras")
     return entry
+
+
+@dataclass(frozen=True)
+class CacheShard:
+    """Which episodes this process decodes into the cache: positions ``rank, rank + world, ...``
+    of a dataset's episode list. ``rank`` / ``world`` are the machine-local rank and rank count
+    (torchrun's ``LOCAL_RANK`` / ``LOCAL_WORLD_SIZE``): the cache is a local folder, so every
+    machine fills its own, its ranks sharing the work. ``world`` > 1 needs torch.distributed."""
+
+    rank: int = 0
+    world: int = 1
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.rank < self.world:
+            raise TrainingError(f"frame-cache shard: rank {self.rank} is not in 0..{self.world - 1}")
+
+    @classmethod
+    def from_env(cls) -> CacheShard:
+        """This process's shard under torchrun (rank 0 of 1 without it)."""
+        return cls(int(os.environ.get("LOCAL_RANK", 0)), int(os.environ.get("LOCAL_WORLD_SIZE", 1)))
+
+    def positions(self, n: int) -> range:
+        """Positions among ``n`` episodes that this rank decodes."""
+        return range(self.rank, n, self.world)
+
+    def wait(self) -> None:
+        """Every rank's share is built (a barrier over all ranks; nothing without torchrun)."""
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.barrier()
+
+
+def fill_cache(cache_root: Path, episodes: list[tuple[Location, str]], hw: tuple[int, int], cams: tuple[str, ...],
+               shard: CacheShard = CacheShard(), progress: bool = False) -> dict[int, CachedEpisode]:
+    """Build the missing entries of this rank's share of ``episodes`` ((path or URL, sha256) each);
+    returns them opened, by position."""
+    from tqdm import tqdm
+
+    return {i: load_cached(cache_root, episodes[i][0], episodes[i][1], hw, cams)
+            for i in tqdm(shard.positions(len(episodes)), desc="frame cache", disable=not progress, leave=False)}

@@ -33,12 +33,15 @@ PRESETS = ("cpu", "paper")
 @dataclass(frozen=True)
 class DataRequest:
     """What a method's ``datasets`` builds from: the split's episodes (parts ``train`` / ``val``),
-    the workspace, the validation stride and whether to show progress."""
+    the workspace (a folder, or the URL of one on object storage), the validation stride, whether
+    to show progress, and the frame-cache shard (local rank, local rank count: under torchrun
+    each rank of a machine decodes its share of the episodes, ``training.frame_cache.CacheShard``)."""
 
     episodes: list[Any]
-    workspace: Path
+    workspace: Path | str
     val_stride: int = 5
     progress: bool = True
+    shard: tuple[int, int] = (0, 1)
 
     def part(self, name: str) -> list[Any]:
         return [e for e in self.episodes if e.part == name]

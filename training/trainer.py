@@ -20,10 +20,12 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from ghost_logs import storage
 from ghost_logs.errors import TrainingError
 from ghost_logs.workspace import RunLayout
 from training import runs as R
 from training.data import collate, require_cameras, split_episodes
+from training.frame_cache import CacheShard
 from training.loggers import MetricLogger, open_loggers
 from training.metrics import validation_metrics
 from training.optim import make_ema, make_lr_scheduler, make_optimizer
@@ -67,9 +69,13 @@ def epoch_batches(dataset: torch.utils.data.Dataset, batch: int, seed: int, epoc
 
 
 # ----------------------------------------------------------------------------- data and model
-def make_datasets(method: Method, cfg: Any, tcfg: TrainConfig, workspace: Path, episodes: list, progress: bool
+def make_datasets(method: Method, cfg: Any, tcfg: TrainConfig, workspace: Path | str, episodes: list, progress: bool
                   ) -> tuple[torch.utils.data.Dataset, torch.utils.data.Dataset | None]:
-    train, val = method.datasets(cfg, DataRequest(episodes, Path(workspace), tcfg.val_stride, progress))  # type: ignore[misc]
+    """The run's datasets; under torchrun every rank calls this together (the ranks of a machine
+    share the frame-cache decoding, ``training.frame_cache.CacheShard``)."""
+    shard = CacheShard.from_env()
+    req = DataRequest(episodes, workspace, tcfg.val_stride, progress and shard.rank == 0, (shard.rank, shard.world))
+    train, val = method.datasets(cfg, req)  # type: ignore[misc]
     if len(train) == 0:
         raise TrainingError("the split's training part has no samples (no episode with a sub-goal after its first step)")
     return train, val
@@ -141,10 +147,12 @@ class TrainingInterrupted(KeyboardInterrupt):
 
 def train(method_name: str, split: str, workspace: str | os.PathLike[str], **options: Any) -> Path:
     """Train (or resume) a run; returns its folder. ``options``: the fields of :class:`TrainOptions`;
-    ``until`` stops early at that step, which is how a run is trained in pieces."""
+    ``until`` stops early at that step, which is how a run is trained in pieces. ``workspace`` may be
+    the URL of one on object storage: its episodes are read from there, the frame cache and the
+    run folder are local (its cache folder, ``ghost_logs.storage.cache_dir``)."""
     o = TrainOptions.from_dict(options, "train()")
     preset, steps, resume, device, progress = o.preset, o.steps, o.resume, o.device, o.progress
-    ws = Path(workspace)
+    ws = storage.location(workspace)
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise TrainingError("--device cuda: no CUDA device is available here; use --device cpu")
     method = get_method(method_name)
@@ -227,7 +235,7 @@ class _DeferredInterrupt:
             signal.signal(signal.SIGINT, self._old)
 
 
-def _resumed(method: Method, ws: Path, resume: str, steps: int | None, split: str | None) -> _Setup:
+def _resumed(method: Method, ws: Path | str, resume: str, steps: int | None, split: str | None) -> _Setup:
     run_dir = R.resolve_run(resume, ws)
     info = R.read_run(run_dir)
     if info["method"] != method.name:
@@ -246,7 +254,7 @@ def _fresh(method: Method, preset: str, split: str, steps: int | None, overrides
     return _Setup(cfg, tcfg, split)
 
 
-def _build(method: Method, setup: _Setup, ws: Path, device: str, progress: bool) -> TrainState:
+def _build(method: Method, setup: _Setup, ws: Path | str, device: str, progress: bool) -> TrainState:
     """Datasets, model, optimiser, schedule and EMA (and, resuming, their states from the checkpoint)."""
     cfg, tcfg, split = setup.cfg, setup.tcfg, setup.split
     model_probe = method.model(cfg, None)  # type: ignore[misc]  # a missing backbone folder fails here, before any data work
@@ -259,12 +267,7 @@ def _build(method: Method, setup: _Setup, ws: Path, device: str, progress: bool)
     if setup.run_dir is not None and setup.info["split_manifest_sha256"] != mhash:
         raise TrainingError(f"split {split!r} changed since run {setup.info['run_id']} started (manifest hash differs); "
                             "start a new run")
-    if rank == 0:
-        train_ds, val_ds = make_datasets(method, cfg, tcfg, ws, episodes, progress)
-    if world > 1:
-        dist.barrier()  # rank 0 filled the frame cache; the others now only open it
-        if rank != 0:
-            train_ds, val_ds = make_datasets(method, cfg, tcfg, ws, episodes, False)
+    train_ds, val_ds = make_datasets(method, cfg, tcfg, ws, episodes, progress)
     stats = train_ds.stats() if hasattr(train_ds, "stats") else {}
     torch.manual_seed(tcfg.seed)
     model = method.model(cfg, stats).to(device)  # type: ignore[misc]
@@ -310,7 +313,7 @@ def _open_loggers(st: TrainState) -> MetricLogger:
                         resume_step=st.step)
 
 
-def _start(st: TrainState, ws: Path, split: str, preset: str, log: tuple[str, ...] = ()) -> None:
+def _start(st: TrainState, ws: Path | str, split: str, preset: str, log: tuple[str, ...] = ()) -> None:
     """A new run's id (agreed by every rank), folder and config.json contents."""
     run_id = R.new_run_id(st.method.name, split)
     if st.world > 1:  # every rank must agree on the run id

@@ -23,7 +23,22 @@ def _upload_synthetic(tmp_path: Path, url: str, n: int, *, images: bool = False,
     return out
 
 
-def test_record_index_split_export_on_s3(bucket_url: str, tmp_path: Path) -> None:
+# A tiny diffusion policy (48x64 frames) that trains a few steps in seconds
+TINY_DP = {"image_size": [48, 64], "cameras": ["left", "right", "wrist"], "feature_dim": 8, "num_kp": 4,
+           "encoder_width": 8, "down_dims": [16, 32], "step_embed_dim": 16, "num_inference_steps": 2, "batch_size": 4,
+           "warmup_steps": 1}
+
+
+def _sets(over: dict) -> list[str]:
+    import json
+
+    return [a for k, v in over.items() for a in ("--set", f"{k}={json.dumps(v)}")]
+
+
+def test_record_index_split_train_eval_export_on_s3(bucket_url: str, tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """The whole pipeline against s3:// URLs: record, index, split, train from the remote split,
+    evaluate into the remote workspace, re-index (the rollout is found there), export."""
     import duckdb
     import polars as pl
 
@@ -31,13 +46,16 @@ def test_record_index_split_export_on_s3(bucket_url: str, tmp_path: Path) -> Non
     from ghost_logs.catalog.export import export_parquet
     from ghost_logs.catalog.indexer import index_workspace
     from ghost_logs.catalog.splits import check_split, create_split
+    from ghost_logs.cli.main import main
     from ghost_logs.log.reader import EpisodeReader
+    from ghost_logs.workspace import Workspace
     from sim.config import EpisodeConfig, SceneConfig
     from sim.record import RecordJob, record_episodes
 
-    urls = record_episodes(RecordJob("mug-in-bin", "robot", 1, 3, bucket_url,
-                                     config=EpisodeConfig(scene=SceneConfig(width=32, height=32))), progress=False)
-    assert urls[0].startswith(bucket_url + "/episodes/")
+    urls = record_episodes(RecordJob("mug-in-bin", "robot", 2, 3, bucket_url,
+                                     config=EpisodeConfig(scene=SceneConfig(width=64, height=48))), progress=False)
+    assert all(u.startswith(bucket_url + "/episodes/") for u in urls)
+    demos = list(urls)
     urls += _upload_synthetic(tmp_path, bucket_url, 2)
     report = index_workspace(bucket_url)
     assert sorted(report.added) == sorted(urls) and not report.invalid
@@ -53,15 +71,35 @@ def test_record_index_split_export_on_s3(bucket_url: str, tmp_path: Path) -> Non
     split = create_split(bucket_url, "all", "true", val_frac=0.34)
     assert {e["path"] for e in split.episodes} == set(urls)
     assert check_split(bucket_url, "all", full=True).ok
+    create_split(bucket_url, "demos", f"path IN ({', '.join(repr(u) for u in demos)})", val_frac=0.5, seed=0)
+
+    ws = Workspace.of(bucket_url)
+    train = ["--train-set", "eval_every=100", "--train-set", "val_max_samples=4", "--train-set", "action_eval_batches=1"]
+    assert main(["train", "dp", "--split", "demos", "-w", bucket_url, "--steps", "3", "-q", *_sets(TINY_DP), *train]) == 0
+    (run,) = ws.runs()  # the run folder is local: the workspace's cache folder
+    assert sorted(run.checkpoints()) == [3] and run.root.is_relative_to(storage.cache_dir(bucket_url))
+    frames = {p.parent.parent.name for p in ws.frame_cache_dir.glob("*/*/done.json")}
+    assert frames == {e["sha256"][:24] for e in split.episodes if e["path"] in demos}  # cached from the bucket
+    capsys.readouterr()
+    assert main(["eval", "--method", "dp", "--run", run.run_id, "--task", "mug-in-bin", "--trials", "1", "--seed", "5",
+                 "--max-steps", "10", "--width", "48", "--height", "36", "-w", bucket_url, "-q"]) == 0
+    rollouts = storage.list_files(f"{bucket_url}/episodes/rollouts", ".mcap")
+    assert len(rollouts) == 1 and not list(ws.rollouts_dir.rglob("*.mcap"))  # uploaded, local copy dropped
+    with Catalog(bucket_url) as cat:  # the eval's own index found it on the server
+        kinds = dict(cat.episodes("true", columns=["path", "kind"]).iter_rows())
+    assert kinds[next(iter(rollouts))] == "rollout"
+    assert main(["eval", "--method", "dp", "--run", run.run_id, "--task", "mug-in-bin", "--trials", "1", "--seed", "5",
+                 "--max-steps", "10", "--width", "48", "--height", "36", "-w", bucket_url, "-q"]) == 0
+    assert "1 resumed" in capsys.readouterr().out  # found on the server, not run again
 
     out = f"{bucket_url}/export"
     counts = export_parquet(bucket_url, out, partition_by="task")
     fs, _ = storage.filesystem(out)
     con = duckdb.connect()
     con.register_filesystem(fs)
-    got = con.execute(f"SELECT count(*), count(DISTINCT task) FROM read_parquet('{out}/episodes/**/*.parquet', "
+    got = con.execute(f"SELECT count(*), count(DISTINCT kind) FROM read_parquet('{out}/episodes/**/*.parquet', "
                       "hive_partitioning = true)").fetchone()
-    assert got == (counts["episodes"], 1) and counts["episodes"] == len(urls)
+    assert got == (counts["episodes"], 2) and counts["episodes"] == len(urls) + 1
     with fs.open(fs.glob(f"{out}/steps/**/*.parquet")[0], "rb") as f:
         steps = pl.read_parquet(f)
     assert steps.height > 0

@@ -12,8 +12,12 @@ from training.registry import evaluable, methods
 
 def _eval_workspace(workspace: str) -> None:
     """``ghost eval`` writes rollouts and indexes them into an existing workspace, never a new folder a typo names."""
+    from ghost_logs import storage
     from ghost_logs.errors import TrainingError
 
+    if storage.is_url(workspace):  # its runs and catalog are in its local cache folder
+        existing_workspace(workspace)
+        return
     if not Path(workspace).is_dir():
         raise TrainingError(f"-w {workspace}: the eval workspace does not exist (rollouts and the catalog go there); "
                             f"pass an existing one, or create it: `mkdir -p {workspace}` (then `ghost index -w {workspace}`)")

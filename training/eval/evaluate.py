@@ -4,17 +4,23 @@ Rollouts go to ``<workspace>/episodes/rollouts/<label>-<tag>/<task>_<trial>_s<se
 tag names the method, its checkpoints and the rollout config, so rerunning the same command
 finds its finished rollouts and runs only the missing ones, while a new checkpoint or setting
 starts a fresh folder. The workspace is indexed at the end, so ``ghost report`` sees them.
+
+A workspace on object storage (``-w s3://bucket/prefix``) gets its rollouts under its own
+``episodes/rollouts/``: each is written in the workspace's local cache folder, uploaded when
+closed (:func:`ghost_logs.storage.publish`, whole or not at all, as ``ghost sim record`` does) and
+the local copy dropped; a rerun finds the finished ones with one listing of the remote folder.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from tqdm import tqdm
 
+from ghost_logs import storage
 from ghost_logs.errors import TrainingError
 from ghost_logs.workspace import Workspace
 from training.eval.config import EvalSpec
@@ -26,16 +32,17 @@ from training.eval.seeds import check_held_out, eval_seeds
 class EvalSummary:
     results: list[RolloutResult]
     resumed: int          # rollouts found finished and not run again
-    folder: Path
+    folder: Path | str    # the rollouts' folder (its URL in a workspace on object storage)
 
     @property
     def success_rate(self) -> float:
         return sum(r.success for r in self.results) / max(len(self.results), 1)
 
 
-def _finished(path: Path, job: RolloutJob) -> RolloutResult | None:
-    """The result of a rollout already on disk, or None when it must run (missing or unreadable)."""
-    if not path.is_file():
+def _finished(path: Path | str, job: RolloutJob) -> RolloutResult | None:
+    """The result of a rollout already on disk (or uploaded: ``path`` a URL), or None when it must
+    run (missing or unreadable)."""
+    if isinstance(path, Path) and not path.is_file():
         return None
     from ghost_logs.log.reader import EpisodeReader
 
@@ -43,7 +50,8 @@ def _finished(path: Path, job: RolloutJob) -> RolloutResult | None:
         with EpisodeReader(path) as r:
             rec = r.record
     except Exception:  # noqa: BLE001 - an unreadable leftover is rerun (the rerun replaces it)
-        path.unlink(missing_ok=True)
+        if isinstance(path, Path):
+            path.unlink(missing_ok=True)
         return None
     o = rec.outcome
     return RolloutResult(str(path), job.task, job.seed, bool(o.success), o.steps_completed, o.steps_total,
@@ -59,7 +67,7 @@ def plan_jobs(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspac
         get_task(t)
     if not tasks:
         raise TrainingError("give at least one --task")
-    ws = Path(workspace)
+    ws = storage.location(workspace)
     seeds = eval_seeds(seed, trials)
     check_held_out(ws, seeds)
     # Load the policy once here: a wrong run id fails now, once, not in every worker.
@@ -74,16 +82,50 @@ def plan_jobs(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspac
     return jobs, folder
 
 
+class _Uploads:
+    """A remote workspace's rollouts: where each local file goes (its URL), which are there already."""
+
+    def __init__(self, workspace: str | Path, folder: Path) -> None:
+        ws = Workspace.of(storage.location(workspace))
+        self.folder: Path | str = folder
+        self.listed: dict[str, storage.Stat] = {}
+        self.root, self.remote = ws.root, ws.remote
+        if self.remote:
+            self.folder = self.url(folder)
+            self.listed = storage.list_files(self.folder, ".mcap")  # one listing, not a request per trial
+
+    def url(self, local: Path) -> str:
+        return str(storage.join(self.remote or "", local.relative_to(self.root).as_posix()))
+
+    def finished(self, job: RolloutJob) -> RolloutResult | None:
+        """The job's finished rollout: uploaded, or left locally by an upload that did not happen."""
+        local = Path(job.path)
+        if self.remote and self.url(local) in self.listed:
+            return _finished(self.url(local), job)
+        done = _finished(local, job)
+        return self.publish(done) if done is not None else None
+
+    def publish(self, r: RolloutResult) -> RolloutResult:
+        """Upload a closed rollout and drop the local copy (remote workspace; else ``r`` unchanged)."""
+        if not self.remote:
+            return r
+        local = Path(r.path)
+        storage.publish(local, self.url(local))
+        local.unlink()
+        return replace(r, path=self.url(local))
+
+
 def evaluate(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspace: str | Path, *,
              workers: int = 1, progress: bool = True, index: bool = True) -> EvalSummary:
     """Run (or resume) the evaluation and index the workspace; returns every trial's result."""
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise TrainingError(f"workers must be a positive integer, got {workers!r}")
     jobs, folder = plan_jobs(spec, tasks, trials, seed, workspace)
+    uploads = _Uploads(workspace, folder)
     results: dict[int, RolloutResult] = {}
     todo: list[tuple[int, RolloutJob]] = []
     for i, job in enumerate(jobs):
-        done = _finished(Path(job.path), job)
+        done = uploads.finished(job)
         if done is None:
             todo.append((i, job))
         else:
@@ -92,7 +134,7 @@ def evaluate(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspace
     bar = tqdm(total=len(jobs), initial=resumed, desc=f"eval {spec.label}", unit="trial", disable=not progress)
 
     def tick(i: int, r: RolloutResult) -> None:
-        results[i] = r
+        results[i] = r = uploads.publish(r)
         ok = sum(x.success for x in results.values())
         bar.set_postfix_str(f"success {ok}/{len(results)} = {100 * ok / len(results):.0f}%", refresh=False)
         bar.update()
@@ -115,4 +157,4 @@ def evaluate(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspace
             from ghost_logs.catalog.indexer import index_workspace
 
             index_workspace(workspace)
-    return EvalSummary([results[i] for i in sorted(results)], resumed, folder)
+    return EvalSummary([results[i] for i in sorted(results)], resumed, uploads.folder)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ghost_logs import storage
 from ghost_logs.errors import TrainingError
 from ghost_logs.workspace import Workspace
 
@@ -38,8 +39,8 @@ def check_held_out(workspace: str | Path, seeds: list[int]) -> None:
     from ghost_logs.catalog.catalog import Catalog
     from ghost_logs.catalog.indexer import index_workspace
 
-    ws = Path(workspace)
-    if Workspace.of(ws).episodes_dir.is_dir():
+    ws = storage.location(workspace)
+    if Workspace.of(ws).remote or Workspace.of(ws).episodes_dir.is_dir():  # a remote one: its listing
         index_workspace(ws)
     if not Workspace.of(ws).catalog_path.exists():
         return  # no episodes at all: nothing was trained here
