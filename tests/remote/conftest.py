@@ -81,3 +81,68 @@ def s3(tmp_path_factory: pytest.TempPathFactory) -> Iterator[S3Server]:
 def bucket_url(s3: S3Server, request: pytest.FixtureRequest) -> str:
     """A prefix of its own for each test."""
     return f"s3://{BUCKET}/{request.node.name.replace('[', '-').replace(']', '')}"
+
+
+@dataclass
+class ServerLog:
+    """What the S3 server was asked while the block ran, from its own request log (werkzeug's
+    access lines): ``(method, path, query)`` per request."""
+
+    requests: list[tuple[str, str, str]]
+
+    def objects(self, method: str) -> list[str]:
+        """Paths of ``method`` requests on an object (a key, not a bucket listing)."""
+        return [p for m, p, q in self.requests if m == method and p.strip("/").count("/") >= 1]
+
+    def listings(self) -> list[str]:
+        return [q for m, p, q in self.requests if m == "GET" and p.strip("/").count("/") == 0 and "list-type" in q]
+
+
+@pytest.fixture
+def server_log(s3: S3Server) -> Iterator[ServerLog]:
+    import logging
+    import re
+
+    # (a 206 line is coloured: escape codes stand between the quote and the method)
+    line = re.compile(r'(?<![A-Z])(GET|HEAD|PUT|POST|DELETE) (/[^ ?"]*)\??([^ "]*) HTTP')
+    log = ServerLog([])
+
+    class Handler(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            m = line.search(record.getMessage())
+            if m:
+                log.requests.append((m.group(1), m.group(2), m.group(3)))
+
+    logger = logging.getLogger("werkzeug")
+    handler, level = Handler(), logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        yield log
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+
+
+@pytest.fixture
+def bytes_read() -> Iterator[list[int]]:
+    """Sizes of the object bodies s3fs received (each ranged or whole GET), one entry a request.
+    s3fs binds its sync methods when an instance is made, so fsspec's cached instances are
+    dropped on the way in and out."""
+    import s3fs
+
+    got: list[int] = []
+    cat = s3fs.S3FileSystem._cat_file
+
+    async def counted(self: s3fs.S3FileSystem, path: str, *args: object, **kw: object) -> bytes:
+        data = await cat(self, path, *args, **kw)
+        got.append(len(data))
+        return data
+
+    s3fs.S3FileSystem._cat_file = counted  # type: ignore[method-assign]
+    s3fs.S3FileSystem.clear_instance_cache()
+    try:
+        yield got
+    finally:
+        s3fs.S3FileSystem._cat_file = cat  # type: ignore[method-assign]
+        s3fs.S3FileSystem.clear_instance_cache()

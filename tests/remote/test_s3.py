@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -124,6 +125,40 @@ def test_random_step_reads_about_its_chunks(bucket_url: str, tmp_path: Path) -> 
             assert r.bytes_fetched - before <= 1.5 * held
             np.testing.assert_array_equal(step.keypoints, local.keypoints)
             assert all(np.array_equal(step.color[c], local.color[c]) for c in local.color)
+
+
+def _summary_bytes(local: Path) -> int:
+    """The summary section's size (summary start .. end of file), from the MCAP footer as the
+    spec lays it out: the record before the 8-byte closing magic ends with summary_start (u64),
+    summary_offset_start (u64) and a crc (u32)."""
+    data = local.read_bytes()
+    return len(data) - struct.unpack_from("<Q", data, len(data) - 8 - 20)[0]
+
+
+def test_indexing_a_remote_episode_reads_its_summary_and_little_else(bucket_url: str, tmp_path: Path,
+                                                                    server_log, bytes_read: list[int]) -> None:
+    from ghost_logs.catalog.indexer import index_workspace
+
+    (url,) = _upload_synthetic(tmp_path, bucket_url, 1, images=True, steps=30)
+    local = tmp_path / "syn0.mcap"
+    server_log.requests.clear()
+    report = index_workspace(bucket_url)
+    assert report.added == [url] and not report.invalid
+    assert len(server_log.objects("GET")) == len(bytes_read) > 0  # every body the server sent is counted
+    assert sum(bytes_read) <= _summary_bytes(local) + (64 << 10) < local.stat().st_size // 4
+    assert len(server_log.listings()) == 1
+
+
+def test_warm_reindex_of_remote_episodes_is_one_listing(bucket_url: str, tmp_path: Path, server_log) -> None:
+    from ghost_logs.catalog.indexer import index_workspace
+
+    n = 20
+    _upload_synthetic(tmp_path, bucket_url, n, steps=5)
+    index_workspace(bucket_url)
+    server_log.requests.clear()
+    again = index_workspace(bucket_url)
+    assert (again.unchanged, again.files_read) == (n, 0)
+    assert len(server_log.listings()) == 1 and len(server_log.requests) == 1, server_log.requests
 
 
 def test_upload_cut_off_leaves_no_object_and_keeps_the_local_file(s3, bucket_url: str, tmp_path: Path) -> None:
