@@ -161,6 +161,18 @@ def test_warm_reindex_of_remote_episodes_is_one_listing(bucket_url: str, tmp_pat
     assert len(server_log.listings()) == 1 and len(server_log.requests) == 1, server_log.requests
 
 
+def test_frame_cache_fills_from_a_remote_episode_as_from_the_file(bucket_url: str, tmp_path: Path) -> None:
+    from training.frame_cache import load_cached
+
+    (url,) = _upload_synthetic(tmp_path, bucket_url, 1, images=True, steps=12)
+    sha = storage.sha256_of(tmp_path / "syn0.mcap")
+    remote = load_cached(tmp_path / "remote-cache", url, sha, (24, 32), ("left", "right"))
+    local = load_cached(tmp_path / "local-cache", tmp_path / "syn0.mcap", sha, (24, 32), ("left", "right"))
+    for cam in ("left", "right"):
+        assert np.array_equal(remote.rgb[cam], local.rgb[cam]) and np.array_equal(remote.poses[cam], local.poses[cam])
+    assert np.array_equal(remote.keypoints, local.keypoints)
+
+
 def test_upload_cut_off_leaves_no_object_and_keeps_the_local_file(s3, bucket_url: str, tmp_path: Path) -> None:
     from fsspec.callbacks import Callback
 

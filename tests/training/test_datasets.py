@@ -235,3 +235,15 @@ def test_datasets_build_only_the_keys_their_model_reads(workspace) -> None:  # n
         np.testing.assert_array_equal(bare[k], full[k])
     np.testing.assert_array_equal(items["lo"]["heatmaps"], full["heatmaps"])
     np.testing.assert_array_equal(items["dp"]["rgb"], full["rgb"])
+
+
+def test_a_cache_shard_decodes_only_its_share_of_the_episodes(workspace, tmp_path) -> None:  # noqa: F811
+    _, eps = split_episodes(workspace, "all")
+    pairs = [(e.path, e.sha256) for e in eps]
+    built = frame_cache.fill_cache(tmp_path, pairs, (24, 32), TINY_PRE.cameras, frame_cache.CacheShard(1, 2))
+    on_disk = {p.parent.parent.name for p in tmp_path.glob("*/*/done.json")}
+    assert on_disk == {e.sha256[:24] for e in eps[1::2]} and sorted(built) == list(range(1, len(eps), 2))
+    frame_cache.fill_cache(tmp_path, pairs, (24, 32), TINY_PRE.cameras, frame_cache.CacheShard(0, 2))
+    assert {p.parent.parent.name for p in tmp_path.glob("*/*/done.json")} == {e.sha256[:24] for e in eps}
+    with pytest.raises(frame_cache.TrainingError, match="rank 2"):
+        frame_cache.CacheShard(2, 2)
