@@ -8,6 +8,8 @@ bytes and request counts, not latencies. Every request the platform makes goes t
   it, and for random ``step(k)`` the bytes fetched over the bytes of the chunks holding step k;
   ``iter_steps`` over the file size;
 * indexing that episode remotely: bytes fetched over its summary section;
+* filling the training frame cache from it (what ``ghost train -w s3://...`` does once per
+  episode and size): bytes and requests over the file size;
 * ``N`` small remote episodes: a cold index, then a warm re-index with nothing changed.
 """
 
@@ -127,7 +129,23 @@ def episode_figures(local: Path, url: str, rng: np.random.Generator, picks: int)
     out.update(index_bytes=c["bytes"], index_range_requests=c["range_requests"], index_heads=c["heads"],
                index_listings=c["listings"],
                index_over_summary_kib=(c["bytes"] - out["summary_bytes"]) / 1024)
+    out.update(frame_cache_fill(local, url, tmp_root=Path(local).parent))
     return out
+
+
+def frame_cache_fill(local: Path, url: str, tmp_root: Path) -> dict[str, Any]:
+    """Bytes and requests to decode the remote episode into the frame cache (one size), and seconds."""
+    from ghost_logs.log.reader import EpisodeReader
+    from training.frame_cache import load_cached
+
+    with EpisodeReader(local) as r:
+        cams = tuple(sorted(r.cameras))
+    t = time.perf_counter()
+    with counted() as c:
+        load_cached(tmp_root / "frames", url, storage.sha256_of(local), (224, 224), cams)
+    return {"cache_fill_bytes_over_file": c["bytes"] / local.stat().st_size,
+            "cache_fill_range_requests": int(c["range_requests"]), "cache_fill_heads": int(c["heads"]),
+            "cache_fill_seconds": round(time.perf_counter() - t, 2)}
 
 
 def many_figures(tmp: Path, n: int) -> dict[str, Any]:
