@@ -21,6 +21,7 @@ import datetime as _dt
 import hashlib
 import io
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -291,6 +292,30 @@ def publish_tree(local_dir: Path, url: str) -> list[str]:
         publish(p, str(target))
         out.append(str(target))
     return out
+
+
+def download_tree(url: str, local_dir: Path) -> list[Path]:
+    """Every object under ``url`` into ``local_dir`` (which must not exist) at the same relative
+    paths: one listing, one GET per object, into a temporary folder renamed into place, so a
+    failed download leaves no half folder. Returns the files; none when nothing is under ``url``."""
+    base = url.rstrip("/") + "/"
+    listed = [u for u in list_files(url, "") if u.startswith(base)]
+    if not listed:
+        return []
+    tmp = local_dir.with_name(f".{local_dir.name}.partial-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    fs, _ = filesystem(url)
+    try:
+        for u in listed:
+            dest = tmp / u[len(base):]
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            fs.get_file(filesystem(u)[1], str(dest))
+        os.rename(tmp, local_dir)
+    except _ENGINE_ERRORS as exc:
+        raise failure(url, f"downloading into {local_dir}", exc) from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return [local_dir / u[len(base):] for u in listed]
 
 
 def remove_tree(url: str) -> None:

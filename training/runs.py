@@ -8,7 +8,12 @@ model for inference from a checkpoint alone.
 
 A checkpoint holds tensors and plain data only (dicts, lists, numbers, strings): it is read with
 ``torch.load(weights_only=True)``, which builds no object and runs no code, so a run folder from
-someone else cannot run anything. Anything else (a pickle of arbitrary objects, like checkpoints
+someone else cannot run anything.
+
+A run of a workspace on object storage (``-w s3://bucket/prefix``) is written in the workspace's
+local cache folder, as its catalog is, and uploaded to ``<url>/runs/<run-id>/`` when training
+finishes or pauses (:func:`publish_run`); :func:`resolve_run` fetches a run it does not have
+locally from there, so ``ghost eval --run ID -w s3://...`` on another machine finds it. Anything else (a pickle of arbitrary objects, like checkpoints
 written before this rule, whose statistics were numpy arrays) is refused in one line;
 :func:`convert_run` (``ghost runs convert RUN --trust-pickle``) rewrites such a run's checkpoints
 once, explicitly, for a user who trusts where they came from.
@@ -19,6 +24,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
+import re
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,9 +32,10 @@ from typing import Any
 
 import torch
 
+from ghost_logs import storage
 from ghost_logs.atomic import atomic_write_text
 from ghost_logs.errors import TrainingError
-from ghost_logs.workspace import RunLayout, Workspace
+from ghost_logs.workspace import CHECKPOINTS_DIR, RUN_CONFIG_FILE, RUNS_DIR, RunLayout, Workspace
 from training.preprocess import PreprocessConfig
 
 RUN_FORMAT = "ghost.run/1"
@@ -48,11 +55,52 @@ def resolve_run(run: str | os.PathLike[str], workspace: str | os.PathLike[str] |
     p = Path(run)
     if RunLayout(p).config_path.is_file():
         return p
-    if workspace is not None and Workspace.of(workspace).run(str(run)).config_path.is_file():
+    if workspace is not None and (Workspace.of(workspace).run(str(run)).config_path.is_file()
+                                  or fetch_run(str(run), workspace)):
         return Workspace.of(workspace).run(str(run)).root
     have = ", ".join(r["run_id"] for r in list_runs(workspace)) if workspace is not None else ""
     raise TrainingError(f"no training run {str(run)!r}" + (f" in {runs_dir(workspace)} (runs: {have or 'none'})" if workspace else "")
                         + "; runs are the folders of W/runs (and the catalog's runs table)")
+
+
+_RUN_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")  # a folder name, never a path
+
+
+def _remote_run(run_id: str, workspace: str | os.PathLike[str] | Workspace) -> str | None:
+    """``<url>/runs/<run-id>`` of a workspace on object storage; None for a local one."""
+    ws = Workspace.of(workspace)
+    return str(storage.join(ws.remote, RUNS_DIR, run_id)) if ws.remote and _RUN_ID.match(run_id) else None
+
+
+def publish_run(run_dir: Path, workspace: str | os.PathLike[str] | Workspace) -> int:
+    """Upload a run of a workspace on object storage to ``<url>/runs/<run-id>/``: its files, except
+    checkpoints already there at the same size (a checkpoint never changes once written), and
+    ``config.json`` last, so a run found there is complete. Returns the files uploaded (0 locally)."""
+    url = _remote_run(Path(run_dir).name, workspace)
+    if url is None:
+        return 0
+    have = storage.list_files(url, "")
+    files = sorted((q for q in Path(run_dir).rglob("*") if q.is_file() and not q.name.startswith(".")),
+                   key=lambda q: (q.name == RUN_CONFIG_FILE, q.as_posix()))
+    sent = 0
+    for q in files:
+        target = str(storage.join(url, q.relative_to(run_dir).as_posix()))
+        if q.parent.name == CHECKPOINTS_DIR and target in have and have[target].size_bytes == q.stat().st_size:
+            continue
+        storage.publish(q, target)
+        sent += 1
+    return sent
+
+
+def fetch_run(run_id: str, workspace: str | os.PathLike[str] | Workspace) -> bool:
+    """Download run ``run_id`` of a workspace on object storage into its local cache folder, when
+    the bucket has it (its ``config.json``); False otherwise (and for a local workspace)."""
+    url = _remote_run(run_id, workspace)
+    if url is None or storage.stat(str(storage.join(url, RUN_CONFIG_FILE))) is None:
+        return False
+    local = Workspace.of(workspace).run(run_id).root
+    local.parent.mkdir(parents=True, exist_ok=True)
+    return bool(storage.download_tree(url, local))
 
 
 def read_run(run_dir: Path) -> dict[str, Any]:

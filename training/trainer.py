@@ -179,6 +179,7 @@ def train(method_name: str, split: str, workspace: str | os.PathLike[str], **opt
         at_boundary = isinstance(exc, _StopAtStep) or not isinstance(exc, KeyboardInterrupt | TrainingError)
         if st.rank == 0 and sigint.hit and at_boundary:
             _pause(st)  # every finished step is kept: the next --resume continues from here
+            R.publish_run(st.run_dir, ws)
             raise TrainingInterrupted(st.run_dir, st.step) from None
         if st.rank == 0:
             R.write_run(st.run_dir, {**st.info, "status": "failed" if st.step < stop else st.info["status"]})
@@ -190,6 +191,7 @@ def train(method_name: str, split: str, workspace: str | os.PathLike[str], **opt
         final = {k: v for k, v in (st.rows[-1] if st.rows else {}).items() if v is not None}
         R.write_run(st.run_dir, {**st.info, "status": "finished" if st.step >= st.tcfg.steps else "paused",
                                  "last_step": st.step, "updated_at": _now(), "final": final})
+        R.publish_run(st.run_dir, ws)  # a workspace on object storage: the run goes to its runs/ too
     return st.run_dir
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import struct
 from pathlib import Path
 
@@ -81,11 +82,17 @@ def test_record_index_split_train_eval_export_on_s3(bucket_url: str, tmp_path: P
     assert sorted(run.checkpoints()) == [3] and run.root.is_relative_to(storage.cache_dir(bucket_url))
     frames = {p.parent.parent.name for p in ws.frame_cache_dir.glob("*/*/done.json")}
     assert frames == {e["sha256"][:24] for e in split.episodes if e["path"] in demos}  # cached from the bucket
+    uploaded = storage.list_files(f"{bucket_url}/runs/{run.run_id}", "")  # ... and uploaded when finished
+    assert {u.rsplit(f"/{run.run_id}/", 1)[1] for u in uploaded} >= {"config.json", "metrics.parquet",
+                                                                    "checkpoints/step_3.pt"}
+    local_ck = run.checkpoint_path(3).read_bytes()
+    shutil.rmtree(run.root)  # another machine: it has the bucket, not this cache folder
     capsys.readouterr()
     assert main(["eval", "--method", "dp", "--run", run.run_id, "--task", "mug-in-bin", "--trials", "1", "--seed", "5",
                  "--max-steps", "10", "--width", "48", "--height", "36", "-w", bucket_url, "-q"]) == 0
     rollouts = storage.list_files(f"{bucket_url}/episodes/rollouts", ".mcap")
     assert len(rollouts) == 1 and not list(ws.rollouts_dir.rglob("*.mcap"))  # uploaded, local copy dropped
+    assert run.checkpoint_path(3).read_bytes() == local_ck  # the run came back from the bucket
     with Catalog(bucket_url) as cat:  # the eval's own index found it on the server
         kinds = dict(cat.episodes("true", columns=["path", "kind"]).iter_rows())
     assert kinds[next(iter(rollouts))] == "rollout"
