@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import struct
 from pathlib import Path
@@ -32,8 +33,6 @@ TINY_DP = {"image_size": [48, 64], "cameras": ["left", "right", "wrist"], "featu
 
 
 def _sets(over: dict) -> list[str]:
-    import json
-
     return [a for k, v in over.items() for a in ("--set", f"{k}={json.dumps(v)}")]
 
 
@@ -76,6 +75,10 @@ def test_record_index_split_train_eval_export_on_s3(bucket_url: str, tmp_path: P
     create_split(bucket_url, "demos", f"path IN ({', '.join(repr(u) for u in demos)})", val_frac=0.5, seed=0)
 
     ws = Workspace.of(bucket_url)
+    with Catalog(bucket_url) as cat:  # the storage is under test, not the instruction encoder: stored embeddings
+        texts = set(cat.episodes("true", columns=["instruction"])["instruction"].to_list())
+    ws.cache_dir.mkdir(parents=True, exist_ok=True)
+    (ws.cache_dir / "instructions-minilm.json").write_text(json.dumps({t: [0.0] * 384 for t in texts}))
     train = ["--train-set", "eval_every=100", "--train-set", "val_max_samples=4", "--train-set", "action_eval_batches=1"]
     assert main(["train", "dp", "--split", "demos", "-w", bucket_url, "--steps", "3", "-q", *_sets(TINY_DP), *train]) == 0
     (run,) = ws.runs()  # the run folder is local: the workspace's cache folder
