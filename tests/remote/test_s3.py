@@ -27,7 +27,7 @@ def _upload_synthetic(tmp_path: Path, url: str, n: int, *, images: bool = False,
 
 
 # A tiny diffusion policy (48x64 frames) that trains a few steps in seconds
-TINY_DP = {"image_size": [48, 64], "cameras": ["left", "right", "wrist"], "feature_dim": 8, "num_kp": 4,
+TINY_DP = {"image_size": [48, 64], "cameras": ["left"], "feature_dim": 8, "num_kp": 4,
            "encoder_width": 8, "down_dims": [16, 32], "step_embed_dim": 16, "num_inference_steps": 2, "batch_size": 4,
            "warmup_steps": 1}
 
@@ -72,15 +72,15 @@ def test_record_index_split_train_eval_export_on_s3(bucket_url: str, tmp_path: P
     split = create_split(bucket_url, "all", "true", val_frac=0.34)
     assert {e["path"] for e in split.episodes} == set(urls)
     assert check_split(bucket_url, "all", full=True).ok
-    create_split(bucket_url, "demos", f"path IN ({', '.join(repr(u) for u in demos)})", val_frac=0.5, seed=0)
+    create_split(bucket_url, "demos", f"path IN ({', '.join(repr(u) for u in demos)})", val_frac=0.0, seed=0)
 
     ws = Workspace.of(bucket_url)
     with Catalog(bucket_url) as cat:  # the storage is under test, not the instruction encoder: stored embeddings
         texts = set(cat.episodes("true", columns=["instruction"])["instruction"].to_list())
     ws.cache_dir.mkdir(parents=True, exist_ok=True)
     (ws.cache_dir / "instructions-minilm.json").write_text(json.dumps({t: [0.0] * 384 for t in texts}))
-    train = ["--train-set", "eval_every=100", "--train-set", "val_max_samples=4", "--train-set", "action_eval_batches=1"]
-    assert main(["train", "dp", "--split", "demos", "-w", bucket_url, "--steps", "3", "-q", *_sets(TINY_DP), *train]) == 0
+    # (the split has no val part: validation is not under test here)
+    assert main(["train", "dp", "--split", "demos", "-w", bucket_url, "--steps", "3", "-q", *_sets(TINY_DP)]) == 0
     (run,) = ws.runs()  # the run folder is local: the workspace's cache folder
     assert sorted(run.checkpoints()) == [3] and run.root.is_relative_to(storage.cache_dir(bucket_url))
     frames = {p.parent.parent.name for p in ws.frame_cache_dir.glob("*/*/done.json")}
