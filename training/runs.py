@@ -11,8 +11,8 @@ A checkpoint holds tensors and plain data only (dicts, lists, numbers, strings):
 someone else cannot run anything.
 
 A run of a workspace on object storage (``-w s3://bucket/prefix``) is written in the workspace's
-local cache folder, as its catalog is, and uploaded to ``<url>/runs/<run-id>/`` when training
-finishes or pauses (:func:`publish_run`); :func:`resolve_run` fetches a run it does not have
+local cache folder, as its catalog is, and uploaded to ``<url>/runs/<run-id>/`` at each
+checkpoint and when training finishes or pauses (:func:`publish_run`); :func:`resolve_run` fetches a run it does not have
 locally from there, so ``ghost eval --run ID -w s3://...`` on another machine finds it. Anything else (a pickle of arbitrary objects, like checkpoints
 written before this rule, whose statistics were numpy arrays) is refused in one line;
 :func:`convert_run` (``ghost runs convert RUN --trust-pickle``) rewrites such a run's checkpoints

@@ -116,6 +116,7 @@ class TrainState:
     rows: list[dict[str, Any]] = field(default_factory=list)  # logged metrics so far
     ddp: torch.nn.Module | None = None       # the model as the loop calls it (DDP-wrapped under torchrun)
     logger: MetricLogger | None = None       # rank 0's ``--log`` loggers: each metrics row goes to them too
+    workspace: Path | str = ""               # where the run belongs (a URL: the run is uploaded at each checkpoint)
 
 
 @dataclass
@@ -179,7 +180,7 @@ def train(method_name: str, split: str, workspace: str | os.PathLike[str], **opt
         at_boundary = isinstance(exc, _StopAtStep) or not isinstance(exc, KeyboardInterrupt | TrainingError)
         if st.rank == 0 and sigint.hit and at_boundary:
             _pause(st)  # every finished step is kept: the next --resume continues from here
-            R.publish_run(st.run_dir, ws)
+            R.publish_run(st.run_dir, st.workspace)
             raise TrainingInterrupted(st.run_dir, st.step) from None
         if st.rank == 0:
             R.write_run(st.run_dir, {**st.info, "status": "failed" if st.step < stop else st.info["status"]})
@@ -191,7 +192,7 @@ def train(method_name: str, split: str, workspace: str | os.PathLike[str], **opt
         final = {k: v for k, v in (st.rows[-1] if st.rows else {}).items() if v is not None}
         R.write_run(st.run_dir, {**st.info, "status": "finished" if st.step >= st.tcfg.steps else "paused",
                                  "last_step": st.step, "updated_at": _now(), "final": final})
-        R.publish_run(st.run_dir, ws)  # a workspace on object storage: the run goes to its runs/ too
+        R.publish_run(st.run_dir, st.workspace)  # ... and its final config.json
     return st.run_dir
 
 
@@ -278,7 +279,7 @@ def _build(method: Method, setup: _Setup, ws: Path | str, device: str, progress:
     opt = make_optimizer(cfg, model)
     st = TrainState(method, cfg, tcfg, setup.run_dir or Path(), setup.info, model, opt,
                     make_lr_scheduler(cfg, opt, tcfg.steps), make_ema(cfg, model), train_ds, val_ds, stats, mhash,
-                    device, rank, world)
+                    device, rank, world, workspace=ws)
     if setup.run_dir is not None:
         _restore(st)
     return st
@@ -356,6 +357,7 @@ def _loop(st: TrainState, stop: int, progress: bool, sigint: _DeferredInterrupt)
             bar.update(1)
             if st.rank == 0 and (st.step % tcfg.save_every == 0 or st.step == stop):
                 _save(st)
+                R.publish_run(st.run_dir, st.workspace)  # a workspace on object storage: each checkpoint
             if st.step >= stop or sigint.hit:
                 break
         if sigint.hit and st.step < stop:
