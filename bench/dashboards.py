@@ -19,12 +19,14 @@ Prints timings and the limits; never asserts on them.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import shutil
 import statistics
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from ghost_logs.workspace import Workspace
@@ -56,10 +58,44 @@ def build(root: Path, episodes: int, size: tuple[int, int], steps: int) -> tuple
     return root, rollouts
 
 
+def p50_p90(xs: list[float]) -> tuple[float, float]:
+    """Median and 90th percentile of ``xs`` (linear interpolation, numpy's default)."""
+    import numpy as np
+
+    p50, p90 = np.percentile(np.asarray(xs, dtype=np.float64), [50, 90])
+    return float(p50), float(p90)
+
+
 def _ms(xs: list[float]) -> str:
-    xs = sorted(xs)
-    p90 = xs[min(len(xs) - 1, int(0.9 * len(xs)))]
-    return f"median {1e3 * statistics.median(xs):7.1f} ms, p90 {1e3 * p90:7.1f} ms (n={len(xs)})"
+    p50, p90 = p50_p90(xs)
+    return f"p50 {1e3 * p50:7.1f} ms, p90 {1e3 * p90:7.1f} ms (n={len(xs)})"
+
+
+def load_text() -> str:
+    return f"{' '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs"
+
+
+@contextlib.contextmanager
+def bench_workspace(keep: str | None, episodes: int, size: tuple[int, int], steps: int,
+                    prefix: str) -> Iterator[tuple[Path, str]]:
+    """The benchmark workspace (built under ``keep`` when it is not there yet, reused when it is;
+    else in a temp folder removed afterwards) and the episode id of its first real rollout."""
+    from ghost_logs.catalog.catalog import Catalog
+
+    root = Path(keep) if keep else Path(tempfile.mkdtemp(prefix=prefix))
+    try:
+        ws = root / "ws"
+        if not Workspace(ws).catalog_path.exists():
+            t = time.perf_counter()
+            _, rollouts = build(ws, episodes, size, steps)
+            print(f"built {episodes} catalog rows ({rollouts + 2} rollouts; 4 real files {size[0]}x{size[1]}) "
+                  f"in {time.perf_counter() - t:.1f} s")
+        with Catalog(ws) as cat:
+            eps = cat.episodes(columns=["episode_id", "path"])
+        yield ws, eps.filter(eps["path"] == "episodes/rollout0.mcap")["episode_id"][0]
+    finally:
+        if not keep:
+            shutil.rmtree(root, ignore_errors=True)
 
 
 def _verdict(seconds: float, limit: str) -> str:
@@ -81,7 +117,7 @@ def _fresh_app(app: str, **query: str):  # noqa: ANN202 - AppTest
     return at
 
 
-def bench_pages(ws: Path, repeats: int, steps: int) -> None:
+def bench_pages(ws: Path, rollout: str, repeats: int, steps: int) -> None:
     import numpy as np
 
     import dashboards
@@ -90,11 +126,8 @@ def bench_pages(ws: Path, repeats: int, steps: int) -> None:
 
     app = str(Path(dashboards.__file__).with_name("app.py"))
     os.environ["GHOST_WORKSPACE"] = str(ws)
-    with Catalog(ws) as cat:
-        eps = cat.episodes(columns=["episode_id", "path"])
-    rollout = eps.filter(eps["path"] == "episodes/rollout0.mcap")["episode_id"][0]
     _fresh_app(app).run()  # warm the process: imports, DuckDB, Altair
-    print(f"== first render of each page ({len(eps)} episodes; caches cleared before each run)")
+    print("== first render of each page (caches cleared before each run)")
     cases = [("episodes", None, {}), ("episode view", None, {"episode": rollout, "step": "0"}),
              ("splits", "pages/splits.py", {}), ("failure analysis", "pages/failures.py", {}),
              ("runs", "pages/runs.py", {})]
@@ -186,22 +219,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", help="build the workspace here (reused when it exists) instead of a temp folder")
     args = ap.parse_args(argv)
     os.environ.setdefault("RERUN_ANALYTICS", "false")
-    root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="ghost-bench-dash-"))
-    try:
-        w, h = (int(v) for v in args.image_size.split("x"))
-        ws = root / "ws"
-        if not Workspace(ws).catalog_path.exists():
-            t = time.perf_counter()
-            ws, rollouts = build(ws, args.episodes, (w, h), args.steps)
-            print(f"built {args.episodes} catalog rows ({rollouts + 2} rollouts; 4 real files {w}x{h}) "
-                  f"in {time.perf_counter() - t:.1f} s")
-        print(f"load average before: {' '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
-        bench_pages(ws, args.repeats, args.steps)
+    size = tuple(int(v) for v in args.image_size.split("x"))
+    with bench_workspace(args.keep, args.episodes, size, args.steps, "ghost-bench-dash-") as (ws, rollout):
+        print(f"load average before: {load_text()}")
+        bench_pages(ws, rollout, args.repeats, args.steps)
         bench_preview(ws, args.repeats)
-        print(f"load average after:  {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
-    finally:
-        if not args.keep:
-            shutil.rmtree(root, ignore_errors=True)
+        print(f"load average after:  {load_text()}")
     return 0
 
 

@@ -11,33 +11,50 @@ The workspace of :mod:`bench.dashboards` (``--episodes`` catalog rows, 4 real fi
    and the page idle, against 200 ms;
 3. playback: steps shown per second over ``--play-s`` seconds with *play* on, against 15 steps/s.
 
-Prints p50 / p90 and the machine's load; never asserts on them.
+Prints p50 / p90 and the machine's load; never asserts on them. :func:`measure` returns the same
+figures (``python -m bench``'s dashboard stage).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import shutil
-import statistics
-import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from bench.dashboards import build
-from ghost_logs.workspace import Workspace
+from bench.dashboards import bench_workspace, load_text, p50_p90
 
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking"]
 IDLE = ("() => !document.querySelector(\"[data-testid='stStatusWidget']\")"
         " && !document.querySelector(\"[data-testid='stSkeleton']\")")
 LIMITS = {"page": 2.0, "step": 0.2}
+# (name, URL path after the server, text the page must show); the episode view's path is filled in
+PAGES = (("episodes", "", "Open episode"), ("episode view", "?episode={rollout}&step=1", "step 1 · t ="),
+         ("splits", "splits", "Existing splits"), ("failure analysis", "failures", "k-step success"),
+         ("runs", "runs", "training runs"))
 
 
-def _pcts(xs: list[float]) -> str:
-    xs = sorted(xs)
-    p90 = xs[min(len(xs) - 1, round(0.9 * (len(xs) - 1)))]
-    return f"p50 {1000 * statistics.median(xs):7.0f} ms, p90 {1000 * p90:7.0f} ms (n={len(xs)})"
+@dataclass
+class BrowserTimes:
+    """Seconds, from the browser: per page its first visit and later visits; slider steps; playback."""
+
+    first: dict[str, float] = field(default_factory=dict)
+    later: dict[str, list[float]] = field(default_factory=dict)
+    steps: list[float] = field(default_factory=list)
+    play_steps_per_s: float | None = None
+
+
+def missing() -> str:
+    """Why the browser benchmark cannot run here, or "" when it can."""
+    if not os.access(CHROMIUM, os.X_OK):
+        return "chromium not found (apt-get install -y chromium)"
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return "playwright not installed (pip install -e '.[dev]')"
+    return ""
 
 
 def _visit(browser, url: str, text: str) -> float:  # noqa: ANN001 - playwright Browser
@@ -52,43 +69,75 @@ def _visit(browser, url: str, text: str) -> float:  # noqa: ANN001 - playwright 
         page.close()
 
 
-def bench_pages(browser, base: str, rollout: str, repeats: int) -> None:  # noqa: ANN001
-    pages = [("episodes", "", "Open episode"), ("episode view", f"?episode={rollout}&step=1", "step 1 · t ="),
-             ("splits", "splits", "Existing splits"), ("failure analysis", "failures", "k-step success"),
-             ("runs", "runs", "training runs")]
-    print("== navigation to an idle page (first visit, then later visits in fresh tabs)")
-    for name, path, text in pages:
-        first = _visit(browser, f"{base}/{path}", text)
-        later = [_visit(browser, f"{base}/{path}", text) for _ in range(repeats)]
-        verdict = "ok" if statistics.median(later) <= LIMITS["page"] else "OVER the 2 s goal"
-        print(f"  {name:17s} first {1000 * first:7.0f} ms · later {_pcts(later)}  {verdict}")
+def bench_pages(browser, base: str, rollout: str, repeats: int, pages: tuple[str, ...], out: BrowserTimes) -> None:  # noqa: ANN001
+    for name, path, text in PAGES:
+        if name in pages:
+            url = f"{base}/{path.format(rollout=rollout)}"
+            out.first[name] = _visit(browser, url, text)
+            out.later[name] = [_visit(browser, url, text) for _ in range(repeats)]
 
 
-def bench_steps(browser, base: str, rollout: str, repeats: int, play_s: float) -> None:  # noqa: ANN001
+def bench_steps(browser, base: str, rollout: str, steps: int, play_s: float, out: BrowserTimes) -> None:  # noqa: ANN001
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    t = time.perf_counter()
     page.goto(f"{base}/?episode={rollout}&step=1", wait_until="domcontentloaded", timeout=120_000)
     page.get_by_text("step 1 · t =").first.wait_for(timeout=120_000)
     page.wait_for_function(IDLE, timeout=120_000)
-    times = []
-    for k in range(2, 2 + repeats):
+    out.first.setdefault("episode view", time.perf_counter() - t)  # its first visit, unless timed before
+    for k in range(2, 2 + steps):
         t = time.perf_counter()
         page.locator("body").press("ArrowRight")
         page.get_by_text(f"step {k} · t =").first.wait_for(timeout=60_000)
         page.wait_for_function(IDLE, timeout=60_000, polling=10)
-        times.append(time.perf_counter() - t)
-    verdict = "ok" if statistics.median(times) <= LIMITS["step"] else "OVER the 200 ms goal"
-    print(f"== slider step (→ to the next step shown, idle)  {_pcts(times)}  {verdict}")
-    page.get_by_text("play", exact=True).click()
-    seen, t0 = set(), time.perf_counter()
-    while time.perf_counter() - t0 < play_s:
-        seen.add(page.evaluate("() => [...document.querySelectorAll('[data-testid=stCaptionContainer]')]"
-                               ".map(e => e.innerText).find(s => /^step \\d+ · t =/.test(s)) || ''"))
-        time.sleep(0.01)
-    page.get_by_text("play", exact=True).click()
-    rate = len(seen - {""}) / play_s
-    print(f"== playback: {rate:.1f} distinct steps shown per second over {play_s:.0f} s "
-          f"({'ok' if rate >= 15 else 'UNDER the 15 steps/s goal'})")
+        out.steps.append(time.perf_counter() - t)
+    if play_s > 0:
+        page.get_by_text("play", exact=True).click()
+        seen, t0 = set(), time.perf_counter()
+        while time.perf_counter() - t0 < play_s:
+            seen.add(page.evaluate("() => [...document.querySelectorAll('[data-testid=stCaptionContainer]')]"
+                                   ".map(e => e.innerText).find(s => /^step \\d+ · t =/.test(s)) || ''"))
+            time.sleep(0.01)
+        page.get_by_text("play", exact=True).click()
+        out.play_steps_per_s = len(seen - {""}) / play_s
     page.close()
+
+
+def measure(ws: Path, rollout: str, *, repeats: int, steps: int, play_s: float = 0.0,
+            pages: tuple[str, ...] = tuple(p[0] for p in PAGES), log: Path | None = None) -> BrowserTimes:
+    """Serve ``ws`` and time ``pages`` (first visit + ``repeats``), ``steps`` slider steps in the
+    episode view of ``rollout`` and, with ``play_s`` > 0, playback. Needs :func:`missing` to be ""."""
+    from playwright.sync_api import sync_playwright
+
+    from bench.serve import dashboard
+
+    out = BrowserTimes()
+    with dashboard(ws, log=log) as (_, port), sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS, headless=True)
+        try:
+            base = f"http://127.0.0.1:{port}"
+            bench_pages(browser, base, rollout, repeats, pages, out)
+            bench_steps(browser, base, rollout, steps, play_s, out)
+        finally:
+            browser.close()
+    return out
+
+
+def _pcts(xs: list[float]) -> str:
+    p50, p90 = p50_p90(xs)
+    return f"p50 {1000 * p50:7.0f} ms, p90 {1000 * p90:7.0f} ms (n={len(xs)})"
+
+
+def report(r: BrowserTimes) -> None:
+    print("== navigation to an idle page (first visit, then later visits in fresh tabs)")
+    for name, later in r.later.items():
+        verdict = "ok" if p50_p90(later)[0] <= LIMITS["page"] else "OVER the 2 s goal"
+        print(f"  {name:17s} first {1000 * r.first[name]:7.0f} ms · later {_pcts(later)}  {verdict}")
+    verdict = "ok" if p50_p90(r.steps)[0] <= LIMITS["step"] else "OVER the 200 ms goal"
+    print(f"== slider step (→ to the next step shown, idle)  {_pcts(r.steps)}  {verdict}")
+    if r.play_steps_per_s is not None:
+        rate = r.play_steps_per_s
+        print(f"== playback: {rate:.1f} distinct steps shown per second "
+              f"({'ok' if rate >= 15 else 'UNDER the 15 steps/s goal'})")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,34 +149,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--play-s", type=float, default=5.0)
     ap.add_argument("--keep", help="build the workspace here (reused when it exists) instead of a temp folder")
     args = ap.parse_args(argv)
-    if not os.access(CHROMIUM, os.X_OK):
-        raise SystemExit(f"no chromium at {CHROMIUM}: apt-get install -y chromium")
-    from playwright.sync_api import sync_playwright
-
-    from ghost_logs.catalog.catalog import Catalog
-    from tests.dashboards.server import dashboard
-
-    root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="ghost-bench-browser-"))
-    try:
-        ws = root / "ws"
-        if not Workspace(ws).catalog_path.exists():
-            build(ws, args.episodes, tuple(int(v) for v in args.image_size.split("x")), args.steps)
-        with Catalog(ws) as cat:
-            eps = cat.episodes(columns=["episode_id", "path"])
-        rollout = eps.filter(eps["path"].str.ends_with("rollout0.mcap"))["episode_id"][0]
-        print(f"{eps.height} catalog rows; load average before: {' '.join(f'{x:.1f}' for x in os.getloadavg())} "
-              f"on {os.cpu_count()} CPUs")
-        with dashboard(ws, log=root / "server.log") as (_, port), sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS, headless=True)
-            try:
-                bench_pages(browser, f"http://127.0.0.1:{port}", rollout, args.repeats)
-                bench_steps(browser, f"http://127.0.0.1:{port}", rollout, args.repeats, args.play_s)
-            finally:
-                browser.close()
-        print(f"load average after:  {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
-    finally:
-        if not args.keep:
-            shutil.rmtree(root, ignore_errors=True)
+    why = missing()
+    if why:
+        raise SystemExit(f"cannot run the browser benchmark: {why}")
+    size = tuple(int(v) for v in args.image_size.split("x"))
+    with bench_workspace(args.keep, args.episodes, size, args.steps, "ghost-bench-browser-") as (ws, rollout):
+        print(f"load average before: {load_text()}")
+        report(measure(ws, rollout, repeats=args.repeats, steps=args.repeats, play_s=args.play_s,
+                       log=ws.parent / "server.log"))
+        print(f"load average after:  {load_text()}")
     return 0
 
 
