@@ -76,6 +76,10 @@ def bench(task: str = "mug-in-bin", seed: int = 0, repeats: int = 5, width: int 
     finally:
         EpisodeWriter.write_step = original  # type: ignore[method-assign]
     steps = int(times.pop("steps")[0])
+    # the step loop's own time in the writer with the background encoder (the default recording):
+    # handing steps over, waiting for the one in flight, closing — per step, and its share of the step
+    loop_writer_s = times.pop("loop_writer_recorded")
+    times.pop("loop_writer_recorded_sync")
     out = {f"{k}_steps_per_s": steps / min(v) for k, v in times.items()}
     # CPU seconds of the whole process (all threads, the software rasteriser's included): the work
     # each variant does, which the other jobs on a shared machine do not change.
@@ -93,6 +97,9 @@ def bench(task: str = "mug-in-bin", seed: int = 0, repeats: int = 5, width: int 
                inline_ms_per_step=1e3 * inline_step_s,
                load_avg_1min=os.getloadavg()[0])
     out["writer_share"] = out["write_ms_per_step"] / out["inline_ms_per_step"]
+    out["loop_writer_ms_per_step"] = 1e3 * sum(loop_writer_s) / (repeats * steps)
+    out["recorded_ms_per_step"] = 1e3 * sum(times["recorded"]) / (repeats * steps)
+    out["loop_writer_share"] = out["loop_writer_ms_per_step"] / out["recorded_ms_per_step"]
     if prof is not None:
         s = io.StringIO()
         pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(15)
@@ -115,11 +122,12 @@ def _run_all(task: str, seed: int, repeats: int, cfg: EpisodeConfig, sync: Episo
                 t, c0 = time.perf_counter(), time.process_time()
                 if prof is not None and key == "recorded_sync":
                     prof.enable()
-                run_episode(task, seed, "robot", c, Path(tmp) / f"{key}{i}.mcap")
+                res = run_episode(task, seed, "robot", c, Path(tmp) / f"{key}{i}.mcap")
                 if prof is not None:
                     prof.disable()
                 times[key].append(time.perf_counter() - t)
                 times[f"cpu_{key}"].append(time.process_time() - c0)
+                times.setdefault(f"loop_writer_{key}", []).append(res.writer_s)
 
 
 def setting(task: str, seed: int, width: int, height: int) -> str:
@@ -197,6 +205,8 @@ def main() -> None:
           f"({r['cpu_ms_per_step_bare']:.1f} / {r['cpu_ms_per_step_recorded']:.1f} ms per step)")
     print(f"inside EpisodeWriter.write_step (inline):  {r['write_ms_per_step']:.1f} ms of "
           f"{r['inline_ms_per_step']:.1f} ms per recorded step ({100 * r['writer_share']:.1f} %)")
+    print(f"the step loop in the writer (background):  {r['loop_writer_ms_per_step']:.2f} ms of "
+          f"{r['recorded_ms_per_step']:.1f} ms per recorded step ({100 * r['loop_writer_share']:.1f} %)")
     baseline = load_baseline(key)
     print(f"\nagainst the baseline of {key!r}" + ("" if baseline else " (none committed)") + ":")
     _print_rows(rows(r, baseline))

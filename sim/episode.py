@@ -8,6 +8,7 @@ seed, time is simulation time, so the same arguments give the same episode, byte
 from __future__ import annotations
 
 import datetime as _dt
+import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -49,6 +50,9 @@ class EpisodeResult:
     expert_actions: np.ndarray | None = None  # (T, 10) the clean actions, when DART noise was executed
     recovery: list[str] = field(default_factory=list)  # (T,) the recovery kind of each step, "" none
     expert_failure: str = ""        # why the demonstrator stopped short of the task ("" it did not)
+    # seconds the step loop's thread spent in the writer: handing each step over (inline: encoding
+    # it), waiting for the step still being encoded, and closing the file
+    writer_s: float = 0.0
 
     @property
     def num_steps(self) -> int:
@@ -86,16 +90,19 @@ class _StepSink:
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="episode-writer") \
             if writer is not None and background else None
         self._pending: Future | None = None
+        self.loop_s = 0.0  # time the caller's thread spent in put (EpisodeResult.writer_s)
 
     def put(self, obs: Observation, action: np.ndarray, expert_action: np.ndarray | None, recovery: str) -> None:
         if self.writer is None:
             return
+        t = time.perf_counter()
         self.wait()  # one step in flight at most; re-raises a refused step here
         kw = dict(action=action, expert_action=expert_action, recovery=recovery)
         if self._pool is None:
             write_observation(self.writer, obs, **kw)
         else:
             self._pending = self._pool.submit(write_observation, self.writer, obs, **kw)
+        self.loop_s += time.perf_counter() - t
 
     def wait(self) -> None:
         if self._pending is not None:
@@ -233,7 +240,9 @@ def run_episode(
             # decided on the state after the last logged step: reported at that step
             outcomes = [replace(o, step=min(o.step, T - 1)) for o in env.step_status()]
             outcome = _outcome(outcomes)
+            t = time.perf_counter()
             _finish(sink, subgoals, outcomes, outcome, recovery_extra(expert, trace.recovery))
+            sink.loop_s += time.perf_counter() - t
         except BaseException as exc:
             sink.close(exc)
             raise
@@ -247,5 +256,5 @@ def run_episode(
         closed=np.array(trace.closed), actions=None if env.human else actions, events=events, subgoals=subgoals,
         outcomes=outcomes, outcome=outcome, path=None if path is None else Path(path),
         expert_actions=np.array(trace.expert_actions) if cfg.recovery.dart_noise_m > 0 and not env.human else None,
-        recovery=list(trace.recovery), expert_failure=expert.failure,
+        recovery=list(trace.recovery), expert_failure=expert.failure, writer_s=sink.loop_s,
     )
