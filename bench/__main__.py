@@ -20,7 +20,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from ghost_logs.atomic import atomic_write_text
@@ -55,10 +55,26 @@ class Sizes:
     train_episodes: int
     train_steps: int
     loader_batches: int
+    dash: DashSizes = field(default_factory=lambda: DashSizes())
+    inference: str = "full"  # bench.inference's sizes: "full" (InferenceSizes()) or "quick" (its QUICK)
+
+
+@dataclass(frozen=True)
+class DashSizes:
+    """The browser stage: catalog rows, the real files' image size and steps, pages timed, later
+    visits per page and slider steps."""
+
+    episodes: int = 10_000
+    image: tuple[int, int] = (320, 240)
+    file_steps: int = 120
+    pages: tuple[str, ...] = ("episodes", "episode view", "splits", "failure analysis", "runs")
+    repeats: int = 5
+    slider_steps: int = 10
 
 
 FULL = Sizes(3, ((160, 120), (640, 480)), 3, 1000, 5, 1_000_000, 3, 6, 10, 10)
-QUICK = Sizes(1, ((160, 120), (160, 120)), 1, 12, 2, 2_000, 1, 2, 1, 1)
+QUICK = Sizes(1, ((160, 120), (160, 120)), 1, 12, 2, 2_000, 1, 2, 1, 1,
+              DashSizes(200, (64, 48), 20, (), 1, 2), "quick")
 
 
 def _status(ok: bool) -> str:
@@ -80,10 +96,15 @@ def stage_sim(z: Sizes) -> list[Row]:
             out.append(Row(f"sim {w}x{h}: {row['stage']}", row["ours"], row["reference"], row["ratio"], row["goal"],
                            row["status"], reference_is=ref_is))
         if (w, h) == (w1, h1):
-            share = r["writer_share"]
-            out.append(Row(f"sim {w}x{h}: writer's share of a recorded step (inline)", r["write_ms_per_step"],
-                           r["inline_ms_per_step"], share, "<= 0.05", _status(share <= 0.05), "ms/step",
-                           "the recorded step"))
+            share = r["loop_writer_share"]
+            out.append(Row(f"sim {w}x{h}: writer's share of a recorded step (on the step loop, background encoder)",
+                           r["loop_writer_ms_per_step"], r["recorded_ms_per_step"], share, "<= 0.05",
+                           _status(share <= 0.05), "ms/step", "the recorded step",
+                           "handing steps over, waiting for the one being encoded, closing; the cores the "
+                           "encoder thread takes show in recorded / bare"))
+            out.append(Row(f"sim {w}x{h}: writer's work per recorded step (inline encoding)", r["write_ms_per_step"],
+                           r["inline_ms_per_step"], r["writer_share"], "-", "info", "ms/step", "the recorded step",
+                           "JPEG + CDR + zstd chunks + CRCs, the work the background thread takes off the loop"))
     return out
 
 
@@ -154,13 +175,51 @@ def stage_lerobot(z: Sizes, tmp: Path) -> list[Row]:
     return out
 
 
-def not_measured() -> list[Row]:
-    return [
-        Row("dashboard first render per page / slider step at 10^4 episodes", None, None, None, "<= 2 s / <= 200 ms",
-            "not measured", note="Streamlit AppTest runs take minutes at 10^4 episodes; `python -m bench.dashboards`"),
-        Row("GHOST vs DP inference per executed step", None, None, None, "<= 1.5", "not measured",
-            note="needs trained π_hi, π_lo and DP runs; `make experiment` measures it (training.eval.latency)"),
-    ]
+def _load() -> str:
+    return ", ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def stage_dashboard(z: Sizes, tmp: Path) -> list[Row]:
+    from bench import dashboards_browser as db
+    from bench.dashboards import bench_workspace, p50_p90
+
+    d = z.dash
+    why = db.missing()
+    if why:
+        return [Row(f"dashboard pages / slider step at {d.episodes} episodes (browser)", None, None, None,
+                    "<= 2 s / <= 200 ms", "not measured", note=why)]
+    with bench_workspace(str(tmp), d.episodes, d.image, d.file_steps, "") as (ws, rollout):
+        load0 = _load()
+        r = db.measure(ws, rollout, repeats=d.repeats, steps=d.slider_steps, pages=d.pages, log=tmp / "server.log")
+    where = f"load average {load0} before, {_load()} after; `python -m bench.dashboards_browser`"
+    out = []
+    for name, first in r.first.items():
+        later = r.later.get(name)
+        if later:  # later visits in fresh tabs; the first (cold caches) beside them
+            p50, p90 = p50_p90(later)
+            what, note = "p50", f"p90 {1e3 * p90:.0f} ms, first visit {1e3 * first:.0f} ms, n={len(later)}"
+        else:  # the slider's page only (--quick): its one, first visit
+            p50, what, note = first, "first visit", "n=1"
+        out.append(Row(f"dashboard {name}: navigation to idle page, {what} ({d.episodes} episodes, browser)", 1e3 * p50,
+                       2000.0, p50 / 2.0, "<= 2 s", _status(p50 <= 2.0), "ms", "the goal", f"{note}; {where}"))
+    p50, p90 = p50_p90(r.steps)
+    out.append(Row(f"dashboard slider step, → to idle page, p50 ({d.episodes} episodes, browser)", 1e3 * p50, 200.0,
+                   p50 / 0.2, "<= 200 ms", _status(p50 <= 0.2), "ms", "the goal",
+                   f"p90 {1e3 * p90:.0f} ms, n={len(r.steps)}; {where}"))
+    return out
+
+
+def stage_inference(z: Sizes, tmp: Path) -> list[Row]:
+    from bench import inference
+
+    sizes = inference.QUICK if z.inference == "quick" else inference.InferenceSizes()
+    load0 = _load()
+    lat = inference.bench(tmp, sizes)
+    return [Row("GHOST vs DP inference per executed step", lat.measured_ms, lat.baseline_ms, lat.ratio, "<= 1.5",
+                _status(lat.ratio <= 1.5), "ms/step", "DP, the same rollouts alternated",
+                f"π_hi {lat.measured_hi_ms:.1f} + π_lo {lat.measured_lo_ms:.1f} ms/step; CPU presets, seeded initial "
+                f"weights; {lat.rollouts} rollouts each of {sizes.max_steps} steps at {sizes.width}x{sizes.height}; "
+                f"load average {load0} before, {_load()} after; `python -m bench.inference`")]
 
 
 def run(z: Sizes, only: set[str] | None = None) -> list[Row]:
@@ -169,6 +228,7 @@ def run(z: Sizes, only: set[str] | None = None) -> list[Row]:
         "sim": lambda tmp: stage_sim(z), "read": lambda tmp: stage_read(z, tmp),
         "index": lambda tmp: stage_index(z, tmp), "split": lambda tmp: stage_split(z, tmp),
         "training": lambda tmp: stage_training(z, tmp), "lerobot": lambda tmp: stage_lerobot(z, tmp),
+        "dashboard": lambda tmp: stage_dashboard(z, tmp), "inference": lambda tmp: stage_inference(z, tmp),
     }
     rows: list[Row] = []
     for name, fn in stages.items():
@@ -183,7 +243,7 @@ def run(z: Sizes, only: set[str] | None = None) -> list[Row]:
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         print(f"[bench] {name}: {time.perf_counter() - t:.0f} s", file=sys.stderr, flush=True)
-    return rows + not_measured()
+    return rows
 
 
 def _fmt(v: float | None) -> str:
@@ -201,7 +261,8 @@ def markdown(rows: list[Row], machine: dict[str, object]) -> str:
         "Status: *pass* / *short* against the goal, *info* where the stage has no goal, *not measured*",
         "with the reason. Where a row is short and why: the read path in `docs/log-format.md` (Read",
         "path), the sim in `docs/sim.md` (Speed); each stage reruns alone with `python -m bench --only NAME`",
-        "or its own module (`python -m bench.sim`, `bench.read`, `bench.catalog`, `bench.training`, `bench.lerobot_loader`).",
+        "or its own module (`python -m bench.sim`, `bench.read`, `bench.catalog`, `bench.training`, `bench.lerobot_loader`,",
+        "`bench.dashboards_browser`, `bench.inference`). Rows whose reference is *the goal* are absolute.",
         "",
         f"Command: `{machine['command']}` ({machine['mode']}) on {machine['cores']} cores "
         f"({machine['platform']}), Python {machine['python']}; load average {machine['load_start']} at start, "
@@ -222,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None,
                     help="folder of performance.md / .json (default: docs/ for a full run of every stage; "
                          "--quick and --only runs write nothing unless given --out, so they never replace the docs)")
-    ap.add_argument("--only", nargs="*", help="run only these stages (sim read index split training lerobot)")
+    ap.add_argument("--only", nargs="*", help="run only these stages (sim read index split training lerobot dashboard inference)")
     args = ap.parse_args(argv)
     load0, t0 = os.getloadavg(), time.perf_counter()
     rows = run(QUICK if args.quick else FULL, set(args.only) if args.only else None)

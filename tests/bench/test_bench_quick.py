@@ -37,3 +37,13 @@ def test_quick_run_measures_every_stage_beside_its_reference(tmp_path: Path) -> 
     md = (tmp_path / "performance.md").read_text()
     table = [line for line in md.splitlines() if line.startswith("| ") and not line.startswith("| stage")]
     assert [line.split(" | ")[0][2:] for line in table] == [r["stage"] for r in rows]
+
+
+def test_without_chromium_the_dashboard_row_says_so(tmp_path: Path, monkeypatch) -> None:
+    from bench import dashboards_browser
+    from bench.__main__ import QUICK, stage_dashboard
+
+    monkeypatch.setattr(dashboards_browser, "CHROMIUM", str(tmp_path / "no-chromium"))
+    (row,) = stage_dashboard(QUICK, tmp_path)
+    assert row.status == "not measured" and row.ours is None and row.note.startswith("chromium not found"), row
+    assert not any(tmp_path.iterdir())  # refused before building a workspace
