@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,8 +28,8 @@ from bench.dashboards import bench_workspace, load_text, p50_p90
 
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking"]
-IDLE = ("() => !document.querySelector(\"[data-testid='stStatusWidget']\")"
-        " && !document.querySelector(\"[data-testid='stSkeleton']\")")
+IDLE = ("() => !document.querySelector(\"[data-testid='stStatusWidget']\")"  # Streamlit done running,
+        " && !document.querySelector(\"[data-testid='stSkeleton']\")")     # and every element drawn
 LIMITS = {"page": 2.0, "step": 0.2}
 # (name, URL path after the server, text the page must show); the episode view's path is filled in
 PAGES = (("episodes", "", "Open episode"), ("episode view", "?episode={rollout}&step=1", "step 1 · t ="),
@@ -46,9 +47,14 @@ class BrowserTimes:
     play_steps_per_s: float | None = None
 
 
+def chromium() -> str | None:
+    """Debian's chromium, else one on PATH, else None."""
+    return CHROMIUM if os.access(CHROMIUM, os.X_OK) else shutil.which("chromium")
+
+
 def missing() -> str:
     """Why the browser benchmark cannot run here, or "" when it can."""
-    if not os.access(CHROMIUM, os.X_OK):
+    if chromium() is None:
         return "chromium not found (apt-get install -y chromium)"
     try:
         import playwright.sync_api  # noqa: F401
@@ -112,7 +118,7 @@ def measure(ws: Path, rollout: str, *, repeats: int, steps: int, play_s: float =
 
     out = BrowserTimes()
     with dashboard(ws, log=log) as (_, port), sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS, headless=True)
+        browser = pw.chromium.launch(executable_path=chromium(), args=FLAGS, headless=True)
         try:
             base = f"http://127.0.0.1:{port}"
             bench_pages(browser, base, rollout, repeats, pages, out)

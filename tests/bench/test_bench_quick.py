@@ -44,6 +44,7 @@ def test_without_chromium_the_dashboard_row_says_so(tmp_path: Path, monkeypatch)
     from bench.__main__ import QUICK, stage_dashboard
 
     monkeypatch.setattr(dashboards_browser, "CHROMIUM", str(tmp_path / "no-chromium"))
+    monkeypatch.setenv("PATH", str(tmp_path))  # nor one on PATH
     (row,) = stage_dashboard(QUICK, tmp_path)
     assert row.status == "not measured" and row.ours is None and row.note.startswith("chromium not found"), row
     assert not any(tmp_path.iterdir())  # refused before building a workspace

@@ -11,23 +11,20 @@ skips (``.ci/run`` installs it, and sets GHOST_REQUIRE_BROWSER=1 so that there i
 from __future__ import annotations
 
 import os
-import shutil
 from pathlib import Path
 
 import polars as pl
 import pytest
 
+from bench.dashboards_browser import IDLE, chromium
 from ghost_logs.catalog.catalog import Catalog
 from tests.dashboards.conftest import EXTRA_SPECS, NUM_HUMAN, NUM_TELEOP, ORACLE_SPECS, SPECS
 from tests.dashboards.server import dashboard
 
-CHROMIUM = "/usr/bin/chromium"
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 NUM_ROLLOUTS = len(SPECS) + len(EXTRA_SPECS)
 NUM_FILES = NUM_TELEOP + NUM_HUMAN + NUM_ROLLOUTS + 1
-IDLE = ("() => !document.querySelector(\"[data-testid='stStatusWidget']\")"  # Streamlit done running,
-        " && !document.querySelector(\"[data-testid='stSkeleton']\")")     # and every element drawn
 
 
 def _artifacts(tmp_path) -> Path:
@@ -40,7 +37,7 @@ def _artifacts(tmp_path) -> Path:
 
 
 def _browser_or_skip() -> str:
-    path = CHROMIUM if os.access(CHROMIUM, os.X_OK) else shutil.which("chromium")
+    path = chromium()
     if path is None:
         if os.environ.get("GHOST_REQUIRE_BROWSER"):
             pytest.fail("GHOST_REQUIRE_BROWSER is set but chromium is not installed (apt-get install -y chromium)")
