@@ -23,6 +23,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from bench.inference import QUICK as QUICK_INFERENCE
+from bench.inference import InferenceSizes
 from ghost_logs.atomic import atomic_write_text
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
@@ -56,7 +58,7 @@ class Sizes:
     train_steps: int
     loader_batches: int
     dash: DashSizes = field(default_factory=lambda: DashSizes())
-    inference: str = "full"  # bench.inference's sizes: "full" (InferenceSizes()) or "quick" (its QUICK)
+    inference: InferenceSizes = field(default_factory=InferenceSizes)  # the latency rollouts
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,7 @@ class DashSizes:
 
 FULL = Sizes(3, ((160, 120), (640, 480)), 3, 1000, 5, 1_000_000, 3, 6, 10, 10)
 QUICK = Sizes(1, ((160, 120), (160, 120)), 1, 12, 2, 2_000, 1, 2, 1, 1,
-              DashSizes(200, (64, 48), 20, (), 1, 2), "quick")
+              DashSizes(200, (64, 48), 20, (), 1, 2), QUICK_INFERENCE)
 
 
 def _status(ok: bool) -> str:
@@ -212,7 +214,7 @@ def stage_dashboard(z: Sizes, tmp: Path) -> list[Row]:
 def stage_inference(z: Sizes, tmp: Path) -> list[Row]:
     from bench import inference
 
-    sizes = inference.QUICK if z.inference == "quick" else inference.InferenceSizes()
+    sizes = z.inference
     load0 = _load()
     lat = inference.bench(tmp, sizes)
     return [Row("GHOST vs DP inference per executed step", lat.measured_ms, lat.baseline_ms, lat.ratio, "<= 1.5",
