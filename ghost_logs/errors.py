@@ -37,3 +37,7 @@ class SimError(GhostError):
 
 class TrainingError(GhostError):
     """A training or evaluation job was configured or fed wrongly."""
+
+
+class ExecutorError(GhostError):
+    """Tasks could not be run where asked (Ray missing or unreachable), or one failed every attempt."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ghost_logs.cli.common import add_options
+from ghost_logs.cli.common import add_executor, add_options, executor_spec
 from sim.config import LAYOUTS
 from sim.model import EMBODIMENTS, SceneConfig
 
@@ -24,7 +24,7 @@ def _record(args: argparse.Namespace) -> int:
 
     job = RecordJob(args.task, args.embodiment, args.episodes, args.seed, args.workspace, args.workers,
                     width=args.width, height=args.height, overwrite=args.overwrite, layout=args.layout,
-                    miss_prob=args.miss_prob, dart_noise_m=args.dart_noise_m)
+                    miss_prob=args.miss_prob, dart_noise_m=args.dart_noise_m, executor=executor_spec(args))
     try:
         paths = record_episodes(job, progress=not args.quiet)
     except RecordingInterrupted as stop:
@@ -52,6 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--seed", type=int, default=0, help="command seed; episode seeds derive from it")
     add_options(r, workspace="(episodes are written to DIR/episodes/)", quiet=True)
     r.add_argument("--workers", type=int, default=1, help="processes recording in parallel")
+    add_executor(r)
     r.add_argument("--width", type=int, default=SceneConfig.width, help="camera width, pixels")
     r.add_argument("--height", type=int, default=SceneConfig.height, help="camera height, pixels")
     r.add_argument("--layout", choices=LAYOUTS, default="default",

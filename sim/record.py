@@ -14,8 +14,6 @@ upload that fails stops the command with one line, the episode kept locally.
 
 from __future__ import annotations
 
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -24,6 +22,7 @@ from tqdm import tqdm
 
 from ghost_logs import storage
 from ghost_logs.errors import SimError
+from ghost_logs.executors import ExecutorSpec, LocalPool, Task, open_executor
 from ghost_logs.workspace import Workspace
 from sim.config import EpisodeConfig, check_seed
 from sim.episode import check_recovery, run_episode
@@ -68,7 +67,8 @@ def _star(args: tuple) -> RecordedEpisode:
 @dataclass(frozen=True)
 class RecordJob:
     """One ``ghost sim record`` job: ``episodes`` demonstrations of ``task`` by ``embodiment`` from the
-    command seed ``seed`` into ``workspace/episodes/``; ``workers`` > 1 records in a process pool.
+    command seed ``seed`` into ``workspace/episodes/``; ``workers`` > 1 records in a process pool,
+    ``executor`` ray on a Ray cluster (:mod:`ghost_logs.executors`; the same episodes either way).
 
     ``width`` / ``height`` (pixels), ``layout`` (``default`` | ``paper``), ``miss_prob`` and
     ``dart_noise_m`` (``RecoveryConfig``: recovery demonstrations) override ``config``'s.
@@ -89,6 +89,7 @@ class RecordJob:
     layout: str | None = None
     miss_prob: float | None = None
     dart_noise_m: float | None = None
+    executor: ExecutorSpec | None = None
 
     def __post_init__(self) -> None:
         get_task(self.task)  # validates the name, listing the valid ones
@@ -134,7 +135,7 @@ def record_episodes(job: RecordJob, *, progress: bool = True) -> list[Path] | li
     bar = tqdm(total=job.episodes, desc=f"{job.task} ({job.embodiment})", unit="ep", disable=not progress)
     done: list[RecordedEpisode] = []
     try:
-        _run_jobs(jobs, job.workers, done, bar)
+        _run_jobs(jobs, job, done, bar)
     except KeyboardInterrupt:
         bar.close()
         finished = {r.path for r in done}
@@ -185,34 +186,24 @@ def _left_by_a_failed_recording(path: Path) -> bool:
         return False
 
 
-def _run_jobs(jobs: list[tuple], workers: int, done: list[RecordedEpisode], bar: tqdm) -> None:
-    if workers == 1:
-        for job in jobs:
-            done.append(_star(job))
-            bar.update()
-        return
-    # spawn, not fork: each worker makes its own OpenGL context.
-    ctx = mp.get_context("spawn")
-    stop = ctx.Event()
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(stop,))
-    futures = [pool.submit(_pool_job, job) for job in jobs]
-    try:
-        for f in as_completed(futures):
-            done.append(f.result())
-            bar.update()
-    except KeyboardInterrupt:
-        # Ctrl-C: queued episodes are skipped, running ones end (a worker that got the interrupt
-        # too closes its file as incomplete); what finished, also meanwhile, is reported.
-        stop.set()
-        pool.shutdown(wait=True, cancel_futures=True)
-        seen = {r.path for r in done}
-        for f in futures:
-            if f.done() and not f.cancelled() and f.exception() is None and f.result() is not None \
-                    and f.result().path not in seen:
-                done.append(f.result())
-        raise
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+def _run_jobs(jobs: list[tuple], job: RecordJob, done: list[RecordedEpisode], bar: tqdm) -> None:
+    """Record ``jobs`` where ``job`` says; ``done`` gets each finished episode (its path as planned)."""
+    stop = LocalPool.context.Event()
+    # Workers get absolute paths: a Ray worker's folder need not be this one's.
+    tasks = [Task(str(j[3]), _pool_job, ((*j[:3], Path(j[3]).absolute(), *j[4:]),)) for j in jobs]
+    with open_executor(job.executor, job.workers, initializer=_init_worker, initargs=(stop,)) as ex:
+        try:
+            for i, r in ex.run(tasks):
+                done.append(replace(r, path=jobs[i][3]))
+                bar.update()
+        except KeyboardInterrupt:
+            # Ctrl-C: queued episodes are skipped, running ones end (a worker that got the interrupt
+            # too closes its file as incomplete); what finished, also meanwhile, is reported.
+            stop.set()
+            seen = {r.path for r in done}
+            done.extend(replace(r, path=jobs[i][3]) for i, r in ex.drain()
+                        if r is not None and jobs[i][3] not in seen)
+            raise
 
 
 # A pool worker's stop flags: the parent's (set on Ctrl-C) and its own (it got the interrupt).
@@ -230,7 +221,8 @@ def _pool_job(job: tuple) -> RecordedEpisode | None:
     try:
         return _star(job)
     except KeyboardInterrupt:
-        _worker["interrupted"] = True
+        if "stop" in _worker:  # a local pool worker: it starts no further episode
+            _worker["interrupted"] = True
         raise
 
 

@@ -30,12 +30,11 @@ run that changes something, and nothing when nothing changed.
 from __future__ import annotations
 
 import datetime as _dt
-import multiprocessing
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +49,7 @@ from ghost_logs.catalog.sidecars import orphaned_sidecars, sidecar_digest
 from ghost_logs.catalog.steps import generation_damage, generations
 from ghost_logs.catalog.store import collect_leftovers, write_catalog, writer_lock
 from ghost_logs.errors import CatalogError
+from ghost_logs.executors import ExecutorSpec, Task, in_order, open_executor
 from ghost_logs.log.integrity import file_digest, tolerated
 from ghost_logs.workspace import (
     EPISODE_SUFFIX,
@@ -243,11 +243,13 @@ def index_workspace(
     wait_s: float = 60.0,
     progress: Progress | None = None,
     jobs: int | None = None,
+    executor: ExecutorSpec | None = None,
 ) -> IndexReport:
     """Build or refresh the workspace's catalog; see the module docstring for the rules.
 
     ``jobs`` > 1 reads changed files in that many processes (spawned; each costs ~1 s of imports,
     so it pays only for many files on many cores — on a 2-core machine, 200 files: 1.01x).
+    ``executor`` ray reads them as Ray tasks instead; either way this process alone writes the catalog.
     """
     t_start = time.perf_counter()
     ws = Workspace.of(workspace)
@@ -259,7 +261,7 @@ def index_workspace(
     report.orphaned = [ws.key(p) for p in orphaned_sidecars(ws)]
     try:
         with writer_lock(ws, wait_s):
-            _index_locked(ws, paths, full, progress, jobs, report)
+            _index_locked(ws, paths, full, progress, (jobs, executor), report)
     except OSError as exc:  # a full disk or a vanished folder while writing: the old catalog stands
         raise CatalogError(
             f"{ws.root}: indexing failed ({exc.strerror or exc}{f': {exc.filename}' if exc.filename else ''}); "
@@ -270,7 +272,7 @@ def index_workspace(
 
 
 def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: bool, progress: Progress | None,
-                  jobs: int | None, report: IndexReport) -> None:
+                  jobs: tuple[int | None, ExecutorSpec | None], report: IndexReport) -> None:
     prior = _known_state(ws.catalog_path)
     state = None if full or (prior is not None and prior.damage) else prior
     report.repaired = prior.damage if prior is not None else ""
@@ -356,7 +358,8 @@ def _plan(ws: Workspace, paths: Iterable[str | os.PathLike[str]], known: dict[st
     return plan
 
 
-def _read_verified(plan: _Plan, now: _dt.datetime, jobs: int | None, progress: Progress | None,
+def _read_verified(plan: _Plan, now: _dt.datetime, jobs: tuple[int | None, ExecutorSpec | None],
+                   progress: Progress | None,
                    report: IndexReport) -> list[EpisodeRows]:
     """Rows of every file to read; a file failing full verification becomes an ``invalid`` row,
     one that vanished meanwhile is dropped (and reported)."""
@@ -424,14 +427,23 @@ def _filestat(row: dict[str, Any]) -> FileStat:
                     Path(side) if side else None, row.get("annotations_sha256"))
 
 
-def _read_all(to_read: list[FileStat], now: _dt.datetime, jobs: int | None) -> Iterator[EpisodeRows]:
-    """Rows of each file, in order. Reading is independent per file, so it maps onto processes."""
-    if jobs is None or jobs <= 1 or len(to_read) < 2:
+def _read_all(to_read: list[FileStat], now: _dt.datetime,
+              jobs: tuple[int | None, ExecutorSpec | None]) -> Iterator[EpisodeRows]:
+    """Rows of each file, in order. Reading is independent per file, so it maps onto processes
+    (``jobs[0]`` of them) or Ray tasks (``jobs[1]``); the rows come back here, to the one writer."""
+    n, executor = jobs
+    on_ray = executor is not None and executor.kind == "ray"
+    if not on_ray and (n is None or n <= 1 or len(to_read) < 2):
         for fs in to_read:
             yield read_episode_rows(fs, now)
         return
-    ctx = multiprocessing.get_context("spawn")  # no fork: the parent may hold DuckDB/thread state
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-        yield from pool.map(read_episode_rows, to_read, [now] * len(to_read), chunksize=8)
+    tasks = [Task(fs.key, read_episode_rows, (_absolute(fs) if on_ray else fs, now)) for fs in to_read]
+    with open_executor(executor, n or 1) as ex:
+        yield from in_order(ex.run(tasks))
 
 
+def _absolute(fs: FileStat) -> FileStat:
+    """``fs`` with absolute local paths: a Ray worker's folder need not be this one's."""
+    side = fs.annotations_path
+    return replace(fs, path=Path(fs.path).absolute() if isinstance(fs.path, Path) else fs.path,
+                   annotations_path=None if side is None else side.absolute())

@@ -9,7 +9,15 @@ import sys
 from typing import Any
 
 from ghost_logs.catalog.schema import QUERYABLE_TABLES
-from ghost_logs.cli.common import add_options, existing_workspace, format_table, print_frame, resolve_episode
+from ghost_logs.cli.common import (
+    add_executor,
+    add_options,
+    executor_spec,
+    existing_workspace,
+    format_table,
+    print_frame,
+    resolve_episode,
+)
 from ghost_logs.errors import CatalogError, QueryError
 from ghost_logs.text import printable
 
@@ -41,8 +49,9 @@ def _index(args: argparse.Namespace) -> int:
         if not args.quiet and n >= 20 and (i % 50 == 0 or i == n):
             print(f"  reading {i}/{n} {key}", file=sys.stderr)
 
+    executor = executor_spec(args)
     report = index_workspace(args.workspace, args.paths, full=args.full, wait_s=args.wait, progress=progress,
-                             jobs=args.jobs)
+                             jobs=args.jobs, executor=executor)
     for path, reason in report.invalid:
         print(printable(f"INVALID {path}: {reason}"))
     for path, reason in report.skipped:
@@ -225,6 +234,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--wait", type=float, default=60.0, help="seconds to wait for another running index (default 60)")
     p.add_argument("--jobs", "-j", type=int, default=None,
                    help="processes reading changed files (default 1; pays off for thousands of files on many cores)")
+    add_executor(p)
     p.set_defaults(func=_index)
 
     _register_episodes(sub)

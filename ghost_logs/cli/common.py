@@ -25,6 +25,8 @@ from ghost_logs.workspace import DEFAULT_WORKSPACE, default_workspace
 if TYPE_CHECKING:  # polars loads when a command prints a frame, not when the parser is built
     import polars as pl
 
+    from ghost_logs.executors import ExecutorSpec
+
 WORKSPACE_HELP = f"workspace folder (default: $GHOST_WORKSPACE if set, else ./{DEFAULT_WORKSPACE})"
 # The output formats of every command that prints a table: aligned plain text, a Markdown table,
 # or full-precision machine-readable rows.
@@ -56,6 +58,20 @@ def add_format(p: argparse.ArgumentParser, default: str = "table", extra: tuple[
     p.add_argument("--wide", action="store_true",
                    help=f"table: every column and every cell in full (default: fit {TABLE_WIDTH} characters, "
                         "long cells cut with '…'; csv and json are never cut)")
+
+
+def add_executor(p: argparse.ArgumentParser) -> None:
+    """``--executor local|ray[=ADDRESS]``: where the command's tasks run (:mod:`ghost_logs.executors`)."""
+    from ghost_logs.executors import EXECUTOR_HELP
+
+    p.add_argument("--executor", default="local", metavar="local|ray[=ADDRESS]", help=EXECUTOR_HELP)
+
+
+def executor_spec(args: argparse.Namespace) -> ExecutorSpec:
+    """The parsed ``--executor`` (an :class:`~ghost_logs.executors.ExecutorSpec`; validated, nothing started)."""
+    from ghost_logs.executors import ExecutorSpec
+
+    return ExecutorSpec.parse(args.executor)
 
 
 def add_options(p: argparse.ArgumentParser, *, workspace: str | None = None, inherited: bool = False,

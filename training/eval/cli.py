@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ghost_logs.cli.common import add_options, existing_workspace
+from ghost_logs.cli.common import add_executor, add_options, executor_spec, existing_workspace
 from training.eval.config import RolloutConfig
 from training.registry import evaluable, methods
 
@@ -28,6 +28,7 @@ def _eval(args: argparse.Namespace) -> int:
 
         raise TrainingError(f"--goal-noise-m {args.goal_noise_m}: give a finite distance >= 0 in metres")
     _eval_workspace(args.workspace)
+    executor = executor_spec(args)
     from training.eval.config import EvalSpec
     from training.eval.evaluate import evaluate
 
@@ -36,7 +37,7 @@ def _eval(args: argparse.Namespace) -> int:
     spec = EvalSpec(method=args.method, runs={"hi": args.hi, "lo": args.lo, "run": args.run}, label=args.label or "",
                     rollout=cfg)
     s = evaluate(spec, args.task, args.trials, args.seed, args.workspace, workers=args.workers,
-                 progress=not args.quiet)
+                 progress=not args.quiet, executor=executor)
     ok = sum(r.success for r in s.results)
     print(f"{spec.label}: {ok}/{len(s.results)} successful ({100 * s.success_rate:.1f}%), "
           f"{s.resumed} resumed from an earlier run; rollouts in {s.folder}")
@@ -87,6 +88,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--label", help="row name in the report (default: the method), e.g. ghost-robot-only")
     add_options(e, workspace="holding runs/ (rollouts go to episodes/rollouts/)", quiet=True)
     e.add_argument("--workers", type=int, default=1, help="rollout processes in parallel")
+    add_executor(e)
     e.add_argument("--max-steps", type=int, default=RolloutConfig.max_steps, help="time limit per rollout, control steps")
     e.add_argument("--action-horizon", type=int, default=RolloutConfig.action_horizon,
                    help="actions of each predicted chunk executed before re-planning")

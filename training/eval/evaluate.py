@@ -1,4 +1,5 @@
-"""``ghost eval``: N trials of a method per task on held-out seeds, in a process pool, resumable.
+"""``ghost eval``: N trials of a method per task on held-out seeds, in a process pool or on a Ray
+cluster (:mod:`ghost_logs.executors`), resumable.
 
 Rollouts go to ``<workspace>/episodes/rollouts/<label>-<tag>/<task>_<trial>_s<seed>.mcap``; the
 tag names the method, its checkpoints and the rollout config, so rerunning the same command
@@ -8,14 +9,13 @@ starts a fresh folder. The workspace is indexed at the end, so ``ghost report`` 
 
 from __future__ import annotations
 
-import multiprocessing as mp
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from tqdm import tqdm
 
 from ghost_logs.errors import TrainingError
+from ghost_logs.executors import ExecutorSpec, Task, open_executor
 from ghost_logs.workspace import Workspace
 from training.eval.config import EvalSpec
 from training.eval.runner import RolloutJob, RolloutResult, run_rollout
@@ -74,9 +74,15 @@ def plan_jobs(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspac
     return jobs, folder
 
 
+def _absolute(job: RolloutJob) -> RolloutJob:
+    return replace(job, path=str(Path(job.path).absolute()), workspace=str(Path(job.workspace).absolute()))
+
+
 def evaluate(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspace: str | Path, *,
-             workers: int = 1, progress: bool = True, index: bool = True) -> EvalSummary:
-    """Run (or resume) the evaluation and index the workspace; returns every trial's result."""
+             workers: int = 1, progress: bool = True, index: bool = True,
+             executor: ExecutorSpec | None = None) -> EvalSummary:
+    """Run (or resume) the evaluation and index the workspace; returns every trial's result.
+    ``executor`` ray runs the rollouts on a Ray cluster (the workspace a folder every node sees)."""
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise TrainingError(f"workers must be a positive integer, got {workers!r}")
     jobs, folder = plan_jobs(spec, tasks, trials, seed, workspace)
@@ -97,18 +103,13 @@ def evaluate(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspace
         bar.set_postfix_str(f"success {ok}/{len(results)} = {100 * ok / len(results):.0f}%", refresh=False)
         bar.update()
 
+    # Workers get absolute paths: a Ray worker's folder need not be this one's.
+    tasks = [Task(job.path, run_rollout, (_absolute(job),)) for _, job in todo]
     try:
-        if workers == 1 or len(todo) <= 1:
-            for i, job in todo:
-                tick(i, run_rollout(job))
-        else:
-            # spawn, not fork: each worker makes its own OpenGL context and torch threads.
-            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-                running = {pool.submit(run_rollout, job): i for i, job in todo}
-                while running:
-                    finished, _ = wait(running, return_when=FIRST_COMPLETED)
-                    for f in finished:
-                        tick(running.pop(f), f.result())
+        with open_executor(executor, workers if len(todo) > 1 else 1) as ex:
+            for k, r in ex.run(tasks):
+                i, job = todo[k]
+                tick(i, replace(r, path=job.path))
     finally:
         bar.close()
         if index:

@@ -1,0 +1,291 @@
+"""Where a command's independent tasks run: in this process, a local process pool (the default),
+or a Ray cluster (``--executor ray[=ADDRESS]``; docs/scale.md, Compute on Ray).
+
+One interface, :class:`Executor`: :meth:`~Executor.run` takes :class:`Task` s — a name (what a
+failure report says), a module-level function and its arguments — and yields ``(i, result)``, ``i``
+the task's position, as tasks complete (:func:`in_order` restores the order). A task that raises,
+or whose worker dies, runs again up to ``retries`` times; then the run stops with an
+:class:`~ghost_logs.errors.ExecutorError` naming the task. A :class:`GhostError` the task raises is
+its answer (bad input, the same on every attempt): passed on at once, not retried. Tasks run in
+this process (``workers == 1`` locally) are not retried: their failure is the command's, as before.
+
+After Ctrl-C, :meth:`~Executor.drain` stops what was not started, lets (local pool) or asks (Ray:
+``KeyboardInterrupt`` in the task) running tasks to end, and returns the results that arrived
+meanwhile. Ray is imported only by :class:`RayExecutor`.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any
+
+from ghost_logs.errors import ExecutorError, GhostError
+
+EXECUTORS = ("local", "ray")
+RAY_ADDRESS_ENV = "GHOST_RAY_ADDRESS"
+RAY_REQUIREMENT = "ray==2.60.0"  # pinned in pyproject.toml (the `ray` extra)
+DEFAULT_RETRIES = 2
+EXECUTOR_HELP = (f"where tasks run: local (this machine's process pool, the default) or ray[=ADDRESS] (a Ray "
+                 f"cluster; ADDRESS defaults to ${RAY_ADDRESS_ENV}, else a Ray instance on this machine)")
+
+
+@dataclass(frozen=True)
+class ExecutorSpec:
+    """``kind`` local | ray; ``address``: the Ray cluster's (``host:port`` or ``ray://host:port``;
+    None: ``$GHOST_RAY_ADDRESS``, else the one ``ray start`` left on this machine, else a new one);
+    ``retries``: further attempts of a failed task."""
+
+    kind: str = "local"
+    address: str | None = None
+    retries: int = DEFAULT_RETRIES
+
+    def __post_init__(self) -> None:
+        if self.kind not in EXECUTORS:
+            raise ExecutorError(f"--executor {self.kind!r} is not one of local, ray, ray=ADDRESS")
+        if self.kind == "local" and self.address is not None:
+            raise ExecutorError(f"--executor local={self.address}: only ray takes an address (ray=HOST:PORT)")
+        if self.address == "":
+            raise ExecutorError("--executor ray=: give the cluster's address (ray=HOST:PORT) or just ray")
+        if isinstance(self.retries, bool) or not isinstance(self.retries, int) or self.retries < 0:
+            raise ExecutorError(f"retries must be an integer >= 0, got {self.retries!r}")
+
+    @classmethod
+    def parse(cls, text: str | None) -> ExecutorSpec:
+        """``local``, ``ray`` or ``ray=ADDRESS`` (None: local)."""
+        kind, sep, address = (text or "local").partition("=")
+        return cls(kind.strip().lower(), address.strip() if sep else None)
+
+    def ray_address(self) -> str | None:
+        return self.address or os.environ.get(RAY_ADDRESS_ENV) or None
+
+
+@dataclass(frozen=True)
+class Task:
+    """One unit of work: ``fn(*args)`` — ``fn`` a module-level function (workers import it by name)."""
+
+    name: str
+    fn: Callable[..., Any]
+    args: tuple[Any, ...] = ()
+
+
+Done = tuple[int, Any]  # (position of the task in the list given to run, its result)
+
+
+class Executor:
+    """Runs tasks; use as a context manager (``close`` frees workers)."""
+
+    retries: int = DEFAULT_RETRIES
+
+    def run(self, tasks: Sequence[Task], *, window: int | None = None) -> Iterator[Done]:
+        """Yield ``(i, result)`` as tasks complete; at most ``window`` tasks submitted and not yet
+        yielded at a time (None: all at once) — bounds memory when results are big."""
+        raise NotImplementedError
+
+    def drain(self) -> list[Done]:
+        """After an interrupt: stop queued tasks, end running ones; the results that arrived meanwhile."""
+        return []
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _give_up(self, task: Task, attempts: int, exc: BaseException) -> ExecutorError:
+        what = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
+        return ExecutorError(f"task {task.name} failed {attempts} time(s), the last: {what}; nothing else of the "
+                             "run was lost — fix the cause and run the command again (finished work is kept)")
+
+
+class InProcess(Executor):
+    """Tasks one after another in this process (``workers == 1``: no pool to start)."""
+
+    def run(self, tasks: Sequence[Task], *, window: int | None = None) -> Iterator[Done]:
+        for i, t in enumerate(tasks):
+            yield i, t.fn(*t.args)
+
+
+class LocalPool(Executor):
+    """A pool of ``workers`` spawned processes (spawn, not fork: each worker makes its own OpenGL
+    context and torch threads, and the parent may hold DuckDB or thread state). A worker that
+    dies breaks the pool: a new one is started and every unfinished task charged one attempt."""
+
+    context = mp.get_context("spawn")
+
+    def __init__(self, workers: int, retries: int = DEFAULT_RETRIES, *,
+                 initializer: Callable[..., None] | None = None, initargs: tuple[Any, ...] = ()) -> None:
+        self.workers, self.retries, self._init = workers, retries, (initializer, initargs)
+        self._pool: ProcessPoolExecutor | None = None
+        self._running: dict[Future[Any], int] = {}
+        self._new_pool()
+
+    def _new_pool(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self.context,
+                                         initializer=self._init[0], initargs=self._init[1])
+
+    def run(self, tasks: Sequence[Task], *, window: int | None = None) -> Iterator[Done]:
+        attempts = [0] * len(tasks)
+        queue = list(range(len(tasks)))[::-1]  # popped from the end: task order
+        limit = window or len(tasks)
+        while queue or self._running:
+            while queue and len(self._running) < limit:
+                i = queue.pop()
+                attempts[i] += 1
+                assert self._pool is not None
+                self._running[self._pool.submit(tasks[i].fn, *tasks[i].args)] = i
+            finished, _ = wait(list(self._running), return_when=FIRST_COMPLETED)
+            for f in finished:
+                if f not in self._running:
+                    continue  # requeued already: the pool broke under it
+                i = self._running.pop(f)
+                exc = f.exception()
+                if exc is None:
+                    yield i, f.result()
+                    continue
+                if isinstance(exc, GhostError):
+                    raise exc
+                if attempts[i] > self.retries:
+                    raise self._give_up(tasks[i], attempts[i], exc) from exc
+                queue.extend(self._requeue_broken(i) if isinstance(exc, BrokenProcessPool) else [i])
+
+    def _requeue_broken(self, i: int) -> list[int]:
+        """A worker died: every other unfinished task goes back on the queue, on a fresh pool."""
+        others = list(self._running.values())
+        self._running.clear()
+        self._new_pool()
+        return [i, *others]
+
+    def drain(self) -> list[Done]:
+        assert self._pool is not None
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        out = [(i, f.result()) for f, i in self._running.items()
+               if f.done() and not f.cancelled() and f.exception() is None]
+        self._running.clear()
+        return out
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+def _call(fn: Callable[..., Any], args: tuple[Any, ...]) -> Any:
+    return fn(*args)
+
+
+class RayExecutor(Executor):
+    """Tasks as Ray tasks of one CPU each on the cluster at ``spec``'s address; this process is the
+    driver. A worker that dies is retried by Ray itself (``max_retries``), a task that raises by
+    this class; both count against ``retries``. Joins a Ray already initialised in this process
+    (and leaves it running), else connects — or starts one — and disconnects on ``close``."""
+
+    def __init__(self, spec: ExecutorSpec) -> None:
+        self.ray = import_ray()
+        self.retries = spec.retries
+        self._owner = False
+        self._pending: dict[Any, int] = {}
+        if not self.ray.is_initialized():
+            _connect(self.ray, spec.ray_address())
+            self._owner = True
+        self._remote = self.ray.remote(num_cpus=1, max_retries=spec.retries)(_call)
+
+    def run(self, tasks: Sequence[Task], *, window: int | None = None) -> Iterator[Done]:
+        from ray.exceptions import RayTaskError
+
+        attempts = [0] * len(tasks)
+        queue = list(range(len(tasks)))[::-1]
+        limit = window or len(tasks)
+        while queue or self._pending:
+            while queue and len(self._pending) < limit:
+                i = queue.pop()
+                attempts[i] += 1
+                self._pending[self._remote.options(name=_ray_name(tasks[i].name)).remote(tasks[i].fn, tasks[i].args)] = i
+            ready, _ = self.ray.wait(list(self._pending), num_returns=1)
+            i = self._pending.pop(ready[0])
+            try:
+                yield i, self.ray.get(ready[0])
+                continue
+            except RayTaskError as exc:  # the task raised: its own exception is exc.cause
+                cause = exc.cause if isinstance(exc.cause, BaseException) else exc
+                if isinstance(cause, GhostError):
+                    raise cause from None
+                if attempts[i] > self.retries:
+                    raise self._give_up(tasks[i], attempts[i], cause) from exc
+                queue.append(i)
+            except self.ray.exceptions.RayError as exc:  # its worker died every attempt Ray made
+                raise self._give_up(tasks[i], self.retries + 1, exc) from exc
+
+    def drain(self) -> list[Done]:
+        """Queued tasks are dropped, running ones get KeyboardInterrupt (an episode writer closes its
+        file as incomplete); what finished is returned."""
+        refs = list(self._pending)
+        for ref in refs:
+            self.ray.cancel(ref, force=False)
+        out = []
+        for ref in refs:
+            try:
+                out.append((self._pending[ref], self.ray.get(ref)))
+            except (self.ray.exceptions.RayError, KeyboardInterrupt):
+                continue
+        self._pending.clear()
+        return out
+
+    def close(self) -> None:
+        if self._owner and self.ray.is_initialized():
+            self.ray.shutdown()
+
+
+def _ray_name(name: str) -> str:
+    return os.path.basename(name)[:100] or "task"
+
+
+def import_ray() -> Any:
+    try:
+        import ray
+    except ModuleNotFoundError:
+        raise ExecutorError(f"--executor ray needs Ray, which is not installed in this environment; install it "
+                            f"(pip install '{RAY_REQUIREMENT}') or run with --executor local") from None
+    return ray
+
+
+def _connect(ray: Any, address: str | None) -> None:
+    where = address or "this machine"
+    try:
+        ray.init(address=address, logging_level="WARNING", log_to_driver=True)
+    except (ConnectionError, TimeoutError, RuntimeError, ValueError) as exc:
+        raise ExecutorError(f"--executor ray: cannot reach a Ray cluster at {where} ({str(exc).splitlines()[0][:200]}); "
+                            "start one there with `ray start --head` and pass its address (ray=HOST:PORT or "
+                            f"${RAY_ADDRESS_ENV})") from None
+
+
+def open_executor(spec: ExecutorSpec | None, workers: int = 1, *, initializer: Callable[..., None] | None = None,
+                  initargs: tuple[Any, ...] = ()) -> Executor:
+    """The executor ``spec`` asks for: Ray, else a local pool of ``workers`` (in this process for 1).
+    ``initializer(*initargs)`` runs once in each local pool worker."""
+    spec = spec or ExecutorSpec()
+    if spec.kind == "ray":
+        return RayExecutor(spec)
+    if workers <= 1:
+        return InProcess()
+    return LocalPool(workers, spec.retries, initializer=initializer, initargs=initargs)
+
+
+def in_order(done: Iterator[Done]) -> Iterator[Any]:
+    """The results of :meth:`Executor.run` in task order (early ones held until their turn)."""
+    held: dict[int, Any] = {}
+    nxt = 0
+    for i, result in done:
+        held[i] = result
+        while nxt in held:
+            yield held.pop(nxt)
+            nxt += 1
