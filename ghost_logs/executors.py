@@ -3,7 +3,7 @@ or a Ray cluster (``--executor ray[=ADDRESS]``; docs/scale.md, Compute on Ray).
 
 One interface, :class:`Executor`: :meth:`~Executor.run` takes :class:`Task` s — a name (what a
 failure report says), a module-level function and its arguments — and yields ``(i, result)``, ``i``
-the task's position, as tasks complete (:func:`in_order` restores the order). A task that raises,
+the task's position, as tasks complete (or in task order). A task that raises,
 or whose worker dies, runs again up to ``retries`` times; then the run stops with an
 :class:`~ghost_logs.errors.ExecutorError` naming the task. A :class:`GhostError` the task raises is
 its answer (bad input, the same on every attempt): passed on at once, not retried. Tasks run in
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -74,17 +75,57 @@ class Task:
 
 
 Done = tuple[int, Any]  # (position of the task in the list given to run, its result)
+Outcome = tuple[str, Any]  # ("ok", result) | ("raised", exception) | ("broken", exception) | ("died", exception)
 
 
 class Executor:
-    """Runs tasks; use as a context manager (``close`` frees workers)."""
+    """Runs tasks; use as a context manager (``close`` frees workers). Subclasses give ``_submit``
+    and ``_next``; submission, retries, the window and the order live here, once."""
 
     retries: int = DEFAULT_RETRIES
+    slots: int = 1  # tasks that run at once
 
-    def run(self, tasks: Sequence[Task], *, window: int | None = None) -> Iterator[Done]:
-        """Yield ``(i, result)`` as tasks complete; at most ``window`` tasks submitted and not yet
-        yielded at a time (None: all at once) — bounds memory when results are big."""
+    def __init__(self) -> None:
+        self._running: dict[Any, int] = {}
+
+    def run(self, tasks: Sequence[Task], *, window: int | None = None, ordered: bool = False) -> Iterator[Done]:
+        """Yield ``(i, result)`` as tasks complete (``ordered``: in task order). At most ``window``
+        tasks are running or finished and held for their turn (None: no bound) — bounds memory
+        when results are big."""
+        attempts, queue = [0] * len(tasks), deque(range(len(tasks)))
+        held: dict[int, Any] = {}
+        nxt, limit = 0, window or len(tasks)
+        while queue or self._running:
+            while queue and len(self._running) + len(held) < limit:
+                i = queue.popleft()
+                attempts[i] += 1
+                self._running[self._submit(tasks[i])] = i
+            handle, (what, value) = self._next()
+            i = self._running.pop(handle)
+            if what == "ok" and not ordered:
+                yield i, value
+            elif what == "ok":
+                held[i] = value
+                while nxt in held:
+                    yield nxt, held.pop(nxt)
+                    nxt += 1
+            elif isinstance(value, GhostError):
+                raise value  # the task's answer to bad input: the same on every attempt
+            elif what == "died" or attempts[i] > self.retries:
+                raise self._give_up(tasks[i], attempts[i] if what != "died" else self.retries + 1, value) from value
+            else:
+                queue.extendleft(reversed(self._recover(i) if what == "broken" else [i]))
+
+    def _submit(self, task: Task) -> Any:
         raise NotImplementedError
+
+    def _next(self) -> tuple[Any, Outcome]:
+        """Wait for one running task to end: its handle and outcome."""
+        raise NotImplementedError
+
+    def _recover(self, i: int) -> list[int]:
+        """The workers broke under task ``i``: the tasks to run again (``self._running`` emptied)."""
+        return [i]
 
     def drain(self) -> list[Done]:
         """After an interrupt: stop queued tasks, end running ones; the results that arrived meanwhile."""
@@ -101,14 +142,14 @@ class Executor:
 
     def _give_up(self, task: Task, attempts: int, exc: BaseException) -> ExecutorError:
         what = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
-        return ExecutorError(f"task {task.name} failed {attempts} time(s), the last: {what}; nothing else of the "
-                             "run was lost — fix the cause and run the command again (finished work is kept)")
+        return ExecutorError(f"task {task.name} failed {attempts} time(s), the last: {what}; the tasks that finished "
+                             "are kept — fix the cause and run the command again")
 
 
 class InProcess(Executor):
     """Tasks one after another in this process (``workers == 1``: no pool to start)."""
 
-    def run(self, tasks: Sequence[Task], *, window: int | None = None) -> Iterator[Done]:
+    def run(self, tasks: Sequence[Task], *, window: int | None = None, ordered: bool = False) -> Iterator[Done]:
         for i, t in enumerate(tasks):
             yield i, t.fn(*t.args)
 
@@ -116,51 +157,37 @@ class InProcess(Executor):
 class LocalPool(Executor):
     """A pool of ``workers`` spawned processes (spawn, not fork: each worker makes its own OpenGL
     context and torch threads, and the parent may hold DuckDB or thread state). A worker that
-    dies breaks the pool: a new one is started and every unfinished task charged one attempt."""
+    dies breaks the pool: a new one is started and every unfinished task runs again, each
+    charged one attempt."""
 
     context = mp.get_context("spawn")
 
     def __init__(self, workers: int, retries: int = DEFAULT_RETRIES, *,
                  initializer: Callable[..., None] | None = None, initargs: tuple[Any, ...] = ()) -> None:
-        self.workers, self.retries, self._init = workers, retries, (initializer, initargs)
+        super().__init__()
+        self.slots, self.retries, self._init = workers, retries, (initializer, initargs)
         self._pool: ProcessPoolExecutor | None = None
-        self._running: dict[Future[Any], int] = {}
         self._new_pool()
 
     def _new_pool(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
-        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self.context,
+        self._pool = ProcessPoolExecutor(max_workers=self.slots, mp_context=self.context,
                                          initializer=self._init[0], initargs=self._init[1])
 
-    def run(self, tasks: Sequence[Task], *, window: int | None = None) -> Iterator[Done]:
-        attempts = [0] * len(tasks)
-        queue = list(range(len(tasks)))[::-1]  # popped from the end: task order
-        limit = window or len(tasks)
-        while queue or self._running:
-            while queue and len(self._running) < limit:
-                i = queue.pop()
-                attempts[i] += 1
-                assert self._pool is not None
-                self._running[self._pool.submit(tasks[i].fn, *tasks[i].args)] = i
-            finished, _ = wait(list(self._running), return_when=FIRST_COMPLETED)
-            for f in finished:
-                if f not in self._running:
-                    continue  # requeued already: the pool broke under it
-                i = self._running.pop(f)
-                exc = f.exception()
-                if exc is None:
-                    yield i, f.result()
-                    continue
-                if isinstance(exc, GhostError):
-                    raise exc
-                if attempts[i] > self.retries:
-                    raise self._give_up(tasks[i], attempts[i], exc) from exc
-                queue.extend(self._requeue_broken(i) if isinstance(exc, BrokenProcessPool) else [i])
+    def _submit(self, task: Task) -> Future[Any]:
+        assert self._pool is not None
+        return self._pool.submit(task.fn, *task.args)
 
-    def _requeue_broken(self, i: int) -> list[int]:
-        """A worker died: every other unfinished task goes back on the queue, on a fresh pool."""
-        others = list(self._running.values())
+    def _next(self) -> tuple[Any, Outcome]:
+        f = next(iter(wait(list(self._running), return_when=FIRST_COMPLETED)[0]))
+        exc = f.exception()
+        if exc is None:
+            return f, ("ok", f.result())
+        return f, ("broken" if isinstance(exc, BrokenProcessPool) else "raised", exc)
+
+    def _recover(self, i: int) -> list[int]:
+        others = sorted(self._running.values())
         self._running.clear()
         self._new_pool()
         return [i, *others]
@@ -186,58 +213,46 @@ def _call(fn: Callable[..., Any], args: tuple[Any, ...]) -> Any:
 class RayExecutor(Executor):
     """Tasks as Ray tasks of one CPU each on the cluster at ``spec``'s address; this process is the
     driver. A worker that dies is retried by Ray itself (``max_retries``), a task that raises by
-    this class; both count against ``retries``. Joins a Ray already initialised in this process
-    (and leaves it running), else connects — or starts one — and disconnects on ``close``."""
+    :meth:`Executor.run`; both up to ``retries`` times. Joins a Ray already initialised in this
+    process (and leaves it running), else connects — or starts one — and disconnects on ``close``."""
 
     def __init__(self, spec: ExecutorSpec) -> None:
+        super().__init__()
         self.ray = import_ray()
         self.retries = spec.retries
         self._owner = False
-        self._pending: dict[Any, int] = {}
         if not self.ray.is_initialized():
             _connect(self.ray, spec.ray_address())
             self._owner = True
+        self.slots = max(1, int(self.ray.cluster_resources().get("CPU", 1)))
         self._remote = self.ray.remote(num_cpus=1, max_retries=spec.retries)(_call)
 
-    def run(self, tasks: Sequence[Task], *, window: int | None = None) -> Iterator[Done]:
-        from ray.exceptions import RayTaskError
+    def _submit(self, task: Task) -> Any:
+        return self._remote.options(name=_ray_name(task.name)).remote(task.fn, task.args)
 
-        attempts = [0] * len(tasks)
-        queue = list(range(len(tasks)))[::-1]
-        limit = window or len(tasks)
-        while queue or self._pending:
-            while queue and len(self._pending) < limit:
-                i = queue.pop()
-                attempts[i] += 1
-                self._pending[self._remote.options(name=_ray_name(tasks[i].name)).remote(tasks[i].fn, tasks[i].args)] = i
-            ready, _ = self.ray.wait(list(self._pending), num_returns=1)
-            i = self._pending.pop(ready[0])
-            try:
-                yield i, self.ray.get(ready[0])
-                continue
-            except RayTaskError as exc:  # the task raised: its own exception is exc.cause
-                cause = exc.cause if isinstance(exc.cause, BaseException) else exc
-                if isinstance(cause, GhostError):
-                    raise cause from None
-                if attempts[i] > self.retries:
-                    raise self._give_up(tasks[i], attempts[i], cause) from exc
-                queue.append(i)
-            except self.ray.exceptions.RayError as exc:  # its worker died every attempt Ray made
-                raise self._give_up(tasks[i], self.retries + 1, exc) from exc
+    def _next(self) -> tuple[Any, Outcome]:
+        from ray.exceptions import RayError, RayTaskError
+
+        ref = self.ray.wait(list(self._running), num_returns=1)[0][0]
+        try:
+            return ref, ("ok", self.ray.get(ref))
+        except RayTaskError as exc:  # the task raised: its own exception is exc.cause
+            return ref, ("raised", exc.cause if isinstance(exc.cause, BaseException) else exc)
+        except RayError as exc:  # its worker died on every attempt Ray made
+            return ref, ("died", exc)
 
     def drain(self) -> list[Done]:
         """Queued tasks are dropped, running ones get KeyboardInterrupt (an episode writer closes its
         file as incomplete); what finished is returned."""
-        refs = list(self._pending)
-        for ref in refs:
+        for ref in self._running:
             self.ray.cancel(ref, force=False)
         out = []
-        for ref in refs:
+        for ref, i in self._running.items():
             try:
-                out.append((self._pending[ref], self.ray.get(ref)))
+                out.append((i, self.ray.get(ref)))
             except (self.ray.exceptions.RayError, KeyboardInterrupt):
                 continue
-        self._pending.clear()
+        self._running.clear()
         return out
 
     def close(self) -> None:
@@ -278,14 +293,3 @@ def open_executor(spec: ExecutorSpec | None, workers: int = 1, *, initializer: C
     if workers <= 1:
         return InProcess()
     return LocalPool(workers, spec.retries, initializer=initializer, initargs=initargs)
-
-
-def in_order(done: Iterator[Done]) -> Iterator[Any]:
-    """The results of :meth:`Executor.run` in task order (early ones held until their turn)."""
-    held: dict[int, Any] = {}
-    nxt = 0
-    for i, result in done:
-        held[i] = result
-        while nxt in held:
-            yield held.pop(nxt)
-            nxt += 1

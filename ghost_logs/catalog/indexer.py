@@ -49,7 +49,7 @@ from ghost_logs.catalog.sidecars import orphaned_sidecars, sidecar_digest
 from ghost_logs.catalog.steps import generation_damage, generations
 from ghost_logs.catalog.store import collect_leftovers, write_catalog, writer_lock
 from ghost_logs.errors import CatalogError
-from ghost_logs.executors import ExecutorSpec, Task, in_order, open_executor
+from ghost_logs.executors import ExecutorSpec, Task, open_executor
 from ghost_logs.log.integrity import file_digest, tolerated
 from ghost_logs.workspace import (
     EPISODE_SUFFIX,
@@ -439,7 +439,7 @@ def _read_all(to_read: list[FileStat], now: _dt.datetime,
         return
     tasks = [Task(fs.key, read_episode_rows, (_absolute(fs) if on_ray else fs, now)) for fs in to_read]
     with open_executor(executor, n or 1) as ex:
-        yield from in_order(ex.run(tasks))
+        yield from (rows for _, rows in ex.run(tasks, ordered=True))
 
 
 def _absolute(fs: FileStat) -> FileStat:

@@ -5,14 +5,15 @@ from __future__ import annotations
 
 import argparse
 
-from ghost_logs.cli.common import add_options
+from ghost_logs.cli.common import add_executor, add_options, executor_spec
 
 
 def _export_lerobot(args: argparse.Namespace) -> int:
     from ghost_logs.interop.lerobot.export import export_lerobot
 
     r = export_lerobot(args.workspace, args.split, args.out, part=args.part, video=args.video,
-                       cameras=args.cameras or None, depth=not args.no_depth, progress=not args.quiet)
+                       cameras=args.cameras or None, depth=not args.no_depth, progress=not args.quiet,
+                       workers=args.workers, executor=executor_spec(args))
     print(f"wrote {r.out}: {r.episodes} episode{'s' if r.episodes != 1 else ''}, {r.frames} frames (LeRobot v3.0)")
     return 0
 
@@ -33,5 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(images); depth is always lossless 16-bit PNG in the rows")
     p.add_argument("--cameras", nargs="+", metavar="CAM", help="export only these cameras (default: all)")
     p.add_argument("--no-depth", action="store_true", help="leave the depth frames out")
+    p.add_argument("--workers", type=int, default=1, help="processes reading episodes in parallel (default 1)")
+    add_executor(p)
     add_options(p, workspace="holding splits/ and episodes/", quiet=True)
     p.set_defaults(func=_export_lerobot)

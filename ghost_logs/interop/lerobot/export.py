@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ghost_logs.errors import GhostError
+from ghost_logs.executors import ExecutorSpec, Task, open_executor
 from ghost_logs.interop.lerobot import features as F
 from ghost_logs.interop.lerobot import layout as L
 from ghost_logs.interop.lerobot.video import (
@@ -134,10 +135,11 @@ def _step_labels(num_steps: int, subgoals: list[Any], outcomes: list[Any]) -> tu
     return heads, events
 
 
-def _ghost_line(reader: Any, index: int, entry: dict[str, Any], layout: F.Layout, small: Any) -> dict[str, Any]:
+def _ghost_line(reader: Any, entry: dict[str, Any], layout: F.Layout, small: Any) -> dict[str, Any]:
+    """The episode's line of ghost/episodes.jsonl, but its ``episode_index`` (the writer's to give)."""
     first = next(reader.iter_steps(0, 1, images=False))
     return {
-        "episode_index": index, "episode_id": reader.record.episode_id, "source_path": entry["path"],
+        "episode_id": reader.record.episode_id, "source_path": entry["path"],
         "sha256": entry["sha256"], "split": entry["split"], "record": reader.record.as_dict(),
         "keypoint_source": first.keypoint_source,
         "cameras": {c: camera_dict(reader.cameras[c], c in layout.depth) for c in layout.cameras},
@@ -160,67 +162,104 @@ def _check_episode(reader: Any, path: Path, layout: F.Layout, fps: float) -> Non
                                 "--cameras the episodes share")
 
 
-def _export_episode(ctx: _Ctx, path: Path, entry: dict[str, Any], index: int) -> int:
-    """Write one episode's rows (one row group) and its meta rows; returns its length."""
+# Columns only the writer knows: where the episode lands among the others.
+PLACED = ("episode_index", "index", "task_index")
+
+
+@dataclass
+class EpisodeData:
+    """One episode read for the dataset, independent of the others (a task of its own: see
+    :func:`read_episode`): its rows (``PLACED`` columns still 0 / the frame index), the
+    per-channel colour sums (sum, sum of squares, min, max) per camera, the colour frames the mp4
+    files get (``(T, H, W, 3)`` uint8 per camera; none for ``--video images``), its task text and
+    its line of ghost/episodes.jsonl."""
+
+    table: Any
+    img: dict[str, list[np.ndarray]]
+    frames: dict[str, np.ndarray]
+    text: str
+    ghost: dict[str, Any]
+
+
+def read_episode(path: Path, entry: dict[str, Any], layout: F.Layout, fps: float) -> EpisodeData:
+    """Read one episode of the split into its rows, stats and frames (runs where the executor puts it)."""
     import pyarrow as pa
 
     from ghost_logs.log.reader import EpisodeReader
 
     with EpisodeReader(path) as r:
-        _check_episode(r, path, ctx.layout, ctx.fps)
+        _check_episode(r, path, layout, fps)
         small = r.small_topics()
         heads, events = _step_labels(r.num_steps, small.subgoals, small.outcomes)
-        text = r.record.info.instruction or r.record.info.task
-        task_index = ctx.tasks.setdefault(text, len(ctx.tasks))
         t0 = int(r.step_times_ns[0])
         rows: list[dict[str, Any]] = []
-        img = {c: [np.zeros(3), np.zeros(3), np.ones(3), np.zeros(3)] for c in ctx.layout.cameras}
-        for track in ctx.tracks.values():
-            track.begin()
+        img = {c: [np.zeros(3), np.zeros(3), np.ones(3), np.zeros(3)] for c in layout.cameras}
+        frames: dict[str, list[np.ndarray]] = {c: [] for c in layout.cameras} if layout.video != "images" else {}
         for step in r.iter_steps():
-            if ctx.layout.state_kind == "joints" and (step.joints is None or
-                                                       len(step.joints.position) != len(ctx.layout.state_names)):
-                raise L.ExportError(f"{path}: step {step.index} has no joint state of {len(ctx.layout.state_names)} "
-                                    "joints as the first episode; make a split of one embodiment")
-            missing = [c for c in ctx.layout.cameras if c not in step.color] + \
-                [c for c in ctx.layout.depth if c not in step.depth_mm]
-            if missing:
-                raise L.ExportError(f"{path}: step {step.index} has no frame of camera(s) {', '.join(missing)}; "
-                                    "export without them (--cameras)")
-            row = F.step_row(step, ctx.layout, heads[step.index], int(events[step.index]))
+            _check_step(step, path, layout)
+            row = F.step_row(step, layout, heads[step.index], int(events[step.index]))
             row.update(timestamp=np.float32((step.log_time_ns - t0) / 1e9), frame_index=step.index,
-                       episode_index=index, index=ctx.frames + step.index, task_index=task_index)
+                       episode_index=0, index=step.index, task_index=0)
             rows.append(row)
-            _add_frames(ctx, step, img)
-        table = pa.Table.from_pylist(rows, schema=ctx.schema)
-        chunk, file = ctx.data.write(table)
-        stats = {k: F.numeric_stats(np.asarray(table.column(k).to_pylist(), dtype=np.float64))
-                 for k, v in ctx.features.items() if v["dtype"] in F.NUMERIC}
-        for c, (s, sq, lo, hi) in img.items():
-            stats[F.image_key(c)] = F.image_stats(s, sq, lo, hi, len(rows) * ctx.layout.cameras[c][0]
-                                                  * ctx.layout.cameras[c][1])
-        ctx.stats.append(stats)
-        ctx.episodes.append({"episode_index": index, "tasks": [text], "length": len(rows),
-                             "data/chunk_index": chunk, "data/file_index": file,
-                             "dataset_from_index": ctx.frames, "dataset_to_index": ctx.frames + len(rows),
-                             "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
-                             **{k: v for t in ctx.tracks.values() for k, v in t.end().items()},
-                             **{f"stats/{k}/{s}": np.asarray(v).tolist() for k, d in stats.items() for s, v in d.items()}})
-        ctx.ghost.write(json.dumps(_ghost_line(r, index, entry, ctx.layout, small)) + "\n")
-        ctx.frames += len(rows)
-        return len(rows)
+            _add_frames(step, img, frames)
+        table = pa.Table.from_pylist(rows, schema=F.arrow_schema(layout.features()))
+        return EpisodeData(table, img, {c: np.stack(f) for c, f in frames.items()},
+                           r.record.info.instruction or r.record.info.task, _ghost_line(r, entry, layout, small))
 
 
-def _add_frames(ctx: _Ctx, step: Any, img: dict[str, list[np.ndarray]]) -> None:
-    """A step's colour frames: into the per-channel stats (sum, sum of squares, min, max) and the mp4 files."""
+def _check_step(step: Any, path: Path, layout: F.Layout) -> None:
+    if layout.state_kind == "joints" and (step.joints is None or len(step.joints.position) != len(layout.state_names)):
+        raise L.ExportError(f"{path}: step {step.index} has no joint state of {len(layout.state_names)} "
+                            "joints as the first episode; make a split of one embodiment")
+    missing = [c for c in layout.cameras if c not in step.color] + [c for c in layout.depth if c not in step.depth_mm]
+    if missing:
+        raise L.ExportError(f"{path}: step {step.index} has no frame of camera(s) {', '.join(missing)}; "
+                            "export without them (--cameras)")
+
+
+def _write_episode(ctx: _Ctx, ep: EpisodeData, index: int) -> int:
+    """Place episode ``index`` after the ones written: its rows (one row group), frames and meta rows;
+    returns its length."""
+    import pyarrow as pa
+
+    n = ep.table.num_rows
+    task_index = ctx.tasks.setdefault(ep.text, len(ctx.tasks))
+    table = ep.table
+    for name, values in (("episode_index", np.full(n, index)), ("index", ctx.frames + np.arange(n)),
+                         ("task_index", np.full(n, task_index))):
+        field = ctx.schema.field(name)
+        table = table.set_column(table.schema.get_field_index(name), field, pa.array(values, type=field.type))
+    chunk, file = ctx.data.write(table)
+    for c, track in ctx.tracks.items():
+        track.begin()
+        for rgb in ep.frames[c]:
+            track.add(rgb)
+    stats = {k: F.numeric_stats(np.asarray(table.column(k).to_pylist(), dtype=np.float64))
+             for k, v in ctx.features.items() if v["dtype"] in F.NUMERIC}
+    for c, (s, sq, lo, hi) in ep.img.items():
+        stats[F.image_key(c)] = F.image_stats(s, sq, lo, hi, n * ctx.layout.cameras[c][0] * ctx.layout.cameras[c][1])
+    ctx.stats.append(stats)
+    ctx.episodes.append({"episode_index": index, "tasks": [ep.text], "length": n,
+                         "data/chunk_index": chunk, "data/file_index": file,
+                         "dataset_from_index": ctx.frames, "dataset_to_index": ctx.frames + n,
+                         "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
+                         **{k: v for t in ctx.tracks.values() for k, v in t.end().items()},
+                         **{f"stats/{k}/{s}": np.asarray(v).tolist() for k, d in stats.items() for s, v in d.items()}})
+    ctx.ghost.write(json.dumps({"episode_index": index, **ep.ghost}) + "\n")
+    ctx.frames += n
+    return n
+
+
+def _add_frames(step: Any, img: dict[str, list[np.ndarray]], frames: dict[str, list[np.ndarray]]) -> None:
+    """A step's colour frames: into the per-channel stats (sum, sum of squares, min, max) and the mp4 frames."""
     for c, acc in img.items():
         px = step.color[c].reshape(-1, 3).astype(np.float64) / 255.0
         acc[0] += px.sum(0)
         acc[1] += (px**2).sum(0)
         acc[2] = np.minimum(acc[2], px.min(0))
         acc[3] = np.maximum(acc[3], px.max(0))
-        if c in ctx.tracks:
-            ctx.tracks[c].add(step.color[c])
+        if c in frames:
+            frames[c].append(step.color[c])
 
 
 @dataclass
@@ -278,12 +317,13 @@ def video_note(layout: F.Layout) -> str:
 def export_lerobot(
     workspace: str | os.PathLike[str] | Workspace, split_name: str, out: str | os.PathLike[str], *,
     part: str = "train", video: str = DEFAULT_VIDEO, cameras: Sequence[str] | None = None, depth: bool = True,
-    progress: bool = True,
+    progress: bool = True, workers: int = 1, executor: ExecutorSpec | None = None,
 ) -> ExportResult:
     """Write split ``split_name`` (its ``part``) as a LeRobot v3.0 dataset at ``out`` (must not exist);
-    ``depth=False`` leaves the depth frames out."""
-    from tqdm import tqdm
-
+    ``depth=False`` leaves the depth frames out. Episodes are read by ``workers`` processes, or by
+    Ray tasks with ``executor`` ray; this process alone writes the dataset, in split order."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise L.ExportError(f"--workers must be a positive integer, got {workers!r}")
     if video not in VIDEO_CHOICES:
         raise L.ExportError(f"--video {video!r} is not one of {', '.join(VIDEO_CHOICES)}")
     if video != "images":
@@ -308,9 +348,7 @@ def export_lerobot(
                 c: Mp4Track(tmp, F.image_key(c), L.VIDEO_PATH, video, fps, hw) for c, hw in layout.cameras.items()}
             ctx = _Ctx(tmp, layout, fps, features, schema, _DataFiles(tmp, schema), ghost, {}, [], [], tracks)
             try:
-                for i, e in enumerate(tqdm(entries, desc=f"export {split_name}", unit="episode",
-                                           disable=None if progress else True)):
-                    _export_episode(ctx, ws.resolve(e["path"]), e, i)
+                _write_all(ctx, ws, entries, (workers, executor), f"export {split_name}" if progress else None)
             finally:
                 ctx.data.close()
                 for t in tracks.values():
@@ -325,6 +363,23 @@ def export_lerobot(
             raise L.ExportError(f"{out}: writing the dataset failed ({exc.strerror or exc}); nothing was kept") from None
         raise
     return ExportResult(out, len(entries), ctx.frames)
+
+
+def _write_all(ctx: _Ctx, ws: Workspace, entries: list[dict[str, Any]],
+               where: tuple[int, ExecutorSpec | None], bar: str | None) -> None:
+    """Read the episodes where ``where`` (workers, executor) says, write them here in split order;
+    at most two per worker read ahead (memory: one episode's rows and frames each)."""
+    from tqdm import tqdm
+
+    workers, executor = where
+    on_ray = executor is not None and executor.kind == "ray"
+    tasks = [Task(e["path"], read_episode, (ws.resolve(e["path"]).absolute() if on_ray else ws.resolve(e["path"]),
+                                            e, ctx.layout, ctx.fps)) for e in entries]
+    with open_executor(executor, workers) as ex, \
+            tqdm(total=len(tasks), desc=bar, unit="episode", disable=None if bar else True) as progress:
+        for i, ep in ex.run(tasks, window=2 * ex.slots, ordered=True):
+            _write_episode(ctx, ep, i)
+            progress.update()
 
 
 def _check_video_sizes(layout: F.Layout) -> None:
