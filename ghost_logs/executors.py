@@ -94,7 +94,7 @@ class Executor:
         when results are big."""
         attempts, queue = [0] * len(tasks), deque(range(len(tasks)))
         held: dict[int, Any] = {}
-        nxt, limit = 0, window or len(tasks)
+        nxt, limit = 0, window or self._window(len(tasks))
         while queue or self._running:
             while queue and len(self._running) + len(held) < limit:
                 i = queue.popleft()
@@ -116,6 +116,9 @@ class Executor:
             else:
                 queue.extendleft(reversed(self._recover(i) if what == "broken" else [i]))
 
+    def _window(self, n: int) -> int:
+        return n  # all submitted: a local pool queues them itself (and drops the queue on close)
+
     def _submit(self, task: Task) -> Any:
         raise NotImplementedError
 
@@ -134,10 +137,18 @@ class Executor:
     def close(self) -> None:
         pass
 
+    def _settle(self) -> None:
+        """The run stopped early (an error): let the running tasks end — their work is kept."""
+
     def __enter__(self) -> Executor:
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
+        if self._running:
+            if exc_type is not None and issubclass(exc_type, KeyboardInterrupt):
+                self.drain()
+            else:
+                self._settle()
         self.close()
 
     def _give_up(self, task: Task, attempts: int, exc: BaseException) -> ExecutorError:
@@ -227,6 +238,9 @@ class RayExecutor(Executor):
         self.slots = max(1, int(self.ray.cluster_resources().get("CPU", 1)))
         self._remote = self.ray.remote(num_cpus=1, max_retries=spec.retries)(_call)
 
+    def _window(self, n: int) -> int:
+        return self.slots  # no queue on the cluster: what is submitted runs, so a stop drops nothing running
+
     def _submit(self, task: Task) -> Any:
         return self._remote.options(name=_ray_name(task.name)).remote(task.fn, task.args)
 
@@ -255,6 +269,10 @@ class RayExecutor(Executor):
         self._running.clear()
         return out
 
+    def _settle(self) -> None:
+        self.ray.wait(list(self._running), num_returns=len(self._running))
+        self._running.clear()
+
     def close(self) -> None:
         if self._owner and self.ray.is_initialized():
             self.ray.shutdown()
@@ -275,12 +293,27 @@ def import_ray() -> Any:
 
 def _connect(ray: Any, address: str | None) -> None:
     where = address or "this machine"
+    hint = (f"start one there with `ray start --head` and pass its address (--executor ray=HOST:PORT or "
+            f"${RAY_ADDRESS_ENV})")
+    _probe(address, hint)
     try:
         ray.init(address=address, logging_level="WARNING", log_to_driver=True)
     except (ConnectionError, TimeoutError, RuntimeError, ValueError) as exc:
-        raise ExecutorError(f"--executor ray: cannot reach a Ray cluster at {where} ({str(exc).splitlines()[0][:200]}); "
-                            "start one there with `ray start --head` and pass its address (ray=HOST:PORT or "
-                            f"${RAY_ADDRESS_ENV})") from None
+        raise ExecutorError(f"--executor ray: cannot reach a Ray cluster at {where} "
+                            f"({str(exc).splitlines()[0][:200]}); {hint}") from None
+
+
+def _probe(address: str | None, hint: str, timeout_s: float = 5.0) -> None:
+    """Fail in seconds when nothing listens at ``host:port`` (Ray itself retries for a minute or more)."""
+    import socket
+
+    host, sep, port = (address or "").removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():
+        return  # "auto", "local" or none: Ray finds (or starts) the cluster itself
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ExecutorError(f"--executor ray={address}: nothing answers there ({exc.strerror or exc}); {hint}") from None
 
 
 def open_executor(spec: ExecutorSpec | None, workers: int = 1, *, initializer: Callable[..., None] | None = None,

@@ -24,7 +24,8 @@ def _record(args: argparse.Namespace) -> int:
 
     job = RecordJob(args.task, args.embodiment, args.episodes, args.seed, args.workspace, args.workers,
                     width=args.width, height=args.height, overwrite=args.overwrite, layout=args.layout,
-                    miss_prob=args.miss_prob, dart_noise_m=args.dart_noise_m, executor=executor_spec(args))
+                    miss_prob=args.miss_prob, dart_noise_m=args.dart_noise_m, executor=executor_spec(args),
+                    resume=args.resume)
     try:
         paths = record_episodes(job, progress=not args.quiet)
     except RecordingInterrupted as stop:
@@ -59,6 +60,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="default: bin and toy table both in the scene, mugs and plates; "
                         "paper: the paper's single receptacle at the centre-back")
     r.add_argument("--overwrite", action="store_true", help="replace existing episode files")
+    r.add_argument("--resume", action="store_true",
+                   help="keep the complete episodes of an earlier run of this command, record the rest")
     r.add_argument("--miss-prob", type=float, default=None, metavar="P",
                    help="recovery demos: chance that an episode's first grasp is a deliberate miss, then "
                         "re-grasped (default 0; the human's own default 0.05)")

@@ -73,7 +73,9 @@ class RecordJob:
     ``width`` / ``height`` (pixels), ``layout`` (``default`` | ``paper``), ``miss_prob`` and
     ``dart_noise_m`` (``RecoveryConfig``: recovery demonstrations) override ``config``'s.
     ``overwrite`` replaces complete episodes; an *incomplete* one (an interrupted recording) is
-    always recorded again, the old file kept until the new one is finished.
+    always recorded again, the old file kept until the new one is finished. ``resume`` keeps the
+    complete ones and records the rest (after a stopped or failed run: the same seeds, so the
+    same episodes as one uninterrupted run).
     """
 
     task: str
@@ -90,8 +92,11 @@ class RecordJob:
     miss_prob: float | None = None
     dart_noise_m: float | None = None
     executor: ExecutorSpec | None = None
+    resume: bool = False
 
     def __post_init__(self) -> None:
+        if self.resume and self.overwrite:
+            raise SimError("--resume keeps complete episodes and --overwrite replaces them; give one of the two")
         get_task(self.task)  # validates the name, listing the valid ones
         if self.embodiment not in EMBODIMENTS:
             raise SimError(f"embodiment {self.embodiment!r} is not valid; choose one of {', '.join(EMBODIMENTS)}")
@@ -128,11 +133,13 @@ def record_episodes(job: RecordJob, *, progress: bool = True) -> list[Path] | li
         return _record_remote(job, ws, progress)
     cfg = job.episode_config()
     paths = job.paths()
-    replace_paths = _paths_to_replace(paths, job.overwrite)
+    kept = {p for p in paths if job.resume and _is_complete(p)}
+    replace_paths = _paths_to_replace([p for p in paths if p not in kept], job.overwrite)
     Workspace.of(job.workspace).episodes_dir.mkdir(parents=True, exist_ok=True)
     jobs = [(job.task, job.embodiment, s, p, cfg, p in replace_paths)
-            for s, p in zip(episode_seeds(job.seed, job.episodes), paths, strict=True)]
-    bar = tqdm(total=job.episodes, desc=f"{job.task} ({job.embodiment})", unit="ep", disable=not progress)
+            for s, p in zip(episode_seeds(job.seed, job.episodes), paths, strict=True) if p not in kept]
+    bar = tqdm(total=job.episodes, initial=len(kept), desc=f"{job.task} ({job.embodiment})", unit="ep",
+               disable=not progress)
     done: list[RecordedEpisode] = []
     try:
         _run_jobs(jobs, job, done, bar)
@@ -142,7 +149,19 @@ def record_episodes(job: RecordJob, *, progress: bool = True) -> list[Path] | li
         raise RecordingInterrupted(sorted(finished), _incomplete(paths, finished)) from None
     finally:
         bar.close()
-    return [r.path for r in sorted(done, key=lambda r: paths.index(r.path))]
+    recorded = {r.path for r in done}
+    return [p for p in paths if p in kept or p in recorded]
+
+
+def _is_complete(path: Path) -> bool:
+    from ghost_logs.errors import GhostError
+    from ghost_logs.log.reader import EpisodeReader
+
+    try:
+        with EpisodeReader(path) as r:
+            return r.record.status == "complete"
+    except GhostError:  # missing, or not an episode: recorded (or refused) as without --resume
+        return False
 
 
 def _record_remote(job: RecordJob, ws: Workspace, progress: bool) -> list[str]:
@@ -153,7 +172,7 @@ def _record_remote(job: RecordJob, ws: Workspace, progress: bool) -> list[str]:
     if existing:
         raise SimError(f"{existing[0]} already exists ({len(existing)} of {len(urls)} objects); pass --overwrite "
                        "or use another --seed/--workspace")
-    local = record_episodes(replace(job, workspace=ws.root, overwrite=True), progress=progress)
+    local = record_episodes(replace(job, workspace=ws.root, overwrite=True, resume=False), progress=progress)
     for p, url in zip(local, urls, strict=True):
         storage.publish(Path(p), url)
         Path(p).unlink()
