@@ -26,8 +26,8 @@ def _one(executor: str, trials: int, workers: int, task: str, seed: int) -> floa
 
     with tempfile.TemporaryDirectory(prefix="ghost-ray-eval-") as ws:
         t0 = time.perf_counter()
-        s = evaluate(EvalSpec("expert"), [task], trials, seed, Path(ws), workers=workers, progress=False,
-                     index=False, executor=ExecutorSpec(executor))
+        s = evaluate(EvalSpec("expert"), [task], trials, seed, Path(ws), progress=False, index=False,
+                     workers=ExecutorSpec(executor) if executor == "ray" else workers)
         seconds = time.perf_counter() - t0
     assert len(s.results) == trials and s.resumed == 0
     return seconds

@@ -28,7 +28,7 @@ from tests.executors import tasks
 pytestmark = pytest.mark.slow
 
 RAY = ExecutorSpec("ray")
-CFG = EpisodeConfig(scene=SceneConfig(width=64, height=48), max_steps=40)
+CFG = EpisodeConfig(scene=SceneConfig(width=64, height=48), max_steps=30)
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -112,18 +112,18 @@ def test_a_worker_killed_mid_rollout_is_retried_and_a_rerun_runs_nothing(ray_clu
     from training.eval.config import EvalSpec, RolloutConfig
     from training.eval.evaluate import evaluate
 
-    spec = EvalSpec("noop", rollout=RolloutConfig(width=48, height=36, max_steps=60))
+    spec = EvalSpec("noop", rollout=RolloutConfig(width=48, height=36, max_steps=40))
     killed: list[Path] = []
     rollouts = Workspace.of(tmp_path).rollouts_dir
     rollouts.mkdir(parents=True)
     killer = threading.Thread(target=lambda: killed.append(kill_a_writer(rollouts, "*/.*.partial")))
     killer.start()
-    first = evaluate(spec, ["mug-in-bin"], 2, 9, tmp_path, progress=False, executor=RAY)
+    first = evaluate(spec, ["mug-in-bin"], 2, 9, tmp_path, progress=False, workers=RAY)
     killer.join()
     assert killed and len(first.results) == 2 and first.resumed == 0  # Ray ran the killed rollout again
     files = sorted(first.folder.glob("*.mcap"))
     assert [Path(r.path).name for r in first.results] == [f.name for f in files]
-    again = evaluate(spec, ["mug-in-bin"], 2, 9, tmp_path, progress=False, executor=RAY)
+    again = evaluate(spec, ["mug-in-bin"], 2, 9, tmp_path, progress=False, workers=RAY)
     assert again.resumed == 2 and sorted(first.folder.glob("*.mcap")) == files
     [(n, ids)] = _catalog(tmp_path, "SELECT count(*), count(DISTINCT episode_id) FROM episodes WHERE status = 'ok'")
     assert n == ids == 2

@@ -36,8 +36,8 @@ def _eval(args: argparse.Namespace) -> int:
                         height=args.height, device=args.device, goal_noise_m=args.goal_noise_m)
     spec = EvalSpec(method=args.method, runs={"hi": args.hi, "lo": args.lo, "run": args.run}, label=args.label or "",
                     rollout=cfg)
-    s = evaluate(spec, args.task, args.trials, args.seed, args.workspace, workers=args.workers,
-                 progress=not args.quiet, executor=executor)
+    s = evaluate(spec, args.task, args.trials, args.seed, args.workspace, progress=not args.quiet,
+                 workers=executor if executor.kind == "ray" else args.workers)
     ok = sum(r.success for r in s.results)
     print(f"{spec.label}: {ok}/{len(s.results)} successful ({100 * s.success_rate:.1f}%), "
           f"{s.resumed} resumed from an earlier run; rollouts in {s.folder}")

@@ -79,10 +79,11 @@ def _absolute(job: RolloutJob) -> RolloutJob:
 
 
 def evaluate(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspace: str | Path, *,
-             workers: int = 1, progress: bool = True, index: bool = True,
-             executor: ExecutorSpec | None = None) -> EvalSummary:
+             workers: int | ExecutorSpec = 1, progress: bool = True, index: bool = True) -> EvalSummary:
     """Run (or resume) the evaluation and index the workspace; returns every trial's result.
-    ``executor`` ray runs the rollouts on a Ray cluster (the workspace a folder every node sees)."""
+    ``workers``: rollout processes on this machine, or an :class:`ExecutorSpec` of where to run
+    them (ray: on a Ray cluster, as many at once as it has CPUs; the workspace a folder every node sees)."""
+    executor, workers = (workers, 1) if isinstance(workers, ExecutorSpec) else (None, workers)
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise TrainingError(f"workers must be a positive integer, got {workers!r}")
     jobs, folder = plan_jobs(spec, tasks, trials, seed, workspace)
