@@ -96,7 +96,9 @@ class Executor:
         held: dict[int, Any] = {}
         nxt, limit = 0, window or self._window(len(tasks))
         while queue or self._running:
-            while queue and len(self._running) + len(held) < limit:
+            # the next task in order always goes (a retried one waits at the queue's head): else the
+            # window could fill with later results held for it, and nothing would run
+            while queue and (len(self._running) + len(held) < limit or queue[0] <= nxt):
                 i = queue.popleft()
                 attempts[i] += 1
                 self._running[self._submit(tasks[i])] = i
@@ -198,10 +200,10 @@ class LocalPool(Executor):
         return f, ("broken" if isinstance(exc, BrokenProcessPool) else "raised", exc)
 
     def _recover(self, i: int) -> list[int]:
-        others = sorted(self._running.values())
+        again = sorted([i, *self._running.values()])
         self._running.clear()
         self._new_pool()
-        return [i, *others]
+        return again
 
     def drain(self) -> list[Done]:
         assert self._pool is not None

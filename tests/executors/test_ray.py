@@ -150,9 +150,10 @@ def test_a_failed_task_is_retried_then_named(ray_cluster, tmp_path, where):
     def executor(retries: int):
         return RayExecutor(replace(RAY, retries=retries)) if where == "ray" else LocalPool(2, retries)
 
-    with executor(1) as ex:
-        out = dict(ex.run([Task(f"t{i}", tasks.fails_first, (str(tmp_path / f"m{i}"), i)) for i in range(3)]))
-    assert out == {0: 0, 1: 2, 2: 4}
+    with executor(1) as ex:  # each fails once, runs again; in order through a window of 2
+        out = list(ex.run([Task(f"t{i}", tasks.fails_first, (str(tmp_path / f"m{i}"), i)) for i in range(4)],
+                          window=2, ordered=True))
+    assert out == [(0, 0), (1, 2), (2, 4), (3, 6)]
     with executor(2) as ex, pytest.raises(ExecutorError, match=r"task ep-7 failed 3 time\(s\), the last: "
                                                                r"RuntimeError: broken input 7"):
         list(ex.run([Task("ep-7", tasks.always_fails, (7,))]))
