@@ -45,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    from ghost_logs.executors import RAY_NICENESS_ENV
+
+    os.environ.setdefault(RAY_NICENESS_ENV, "0")  # workers at the local pool's priority, as --executor ray starts them
     t0 = time.perf_counter()
     ray.init(num_cpus=a.workers, include_dashboard=False, logging_level="WARNING", log_to_driver=False)
     print(f"ray cluster of {a.workers} CPUs started in {time.perf_counter() - t0:.1f} s (not in the figures)")

@@ -29,6 +29,7 @@ from ghost_logs.errors import ExecutorError, GhostError
 
 EXECUTORS = ("local", "ray")
 RAY_ADDRESS_ENV = "GHOST_RAY_ADDRESS"
+RAY_NICENESS_ENV = "RAY_worker_niceness"  # read by a raylet as it starts
 RAY_REQUIREMENT = "ray==2.60.0"  # pinned in pyproject.toml (the `ray` extra)
 DEFAULT_RETRIES = 2
 EXECUTOR_HELP = (f"where tasks run: local (this machine's process pool, the default) or ray[=ADDRESS] (a Ray "
@@ -298,6 +299,9 @@ def _connect(ray: Any, address: str | None) -> None:
     hint = (f"start one there with `ray start --head` and pass its address (--executor ray=HOST:PORT or "
             f"${RAY_ADDRESS_ENV})")
     _probe(address, hint)
+    # A Ray instance started here runs its workers at this process's priority, as a local pool's
+    # are (Ray's default lowers them by 15, which on a loaded machine halves their share of CPU).
+    os.environ.setdefault(RAY_NICENESS_ENV, "0")
     try:
         ray.init(address=address, logging_level="WARNING", log_to_driver=True)
     except (ConnectionError, TimeoutError, RuntimeError, ValueError) as exc:
