@@ -1,7 +1,10 @@
 """``ghost export lerobot``: a split's episodes as a LeRobot v3.0 dataset.
 
-Episodes are read one step at a time (``EpisodeReader.iter_steps``); one episode's rows are held
-until they are written as one Parquet row group, so memory is bounded by the longest episode.
+Episodes are read one step at a time (``EpisodeReader.iter_steps``), each as a task of its own
+(:func:`read_episode`: in this process, ``--workers`` processes or Ray tasks); this process writes
+them in split order. An episode's rows and colour frames are held until they are written (one
+Parquet row group), so memory is bounded by the longest episode times the episodes in flight
+(one, or two per worker).
 Everything is written into a hidden folder beside the output and renamed at the end: a failure
 leaves no dataset, whole or half.
 """
@@ -225,10 +228,10 @@ def _write_episode(ctx: _Ctx, ep: EpisodeData, index: int) -> int:
     n = ep.table.num_rows
     task_index = ctx.tasks.setdefault(ep.text, len(ctx.tasks))
     table = ep.table
-    for name, values in (("episode_index", np.full(n, index)), ("index", ctx.frames + np.arange(n)),
-                         ("task_index", np.full(n, task_index))):
+    placed = {"episode_index": np.full(n, index), "index": ctx.frames + np.arange(n), "task_index": np.full(n, task_index)}
+    for name in PLACED:
         field = ctx.schema.field(name)
-        table = table.set_column(table.schema.get_field_index(name), field, pa.array(values, type=field.type))
+        table = table.set_column(table.schema.get_field_index(name), field, pa.array(placed[name], type=field.type))
     chunk, file = ctx.data.write(table)
     for c, track in ctx.tracks.items():
         track.begin()
