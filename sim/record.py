@@ -14,8 +14,6 @@ upload that fails stops the command with one line, the episode kept locally.
 
 from __future__ import annotations
 
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -24,6 +22,7 @@ from tqdm import tqdm
 
 from ghost_logs import storage
 from ghost_logs.errors import SimError
+from ghost_logs.executors import ExecutorSpec, LocalPool, Task, open_executor
 from ghost_logs.workspace import Workspace
 from sim.config import EpisodeConfig, check_seed
 from sim.episode import check_recovery, run_episode
@@ -68,12 +67,15 @@ def _star(args: tuple) -> RecordedEpisode:
 @dataclass(frozen=True)
 class RecordJob:
     """One ``ghost sim record`` job: ``episodes`` demonstrations of ``task`` by ``embodiment`` from the
-    command seed ``seed`` into ``workspace/episodes/``; ``workers`` > 1 records in a process pool.
+    command seed ``seed`` into ``workspace/episodes/``; ``workers`` > 1 records in a process pool,
+    ``executor`` ray on a Ray cluster (:mod:`ghost_logs.executors`; the same episodes either way).
 
     ``width`` / ``height`` (pixels), ``layout`` (``default`` | ``paper``), ``miss_prob`` and
     ``dart_noise_m`` (``RecoveryConfig``: recovery demonstrations) override ``config``'s.
     ``overwrite`` replaces complete episodes; an *incomplete* one (an interrupted recording) is
-    always recorded again, the old file kept until the new one is finished.
+    always recorded again, the old file kept until the new one is finished. ``resume`` keeps the
+    complete ones and records the rest (after a stopped or failed run: the same seeds, so the
+    same episodes as one uninterrupted run).
     """
 
     task: str
@@ -89,8 +91,12 @@ class RecordJob:
     layout: str | None = None
     miss_prob: float | None = None
     dart_noise_m: float | None = None
+    executor: ExecutorSpec | None = None
+    resume: bool = False
 
     def __post_init__(self) -> None:
+        if self.resume and self.overwrite:
+            raise SimError("--resume keeps complete episodes and --overwrite replaces them; give one of the two")
         get_task(self.task)  # validates the name, listing the valid ones
         if self.embodiment not in EMBODIMENTS:
             raise SimError(f"embodiment {self.embodiment!r} is not valid; choose one of {', '.join(EMBODIMENTS)}")
@@ -127,21 +133,35 @@ def record_episodes(job: RecordJob, *, progress: bool = True) -> list[Path] | li
         return _record_remote(job, ws, progress)
     cfg = job.episode_config()
     paths = job.paths()
-    replace_paths = _paths_to_replace(paths, job.overwrite)
+    kept = {p for p in paths if job.resume and _is_complete(p)}
+    replace_paths = _paths_to_replace([p for p in paths if p not in kept], job.overwrite)
     Workspace.of(job.workspace).episodes_dir.mkdir(parents=True, exist_ok=True)
     jobs = [(job.task, job.embodiment, s, p, cfg, p in replace_paths)
-            for s, p in zip(episode_seeds(job.seed, job.episodes), paths, strict=True)]
-    bar = tqdm(total=job.episodes, desc=f"{job.task} ({job.embodiment})", unit="ep", disable=not progress)
+            for s, p in zip(episode_seeds(job.seed, job.episodes), paths, strict=True) if p not in kept]
+    bar = tqdm(total=job.episodes, initial=len(kept), desc=f"{job.task} ({job.embodiment})", unit="ep",
+               disable=not progress)
     done: list[RecordedEpisode] = []
     try:
-        _run_jobs(jobs, job.workers, done, bar)
+        _run_jobs(jobs, job, done, bar)
     except KeyboardInterrupt:
         bar.close()
         finished = {r.path for r in done}
         raise RecordingInterrupted(sorted(finished), _incomplete(paths, finished)) from None
     finally:
         bar.close()
-    return [r.path for r in sorted(done, key=lambda r: paths.index(r.path))]
+    recorded = {r.path for r in done}
+    return [p for p in paths if p in kept or p in recorded]
+
+
+def _is_complete(path: Path) -> bool:
+    from ghost_logs.errors import GhostError
+    from ghost_logs.log.reader import EpisodeReader
+
+    try:
+        with EpisodeReader(path) as r:
+            return r.record.status == "complete"
+    except GhostError:  # missing, or not an episode: recorded (or refused) as without --resume
+        return False
 
 
 def _record_remote(job: RecordJob, ws: Workspace, progress: bool) -> list[str]:
@@ -152,7 +172,7 @@ def _record_remote(job: RecordJob, ws: Workspace, progress: bool) -> list[str]:
     if existing:
         raise SimError(f"{existing[0]} already exists ({len(existing)} of {len(urls)} objects); pass --overwrite "
                        "or use another --seed/--workspace")
-    local = record_episodes(replace(job, workspace=ws.root, overwrite=True), progress=progress)
+    local = record_episodes(replace(job, workspace=ws.root, overwrite=True, resume=False), progress=progress)
     for p, url in zip(local, urls, strict=True):
         storage.publish(Path(p), url)
         Path(p).unlink()
@@ -185,34 +205,24 @@ def _left_by_a_failed_recording(path: Path) -> bool:
         return False
 
 
-def _run_jobs(jobs: list[tuple], workers: int, done: list[RecordedEpisode], bar: tqdm) -> None:
-    if workers == 1:
-        for job in jobs:
-            done.append(_star(job))
-            bar.update()
-        return
-    # spawn, not fork: each worker makes its own OpenGL context.
-    ctx = mp.get_context("spawn")
-    stop = ctx.Event()
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(stop,))
-    futures = [pool.submit(_pool_job, job) for job in jobs]
-    try:
-        for f in as_completed(futures):
-            done.append(f.result())
-            bar.update()
-    except KeyboardInterrupt:
-        # Ctrl-C: queued episodes are skipped, running ones end (a worker that got the interrupt
-        # too closes its file as incomplete); what finished, also meanwhile, is reported.
-        stop.set()
-        pool.shutdown(wait=True, cancel_futures=True)
-        seen = {r.path for r in done}
-        for f in futures:
-            if f.done() and not f.cancelled() and f.exception() is None and f.result() is not None \
-                    and f.result().path not in seen:
-                done.append(f.result())
-        raise
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+def _run_jobs(jobs: list[tuple], job: RecordJob, done: list[RecordedEpisode], bar: tqdm) -> None:
+    """Record ``jobs`` where ``job`` says; ``done`` gets each finished episode (its path as planned)."""
+    stop = LocalPool.context.Event()
+    # Workers get absolute paths: a Ray worker's folder need not be this one's.
+    tasks = [Task(str(j[3]), _pool_job, ((*j[:3], Path(j[3]).absolute(), *j[4:]),)) for j in jobs]
+    with open_executor(job.executor, job.workers, initializer=_init_worker, initargs=(stop,)) as ex:
+        try:
+            for i, r in ex.run(tasks):
+                done.append(replace(r, path=jobs[i][3]))
+                bar.update()
+        except KeyboardInterrupt:
+            # Ctrl-C: queued episodes are skipped, running ones end (a worker that got the interrupt
+            # too closes its file as incomplete); what finished, also meanwhile, is reported.
+            stop.set()
+            seen = {r.path for r in done}
+            done.extend(replace(r, path=jobs[i][3]) for i, r in ex.drain()
+                        if r is not None and jobs[i][3] not in seen)
+            raise
 
 
 # A pool worker's stop flags: the parent's (set on Ctrl-C) and its own (it got the interrupt).
@@ -230,7 +240,8 @@ def _pool_job(job: tuple) -> RecordedEpisode | None:
     try:
         return _star(job)
     except KeyboardInterrupt:
-        _worker["interrupted"] = True
+        if "stop" in _worker:  # a local pool worker: it starts no further episode
+            _worker["interrupted"] = True
         raise
 
 

@@ -1,4 +1,5 @@
-"""``ghost eval``: N trials of a method per task on held-out seeds, in a process pool, resumable.
+"""``ghost eval``: N trials of a method per task on held-out seeds, in a process pool or on a Ray
+cluster (:mod:`ghost_logs.executors`), resumable.
 
 Rollouts go to ``<workspace>/episodes/rollouts/<label>-<tag>/<task>_<trial>_s<seed>.mcap``; the
 tag names the method, its checkpoints and the rollout config, so rerunning the same command
@@ -13,8 +14,6 @@ the local copy dropped; a rerun finds the finished ones with one listing of the 
 
 from __future__ import annotations
 
-import multiprocessing as mp
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -22,6 +21,7 @@ from tqdm import tqdm
 
 from ghost_logs import storage
 from ghost_logs.errors import TrainingError
+from ghost_logs.executors import ExecutorSpec, Task, open_executor
 from ghost_logs.workspace import Workspace
 from training.eval.config import EvalSpec
 from training.eval.runner import RolloutJob, RolloutResult, run_rollout
@@ -115,9 +115,17 @@ class _Uploads:
         return replace(r, path=self.url(local))
 
 
+def _absolute(job: RolloutJob) -> RolloutJob:
+    ws = job.workspace if storage.is_url(job.workspace) else str(Path(job.workspace).absolute())
+    return replace(job, path=str(Path(job.path).absolute()), workspace=ws)
+
+
 def evaluate(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspace: str | Path, *,
-             workers: int = 1, progress: bool = True, index: bool = True) -> EvalSummary:
-    """Run (or resume) the evaluation and index the workspace; returns every trial's result."""
+             workers: int | ExecutorSpec = 1, progress: bool = True, index: bool = True) -> EvalSummary:
+    """Run (or resume) the evaluation and index the workspace; returns every trial's result.
+    ``workers``: rollout processes on this machine, or an :class:`ExecutorSpec` of where to run
+    them (ray: on a Ray cluster, as many at once as it has CPUs; the workspace a folder every node sees)."""
+    executor, workers = (workers, 1) if isinstance(workers, ExecutorSpec) else (None, workers)
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise TrainingError(f"workers must be a positive integer, got {workers!r}")
     jobs, folder = plan_jobs(spec, tasks, trials, seed, workspace)
@@ -139,18 +147,13 @@ def evaluate(spec: EvalSpec, tasks: list[str], trials: int, seed: int, workspace
         bar.set_postfix_str(f"success {ok}/{len(results)} = {100 * ok / len(results):.0f}%", refresh=False)
         bar.update()
 
+    # Workers get absolute paths: a Ray worker's folder need not be this one's.
+    tasks = [Task(job.path, run_rollout, (_absolute(job),)) for _, job in todo]
     try:
-        if workers == 1 or len(todo) <= 1:
-            for i, job in todo:
-                tick(i, run_rollout(job))
-        else:
-            # spawn, not fork: each worker makes its own OpenGL context and torch threads.
-            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-                running = {pool.submit(run_rollout, job): i for i, job in todo}
-                while running:
-                    finished, _ = wait(running, return_when=FIRST_COMPLETED)
-                    for f in finished:
-                        tick(running.pop(f), f.result())
+        with open_executor(executor, workers if len(todo) > 1 else 1) as ex:
+            for k, r in ex.run(tasks):
+                i, job = todo[k]
+                tick(i, replace(r, path=job.path))
     finally:
         bar.close()
         if index:
