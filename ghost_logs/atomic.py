@@ -1,4 +1,4 @@
-"""Atomic text files: a reader sees the old content or the new, never half of it."""
+"""Atomic files: a reader sees the old content or the new, never half of it."""
 
 from __future__ import annotations
 
@@ -14,7 +14,12 @@ def _umask() -> int:
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` through a temp file in the same folder and ``os.replace``.
+    """Write ``text`` (UTF-8) to ``path`` atomically; see :func:`atomic_write_bytes`."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temp file in the same folder, fsync and ``os.replace``.
 
     The file gets the permissions a plain ``open(path, "w")`` would (``0o666 & ~umask``), not the
     owner-only mode of ``mkstemp``, so others sharing a workspace can read splits and annotations.
@@ -23,8 +28,8 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_umask())

@@ -131,7 +131,7 @@ def split_summaries(workspace: str | os.PathLike[str] | Workspace) -> pl.DataFra
     rows = []
     for name in list_splits(workspace):
         try:
-            d = load_split(workspace, name).data
+            d = load_split(workspace, name).header
             c = d.get("counts", {})
             rows.append({"name": name, "created_at": d.get("created_at", ""), "predicate": d.get("predicate", ""),
                          "seed": d.get("seed"), "val_frac": d.get("val_frac"), "stratify": d.get("stratify") or "",

@@ -130,12 +130,14 @@ class Catalog:
         *,
         columns: list[str] | None = None,
         limit: int | None = None,
+        order_by: str | None = None,
     ) -> pl.DataFrame:
-        """Rows of ``table`` matching ``where`` (untrusted SQL expression; ``$name`` binds ``params``)."""
+        """Rows of ``table`` matching ``where`` (untrusted SQL expression; ``$name`` binds ``params``),
+        in the table's natural order or by ``order_by`` (trusted column names)."""
         if table not in QUERYABLE_TABLES:
             raise CatalogError(f"unknown catalog table {table!r}; tables are {', '.join(QUERYABLE_TABLES)}")
         return run_predicate(self._connection(), table, where, params, columns=columns,
-                             order_by=_ORDER[table], limit=limit, limits=self.limits)
+                             order_by=order_by or _ORDER[table], limit=limit, limits=self.limits)
 
     def episodes(self, where: str | None = None, params: Mapping[str, Any] | None = None, **kw: Any) -> pl.DataFrame:
         """One row per indexed file (status ok / incomplete / invalid, with the reason)."""

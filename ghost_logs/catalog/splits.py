@@ -1,4 +1,5 @@
-"""Training splits: a catalog query frozen into ``<workspace>/splits/<name>.json``.
+"""Training splits: a catalog query frozen into ``<workspace>/splits/<name>.json`` and its body
+(the file format: :mod:`ghost_logs.catalog.split_manifest`).
 
 Training reads splits only through :func:`load_split` / :func:`check_split`, so a run is
 reproducible from its split file alone: the predicate and parameters it came from, each
@@ -9,8 +10,6 @@ train/val assignment.
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
-import json
 import os
 import re
 import stat
@@ -20,14 +19,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import polars as pl
 
 from ghost_logs import storage
-from ghost_logs.atomic import atomic_write_text
 from ghost_logs.catalog.catalog import Catalog
 from ghost_logs.catalog.query import check_predicate
 from ghost_logs.catalog.schema import SCHEMA_VERSION
 from ghost_logs.catalog.sidecars import sidecar_digest
-from ghost_logs.catalog.split_manifest import FORMAT, entry_counts, read_manifest_hashed
+from ghost_logs.catalog.split_manifest import FORMAT, frame_counts, read_manifest, write_manifest
 from ghost_logs.errors import CatalogError
 from ghost_logs.text import printable
 from ghost_logs.workspace import Workspace, contained, find_remote_episodes
@@ -55,22 +54,33 @@ def split_path(workspace: str | os.PathLike[str] | Workspace, name: str) -> Path
 @dataclass
 class Split:
     name: str
-    data: dict[str, Any]
+    header: dict[str, Any]   # the split file's JSON header (everything but the episodes)
+    frame: pl.DataFrame      # one row per episode (split_manifest.BODY_SCHEMA)
     path: Path
-    manifest_sha256: str  # sha256 of the split file's bytes as read (or written): the manifest a run trains from
+    manifest_sha256: str  # sha256 of the header file's bytes as read (or written); it pins the body's hash
+    _entries: list[dict[str, Any]] | None = field(default=None, repr=False)
 
     @property
     def episodes(self) -> list[dict[str, Any]]:
-        return self.data["episodes"]
+        """The entries as dicts (a ``ghost.split/1`` file's as listed, with any keys a later version added)."""
+        if self._entries is None:
+            self._entries = self.frame.to_dicts()
+        return self._entries
+
+    @property
+    def data(self) -> dict[str, Any]:
+        """The header with the entries under ``"episodes"`` (the whole split as one JSON-able dict)."""
+        return {**self.header, "episodes": self.episodes}
 
     @property
     def counts(self) -> dict[str, Any]:
         """Train/val counts in total, per task and per embodiment, counted from the entries."""
-        return entry_counts(self.episodes)
+        return frame_counts(self.frame)
 
     def ids(self, part: str | None = None) -> list[str]:
         """Episode ids, optionally only of ``part`` ('train' or 'val')."""
-        return [e["episode_id"] for e in self.episodes if part is None or e["split"] == part]
+        f = self.frame if part is None else self.frame.filter(pl.col("split") == part)
+        return f["episode_id"].to_list()
 
     @property
     def train(self) -> list[dict[str, Any]]:
@@ -102,25 +112,34 @@ class SplitCheck:
 def assign(
     ids: list[str], strata: list[str], val_frac: float, seed: int
 ) -> dict[str, str]:
-    """Seeded, stratified train/val assignment: each stratum (sorted) gets its validation count from
-    :func:`_val_counts`; its episode ids are sorted, permuted by ``np.random.default_rng(seed)``, and
-    the first that many go to val. The result depends only on the set of ids, their strata,
-    ``val_frac`` and ``seed``.
+    """``{episode id: 'train' | 'val'}``: :func:`assign_parts` for lists."""
+    frame = pl.DataFrame({"id": ids, "stratum": strata}, schema={"id": pl.Utf8, "stratum": pl.Utf8})
+    return dict(zip(ids, assign_parts(frame["id"], frame["stratum"], val_frac, seed).to_list(), strict=True))
+
+
+def assign_parts(ids: pl.Series, strata: pl.Series, val_frac: float, seed: int) -> pl.Series:
+    """Seeded, stratified train/val assignment, ``'train'`` or ``'val'`` per row of ``ids``: each
+    stratum (sorted) gets its validation count from :func:`_val_counts`; its episode ids are sorted,
+    permuted by ``np.random.default_rng(seed)``, and the first that many go to val. The result
+    depends only on the set of ids, their strata, ``val_frac`` and ``seed``. Column-wise: one
+    sort, then one permutation per stratum (Polars sorts strings by code point, as Python does).
     """
     if not 0.0 <= val_frac < 1.0:
         raise CatalogError(f"--val-frac must be in [0, 1), got {val_frac}")
     rng = np.random.default_rng(seed)
-    groups: dict[str, list[str]] = {}
-    for i, s in zip(ids, strata, strict=True):
-        groups.setdefault(s, []).append(i)
-    out: dict[str, str] = {}
-    n_val = _val_counts({s: len(g) for s, g in groups.items()}, val_frac)
-    for s in sorted(groups):
-        members = sorted(groups[s])
-        order = rng.permutation(len(members))
-        for rank, j in enumerate(order):
-            out[members[j]] = "val" if rank < n_val[s] else "train"
-    return out
+    order = pl.DataFrame({"id": ids, "stratum": strata}).with_row_index("row")
+    # ids from the catalog come sorted: then a stable sort by stratum alone keeps them so
+    order = order.sort("stratum", maintain_order=True) if ids.is_sorted() else order.sort("stratum", "id")
+    sizes = order.group_by("stratum", maintain_order=True).len()
+    n_val = _val_counts(dict(sizes.iter_rows()), val_frac)
+    rows = order["row"].to_numpy()
+    is_val = np.zeros(len(rows), dtype=bool)
+    start = 0
+    for stratum, n in sizes.iter_rows():
+        members = rows[start:start + n]
+        is_val[members[rng.permutation(n)[: n_val[stratum]]]] = True
+        start += n
+    return pl.Series("split", ["train", "val"]).gather(is_val.astype(np.uint32))
 
 
 def _val_counts(sizes: dict[str, int], val_frac: float) -> dict[str, int]:
@@ -147,15 +166,6 @@ def _val_counts(sizes: dict[str, int], val_frac: float) -> dict[str, int]:
     return counts
 
 
-def split_json_text(data: dict[str, Any]) -> str:
-    """Indented header, one episode per line: readable, diff-friendly, and fast (``json`` only uses
-    its C encoder without ``indent``, so the episode lines are encoded compactly)."""
-    head = {k: v for k, v in data.items() if k != "episodes"}
-    lines = ",\n".join("  " + json.dumps(e, sort_keys=False) for e in data["episodes"])
-    body = json.dumps(head, indent=1)
-    return body[:-2] + ',\n "episodes": [\n' + lines + "\n ]\n}\n"
-
-
 def create_split(
     workspace: str | os.PathLike[str] | Workspace,
     name: str,
@@ -171,7 +181,7 @@ def create_split(
     notify: Callable[[str], None] | None = None,
     check_files: bool = True,
 ) -> Split:
-    """Freeze the ``ok`` episodes matching ``where`` into ``splits/<name>.json`` (atomic write).
+    """Freeze the ``ok`` episodes matching ``where`` into ``splits/<name>.json`` and its body (atomic write).
 
     The split pins what the catalog says about each file (size, mtime, hashes), so the catalog must
     be current for them: when a matching file (or its sidecars) changed or vanished since the last
@@ -205,41 +215,34 @@ def create_split(
         df, meta = _matching(ws, catalog, pred, params)
     if df.height == 0:
         raise CatalogError(f"split {name!r}: no ok episode matches {where!r} with {dict(params or {})}; check the predicate with `ghost episodes --where`")
-    rows = df.sort("episode_id").to_dicts()
-    strata = [str(r[stratify]) if stratify else "" for r in rows]
-    parts = assign([r["episode_id"] for r in rows], strata, val_frac, seed)
-    episodes = [
-        {"episode_id": r["episode_id"], "path": r["path"], "sha256": r["sha256"], "size_bytes": r["size_bytes"],
-         "mtime_ns": r["mtime_ns"], "annotations_sha256": r["annotations_sha256"], "task": r["task"],
-         "embodiment": r["embodiment"], "kind": r["kind"], "num_steps": r["num_steps"],
-         "split": parts[r["episode_id"]]}
-        for r in rows
-    ]
-    data = {
-        "format": FORMAT,
-        "name": name,
+    return _freeze(ws, path, df, meta, {"name": name, "predicate": where, "params": dict(params or {}),
+                                         "val_frac": val_frac, "seed": seed, "stratify": stratify})
+
+
+def _freeze(ws: Workspace, path: Path, df: pl.DataFrame, meta: dict[str, str], spec: dict[str, Any]) -> Split:
+    """Assign train/val to the matching rows ``df`` and write the split (header and body)."""
+    stratify = spec["stratify"]
+    strata = df[stratify].cast(pl.Utf8).fill_null("None") if stratify else pl.repeat("", df.height, eager=True)
+    episodes = df.with_columns(assign_parts(df["episode_id"], strata, spec["val_frac"], spec["seed"]))
+    header = {
+        "format": FORMAT, "name": spec["name"],
         "created_at": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "predicate": where,
-        "params": dict(params or {}),
-        "val_frac": val_frac,
-        "seed": seed,
+        "predicate": spec["predicate"], "params": spec["params"], "val_frac": spec["val_frac"], "seed": spec["seed"],
         "stratify": stratify,
         "catalog": {"schema_version": int(meta.get("schema_version", SCHEMA_VERSION)),
                     "updated_at": meta.get("updated_at", ""), "software_version": meta.get("software_version", "")},
         "software_version": _software_version(),
-        "counts": entry_counts(episodes),
-        "episodes": episodes,
+        "counts": frame_counts(episodes),
     }
     contained(ws, path, "split file")  # a `splits/` linked out of the workspace is not written through
-    text = split_json_text(data)
-    atomic_write_text(path, text)
-    return Split(name, data, path, hashlib.sha256(text.encode("utf-8")).hexdigest())
+    m = write_manifest(path, header, episodes)
+    return Split(spec["name"], m.header, m.episodes, path, m.sha256)
 
 
 def _matching(ws: Workspace, catalog: Catalog | None, pred: str, params: Mapping[str, Any] | None) -> tuple[Any, dict[str, str]]:
     cat = catalog or Catalog(ws)
     try:
-        return cat.episodes(pred, params, columns=_SPLIT_COLUMNS), cat.meta()
+        return cat.episodes(pred, params, columns=_SPLIT_COLUMNS, order_by="episode_id"), cat.meta()
     finally:
         if catalog is None:
             cat.close()
@@ -272,11 +275,11 @@ def load_split(workspace: str | os.PathLike[str] | Workspace, name: str) -> Spli
     """The split, checked against its schema (:mod:`ghost_logs.catalog.split_manifest`)."""
     path = split_path(workspace, name)
     try:
-        data, sha256 = read_manifest_hashed(path)
+        m = read_manifest(path)
     except FileNotFoundError:
         have = ", ".join(list_splits(workspace)) or "none"
         raise CatalogError(f"{path}: no split named {name!r} (splits: {have}); make one with `ghost split create`") from None
-    return Split(name, data, path, sha256)
+    return Split(name, m.header, m.episodes, path, m.sha256, m.entries)
 
 
 def list_splits(workspace: str | os.PathLike[str] | Workspace) -> list[str]:

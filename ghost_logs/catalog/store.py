@@ -282,11 +282,11 @@ def _insert(con: duckdb.DuckDBPyConnection, batch: list[EpisodeRows], gen: int) 
 
 
 def _refresh_splits(con: duckdb.DuckDBPyConnection, ws: Workspace, splits_now: dict[str, tuple[Path, int, int]]) -> None:
-    """Mirror ``splits/*.json`` into the ``splits`` table (the JSON files stay the truth)."""
+    """Mirror ``splits/*.json`` into the ``splits`` table (the split files stay the truth)."""
     con.execute("DELETE FROM splits")
     for name, (path, size, mtime) in splits_now.items():
         try:  # the split's own schema: a file that fails it is listed with its name and NULLs
-            d = read_manifest(path)
+            d = read_manifest(path).header
             row = [name, ws.key(path), size, mtime, d["created_at"], d["predicate"],
                    json.dumps(d["params"], sort_keys=True), d["seed"], d["val_frac"], d["stratify"],
                    d["counts"]["train"], d["counts"]["val"]]

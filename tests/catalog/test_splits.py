@@ -4,8 +4,11 @@ import hashlib
 import json
 import os
 
+import duckdb
+import numpy as np
 import pytest
 
+import ghost_logs.catalog.split_manifest as manifest_mod
 import ghost_logs.catalog.splits as splits_mod
 from ghost_logs.catalog.annotations import annotate
 from ghost_logs.catalog.indexer import index_workspace
@@ -29,10 +32,26 @@ def indexed(indexed200):
     return indexed200
 
 
+def on_disk(ws, name: str) -> tuple[dict, list[dict]]:
+    """A split's header as JSON and its body's rows as DuckDB reads the Parquet file (by episode id)."""
+    d = json.loads((Workspace(ws).splits_dir / f"{name}.json").read_text())
+    body = Workspace(ws).splits_dir / d["body"]["file"]
+    assert d["body"]["sha256"] == hashlib.sha256(body.read_bytes()).hexdigest()
+    con = duckdb.connect()
+    try:
+        rel = con.sql("SELECT * FROM read_parquet($p) ORDER BY episode_id", params={"p": str(body)})
+        cols = rel.columns
+        return d, [dict(zip(cols, row, strict=True)) for row in rel.fetchall()]
+    finally:
+        con.close()
+
+
 def test_create_freezes_ok_episodes_with_hashes_and_stratified_assignment(indexed):
     s = create_split(indexed, "robot-v1", "kind = $k", {"k": "teleop"}, val_frac=0.2, seed=3)
-    d = json.loads((Workspace(indexed).splits_dir / "robot-v1.json").read_text())
-    assert d == s.data and d["format"] == "ghost.split/1"
+    d, rows = on_disk(indexed, "robot-v1")
+    assert d == s.header and d["format"] == "ghost.split/2" and d["body"]["rows"] == 150
+    assert rows == s.episodes == load_split(indexed, "robot-v1").episodes  # the body as DuckDB reads it
+    d["episodes"] = rows
     assert d["predicate"] == "kind = $k" and d["params"] == {"k": "teleop"} and d["seed"] == 3
     assert d["counts"]["total"] == 150 and {e["kind"] for e in d["episodes"]} == {"teleop"}
     for e in d["episodes"]:
@@ -42,6 +61,27 @@ def test_create_freezes_ok_episodes_with_hashes_and_stratified_assignment(indexe
     assert d["counts"]["by_embodiment"] == {"aloha-right": {"train": 120, "val": 30}}
     assert d["created_at"] and d["software_version"] and d["catalog"]["schema_version"] == SCHEMA_VERSION
     assert "broken" not in json.dumps(d["episodes"])  # invalid files never enter a split
+
+
+def test_assignment_matches_a_plain_python_reference():
+    """The column-wise assignment against the per-episode loop it replaced, on shuffled ids."""
+    def reference(ids, strata, val_frac, seed):
+        rng, groups, out = np.random.default_rng(seed), {}, {}
+        for i, s in zip(ids, strata, strict=True):
+            groups.setdefault(s, []).append(i)
+        n_val = splits_mod._val_counts({s: len(g) for s, g in groups.items()}, val_frac)
+        for s in sorted(groups):
+            members = sorted(groups[s])
+            for rank, j in enumerate(rng.permutation(len(members))):
+                out[members[j]] = "val" if rank < n_val[s] else "train"
+        return out
+
+    gen = np.random.default_rng(7)
+    ids = [f"{gen.integers(0, 2**40):x}-é{k}" for k in range(3000)]
+    strata = [str(x) for x in gen.choice(["mug", "plate", "Z", "None", "ä"], 3000, p=[0.5, 0.3, 0.1, 0.09, 0.01])]
+    for frac, seed in ((0.1, 0), (0.33, 5)):
+        assert assign(ids, strata, frac, seed) == reference(ids, strata, frac, seed)
+        assert assign(sorted(ids), strata, frac, seed) == reference(sorted(ids), strata, frac, seed)
 
 
 def test_a_split_carries_the_sha256_of_its_file_as_written_and_as_read(indexed):
@@ -185,7 +225,46 @@ def test_split_write_is_atomic(indexed, monkeypatch):
     with pytest.raises(OSError):
         create_split(indexed, "s", "kind = 'human'", overwrite=True)
     assert (Workspace(indexed).splits_dir / "s.json").read_bytes() == before
-    assert sorted(p.name for p in Workspace(indexed).splits_dir.iterdir()) == ["s.json"]
+    body = json.loads(before)["body"]["file"]
+    assert sorted(p.name for p in Workspace(indexed).splits_dir.iterdir()) == [body, "s.json"]
+    assert load_split(indexed, "s").counts["total"] == 200
+
+
+def test_a_write_cut_between_body_and_header_leaves_the_old_split(indexed, monkeypatch):
+    old = create_split(indexed, "s", "true")
+    real = manifest_mod.atomic_write_text
+
+    def killed(path, text):  # the new body is in place; the process dies before the header's rename
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(manifest_mod, "atomic_write_text", killed)
+    with pytest.raises(KeyboardInterrupt):
+        create_split(indexed, "s", "kind = 'human'", overwrite=True)
+    again = load_split(indexed, "s")
+    assert again.manifest_sha256 == old.manifest_sha256 and again.episodes == old.episodes
+    assert len(list(Workspace(indexed).splits_dir.glob("s.*.parquet"))) == 2  # the stray new body
+    monkeypatch.setattr(manifest_mod, "atomic_write_text", real)
+    new = create_split(indexed, "s", "kind = 'human'", overwrite=True)  # the next write collects it
+    assert sorted(p.name for p in Workspace(indexed).splits_dir.iterdir()) == [new.header["body"]["file"], "s.json"]
+
+
+def test_a_body_that_does_not_match_its_header_is_refused_in_one_line(indexed):
+    from ghost_logs.cli.main import main
+
+    create_split(indexed, "s", "true")
+    create_split(indexed, "t", "kind = 'human'")
+    d = json.loads((Workspace(indexed).splits_dir / "s.json").read_text())
+    body = Workspace(indexed).splits_dir / d["body"]["file"]
+    other = next(Workspace(indexed).splits_dir.glob("t.*.parquet"))
+    body.write_bytes(other.read_bytes())  # a valid body, of another split
+    with pytest.raises(CatalogError, match=r"sha256 is .*its header s.json says") as exc:
+        load_split(indexed, "s")
+    assert "\n" not in str(exc.value) and body.name in str(exc.value)
+    assert main(["split", "check", "s", "-w", str(indexed)]) == 2
+    body.unlink()
+    with pytest.raises(CatalogError, match=f"its body {body.name} is missing"):
+        load_split(indexed, "s")
+    assert load_split(indexed, "t").counts["total"] == 50
 
 
 def test_load_missing_or_foreign_split(indexed):
