@@ -6,7 +6,7 @@ Prints timings and ratios (never asserts on them):
    its summary and small topics with ``mcap`` directly (raw, and CDR-decoded), the re-index of an
    unchanged workspace, an incremental run that adds files, and the cost of the catalog swap copy;
 2. split queries over a synthetic catalog of ``--catalog-rows`` episodes: the predicate a split
-   runs, and ``create_split`` end to end (query, assignment, JSON write).
+   runs, and ``create_split`` end to end (query, assignment, header and Parquet body on disk).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from mcap.reader import make_reader
 
@@ -186,7 +187,12 @@ def split_vs_predicate(root: Path, rows: int, repeats: int) -> dict[str, float]:
             df = cat.episodes(pred, SPLIT_PARAMS, columns=_SPLIT_COLUMNS)
             query.append(time.perf_counter() - t)
     return {"create_ms": 1e3 * statistics.median(create), "predicate_ms": 1e3 * statistics.median(query),
-            "manifest_mb": made[-1].path.stat().st_size / 1e6, "selected": float(df.height)}
+            "manifest_mb": manifest_bytes(made[-1]) / 1e6, "selected": float(df.height)}
+
+
+def manifest_bytes(split: Any) -> int:
+    """Bytes on disk of a split: its header and its body."""
+    return split.path.stat().st_size + split.path.with_name(split.header["body"]["file"]).stat().st_size
 
 
 def bench_split_query(rows: int, repeats: int) -> None:
@@ -219,8 +225,8 @@ def bench_split_query(rows: int, repeats: int) -> None:
         print(f"  predicate -> Polars frame: {df.height} rows; first {1e3 * t_first:.1f} ms (includes opening), "
               f"median {1e3 * statistics.median(times):.1f} ms, min {1e3 * min(times):.1f} ms over {repeats}")
         print(f"    ratio median / 200 ms budget         {statistics.median(times) / 0.2:8.2f}")
-        print(f"  create_split end to end ({s.data['counts']['total']} episodes, JSON "
-              f"{s.path.stat().st_size / 1e6:.1f} MB): {1e3 * t_create:.0f} ms")
+        print(f"  create_split end to end ({s.header['counts']['total']} episodes, header + body "
+              f"{manifest_bytes(s) / 1e6:.1f} MB): {1e3 * t_create:.0f} ms")
         print(f"    ratio / 200 ms budget                {t_create / 0.2:8.2f}")
     finally:
         shutil.rmtree(root, ignore_errors=True)

@@ -30,7 +30,7 @@ DEFAULT_WORKSPACE = "ghost_workspace"
 # A workspace's folders and files (W = the workspace root).
 EPISODES_DIR = "episodes"              # W/episodes/**/*.mcap: recordings, imports, rollouts
 ROLLOUTS_DIR = "rollouts"              # W/episodes/rollouts/<label>-<tag>/: `ghost eval` output
-SPLITS_DIR = "splits"                  # W/splits/<name>.json
+SPLITS_DIR = "splits"                  # W/splits/<name>.json, its body <name>.<sha256[:16]>.parquet
 RUNS_DIR = "runs"                      # W/runs/<run-id>/: see RunLayout
 CACHE_DIR = "cache"                    # W/cache/: instruction embeddings, frames/
 FRAME_CACHE_DIR = "frames"             # W/cache/frames/: decoded, resized training frames
@@ -242,13 +242,15 @@ def location_key(root: Path, path: Path) -> str:
     """``path`` relative to ``root`` when it lies inside (``..`` folded, the last link not followed),
     else its absolute form. A workspace reached through a symlinked folder still gives relative keys."""
     absolute = Path(os.path.abspath(path))
+    try:  # lexically inside: no symlink to resolve (the common case, and a realpath per file is slow)
+        return absolute.relative_to(os.path.abspath(root)).as_posix()
+    except ValueError:
+        pass
     parent_resolved = Path(os.path.realpath(absolute.parent)) / absolute.name
-    for base, here in ((Path(os.path.abspath(root)), absolute), (Path(os.path.realpath(root)), parent_resolved)):
-        try:
-            return here.relative_to(base).as_posix()
-        except ValueError:
-            continue
-    return absolute.as_posix()
+    try:
+        return parent_resolved.relative_to(os.path.realpath(root)).as_posix()
+    except ValueError:
+        return absolute.as_posix()
 
 
 def contained(ws: Workspace, path: str | os.PathLike[str], what: str, *, under: Path | None = None) -> Path:

@@ -43,16 +43,16 @@ import duckdb
 
 from ghost_logs import storage
 from ghost_logs.catalog.rows import EpisodeRows, FileStat, invalid_rows, read_episode_rows
-from ghost_logs.catalog.runs_index import runs_fingerprint, stored_fingerprint
-from ghost_logs.catalog.sandbox import sandboxed_connect
+from ghost_logs.catalog.runs_index import FINGERPRINT_KEY, runs_fingerprint
+from ghost_logs.catalog.sandbox import attach_catalog
+from ghost_logs.catalog.scan import EpisodeScan, scan_episodes
 from ghost_logs.catalog.schema import SCHEMA_VERSION
-from ghost_logs.catalog.sidecars import orphaned_sidecars, sidecar_digest
+from ghost_logs.catalog.sidecars import sidecar_digest
 from ghost_logs.catalog.steps import generation_damage, generations
 from ghost_logs.catalog.store import collect_leftovers, write_catalog, writer_lock
 from ghost_logs.errors import CatalogError
 from ghost_logs.log.integrity import file_digest, tolerated
 from ghost_logs.workspace import (
-    EPISODE_SUFFIX,
     Workspace,
     annotations_path,
     find_episode_files,
@@ -112,6 +112,7 @@ class _Known:
     splits: dict[str, tuple[int, int]]       # split -> (size, mtime)
     generations: set[str]                    # step generation files the catalog lists
     damage: str = ""                         # why the catalog must be rebuilt ("" when sound)
+    runs_fingerprint: str = ""               # of the run files the catalog mirrors
 
 
 @dataclass(frozen=True)
@@ -128,29 +129,35 @@ _KNOWN_COLUMNS = ["path", "episode_id", "status", "record_status", "size_bytes",
 def _known_state(catalog: Path) -> _Known | None:
     """What the current catalog holds; None when a rebuild is needed (no catalog, another schema).
     A catalog that cannot be opened, or whose step table is damaged, comes back with ``damage``
-    saying why: the run rebuilds it (every file re-read), as ``--full`` would."""
+    saying why: the run rebuilds it (every file re-read), as ``--full`` would. One connection for
+    all of it (opening DuckDB is most of what an unchanged re-index costs)."""
     if not catalog.exists():
         return None
+    # Not duckdb.connect(path): the client caches instances per path, and a Catalog open in
+    # this process on the replaced file would hand back its stale instance. Our own queries on
+    # our own file: no sandbox needed, and the step generations attach on the same connection.
+    con = duckdb.connect(":memory:", config={"autoload_known_extensions": False,
+                                             "autoinstall_known_extensions": False})
     try:
-        # Not duckdb.connect(path): the client caches instances per path, and a Catalog open in
-        # this process on the replaced file would hand back its stale instance.
-        con = sandboxed_connect(catalog, steps=False)
-    except duckdb.Error as exc:
-        return _Known({}, {}, set(), damage=f"the catalog file could not be opened ({str(exc).splitlines()[0]})")
-    try:
-        ver = con.execute("SELECT value FROM catalog_meta WHERE key = 'schema_version'").fetchone()
-        if ver is None or int(ver[0]) != SCHEMA_VERSION:
-            return None
-        rows = con.execute(f"SELECT {', '.join(_KNOWN_COLUMNS)} FROM episodes").fetchall()
-        splits = con.execute("SELECT name, size_bytes, mtime_ns FROM splits").fetchall()
-        gens = {name for _, name in generations(con)}
-        listed = con.execute("SELECT file, num_rows FROM step_generations ORDER BY generation").fetchall()
-    except duckdb.Error:
-        return None  # a catalog from an older layout: rebuild, it is derived data
+        try:
+            attach_catalog(con, catalog, steps=False)
+        except duckdb.Error as exc:
+            return _Known({}, {}, set(), damage=f"the catalog file could not be opened ({str(exc).splitlines()[0]})")
+        try:
+            meta = dict(con.execute("SELECT key, value FROM catalog_meta").fetchall())
+            if int(meta.get("schema_version", -1)) != SCHEMA_VERSION:
+                return None
+            rows = con.execute(f"SELECT {', '.join(_KNOWN_COLUMNS)} FROM episodes").fetchall()
+            splits = con.execute("SELECT name, size_bytes, mtime_ns FROM splits").fetchall()
+            gens = {name for _, name in generations(con)}
+            listed = con.execute("SELECT file, num_rows FROM step_generations ORDER BY generation").fetchall()
+        except (duckdb.Error, ValueError):
+            return None  # a catalog from an older layout: rebuild, it is derived data
+        damage = generation_damage(catalog, listed, con)
     finally:
         con.close()
     return _Known({r[0]: dict(zip(_KNOWN_COLUMNS, r, strict=True)) for r in rows},
-                  {n: (s, m) for n, s, m in splits}, gens, generation_damage(catalog, listed))
+                  {n: (s, m) for n, s, m in splits}, gens, damage, meta.get(FINGERPRINT_KEY, ""))
 
 
 def _digest(path: Path | str) -> _Digest:
@@ -175,14 +182,6 @@ def _digest(path: Path | str) -> _Digest:
     return _Digest(sha, problem)
 
 
-def _dangling(ws: Workspace) -> list[tuple[str, str]]:
-    """``*.mcap`` symlinks under ``episodes/`` that point nowhere (the resolver skips them)."""
-    if ws.remote or not ws.episodes_dir.is_dir():
-        return []
-    return [(ws.key(p.parent) + "/" + p.name, f"dangling symlink to {os.readlink(p)}")
-            for p in sorted(ws.episodes_dir.rglob(f"*{EPISODE_SUFFIX}")) if p.is_symlink() and not p.exists()]
-
-
 def _sidecar(path: Path | str) -> tuple[Path | None, str | None]:
     """The annotation sidecar (if any) and one hash over all sidecars (annotations, metadata)."""
     if isinstance(path, str):
@@ -204,18 +203,22 @@ def _split_files(ws: Workspace) -> dict[str, tuple[Path, int, int]]:
     return out
 
 
-def _episode_files(ws: Workspace, paths: Iterable[str | os.PathLike[str]], before: dict[str, dict[str, Any]]
-                   ) -> tuple[dict[str, Path | str], dict[str, storage.Stat]]:
+def _episode_files(ws: Workspace, paths: Iterable[str | os.PathLike[str]], before: dict[str, dict[str, Any]],
+                   scan: EpisodeScan | None) -> tuple[dict[str, Path | str], dict[str, storage.Stat]]:
     """``{key: location}`` of every episode file to consider, and the stats a listing already gave
-    (a remote workspace: one listing, no request per object)."""
-    if ws.remote:
+    (a remote workspace: one listing, no request per object; a local one: the walk of ``episodes/``)."""
+    if ws.remote or scan is None:
         listed = find_remote_episodes(ws, paths)
         return {url: url for url in listed}, listed
-    files: dict[str, Path | str] = {ws.key(p): p for p in find_episode_files(ws, paths)}
+    files: dict[str, Path | str] = {key: p for key, (p, _) in scan.files.items()}
+    stats = {key: storage.Stat(st.st_size, st.st_mtime_ns) for key, (_, st) in scan.files.items()}
+    extra = list(paths)
+    if extra:  # files or folders given on the command line, besides episodes/
+        files.update((ws.key(p), p) for p in find_episode_files(ws, extra) if ws.key(p) not in files)
     for key in before:  # files indexed from extra paths stay while they exist, --full or not
         if key not in files and ws.resolve(key).is_file():
             files[key] = ws.resolve(key)
-    return files, {}
+    return files, stats
 
 
 def _stat(path: Path | str) -> storage.Stat:
@@ -256,7 +259,6 @@ def index_workspace(
     if not ws.root.is_dir():
         raise CatalogError(f"{ws.root}: workspace folder does not exist; create it with an episodes/ folder inside")
     report = IndexReport(ws.remote or ws.root)
-    report.orphaned = [ws.key(p) for p in orphaned_sidecars(ws)]
     try:
         with writer_lock(ws, wait_s):
             _index_locked(ws, paths, full, progress, jobs, report)
@@ -271,22 +273,27 @@ def index_workspace(
 
 def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: bool, progress: Progress | None,
                   jobs: int | None, report: IndexReport) -> None:
+    scan = None if ws.remote else scan_episodes(ws)
+    if scan is not None:
+        report.orphaned, report.skipped = [ws.key(p) for p in scan.orphaned], scan.dangling
+        report.vanished = list(scan.vanished)
     prior = _known_state(ws.catalog_path)
     state = None if full or (prior is not None and prior.damage) else prior
     report.repaired = prior.damage if prior is not None else ""
-    report.collected = collect_leftovers(ws, None if prior is None else prior.generations)
+    report.collected = collect_leftovers(ws, None if prior is None else prior.generations,
+                                         None if scan is None else scan.sidecar_temps)
     known = state.rows if state is not None else {}
     before = prior.rows if prior is not None else {}
     # Hashing reads whole files (images and all) and hashlib releases the GIL, so hashes run on
     # threads while this thread reads small topics.
     with ThreadPoolExecutor(max_workers=HASH_THREADS, thread_name_prefix="ghost-hash") as hasher:
-        plan = _plan(ws, paths, known, before, hasher, report)
+        plan = _plan(ws, paths, known, before, hasher, report, scan)
         rereads = {fs.key for fs in plan.to_read} | set(report.removed)
         report.invalid_total = sum(1 for k, r in known.items() if r["status"] == "invalid" and k not in rereads)
         splits_now = _split_files(ws)
         splits_changed = {n: (sz, mt) for n, (_, sz, mt) in splits_now.items()} != (state.splits if state else {})
         runs_fp = runs_fingerprint(ws)  # training runs under W/runs/: mirrored into the runs table
-        runs_changed = runs_fp != (stored_fingerprint(ws.catalog_path) or "")
+        runs_changed = runs_fp != (prior.runs_fingerprint if prior is not None else "")
         if not (state is None or plan.to_read or plan.touched or report.removed or splits_changed or runs_changed):
             return
         now = _dt.datetime.now(_dt.UTC)
@@ -304,19 +311,20 @@ def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: 
 
 
 def _plan(ws: Workspace, paths: Iterable[str | os.PathLike[str]], known: dict[str, dict[str, Any]],
-          before: dict[str, dict[str, Any]], hasher: ThreadPoolExecutor, report: IndexReport) -> _Plan:
+          before: dict[str, dict[str, Any]], hasher: ThreadPoolExecutor, report: IndexReport,
+          scan: EpisodeScan | None) -> _Plan:
     """Which files to read, touch or leave; starts the hashes of the files that changed.
 
     ``known``: rows to build on (empty for a rebuild); ``before``: rows of the catalog as it is."""
-    files, listed = _episode_files(ws, paths, before)
-    report.skipped = _dangling(ws)
+    files, listed = _episode_files(ws, paths, before, scan)
+    sidecars = scan.sidecars if scan is not None else {}
     plan = _Plan()
     undecided: list[FileStat] = []
     for key, path in sorted(files.items()):
         try:
             # taken before hash and read: a later edit shows up as a change next run
             st = listed[key] if key in listed else _stat(path)
-            side, side_hash = _sidecar(path)
+            side, side_hash = sidecars[key] if key in sidecars else _sidecar(path)
         except FileNotFoundError:
             report.vanished.append(key)
             files.pop(key)

@@ -3,7 +3,8 @@ evaluations (``W/runs/*/goal_eval/*.parquet``, written by ``ghost eval-goals``) 
 ``goal_predictions`` rows whose ``policy`` is ``offline:<run-id>@<step>``.
 
 The run folders are the truth, as the episode files are: the indexer mirrors them on every write
-and notices a change through :func:`runs_fingerprint` (stored in ``catalog_meta``). Reads JSON and
+and notices a change through :func:`runs_fingerprint` (stored in ``catalog_meta`` under
+:data:`FINGERPRINT_KEY`). Reads JSON and
 Parquet only; imports nothing of ``training``.
 """
 
@@ -47,23 +48,6 @@ def runs_fingerprint(ws: Workspace) -> str:
         st = p.stat()
         h.update(f"{p.relative_to(ws.root)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
     return h.hexdigest()
-
-
-def stored_fingerprint(catalog_path: Path) -> str | None:
-    """The fingerprint of the last index run (None: no catalog, or one from before runs were mirrored)."""
-    if not catalog_path.is_file():
-        return None
-    try:
-        con = duckdb.connect(str(catalog_path), read_only=True)
-    except duckdb.Error:
-        return None
-    try:
-        row = con.execute("SELECT value FROM catalog_meta WHERE key = ?", [FINGERPRINT_KEY]).fetchone()
-    except duckdb.Error:
-        return None
-    finally:
-        con.close()
-    return None if row is None else row[0]
 
 
 def _latest_checkpoint(ws: Workspace, run: RunLayout) -> str | None:

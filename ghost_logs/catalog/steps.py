@@ -66,12 +66,16 @@ def create_generation(con: duckdb.DuckDBPyConnection, path: Path, alias: str) ->
     con.execute(STEPS_DDL.replace("CREATE TABLE steps", f"CREATE TABLE {alias}.main.steps", 1))
 
 
-def generation_damage(catalog_path: Path, listed: list[tuple[str, int]]) -> str:
+def generation_damage(catalog_path: Path, listed: list[tuple[str, int]],
+                      con: duckdb.DuckDBPyConnection | None = None) -> str:
     """Why the step table is unusable ("" when every listed generation file is there, opens and
-    holds the rows the catalog recorded for it). ``listed``: ``(file, num_rows)`` per generation."""
+    holds the rows the catalog recorded for it). ``listed``: ``(file, num_rows)`` per generation;
+    ``con``: a connection to attach them on (else a fresh in-memory one)."""
     folder = steps_dir(catalog_path)
-    con = duckdb.connect(":memory:", config={"autoload_known_extensions": False,
-                                             "autoinstall_known_extensions": False})
+    own = con is None
+    if con is None:
+        con = duckdb.connect(":memory:", config={"autoload_known_extensions": False,
+                                                 "autoinstall_known_extensions": False})
     try:
         for i, (name, rows) in enumerate(listed):
             path = folder / name
@@ -86,5 +90,6 @@ def generation_damage(catalog_path: Path, listed: list[tuple[str, int]]) -> str:
             if have != rows:
                 return f"step generation {CATALOG_STEPS_DIR}/{name} holds {have} rows, the catalog recorded {rows}"
     finally:
-        con.close()
+        if own:
+            con.close()
     return ""

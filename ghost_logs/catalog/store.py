@@ -28,6 +28,7 @@ import polars as pl
 
 from ghost_logs.catalog.rows import EpisodeRows, FileStat, frame
 from ghost_logs.catalog.runs_index import FINGERPRINT_KEY, refresh_runs
+from ghost_logs.catalog.scan import SIDECAR_TMP_GLOB
 from ghost_logs.catalog.schema import DDL, EPISODE_TABLES, INDEXES, MAIN_EPISODE_TABLES, SCHEMA_VERSION
 from ghost_logs.catalog.split_manifest import read_manifest
 from ghost_logs.catalog.steps import (
@@ -47,11 +48,14 @@ TMP_PREFIX = ".catalog.duckdb.tmp-"
 STALE_SIDECAR_TMP_S = 60.0
 
 
-def collect_leftovers(ws: Workspace, live_generations: set[str] | None) -> list[str]:
+def collect_leftovers(ws: Workspace, live_generations: set[str] | None,
+                      sidecar_temps: list[Path] | None = None) -> list[str]:
     """Delete temp catalogs and unlisted step generations of killed runs; returns what went.
 
     ``live_generations``: generation files the current catalog lists (None: no usable catalog, so
-    every generation file is an orphan). Call only under the writer lock."""
+    every generation file is an orphan); ``sidecar_temps``: the annotation temp files under
+    ``episodes/`` when a walk already found them (:mod:`ghost_logs.catalog.scan`). Call only under
+    the writer lock."""
     gone: list[str] = []
     for p in ws.root.glob(f"{TMP_PREFIX}*"):
         p.unlink(missing_ok=True)
@@ -62,7 +66,9 @@ def collect_leftovers(ws: Workspace, live_generations: set[str] | None) -> list[
             f.unlink(missing_ok=True)
             gone.append(f"{folder.name}/{f.name}")
     now = time.time()
-    for p in ws.episodes_dir.rglob(".*.annotations.json.*.tmp") if ws.episodes_dir.is_dir() else []:
+    if sidecar_temps is None:
+        sidecar_temps = list(ws.episodes_dir.rglob(SIDECAR_TMP_GLOB)) if ws.episodes_dir.is_dir() else []
+    for p in sidecar_temps:
         with contextlib.suppress(OSError, CatalogError):  # one outside the workspace (a linked folder) stays
             contained(ws, p, "temp file")
             if now - p.stat().st_mtime > STALE_SIDECAR_TMP_S:

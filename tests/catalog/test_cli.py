@@ -9,6 +9,7 @@ import duckdb
 import pytest
 
 from ghost_logs.catalog.schema import QUERYABLE_TABLES
+from ghost_logs.catalog.splits import load_split
 from ghost_logs.cli.catalog import parse_params
 from ghost_logs.cli.main import build_parser, main
 from ghost_logs.workspace import Workspace
@@ -40,7 +41,7 @@ def test_index_episodes_split_annotate_from_the_command_line(ws, capsys):
     assert main(["split", "show", "t1", "-w", w]) == 0 and "mug-in-bin" in capsys.readouterr().out
     assert main(["split", "check", "t1", "-w", w]) == 0 and "unchanged" in capsys.readouterr().out
 
-    ep = json.loads((Workspace(ws).splits_dir / "t1.json").read_text())["episodes"][0]
+    ep = load_split(ws, "t1").episodes[0]
     assert main(["annotate", ep["episode_id"], "-w", w, "--step", "2", "--label", "reach"]) == 0
     assert "annotations.json" in capsys.readouterr().out
     assert main(["split", "check", "t1", "-w", w]) == 1 and "sidecars changed" in capsys.readouterr().out
@@ -239,8 +240,7 @@ def test_rm_and_mv_carry_sidecars_and_index_reports_orphans(indexed_ws, capsys):
 def test_outcome_correction_survives_a_full_reindex(indexed_ws, capsys):
     w, ep = str(indexed_ws), Workspace(indexed_ws).episodes_dir / "ep0004.mcap"
     before = ep.read_bytes()
-    eid = json.loads((Workspace(indexed_ws).splits_dir / "all.json").read_text())["episodes"]
-    eid = next(e["episode_id"] for e in eid if e["path"].endswith("ep0004.mcap"))
+    eid = next(e["episode_id"] for e in load_split(indexed_ws, "all").episodes if e["path"].endswith("ep0004.mcap"))
     assert main(["episodes", "-w", w, "set", eid, "--success", "--score", "0.75", "--task", "plate-in-bin",
                  "--editor", "qa"]) == 0
     assert ep.read_bytes() == before  # the recording is never rewritten

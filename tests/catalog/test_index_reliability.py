@@ -11,6 +11,7 @@ import pytest
 from mcap.reader import make_reader
 
 import ghost_logs.catalog.indexer as indexer
+import ghost_logs.catalog.scan as scan_mod
 from ghost_logs.catalog.catalog import Catalog
 from ghost_logs.catalog.indexer import index_workspace
 from ghost_logs.catalog.steps import steps_dir
@@ -83,12 +84,12 @@ def test_the_complete_copy_wins_over_an_incomplete_one_whichever_came_first(tmp_
 
 def test_a_file_vanishing_during_the_run_is_skipped_and_reported(tmp_path, monkeypatch):
     ws = _workspace(tmp_path / "ws")
-    listed = indexer.find_episode_files
+    listed = scan_mod._entries
 
-    def listing_then_delete(*a, **k):
-        files = listed(*a, **k)
-        (Workspace(ws).episodes_dir / "ep1.mcap").unlink()  # deleted between the listing and the stat
-        return files
+    def listing_then_delete(folder):
+        entries = listed(folder)
+        (Workspace(ws).episodes_dir / "ep1.mcap").unlink(missing_ok=True)  # deleted between the listing and the stat
+        return entries
 
     real_read = indexer.read_episode_rows
 
@@ -97,7 +98,7 @@ def test_a_file_vanishing_during_the_run_is_skipped_and_reported(tmp_path, monke
             fs.path.unlink()  # deleted between the hash and the read
         return real_read(fs, now)
 
-    monkeypatch.setattr(indexer, "find_episode_files", listing_then_delete)
+    monkeypatch.setattr(scan_mod, "_entries", listing_then_delete)
     monkeypatch.setattr(indexer, "read_episode_rows", read_after_delete)
     report = index_workspace(ws)
     assert sorted(report.vanished) == ["episodes/ep1.mcap", "episodes/ep3.mcap"]

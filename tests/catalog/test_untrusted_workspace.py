@@ -7,6 +7,7 @@ after), and every refusal is one line with no traceback.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from collections.abc import Callable
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import duckdb
 import numpy as np
+import polars as pl
 import pytest
 
 from ghost_logs.cli.main import main
@@ -224,7 +226,11 @@ def split_ws(ws, capsys) -> Path:
 
 
 def _manifest(ws: Path) -> dict:
-    return json.loads((ws / "splits" / "good.json").read_text())
+    """The good split as a ``ghost.split/1`` file would hold it (the episode list inline): the
+    layout whose every field a crafted file below attacks."""
+    d = json.loads((ws / "splits" / "good.json").read_text())
+    body = pl.read_parquet(ws / "splits" / d.pop("body")["file"])
+    return {**d, "format": "ghost.split/1", "episodes": body.to_dicts()}
 
 
 def _write(ws: Path, name: str, data: object) -> None:
@@ -307,6 +313,7 @@ MANIFESTS: dict[str, Callable[[dict], object]] = {
     "params a list": _set("params", [1]),
     "top level list": lambda d: [d],
     "format other": _set("format", "ghost.split/9"),
+    "size beyond 64 bits": _edit_entry("size_bytes", 2**70),
     "nested too deeply": lambda d: "[" * 100_000 + "]" * 100_000,
     "not UTF-8": lambda d: "\udcff",
     "catalog stamp text": _set("catalog", "x"),
@@ -380,8 +387,70 @@ def test_split_check_does_not_open_a_fifo(split_ws, capsys):
 
 
 def test_split_names_are_matched_whole(split_ws, capsys):
+    before = sorted(p.name for p in (split_ws / "splits").iterdir())
     refused(capsys, "split", "create", "abc\n", "-w", str(split_ws), "--where", "true")
-    assert sorted(p.name for p in (split_ws / "splits").iterdir()) == ["good.json"]
+    assert sorted(p.name for p in (split_ws / "splits").iterdir()) == before and "good.json" in before
+
+
+def _body_edit(fn: Callable[[pl.DataFrame], pl.DataFrame]) -> Callable[[dict, pl.DataFrame], tuple[dict, object]]:
+    def edit(header: dict, body: pl.DataFrame) -> tuple[dict, object]:
+        bad = fn(body)
+        return {**header, "body": {**header["body"], "rows": bad.height}}, bad
+    return edit
+
+
+def _null(col: str) -> Callable[[pl.DataFrame], pl.DataFrame]:
+    return lambda b: b.with_columns(pl.when(pl.int_range(pl.len()) == 0).then(None).otherwise(pl.col(col)).alias(col))
+
+
+def _first(col: str, value: object) -> Callable[[pl.DataFrame], pl.DataFrame]:
+    return lambda b: b.with_columns(pl.when(pl.int_range(pl.len()) == 0).then(pl.lit(value)).otherwise(pl.col(col))
+                                    .alias(col))
+
+
+# A forger who rewrites the body and keeps its header's hash (and counts) consistent: the rows
+# are checked as strictly as a ghost.split/1 file's entries.
+BODIES: dict[str, tuple[Callable[[dict, pl.DataFrame], tuple[dict, object]], str]] = {
+    "sha256 not hex": (_body_edit(_first("sha256", "z" * 64)), "episodes.0.sha256: not 64 lowercase hex"),
+    "NUL in path": (_body_edit(_first("path", "episodes/a\0b.mcap")), "episodes.0.path: empty or holds a NUL"),
+    "null episode id": (_body_edit(_null("episode_id")), "episodes.0.episode_id: required"),
+    "part unknown": (_body_edit(_first("split", "test")), "episodes.0.split: not 'train' or 'val'"),
+    "negative steps": (_body_edit(_first("num_steps", -1)), "episodes.0.num_steps: negative"),
+    "size as text": (_body_edit(lambda b: b.with_columns(pl.col("size_bytes").cast(pl.Utf8))),
+                     "episodes.size_bytes: column is String, expected Int64"),
+    "no sha256 column": (_body_edit(lambda b: b.drop("sha256")), "episodes.sha256: required column missing"),
+    "same episode twice": (_body_edit(lambda b: pl.concat([b, b.head(1)])), "is listed in"),
+    "rows disagree": (lambda h, b: ({**h, "body": {**h["body"], "rows": b.height + 1}}, b), "its header says"),
+    "not Parquet": (lambda h, b: (h, b"PAR1 not really"), "not readable Parquet"),
+    "body a path": (lambda h, b: ({**h, "body": {**h["body"], "file": "../good.0123456789abcdef.parquet"}}, b),
+                    "body.file: String should match pattern"),
+}
+
+
+def test_crafted_split_bodies_are_refused_in_one_line(split_ws, capsys):
+    w, splits = str(split_ws), split_ws / "splits"
+    good = json.loads((splits / "good.json").read_text())
+    body = pl.read_parquet(splits / good["body"]["file"])
+    for case, (craft, message) in BODIES.items():
+        header, bad = craft({**good, "name": "bad"}, body)
+        if isinstance(bad, pl.DataFrame):  # written by DuckDB, not by the code under test
+            out = splits / "bad.tmp.parquet"
+            con = duckdb.connect()
+            con.register("bad_rows", bad)
+            con.execute(f"COPY (SELECT * FROM bad_rows) TO '{out}' (FORMAT parquet)")
+            con.close()
+            bad = out.read_bytes()
+            out.unlink()
+        sha = hashlib.sha256(bad).hexdigest()
+        header = {**header, "body": {**header["body"], "sha256": sha}}
+        if not header["body"]["file"].startswith(".."):
+            header["body"]["file"] = f"bad.{sha[:16]}.parquet"
+            (splits / header["body"]["file"]).write_bytes(bad)
+        (splits / "bad.json").write_text(json.dumps(header))
+        err = refused(capsys, "split", "check", "bad", "-w", w)
+        assert "bad" in err and message in err, (case, err)
+    code, out, err = ghost(capsys, "split", "list", "-w", w)
+    assert code == 1 and out.startswith("good\t") and err.count("\n") == 1, (out, err)
 
 
 # --------------------------------------------------------------------------- sidecars

@@ -1,0 +1,103 @@
+"""One walk of a local workspace's ``episodes/``: what ``ghost index`` needs to know without opening a file.
+
+Every ``.mcap`` with its stat (links followed), which of its sidecars are there, dangling links,
+sidecars whose episode is gone, and sidecar temp files; one ``os.scandir`` per folder and one
+``stat`` per episode, so that a re-index of an unchanged workspace costs about one directory walk.
+Folders are walked as ``Path.rglob`` does: symlinked folders are not entered, unreadable ones skipped.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import os
+import stat
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ghost_logs.catalog.sidecars import SIDECAR_SUFFIXES, sidecar_digest
+from ghost_logs.workspace import ANNOTATIONS_SUFFIX, EPISODE_SUFFIX, META_SUFFIX, Workspace
+
+SIDECAR_TMP_GLOB = f".*{ANNOTATIONS_SUFFIX}.*.tmp"  # what a killed annotation write leaves
+
+
+@dataclass
+class EpisodeScan:
+    files: dict[str, tuple[Path, os.stat_result]] = field(default_factory=dict)  # key -> (path, stat)
+    sidecars: dict[str, tuple[Path | None, str | None]] = field(default_factory=dict)  # key -> (annotations, digest)
+    dangling: list[tuple[str, str]] = field(default_factory=list)  # (key, "dangling symlink to TARGET")
+    vanished: list[str] = field(default_factory=list)  # listed, gone before its stat
+    orphaned: list[Path] = field(default_factory=list)  # sidecars whose episode file is gone
+    sidecar_temps: list[Path] = field(default_factory=list)
+
+
+def _entries(folder: Path) -> list[os.DirEntry[str]]:
+    with os.scandir(folder) as it:
+        return list(it)
+
+
+def _walk(top: Path) -> Iterator[tuple[Path, str, list[os.DirEntry[str]]]]:
+    """``(folder, its path relative to top with a trailing '/', its entries)``, top first."""
+    stack = [(top, "")]
+    while stack:
+        folder, rel = stack.pop()
+        try:
+            entries = _entries(folder)
+        except (PermissionError, FileNotFoundError, NotADirectoryError):
+            continue
+        yield folder, rel, entries
+        for e in entries:
+            try:
+                if e.is_dir(follow_symlinks=False):
+                    stack.append((folder / e.name, f"{rel}{e.name}/"))
+            except OSError:
+                continue
+
+
+def scan_episodes(ws: Workspace) -> EpisodeScan:
+    """The walk of ``ws.episodes_dir`` (empty when there is none); lists sorted as paths sort."""
+    out = EpisodeScan()
+    if not ws.episodes_dir.is_dir():
+        return out
+    base = ws.key(ws.episodes_dir) + "/"  # keys are lexical under the workspace: no realpath per file
+    for folder, rel, entries in _walk(ws.episodes_dir):
+        names = {e.name for e in entries}
+        present: set[str] = set()
+        for e in entries:
+            if e.name.endswith(EPISODE_SUFFIX):
+                _episode(out, folder, base + rel, e, names, present)
+            elif fnmatch.fnmatchcase(e.name, SIDECAR_TMP_GLOB):
+                out.sidecar_temps.append(folder / e.name)
+        for name in names:
+            if not name.endswith(SIDECAR_SUFFIXES):
+                continue
+            suffix = next(s for s in SIDECAR_SUFFIXES if name.endswith(s))
+            if name[: -len(suffix)] + EPISODE_SUFFIX not in present:
+                out.orphaned.append(folder / name)
+    out.files = dict(sorted(out.files.items()))
+    out.dangling.sort(key=lambda d: Path(d[0]))
+    out.orphaned.sort()
+    return out
+
+
+def _episode(out: EpisodeScan, folder: Path, prefix: str, e: os.DirEntry[str], names: set[str],
+             present: set[str]) -> None:
+    path, key = folder / e.name, prefix + e.name
+    try:
+        st = e.stat()  # follows a link, as the indexer reads through it
+    except OSError:
+        if e.is_symlink():
+            out.dangling.append((key, f"dangling symlink to {os.readlink(path)}"))
+        elif not os.path.lexists(path):
+            out.vanished.append(key)
+        return
+    present.add(e.name)
+    if not stat.S_ISREG(st.st_mode):
+        return
+    out.files[key] = (path, st)
+    stem = e.name[: -len(EPISODE_SUFFIX)]
+    ann, meta = stem + ANNOTATIONS_SUFFIX, stem + META_SUFFIX
+    if ann in names or meta in names:  # hashed only when there is one (a few hundred bytes)
+        out.sidecars[key] = (path.with_name(ann) if ann in names else None, sidecar_digest(path))
+    else:
+        out.sidecars[key] = (None, None)
