@@ -107,7 +107,9 @@ def stage_index(z: Sizes, tmp: Path) -> list[Row]:
             "-", "info", "ms per episode", "os.stat of the same files"),
         Row(f"ghost index, nothing changed ({n} episodes)", r["again_ms"], r["stat_ms"] * n,
             r["again_ms"] / (r["stat_ms"] * n), "<= 2x os.stat", _status(r["again_ms"] <= 2 * r["stat_ms"] * n),
-            "ms in all", "os.stat of the same files"),
+            "ms in all", "os.stat of the same files",
+            f"one scandir walk, one stat per file; {r['duckdb_ms']:.0f} ms of it is DuckDB (open the catalog, "
+            "read its state, check the step files), the rest the walk and the comparison"),
     ]
 
 
@@ -117,7 +119,9 @@ def stage_split(z: Sizes, tmp: Path) -> list[Row]:
     r = split_vs_predicate(tmp / "split", z.split_rows, z.split_repeats)
     return [Row(f"split create of {z.split_rows} synthetic episodes, end to end", r["create_ms"], r["predicate_ms"],
                 r["create_ms"] / r["predicate_ms"], "<= 500 ms in all", _status(r["create_ms"] <= 500), "ms",
-                "the predicate alone in DuckDB", f"manifest {r['manifest_mb']:.1f} MB, {int(r['selected'])} episodes")]
+                "the predicate alone in DuckDB",
+                f"{int(r['selected'])} episodes; header + Parquet body {r['manifest_mb']:.1f} MB; beyond the predicate: "
+                "assignment, counts, Parquet (zstd) write, hash, two fsyncs")]
 
 
 def stage_training(z: Sizes, tmp: Path) -> list[Row]:

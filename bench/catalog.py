@@ -135,8 +135,9 @@ def bench_index(num_episodes: int, steps: int, add: int, image_size: tuple[int, 
 def index_vs_stat(root: Path, num_episodes: int, repeats: int, steps: int = 45) -> dict[str, float]:
     """``ghost index`` of ``num_episodes`` synthetic episodes (64x48 images): fresh (ms per
     episode), and a no-change re-index (ms in all) interleaved with ``os.stat`` of the same files
-    (ms per file); medians over ``repeats``."""
-    from ghost_logs.catalog.indexer import index_workspace
+    (ms per file) and with the catalog read it makes (DuckDB open, state, step check; ms in all);
+    medians over ``repeats``."""
+    from ghost_logs.catalog.indexer import _known_state, index_workspace
     from ghost_logs.testing.episodes import default_cameras, write_synthetic_episode
 
     eps = Workspace(root).episodes_dir
@@ -150,17 +151,20 @@ def index_vs_stat(root: Path, num_episodes: int, repeats: int, steps: int = 45) 
     rep = index_workspace(root, jobs=1)
     fresh = time.perf_counter() - t
     assert len(rep.added) == num_episodes and not rep.invalid, rep
-    again, stat = [], []
+    again, stat, known = [], [], []
     for _ in range(repeats):
         t = time.perf_counter()
-        index_workspace(root)
+        assert not index_workspace(root).wrote
         again.append(time.perf_counter() - t)
         t = time.perf_counter()
         for f in files:
             os.stat(f)
         stat.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        _known_state(Workspace(root).catalog_path)  # the DuckDB part of it: open, read the state, check steps
+        known.append(time.perf_counter() - t)
     return {"fresh_ms": 1e3 * fresh / num_episodes, "again_ms": 1e3 * statistics.median(again),
-            "stat_ms": 1e3 * statistics.median(stat) / num_episodes}
+            "stat_ms": 1e3 * statistics.median(stat) / num_episodes, "duckdb_ms": 1e3 * statistics.median(known)}
 
 
 SPLIT_WHERE = "kind <> 'human' AND task IN ($a, $b) AND success AND num_steps BETWEEN $lo AND $hi"
