@@ -175,20 +175,21 @@ def split_vs_predicate(root: Path, rows: int, repeats: int) -> dict[str, float]:
     """``create_split`` end to end (query, assignment, manifest on disk) on a synthetic catalog of
     ``rows`` episodes, interleaved with the predicate alone (DuckDB -> frame); medians, ms."""
     from ghost_logs.catalog.catalog import Catalog
-    from ghost_logs.catalog.splits import _SPLIT_COLUMNS, create_split
+    from ghost_logs.catalog.splits import _split_columns, create_split
     from ghost_logs.testing.catalog import synthetic_catalog
 
     synthetic_catalog(root, rows, seed=0)
     pred = f"status = 'ok' AND ({SPLIT_WHERE})"
     create, query, made = [], [], []
+    cols = _split_columns("task")  # what create_split fetches (the default stratify column)
     with Catalog(root) as cat:
-        cat.episodes(pred, SPLIT_PARAMS, columns=_SPLIT_COLUMNS)  # warm-up: opening, first plan
+        cat.episodes(pred, SPLIT_PARAMS, columns=cols)  # warm-up: opening, first plan
         for i in range(repeats):
             t = time.perf_counter()
             made.append(create_split(root, f"bench{i}", SPLIT_WHERE, SPLIT_PARAMS, catalog=cat, check_files=False))
             create.append(time.perf_counter() - t)
             t = time.perf_counter()
-            df = cat.episodes(pred, SPLIT_PARAMS, columns=_SPLIT_COLUMNS)
+            df = cat.episodes(pred, SPLIT_PARAMS, columns=cols)
             query.append(time.perf_counter() - t)
     return {"create_ms": 1e3 * statistics.median(create), "predicate_ms": 1e3 * statistics.median(query),
             "manifest_mb": manifest_bytes(made[-1]) / 1e6, "selected": float(df.height)}
@@ -201,7 +202,7 @@ def manifest_bytes(split: Any) -> int:
 
 def bench_split_query(rows: int, repeats: int) -> None:
     from ghost_logs.catalog.catalog import Catalog
-    from ghost_logs.catalog.splits import _SPLIT_COLUMNS, create_split
+    from ghost_logs.catalog.splits import _split_columns, create_split
     from ghost_logs.testing.catalog import synthetic_catalog
 
     root = Path(tempfile.mkdtemp(prefix="ghost-bench-split-"))
@@ -213,14 +214,15 @@ def bench_split_query(rows: int, repeats: int) -> None:
         print(f"== split query: synthetic catalog of {rows} episodes ({size:.1f} MB, built in {t_make:.1f} s)")
         pred = "status = 'ok' AND (kind <> 'human' AND task IN ($a, $b) AND success AND num_steps BETWEEN $lo AND $hi)"
         params = {"a": "mug-in-bin", "b": "plate-in-bin", "lo": 100, "hi": 300}
+        cols = _split_columns("task")
         with Catalog(root) as cat:
             t = time.perf_counter()
-            df = cat.episodes(pred, params, columns=_SPLIT_COLUMNS)
+            df = cat.episodes(pred, params, columns=cols)
             t_first = time.perf_counter() - t
             times = []
             for _ in range(repeats):
                 t = time.perf_counter()
-                cat.episodes(pred, params, columns=_SPLIT_COLUMNS)
+                cat.episodes(pred, params, columns=cols)
                 times.append(time.perf_counter() - t)
             t = time.perf_counter()
             s = create_split(root, "bench", "kind <> 'human' AND task IN ($a, $b) AND success AND num_steps BETWEEN $lo AND $hi",

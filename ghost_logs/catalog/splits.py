@@ -26,15 +26,13 @@ from ghost_logs.catalog.catalog import Catalog
 from ghost_logs.catalog.query import check_predicate
 from ghost_logs.catalog.schema import SCHEMA_VERSION
 from ghost_logs.catalog.sidecars import sidecar_digest
-from ghost_logs.catalog.split_manifest import FORMAT, frame_counts, read_manifest, write_manifest
+from ghost_logs.catalog.split_manifest import BODY_SCHEMA, FORMAT, frame_counts, read_manifest, write_manifest
 from ghost_logs.errors import CatalogError
 from ghost_logs.text import printable
 from ghost_logs.workspace import Workspace, contained, find_remote_episodes
 
 NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")  # checked with fullmatch: `$` allows a trailing "\n"
 STRATIFY_COLUMNS = ("task", "embodiment", "kind", "source", "variant", "policy")
-_SPLIT_COLUMNS = ["episode_id", "path", "sha256", "size_bytes", "mtime_ns", "annotations_sha256", "task",
-                  "embodiment", "kind", "source", "variant", "policy", "num_steps"]
 
 
 def validate_name(name: str) -> str:
@@ -200,7 +198,8 @@ def create_split(
     if where and where.strip():
         check_predicate(where, "episodes")
     pred = f"status = 'ok' AND ({where})" if where and where.strip() else "status = 'ok'"
-    df, meta = _matching(ws, catalog, pred, params)
+    columns = _split_columns(stratify)
+    df, meta = _matching(ws, catalog, pred, params, columns)
     stale = _stale(ws, df) if check_files else []
     if stale and not reindex:
         raise CatalogError(
@@ -212,7 +211,7 @@ def create_split(
         if notify:
             notify(f"catalog was stale for {len(stale)} file(s) ({stale[0]}); re-indexing {ws.root} first")
         index_workspace(ws)
-        df, meta = _matching(ws, catalog, pred, params)
+        df, meta = _matching(ws, catalog, pred, params, columns)
     if df.height == 0:
         raise CatalogError(f"split {name!r}: no ok episode matches {where!r} with {dict(params or {})}; check the predicate with `ghost episodes --where`")
     return _freeze(ws, path, df, meta, {"name": name, "predicate": where, "params": dict(params or {}),
@@ -239,10 +238,17 @@ def _freeze(ws: Workspace, path: Path, df: pl.DataFrame, meta: dict[str, str], s
     return Split(spec["name"], m.header, m.episodes, path, m.sha256)
 
 
-def _matching(ws: Workspace, catalog: Catalog | None, pred: str, params: Mapping[str, Any] | None) -> tuple[Any, dict[str, str]]:
+def _split_columns(stratify: str | None) -> list[str]:
+    """What a split stores of each episode, and its stratify column: no more (strings cost at 10^6 rows)."""
+    body = [c for c in BODY_SCHEMA if c != "split"]
+    return body + ([stratify] if stratify and stratify not in body else [])
+
+
+def _matching(ws: Workspace, catalog: Catalog | None, pred: str, params: Mapping[str, Any] | None,
+              columns: list[str]) -> tuple[Any, dict[str, str]]:
     cat = catalog or Catalog(ws)
     try:
-        return cat.episodes(pred, params, columns=_SPLIT_COLUMNS, order_by="episode_id"), cat.meta()
+        return cat.episodes(pred, params, columns=columns, order_by="episode_id"), cat.meta()
     finally:
         if catalog is None:
             cat.close()

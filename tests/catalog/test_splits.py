@@ -160,6 +160,8 @@ def test_same_query_and_seed_give_the_same_split(indexed):
     a = create_split(indexed, "a", "task = 'mug-in-bin'", seed=5)
     b = create_split(indexed, "b", "task = 'mug-in-bin'", seed=5)
     assert a.data["episodes"] == b.data["episodes"]
+    c = create_split(indexed, "c", "task = 'mug-in-bin'", seed=5, stratify="source")  # a column the body lacks
+    assert c.ids() == a.ids() and set(c.frame.columns) == set(a.frame.columns)
 
 
 def test_split_names_are_validated(indexed):
