@@ -120,8 +120,9 @@ def stage_split(z: Sizes, tmp: Path) -> list[Row]:
     return [Row(f"split create of {z.split_rows} synthetic episodes, end to end", r["create_ms"], r["predicate_ms"],
                 r["create_ms"] / r["predicate_ms"], "<= 500 ms in all", _status(r["create_ms"] <= 500), "ms",
                 "the predicate alone in DuckDB",
-                f"{int(r['selected'])} episodes; header + Parquet body {r['manifest_mb']:.1f} MB; beyond the predicate: "
-                "assignment, counts, Parquet (zstd) write, hash, two fsyncs")]
+                f"{int(r['selected'])} episodes; header + Parquet body {r['manifest_mb']:.1f} MB; of the "
+                f"{r['create_ms'] - r['predicate_ms']:.0f} ms beyond the predicate, {r['write_ms']:.0f} ms is the "
+                "write (Parquet zstd encode, sha256, two fsynced atomic writes), the rest assignment and counts")]
 
 
 def stage_training(z: Sizes, tmp: Path) -> list[Row]:

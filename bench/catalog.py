@@ -173,14 +173,16 @@ SPLIT_PARAMS = {"a": "mug-in-bin", "b": "plate-in-bin", "lo": 100, "hi": 300}
 
 def split_vs_predicate(root: Path, rows: int, repeats: int) -> dict[str, float]:
     """``create_split`` end to end (query, assignment, manifest on disk) on a synthetic catalog of
-    ``rows`` episodes, interleaved with the predicate alone (DuckDB -> frame); medians, ms."""
+    ``rows`` episodes, interleaved with the predicate alone (DuckDB -> frame) and with the manifest
+    write alone; medians, ms."""
     from ghost_logs.catalog.catalog import Catalog
+    from ghost_logs.catalog.split_manifest import write_manifest
     from ghost_logs.catalog.splits import _split_columns, create_split
     from ghost_logs.testing.catalog import synthetic_catalog
 
     synthetic_catalog(root, rows, seed=0)
     pred = f"status = 'ok' AND ({SPLIT_WHERE})"
-    create, query, made = [], [], []
+    create, query, write, made = [], [], [], []
     cols = _split_columns("task")  # what create_split fetches (the default stratify column)
     with Catalog(root) as cat:
         cat.episodes(pred, SPLIT_PARAMS, columns=cols)  # warm-up: opening, first plan
@@ -191,8 +193,12 @@ def split_vs_predicate(root: Path, rows: int, repeats: int) -> dict[str, float]:
             t = time.perf_counter()
             df = cat.episodes(pred, SPLIT_PARAMS, columns=cols)
             query.append(time.perf_counter() - t)
+            t = time.perf_counter()  # the write alone: Parquet encode, hashes, two atomic writes
+            write_manifest(made[-1].path.with_name(f"w{i}.json"), made[-1].header, made[-1].frame)
+            write.append(time.perf_counter() - t)
     return {"create_ms": 1e3 * statistics.median(create), "predicate_ms": 1e3 * statistics.median(query),
-            "manifest_mb": manifest_bytes(made[-1]) / 1e6, "selected": float(df.height)}
+            "write_ms": 1e3 * statistics.median(write), "manifest_mb": manifest_bytes(made[-1]) / 1e6,
+            "selected": float(df.height)}
 
 
 def manifest_bytes(split: Any) -> int:
