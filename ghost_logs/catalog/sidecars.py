@@ -2,8 +2,8 @@
 and ``<ep>.meta.json`` (outcome and metadata corrections), and the ``.rrd`` Rerun export.
 
 One list of what belongs to an episode, used by ``ghost episodes rm|mv`` (which carry them along),
-by the indexer (which hashes the sidecars and reports those whose episode is gone) and by
-``split check``.
+by the indexer (which hashes the sidecars and, through :mod:`ghost_logs.catalog.scan`, reports
+those whose episode is gone) and by ``split check``.
 """
 
 from __future__ import annotations
@@ -15,9 +15,7 @@ from pathlib import Path
 from ghost_logs.catalog.rows import sha256_file
 from ghost_logs.workspace import (
     ANNOTATIONS_SUFFIX,
-    EPISODE_SUFFIX,
     META_SUFFIX,
-    Workspace,
     annotations_path,
     episode_stem,
     meta_path,
@@ -60,15 +58,3 @@ def sidecar_digest(episode: Path | str) -> str | None:
     for p in have:
         h.update(f"{p.name[len(episode_stem(episode)):]}:{_hash(p)}\n".encode())
     return h.hexdigest()
-
-
-def orphaned_sidecars(ws: Workspace) -> list[Path]:
-    """Sidecars under ``ws/episodes`` whose episode file is gone (renamed or deleted by hand)."""
-    if not ws.episodes_dir.is_dir():
-        return []
-    out = []
-    for suffix in SIDECAR_SUFFIXES:
-        for side in ws.episodes_dir.rglob(f"*{suffix}"):
-            if not side.with_name(side.name[: -len(suffix)] + EPISODE_SUFFIX).exists():
-                out.append(side)
-    return sorted(out)
