@@ -6,7 +6,7 @@ Prints timings and ratios (never asserts on them):
    its summary and small topics with ``mcap`` directly (raw, and CDR-decoded), the re-index of an
    unchanged workspace, an incremental run that adds files, and the cost of the catalog swap copy;
 2. split queries over a synthetic catalog of ``--catalog-rows`` episodes: the predicate a split
-   runs, and ``create_split`` end to end (query, assignment, JSON write).
+   runs, and ``create_split`` end to end (query, assignment, header and Parquet body on disk).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from mcap.reader import make_reader
 
@@ -134,8 +135,9 @@ def bench_index(num_episodes: int, steps: int, add: int, image_size: tuple[int, 
 def index_vs_stat(root: Path, num_episodes: int, repeats: int, steps: int = 45) -> dict[str, float]:
     """``ghost index`` of ``num_episodes`` synthetic episodes (64x48 images): fresh (ms per
     episode), and a no-change re-index (ms in all) interleaved with ``os.stat`` of the same files
-    (ms per file); medians over ``repeats``."""
-    from ghost_logs.catalog.indexer import index_workspace
+    (ms per file) and with the catalog read it makes (DuckDB open, state, step check; ms in all);
+    medians over ``repeats``."""
+    from ghost_logs.catalog.indexer import _known_state, index_workspace
     from ghost_logs.testing.episodes import default_cameras, write_synthetic_episode
 
     eps = Workspace(root).episodes_dir
@@ -149,17 +151,20 @@ def index_vs_stat(root: Path, num_episodes: int, repeats: int, steps: int = 45) 
     rep = index_workspace(root, jobs=1)
     fresh = time.perf_counter() - t
     assert len(rep.added) == num_episodes and not rep.invalid, rep
-    again, stat = [], []
+    again, stat, known = [], [], []
     for _ in range(repeats):
         t = time.perf_counter()
-        index_workspace(root)
+        assert not index_workspace(root).wrote
         again.append(time.perf_counter() - t)
         t = time.perf_counter()
         for f in files:
             os.stat(f)
         stat.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        _known_state(Workspace(root).catalog_path)  # the DuckDB part of it: open, read the state, check steps
+        known.append(time.perf_counter() - t)
     return {"fresh_ms": 1e3 * fresh / num_episodes, "again_ms": 1e3 * statistics.median(again),
-            "stat_ms": 1e3 * statistics.median(stat) / num_episodes}
+            "stat_ms": 1e3 * statistics.median(stat) / num_episodes, "duckdb_ms": 1e3 * statistics.median(known)}
 
 
 SPLIT_WHERE = "kind <> 'human' AND task IN ($a, $b) AND success AND num_steps BETWEEN $lo AND $hi"
@@ -168,30 +173,42 @@ SPLIT_PARAMS = {"a": "mug-in-bin", "b": "plate-in-bin", "lo": 100, "hi": 300}
 
 def split_vs_predicate(root: Path, rows: int, repeats: int) -> dict[str, float]:
     """``create_split`` end to end (query, assignment, manifest on disk) on a synthetic catalog of
-    ``rows`` episodes, interleaved with the predicate alone (DuckDB -> frame); medians, ms."""
+    ``rows`` episodes, interleaved with the predicate alone (DuckDB -> frame) and with the manifest
+    write alone; medians, ms."""
     from ghost_logs.catalog.catalog import Catalog
-    from ghost_logs.catalog.splits import _SPLIT_COLUMNS, create_split
+    from ghost_logs.catalog.split_manifest import write_manifest
+    from ghost_logs.catalog.splits import _split_columns, create_split
     from ghost_logs.testing.catalog import synthetic_catalog
 
     synthetic_catalog(root, rows, seed=0)
     pred = f"status = 'ok' AND ({SPLIT_WHERE})"
-    create, query, made = [], [], []
+    create, query, write, made = [], [], [], []
+    cols = _split_columns("task")  # what create_split fetches (the default stratify column)
     with Catalog(root) as cat:
-        cat.episodes(pred, SPLIT_PARAMS, columns=_SPLIT_COLUMNS)  # warm-up: opening, first plan
+        cat.episodes(pred, SPLIT_PARAMS, columns=cols)  # warm-up: opening, first plan
         for i in range(repeats):
             t = time.perf_counter()
             made.append(create_split(root, f"bench{i}", SPLIT_WHERE, SPLIT_PARAMS, catalog=cat, check_files=False))
             create.append(time.perf_counter() - t)
             t = time.perf_counter()
-            df = cat.episodes(pred, SPLIT_PARAMS, columns=_SPLIT_COLUMNS)
+            df = cat.episodes(pred, SPLIT_PARAMS, columns=cols)
             query.append(time.perf_counter() - t)
+            t = time.perf_counter()  # the write alone: Parquet encode, hashes, two atomic writes
+            write_manifest(made[-1].path.with_name(f"w{i}.json"), made[-1].header, made[-1].frame)
+            write.append(time.perf_counter() - t)
     return {"create_ms": 1e3 * statistics.median(create), "predicate_ms": 1e3 * statistics.median(query),
-            "manifest_mb": made[-1].path.stat().st_size / 1e6, "selected": float(df.height)}
+            "write_ms": 1e3 * statistics.median(write), "manifest_mb": manifest_bytes(made[-1]) / 1e6,
+            "selected": float(df.height)}
+
+
+def manifest_bytes(split: Any) -> int:
+    """Bytes on disk of a split: its header and its body."""
+    return split.path.stat().st_size + split.path.with_name(split.header["body"]["file"]).stat().st_size
 
 
 def bench_split_query(rows: int, repeats: int) -> None:
     from ghost_logs.catalog.catalog import Catalog
-    from ghost_logs.catalog.splits import _SPLIT_COLUMNS, create_split
+    from ghost_logs.catalog.splits import _split_columns, create_split
     from ghost_logs.testing.catalog import synthetic_catalog
 
     root = Path(tempfile.mkdtemp(prefix="ghost-bench-split-"))
@@ -203,14 +220,15 @@ def bench_split_query(rows: int, repeats: int) -> None:
         print(f"== split query: synthetic catalog of {rows} episodes ({size:.1f} MB, built in {t_make:.1f} s)")
         pred = "status = 'ok' AND (kind <> 'human' AND task IN ($a, $b) AND success AND num_steps BETWEEN $lo AND $hi)"
         params = {"a": "mug-in-bin", "b": "plate-in-bin", "lo": 100, "hi": 300}
+        cols = _split_columns("task")
         with Catalog(root) as cat:
             t = time.perf_counter()
-            df = cat.episodes(pred, params, columns=_SPLIT_COLUMNS)
+            df = cat.episodes(pred, params, columns=cols)
             t_first = time.perf_counter() - t
             times = []
             for _ in range(repeats):
                 t = time.perf_counter()
-                cat.episodes(pred, params, columns=_SPLIT_COLUMNS)
+                cat.episodes(pred, params, columns=cols)
                 times.append(time.perf_counter() - t)
             t = time.perf_counter()
             s = create_split(root, "bench", "kind <> 'human' AND task IN ($a, $b) AND success AND num_steps BETWEEN $lo AND $hi",
@@ -219,8 +237,8 @@ def bench_split_query(rows: int, repeats: int) -> None:
         print(f"  predicate -> Polars frame: {df.height} rows; first {1e3 * t_first:.1f} ms (includes opening), "
               f"median {1e3 * statistics.median(times):.1f} ms, min {1e3 * min(times):.1f} ms over {repeats}")
         print(f"    ratio median / 200 ms budget         {statistics.median(times) / 0.2:8.2f}")
-        print(f"  create_split end to end ({s.data['counts']['total']} episodes, JSON "
-              f"{s.path.stat().st_size / 1e6:.1f} MB): {1e3 * t_create:.0f} ms")
+        print(f"  create_split end to end ({s.header['counts']['total']} episodes, header + body "
+              f"{manifest_bytes(s) / 1e6:.1f} MB): {1e3 * t_create:.0f} ms")
         print(f"    ratio / 200 ms budget                {t_create / 0.2:8.2f}")
     finally:
         shutil.rmtree(root, ignore_errors=True)
