@@ -71,9 +71,12 @@ BENCH_FLAGS ?=
 bench: venv
 	nice -n 10 $(BIN)/python -m bench $(BENCH_FLAGS)
 
+# Test files run in TEST_WORKERS processes (pytest-xdist; a file's tests stay together, so its
+# fixtures are built once); TEST_WORKERS=0 runs them in this process.
+TEST_WORKERS ?= 2
 test: venv
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 lint: venv
 	$(BIN)/ruff check .
