@@ -226,6 +226,21 @@ class LoadedPolicy:
     stats: dict[str, Any]
 
 
+def apply_ema(model: torch.nn.Module, ema_state: dict[str, Any] | None, where: Path) -> None:
+    """Copy the EMA weights (diffusers ``EMAModel.state_dict()``: ``shadow_params`` in the order of
+    ``model.parameters()``) into ``model``; nothing when the run kept none."""
+    shadow = (ema_state or {}).get("shadow_params")
+    if not shadow:
+        return
+    params = list(model.parameters())
+    if len(shadow) != len(params) or any(s.shape != p.shape for s, p in zip(shadow, params, strict=True)):
+        raise TrainingError(f"{where}: the checkpoint's EMA weights do not match its model; "
+                            "retrain, or load the raw weights with use_ema=false")
+    with torch.no_grad():
+        for p, s in zip(params, shadow, strict=True):
+            p.copy_(s)
+
+
 def build_model(method_name: str, config_dict: dict[str, Any], stats: dict[str, Any]) -> tuple[torch.nn.Module, Any]:
     from training.registry import get_method
 
@@ -236,11 +251,13 @@ def build_model(method_name: str, config_dict: dict[str, Any], stats: dict[str, 
 
 def load_policy(run_dir_or_id: str | os.PathLike[str], workspace: str | os.PathLike[str] | None = None,
                 step: int | None = None, device: str = "cpu") -> LoadedPolicy:
-    """The run's model at ``step`` (default: its latest checkpoint), in eval mode on ``device``."""
+    """The run's model at ``step`` (default: its latest checkpoint), in eval mode on ``device``; with
+    the EMA of its weights where the run kept one (``use_ema``), as Diffusion Policy evaluates."""
     run_dir = resolve_run(run_dir_or_id, workspace)
     ck = load_checkpoint(run_dir, step)
     model, cfg = build_model(ck["method"], ck["config"], ck.get("stats") or {})
     model.load_state_dict(ck["model"])
+    apply_ema(model, ck.get("ema"), run_dir)
     model.to(device).eval()
     return LoadedPolicy(model, PreprocessConfig.from_dict(ck["preprocess"]), ck["method"], cfg, ck["run_id"],
                         int(ck["step"]), ck["split"]["name"], ck.get("stats") or {})

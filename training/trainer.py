@@ -404,7 +404,7 @@ def _log(st: TrainState, out: dict[str, torch.Tensor], w: _Window, stop: int, ba
         if k != "loss":
             row[f"train_{k}"] = _mean_over_ranks(float(v), world)
     if (st.step % st.tcfg.eval_every == 0 or st.step == stop) and st.val_ds is not None and st.rank == 0:
-        row.update(validate(st.model, st.val_ds, st.tcfg, batch, st.device))
+        row.update(_validate_with_ema(st, batch))
     st.rows.append(row)
     bar.set_postfix(loss=f"{row['loss']:.4f}", **({"val_grasp_cm": f"{100 * row['val_grasp_err_m']:.1f}"}
                                                if "val_grasp_err_m" in row else {}))
@@ -413,6 +413,19 @@ def _log(st: TrainState, out: dict[str, torch.Tensor], w: _Window, stop: int, ba
         if st.logger is not None:
             st.logger.log_scalars(st.step, row)
     w.t0, w.n, w.loss_sum = time.perf_counter(), 0, 0.0
+
+
+def _validate_with_ema(st: TrainState, batch: int) -> dict[str, float]:
+    """Held-out metrics of the weights evaluation will use: the EMA where the run keeps one."""
+    if st.ema is None:
+        return validate(st.model, st.val_ds, st.tcfg, batch, st.device)
+    params = list(st.model.parameters())
+    st.ema.store(params)
+    st.ema.copy_to(params)
+    try:
+        return validate(st.model, st.val_ds, st.tcfg, batch, st.device)
+    finally:
+        st.ema.restore(params)
 
 
 def _save(st: TrainState) -> None:

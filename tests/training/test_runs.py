@@ -258,3 +258,22 @@ def test_mimicplay_planner_then_plan_conditioned_dp(workspace) -> None:  # noqa:
 
     m = pl.read_parquet(RunLayout(low).metrics_path)
     assert "val_action_pos_err_m" in m.columns and m["loss"].is_finite().all()
+
+
+def test_a_run_with_ema_is_evaluated_with_its_ema_weights(workspace) -> None:  # noqa: F811
+    """load_policy (every rollout and offline evaluation) gives the checkpoint's EMA shadow weights,
+    not the last raw ones, for a run with use_ema; a run without keeps its raw weights."""
+    run = train("lo", "robot", workspace, steps=3, overrides={**TINY_LO, "use_ema": True}, train_overrides=FAST,
+                progress=False)
+    ck = torch.load(sorted((run / "checkpoints").glob("*.pt"))[-1], map_location="cpu", weights_only=True)
+    shadow = ck["ema"]["shadow_params"]
+    named = list(load_policy(run).model.named_parameters())
+    assert len(named) == len(shadow)
+    for (_, p), s in zip(named, shadow, strict=True):
+        torch.testing.assert_close(p.detach(), s)
+    assert any(not torch.equal(s, ck["model"][n]) for (n, _), s in zip(named, shadow, strict=True))  # not the raw ones
+    plain = train("lo", "robot", workspace, steps=1, overrides=TINY_LO, train_overrides=FAST, progress=False)
+    ck = torch.load(sorted((plain / "checkpoints").glob("*.pt"))[-1], map_location="cpu", weights_only=True)
+    assert ck["ema"] is None
+    for name, p in load_policy(plain).model.named_parameters():
+        torch.testing.assert_close(p.detach(), ck["model"][name])
