@@ -1,5 +1,6 @@
 """Failure analysis over rollouts: k-step success with 95% Wilson intervals and n, failure reasons,
-goal-prediction errors, bad goal or bad execution judged against the same scene's oracle, and the
+goal-prediction errors, where grasps land against the goal given and the true one, bad goal or bad
+execution judged against the same scene's oracle, and the
 episodes behind every bar (opened at the failing step). One colour per method (``dashboards.palette``)."""
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from dashboards.charts import fit_x
 from dashboards.context import catalog_version, header, open_catalog, show_error, workspace
 from dashboards.palette import method_color
 from ghost_logs.analysis import attribution as T
+from ghost_logs.analysis import grasps as G
 from ghost_logs.analysis import stats as A
 from ghost_logs.errors import GhostError
 
@@ -27,7 +29,8 @@ def _tables(root: str, version: tuple[int, int], by: tuple[str, ...], bad_goal_m
         errors, table = A.goal_errors(cat), A.kstep_table(cat)
         return {"kstep": A.kstep_success(cat, by=by, table=table),
                 "reasons": A.failure_reasons(cat, by=("policy",), table=table), "errors": errors,
-                "attributed": T.attribute(cat, bad_goal_m, errors=errors), "table": table}
+                "attributed": T.attribute(cat, bad_goal_m, errors=errors), "table": table,
+                "landings": G.grasp_landings(cat)}
 
 
 def _method(df: pl.DataFrame, by: tuple[str, ...]) -> pl.DataFrame:
@@ -154,6 +157,29 @@ def box_chart(stats: pl.DataFrame, x: str, x_title: str, y_title: str) -> alt.La
     return fit_x(alt.layer(whisker, box, median).properties(height=220))
 
 
+def landing_section(t: dict[str, pl.DataFrame]) -> None:
+    st.subheader("Where grasps land (grasp centre at each gripper close)")
+    g = t["landings"]
+    if g.height == 0:
+        st.info("No gripper close with a goal in force in these rollouts (methods without goals log none).")
+        return
+    st.caption("landing → given goal: execution (π_lo closed away from where it was told) · given → true goal: "
+               "the goal (0 for an oracle) · landing → true goal: what the task sees. Click a point to open it.")
+    st.dataframe(G.landing_summary(g), hide_index=True, key="landing_summary")
+    g = g.with_columns(pl.concat_str(["policy", "checkpoint"], separator=" · ").alias("run"))
+    long = g.unpivot(["landing_to_given_m", "given_to_true_m", "landing_to_true_m"],
+                     index=["episode_id", "policy", "run", "task", "step"], variable_name="distance", value_name="m")
+    c1, c2 = st.columns(2)
+    c1.altair_chart(box_chart(A.box_stats(long, "m", ["policy", "run", "distance"]), "distance:N", "distance",
+                              "distance (m)"), width="stretch")
+    with c2:
+        shown = A.sample_rows(g)
+        point_links(st.altair_chart(fit_x(scatter(shown, "given_to_true_m", "given goal → true goal (m)",
+                                                  "landing_to_given_m", "landing → given goal (m)")
+                                          .properties(height=300)), width="stretch", on_select="rerun",
+                                    key="landing_scatter"))
+
+
 def attribution_section(t: dict[str, pl.DataFrame], bad_goal_m: float) -> None:
     st.subheader("Bad goal or bad execution? (against the same scene's oracle)")
     a = t["attributed"]
@@ -244,5 +270,6 @@ def main() -> None:
     kstep_section(t, by)
     reasons_section(t)
     goal_error_section(t)
+    landing_section(t)
     attribution_section(t, float(bad_goal_m))
     drill_down(t, by)

@@ -174,3 +174,37 @@ def test_a_failed_step_opens_where_its_gripper_tried_it():
     assert _attempt_step(attempts, "grasp", 23) == 17  # the last close before the runner's end-of-rollout outcome
     assert _attempt_step(attempts, "grasp", 12) == 10
     assert _attempt_step(attempts, "place", 23) == 23  # no sub-goal of that label: the outcome's own step
+
+
+def test_grasp_landings_match_a_direct_computation(template_ws):
+    """Each gripper close against the goal in force (the latest prediction at or before it): the
+    distances recomputed step by step from the catalog's raw rows in float64."""
+    from ghost_logs.analysis.grasps import CENTRE, grasp_landings
+
+    with Catalog(template_ws) as cat:
+        got = grasp_landings(cat)
+        steps = cat.steps(A._IN_ROLLOUTS, columns=["episode_id", "step", "gripper_closed", "keypoints_m"])
+        gp = cat.goal_predictions(f"{A._IN_ROLLOUTS} AND target_m IS NOT NULL",
+                                  columns=["episode_id", "step", "sampled_m", "target_m"])
+    want = {}
+    preds: dict[str, list] = {}
+    for r in gp.sort("step").iter_rows(named=True):
+        preds.setdefault(r["episode_id"], []).append(r)
+    prev: dict[str, bool] = {}
+    for r in steps.sort("episode_id", "step").iter_rows(named=True):
+        closing = r["gripper_closed"] and not prev.get(r["episode_id"], False)
+        prev[r["episode_id"]] = bool(r["gripper_closed"])
+        before = [p for p in preds.get(r["episode_id"], []) if p["step"] <= r["step"]]
+        if not closing or not before:
+            continue
+        land = np.asarray(r["keypoints_m"], dtype=np.float64)[CENTRE]
+        g = np.asarray(before[-1]["sampled_m"], dtype=np.float64)[CENTRE]
+        t = np.asarray(before[-1]["target_m"], dtype=np.float64)[CENTRE]
+        want[(r["episode_id"], r["step"])] = (np.linalg.norm(land - g), np.linalg.norm(g - t), np.linalg.norm(land - t))
+    assert len(want) > 0 and got.height == len(want)
+    for r in got.iter_rows(named=True):
+        assert (r["landing_to_given_m"], r["given_to_true_m"], r["landing_to_true_m"]) == pytest.approx(
+            want[(r["episode_id"], r["step"])], abs=1e-12)
+    # an oracle is given the true goal (a goal-noise one a displaced goal); GHOST's fixtures an offset one
+    assert (got.filter(policy="oracle")["given_to_true_m"] < 1e-9).any()
+    assert (got.filter(policy="ghost")["given_to_true_m"] > 1e-3).any()

@@ -165,6 +165,8 @@ def test_failure_analysis_numbers(monkeypatch, ws):
     summary = pl.from_pandas(next(d.value for d in at.dataframe if "median_error_m" in d.value.columns))
     for s in SPECS:
         assert summary.filter(policy=s.policy)["median_error_m"][0] == pytest.approx(s.goal_offset_m)
+    landing = pl.from_pandas(next(d.value for d in at.dataframe if "median_landing_to_given_m" in d.value.columns))
+    assert set(landing["policy"]) <= {s.policy for s in specs} and landing["grasps"].sum() > 0
     attributed = pl.from_pandas(next(d.value for d in at.dataframe if "policy" in d.value.columns
                                      and "bad goal" in d.value.columns))
     dp_failures = sum(1 for s in SPECS if s.policy == "dp" and not s.success)
