@@ -52,9 +52,11 @@ def grasp_landings(catalog: Catalog) -> pl.DataFrame:
     gp = gp.select("episode_id", pl.col("step").alias("goal_step"), "subgoal_index").with_columns(
         pl.Series("given_m", given, dtype=pl.Array(pl.Float64, 3)),
         pl.Series("true_m", true, dtype=pl.Array(pl.Float64, 3))).sort("episode_id", "goal_step")
-    # the goal in force at a close: the latest prediction made at or before it
+    # the goal in force at a close: the latest prediction made at or before it (both sides are sorted
+    # by step within each episode, which polars cannot check when grouping)
     joined = closes.sort("episode_id", "step").join_asof(gp, left_on="step", right_on="goal_step", by="episode_id",
-                                                          strategy="backward").drop_nulls("goal_step")
+                                                          strategy="backward", check_sortedness=False
+                                                          ).drop_nulls("goal_step")
     if joined.height == 0:
         return pl.DataFrame(schema=SCHEMA)
     land = joined["centre_m"].to_numpy().reshape(-1, 3)
