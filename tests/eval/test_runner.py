@@ -145,3 +145,15 @@ def test_an_interrupted_evaluation_resumes_without_repeating(tmp_path, small, mo
     assert __import__("os").stat(done[0]).st_mtime_ns == mtimes[done[0]]
     assert not Path(done[1] + ".partial").exists() and Path(done[1]).exists()
     assert [r.seed for r in again.results][:2] == [r.seed for r in first.results]
+
+
+def test_two_labels_of_one_evaluation_are_two_sets_of_episodes(tmp_path, small):
+    """The same method, checkpoint, task and seeds under two labels: both land in the catalog as ok
+    rollouts (before, the second's ids equalled the first's and the index called one a duplicate)."""
+    cfg = replace(small, max_steps=10)
+    for label in ("expert", "expert-again"):
+        evaluate(EvalSpec("expert", rollout=cfg, label=label), ["mug-in-bin"], 1, 5, tmp_path, progress=False)
+    with Catalog(tmp_path) as cat:
+        eps = cat.episodes("kind = 'rollout'", columns=["episode_id", "status", "duplicate_of"])
+    assert eps.height == 2 and eps["episode_id"].n_unique() == 2
+    assert eps["status"].to_list() == ["ok", "ok"] and eps["duplicate_of"].is_null().all()

@@ -85,10 +85,18 @@ def classify_failure(statuses: list[StepOutcome], achieved: dict[int, int], grip
     return "timeout" if timed_out else "missed target"
 
 
+def rollout_id(job: RolloutJob) -> str:
+    """The rollout's episode id: method, evaluation tag, task, seed — and the label when it is not the
+    method's name, so two evaluations of one checkpoint under different labels (e.g. before and after a
+    change to how it is loaded) are two sets of episodes, not duplicates of each other."""
+    label = f"/{job.label}" if job.label and job.label != job.method else ""
+    return str(uuid.uuid5(ROLLOUT_NAMESPACE, f"{job.method}/{job.tag}/{job.task}/{job.seed}{label}"))
+
+
 def _rollout_info(env_info: Any, job: RolloutJob, policy: Policy) -> Any:
     return replace(
         env_info, kind="rollout", policy=job.method, checkpoint=policy.checkpoint, seed=job.seed,
-        operator="", episode_id=str(uuid.uuid5(ROLLOUT_NAMESPACE, f"{job.method}/{job.tag}/{job.task}/{job.seed}")),
+        operator="", episode_id=rollout_id(job),
         extra={**dict(env_info.extra), "label": job.label or job.method, "eval_tag": job.tag, "trial": str(job.trial),
                **{f"run_{k}": v for k, v in sorted(job.runs.items())},
                **({"goal_noise_m": f"{job.cfg.goal_noise_m:g}"} if job.cfg.goal_noise_m else {})},
