@@ -180,6 +180,15 @@ def _runs_convert(args: argparse.Namespace) -> int:
     return 0
 
 
+def _runs_export(args: argparse.Namespace) -> int:
+    from training.run_export import export_run
+
+    out = export_run(args.run, args.out, workspace=args.workspace, dtype=args.dtype, overwrite=args.overwrite)
+    size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
+    print(f"wrote {out} ({size / 1e6:.1f} MB, {args.dtype}); check it with `cd {out} && sha256sum -c SHA256SUMS`")
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     from training.registry import methods, trainable
 
@@ -245,7 +254,7 @@ def _register_eval_actions(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _register_runs(subparsers: argparse._SubParsersAction) -> None:
-    r = subparsers.add_parser("runs", help="training runs: list them (the default), convert old checkpoints",
+    r = subparsers.add_parser("runs", help="training runs: list them (the default), convert old checkpoints, export a slim copy",
                               description="Without a command: `ghost runs list`.")
     add_options(r, workspace="holding runs/", table="table")
     r.set_defaults(func=_runs_list)
@@ -265,3 +274,13 @@ def _register_runs(subparsers: argparse._SubParsersAction) -> None:
     c.add_argument("--trust-pickle", action="store_true", help="required: you trust the source of these checkpoints")
     add_options(c, workspace="holding runs/", inherited=True)
     c.set_defaults(func=_runs_convert)
+    x = rs.add_parser("export", help="a slim copy of a run to hand out: evaluation weights only (EMA if kept), float16",
+                      description="Writes OUT/ with the run's config, statistics and its latest checkpoint's evaluation "
+                                  "weights (the EMA where the run kept one), no optimiser or RNG state, and SHA256SUMS. "
+                                  "It evaluates like the run (`ghost eval --lo OUT`) but cannot be resumed.")
+    x.add_argument("run", help="run id or folder")
+    x.add_argument("out", help="folder to write (refused if it exists, unless --overwrite)")
+    x.add_argument("--dtype", choices=["float16", "float32"], default="float16", help="weights' type (default float16)")
+    x.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    add_options(x, workspace="holding runs/", inherited=True)
+    x.set_defaults(func=_runs_export)

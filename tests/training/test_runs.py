@@ -277,3 +277,28 @@ def test_a_run_with_ema_is_evaluated_with_its_ema_weights(workspace) -> None:  #
     assert ck["ema"] is None
     for name, p in load_policy(plain).model.named_parameters():
         torch.testing.assert_close(p.detach(), ck["model"][name])
+
+
+def test_a_slim_export_loads_the_ema_weights_in_float16(workspace, tmp_path: Path) -> None:  # noqa: F811
+    """`ghost runs export`: the copy loads (as a run folder) with the EMA weights rounded to float16,
+    SHA256SUMS holds each file's hash, and an existing folder is refused."""
+    import hashlib
+
+    from training.run_export import export_run
+
+    run = train("lo", "robot", workspace, steps=2, overrides={**TINY_LO, "use_ema": True}, train_overrides=FAST,
+                progress=False)
+    out = export_run(run, tmp_path / "slim", dtype="float16")
+    ck = load_checkpoint(run)
+    named = list(load_policy(out).model.named_parameters())
+    for (_, p), s in zip(named, ck["ema"]["shadow_params"], strict=True):
+        assert torch.equal(p.detach(), s.to(torch.float16).to(torch.float32))
+    slim = load_checkpoint(out)
+    assert slim["optimizer"] is None and slim["ema"] is None and slim["method"] == "lo"
+    for line in (out / "SHA256SUMS").read_text().splitlines():
+        digest, name = line.split("  ")
+        assert hashlib.sha256((out / name).read_bytes()).hexdigest() == digest
+    assert json.loads((out / "config.json").read_text())["exported"]["weights"] == "ema"
+    with pytest.raises(TrainingError, match="exists"):
+        export_run(run, out)
+    assert not list(tmp_path.glob(".slim.tmp-*"))
