@@ -23,6 +23,8 @@ DEMO_EPISODES ?= 2
 # Training steps of the demo's small runs (a few minutes in all on 2 CPU cores; see docs/training.md).
 DEMO_HI_STEPS ?= 300
 DEMO_LO_STEPS ?= 100
+# Trials per task of the shipped π_lo (about 5 s each here).
+DEMO_SHIPPED_TRIALS ?= 5
 demo: venv
 	rm -rf $(WORKSPACE)
 	$(BIN)/ghost sim tasks
@@ -48,6 +50,10 @@ demo: venv
 	$(BIN)/ghost eval --method ghost --hi $$hi --lo $$lo --task mug-on-table --trials $(DEMO_EPISODES) --seed 0 -w $(WORKSPACE) --max-steps 60 && \
 	$(BIN)/ghost eval --method oracle --lo $$lo --task mug-on-table --trials $(DEMO_EPISODES) --seed 0 -w $(WORKSPACE) --max-steps 60 && \
 	$(BIN)/ghost eval --method dp --run $$dp --task mug-on-table --trials $(DEMO_EPISODES) --seed 0 -w $(WORKSPACE) --max-steps 60
+	@# a learned policy that works: the shipped π_lo (training/checkpoints/lo-sim60, 60 demos per task)
+	@# following the simulator's true sub-goals, beside the smoke-sized runs above
+	$(BIN)/ghost eval --method oracle --lo training/checkpoints/lo-sim60 --label shipped-lo-oracle \
+	  --task plate-on-table --task mug-on-table --trials $(DEMO_SHIPPED_TRIALS) --seed 0 -w $(WORKSPACE)
 	$(BIN)/ghost report -w $(WORKSPACE)
 	@echo
 	@echo "Browse it: $(BIN)/ghost dashboard -w $(WORKSPACE) --port $(DASHBOARD_PORT)   (or: make dashboard)"
