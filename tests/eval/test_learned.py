@@ -159,3 +159,46 @@ def test_goal_noise_oracle_gives_pi_lo_goals_displaced_by_x(trained, small):
     assert [(r["goal_noise_m"], r["n"]) for r in rows] == [(0.0, 1), (0.02, 1)]
     assert [r["successes"] for r in rows] == [int(sums[x].results[0].success) for x in ("oracle", "oracle-noise0.02")]
     assert "| mug-in-bin | 0.02 |" in markdown(rows)
+
+
+def test_hi_replan_gripper_predicts_again_only_after_the_gripper_changed(trained, small):
+    """With ``hi_replan="gripper"`` a GHOST rollout logs a goal prediction at its first chunk and a
+    later one only at a chunk start after the logged gripper state changed since the last; per-chunk
+    re-planning logs one at every chunk start."""
+    from ghost_logs.catalog.catalog import Catalog
+    from ghost_logs.catalog.indexer import index_workspace
+    from ghost_logs.workspace import Workspace
+    from training.eval.config import EvalSpec
+    from training.eval.evaluate import evaluate
+
+    ws, runs = trained
+    for mode in ("chunk", "gripper"):
+        cfg = replace(small, width=48, height=36, max_steps=40, hi_replan=mode)
+        s = evaluate(EvalSpec("ghost", {"hi": runs["hi"], "lo": runs["lo"]}, rollout=cfg, label=f"ghost-{mode}"),
+                     ["mug-in-bin"], 1, 11, ws, progress=False, index=False)
+        index_workspace(ws)
+        with Catalog(ws) as cat:
+            eid = cat.episodes("path = $p", {"p": Workspace(ws).key(s.results[0].path)}, columns=["episode_id"])[0, 0]
+            pred = cat.goal_predictions("episode_id = $e", {"e": eid}, columns=["step"])["step"].sort().to_list()
+            closed = cat.steps("episode_id = $e", {"e": eid}, columns=["step", "gripper_closed"]).sort("step")
+        starts = list(range(0, min(closed.height, cfg.max_steps), cfg.action_horizon))  # chunks that acted
+        if mode == "chunk":
+            assert pred == starts
+            continue
+        g = closed["gripper_closed"].to_list()
+        assert pred[0] == 0 and set(pred) <= set(starts)
+        for a, b in zip(pred, [*pred[1:], None], strict=True):  # between two predictions the gripper changed
+            if b is not None:
+                assert len(set(g[max(a - 1, 0):b + 1])) == 2, (a, b, g)
+        if len(set(g)) == 1:  # never changed: one prediction for the whole rollout
+            assert pred == [0]
+
+
+def test_hi_replan_is_validated_and_keeps_the_default_tag():
+    from training.eval.config import EvalSpec, RolloutConfig
+
+    with pytest.raises(TrainingError, match="hi_replan"):
+        RolloutConfig(hi_replan="sometimes")
+    base = EvalSpec("ghost", {"hi": "a", "lo": "b"}, rollout=RolloutConfig())
+    held = EvalSpec("ghost", {"hi": "a", "lo": "b"}, rollout=RolloutConfig(hi_replan="gripper"))
+    assert base.tag("x") != held.tag("x")

@@ -37,7 +37,8 @@ def _eval(args: argparse.Namespace) -> int:
     from training.eval.evaluate import evaluate
 
     cfg = RolloutConfig(max_steps=args.max_steps, action_horizon=args.action_horizon, width=args.width,
-                        height=args.height, device=args.device, goal_noise_m=args.goal_noise_m)
+                        height=args.height, device=args.device, goal_noise_m=args.goal_noise_m,
+                        hi_replan=args.hi_replan)
     spec = EvalSpec(method=args.method, runs={"hi": args.hi, "lo": args.lo, "run": args.run}, label=args.label or "",
                     rollout=cfg)
     s = evaluate(spec, args.task, args.trials, args.seed, args.workspace, progress=not args.quiet,
@@ -102,6 +103,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--goal-noise-m", type=float, default=0.0,
                    help="oracle: displace each true sub-goal by this many metres in a seeded random direction "
                         "(default label: oracle-noiseX)")
+    e.add_argument("--hi-replan", choices=["chunk", "gripper"], default="chunk",
+                   help="ghost: π_hi predicts before every chunk (chunk, the paper), or again only after the gripper "
+                        "opened or closed (gripper: a sub-goal's goal is held until its event)")
     e.set_defaults(func=_eval)
 
     r = sub.add_parser("report", help="the paper's tables from the catalog's rollout episodes")

@@ -23,6 +23,8 @@ class RolloutConfig(ConfigBase):
     height: int = 120
     subgoal_tol_m: float = 0.03      # oracle / true-goal tracking: a sub-goal counts as reached within this
     goal_noise_m: float = 0.0        # the oracle's true goals displaced this far (methods with Method.goal_noise)
+    hi_replan: str = "chunk"         # when a high level re-predicts: every chunk (the paper), or "gripper": only
+                                     # after the gripper opened or closed (a sub-goal's goal held until its event)
     device: str = "cpu"
     torch_threads: int = 1           # per rollout process: two threads per process oversubscribe shared cores
 
@@ -41,6 +43,8 @@ class RolloutConfig(ConfigBase):
                 or not math.isfinite(self.goal_noise_m) or self.goal_noise_m < 0:
             raise TrainingError(f"goal_noise_m must be a finite distance >= 0 in metres, got {self.goal_noise_m!r}")
         self.goal_noise_m = float(self.goal_noise_m)
+        if self.hi_replan not in ("chunk", "gripper"):
+            raise TrainingError(f"hi_replan must be 'chunk' or 'gripper', got {self.hi_replan!r}")
 
     @classmethod
     def paper(cls) -> RolloutConfig:
@@ -86,5 +90,7 @@ class EvalSpec(ConfigBase):
         r = {k: v for k, v in asdict(self.rollout).items() if k not in ("device", "torch_threads")}  # where, not what
         if not r["goal_noise_m"]:  # no noise is the evaluation it always was: its folder stays the same
             del r["goal_noise_m"]
+        if r["hi_replan"] == "chunk":  # likewise the default re-planning
+            del r["hi_replan"]
         key = json.dumps({"m": self.method, "c": checkpoints, "r": r}, sort_keys=True)
         return hashlib.sha256(key.encode()).hexdigest()[:8]
