@@ -105,6 +105,7 @@ def test_every_workspace_command_uses_ghost_workspace(tmp_path):
     assert str(ws / "runs") in ghost("eval-goals", "--run", "none", "--split", "all", "-q", rc=2)
     assert str(ws / "runs") in ghost("eval-actions", "--run", "none", "--split", "all", "-q", rc=2)
     assert str(ws / "runs") in ghost("runs", "convert", "none", "--trust-pickle", rc=2)
+    assert str(ws / "runs") in ghost("runs", "export", "none", str(ws / "out"), rc=2)
     assert "(0 rows)" in ghost("runs") and json.loads(ghost("runs", "list", "--format", "json")) == []
 
     # eval writes rollouts there, and report reads them back from its catalog
