@@ -5,7 +5,6 @@ it cannot be resumed. ``SHA256SUMS`` beside it lists every file's hash (``sha256
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -14,6 +13,7 @@ from pathlib import Path
 
 import torch
 
+from ghost_logs.catalog.rows import sha256_file
 from ghost_logs.errors import TrainingError
 from training.runs import RunLayout, apply_ema, build_model, load_checkpoint, resolve_run, save_checkpoint
 
@@ -46,7 +46,7 @@ def export_run(run: str | os.PathLike[str], out: str | os.PathLike[str], *, work
         (tmp / RunLayout(tmp).config_path.name).write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
         save_checkpoint(tmp, int(ck["step"]), {**keep, "model": weights, "optimizer": None, "scheduler": None,
                                                "ema": None, "rng": None})
-        sums = [f"{_sha256(p)}  {p.relative_to(tmp).as_posix()}" for p in sorted(tmp.rglob("*")) if p.is_file()]
+        sums = [f"{sha256_file(p)}  {p.relative_to(tmp).as_posix()}" for p in sorted(tmp.rglob("*")) if p.is_file()]
         (tmp / "SHA256SUMS").write_text("\n".join(sums) + "\n")
         if dst.exists():
             shutil.rmtree(dst)
@@ -56,10 +56,3 @@ def export_run(run: str | os.PathLike[str], out: str | os.PathLike[str], *, work
         raise
     return dst
 
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(1 << 20):
-            h.update(block)
-    return h.hexdigest()

@@ -17,10 +17,10 @@ from __future__ import annotations
 import numpy as np
 import polars as pl
 
-from ghost_logs.analysis.stats import _IN_ROLLOUTS, GROUP_COLUMNS, rollout_episodes
+from ghost_logs.analysis.stats import _IN_ROLLOUTS, GROUP_COLUMNS, KEYPOINT_NAMES, rollout_episodes
 from ghost_logs.catalog.catalog import Catalog
 
-CENTRE = 3  # keypoints: base, left tip, right tip, grasp centre
+CENTRE = KEYPOINT_NAMES.index("center")  # of the (4, 3) keypoints: the grasp centre
 
 SCHEMA = {"episode_id": pl.Utf8, "path": pl.Utf8, **{c: pl.Utf8 for c in GROUP_COLUMNS}, "step": pl.Int32,
           "goal_step": pl.Int32, "subgoal_index": pl.Int32, "landing_to_given_m": pl.Float64,
