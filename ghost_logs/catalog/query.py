@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 import duckdb
 
 from ghost_logs.catalog.bounds import QueryLimits, check_expression_size, is_plain, walk_nodes
-from ghost_logs.catalog.schema import QUERYABLE_TABLES
+from ghost_logs.catalog.schema import DDL, QUERYABLE_TABLES
 from ghost_logs.errors import QueryError
 
 if TYPE_CHECKING:  # polars is imported where frames are made: the query worker never loads it
@@ -62,6 +62,14 @@ _STATEMENT_WORDS = frozenset(
     }
 )
 
+# ... except where a catalog table has a column of that name (`checkpoint`, a rollout's policy
+# checkpoint): there the word is a column reference, and DuckDB parses it as one.
+_COLUMN_NAMES = frozenset(
+    m.group(1).lower() for table in QUERYABLE_TABLES if table in DDL
+    for m in re.finditer(r"^\s*(\w+)\s+[A-Z]", DDL[table].split("(", 1)[1], re.M)
+)
+_REFUSED_WORDS = _STATEMENT_WORDS - _COLUMN_NAMES
+
 _parser_lock = threading.Lock()
 _parser: duckdb.DuckDBPyConnection | None = None
 
@@ -85,7 +93,7 @@ def _check_tokens(expr: str) -> None:
     bounds = [t[0] for t in tokens] + [len(expr)]
     for (offset, kind), end in zip(tokens, bounds[1:], strict=True):
         text = expr[offset:end].strip()
-        if kind in (duckdb.token_type.keyword, duckdb.token_type.identifier) and text.lower() in _STATEMENT_WORDS:
+        if kind in (duckdb.token_type.keyword, duckdb.token_type.identifier) and text.lower() in _REFUSED_WORDS:
             raise QueryError(
                 f"predicate {expr!r}: {text.upper()} starts a statement; a predicate is one expression "
                 "over catalog columns (no ATTACH, COPY, PRAGMA, SET, INSTALL, LOAD, ...)"

@@ -41,6 +41,15 @@ def test_plain_predicates_with_bound_parameters(cat):
     assert cat.episodes("task = 'set' OR variant = 'copy; attach'").height == 0
 
 
+def test_a_column_named_like_a_statement_word_is_a_column(cat):
+    # `checkpoint` is a DuckDB statement word and the rollouts' checkpoint column; counted directly
+    # from the catalog file with plain DuckDB, outside the predicate path.
+    with duckdb.connect(str(cat.path), read_only=True) as con:
+        want = con.execute("SELECT count(*) FROM episodes WHERE checkpoint LIKE '%step_200'").fetchone()[0]
+    assert want > 0
+    assert cat.episodes("checkpoint LIKE '%step_200'").height == want
+
+
 def test_a_parameter_is_a_value_never_sql(cat):
     assert cat.episodes("task = $t", {"t": "x' OR '1'='1"}).height == 0
     assert cat.episodes("task = $t", {"t": "'; DROP TABLE episodes; --"}).height == 0
