@@ -45,9 +45,10 @@ def test_a_column_named_like_a_statement_word_is_a_column(cat):
     # `checkpoint` is a DuckDB statement word and the rollouts' checkpoint column; counted directly
     # from the catalog file with plain DuckDB, outside the predicate path.
     with duckdb.connect(str(cat.path), read_only=True) as con:
-        want = con.execute("SELECT count(*) FROM episodes WHERE checkpoint LIKE '%step_200'").fetchone()[0]
+        want = con.execute("SELECT count(*) FROM episodes WHERE checkpoint IS NULL OR checkpoint LIKE '%step_200'"
+                           ).fetchone()[0]
     assert want > 0
-    assert cat.episodes("checkpoint LIKE '%step_200'").height == want
+    assert cat.episodes("checkpoint IS NULL OR checkpoint LIKE '%step_200'").height == want
 
 
 def test_a_parameter_is_a_value_never_sql(cat):
