@@ -41,3 +41,17 @@ def test_an_unreadable_episode_blinds_the_check_and_is_refused(tmp_path):
     (ep / "broken.mcap").write_bytes(b"not an mcap file")
     with pytest.raises(TrainingError, match="cannot be read"):
         check_held_out(tmp_path, eval_seeds(3, 2))
+
+
+def test_a_duplicate_episode_does_not_blind_the_check(tmp_path):
+    import shutil
+
+    seeds = eval_seeds(5, 3)
+    ep = Workspace(tmp_path).episodes_dir
+    ep.mkdir()
+    write_synthetic_episode(ep / "demo.mcap", num_steps=8, seed=seeds[1], task="mug-in-bin",
+                            cameras=default_cameras(16, 12))
+    shutil.copy(ep / "demo.mcap", ep / "copy.mcap")  # the same episode twice: one is a duplicate row
+    check_held_out(tmp_path, [s + 1 for s in seeds])  # disjoint seeds: the duplicate does not block
+    with pytest.raises(TrainingError, match=f"seed {seeds[1]}"):
+        check_held_out(tmp_path, seeds)  # and the copied demo's own seed is still refused

@@ -49,7 +49,9 @@ def check_held_out(workspace: str | Path, seeds: list[int]) -> None:
         used = cat.episodes("(kind IS DISTINCT FROM 'rollout' OR relabelled_from IS NOT NULL) AND seed IS NOT NULL",
                             columns=["seed", "path", "kind"])
         # An episode file the catalog cannot decode has no known seed: the check would be blind to it.
-        blind = cat.episodes("kind IS NULL", columns=["path", "reason"])
+        # A duplicate (same episode_id as an indexed episode, kept out of every split) is not blind:
+        # it is that episode again, whose seed is in `used`.
+        blind = cat.episodes("kind IS NULL AND duplicate_of IS NULL", columns=["path", "reason"])
     if blind.height:
         raise TrainingError(
             f"{blind.height} episode file(s) in {ws} cannot be read, so their seeds are unknown and held-out eval seeds "
