@@ -24,6 +24,8 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
     The file gets the permissions a plain ``open(path, "w")`` would (``0o666 & ~umask``), not the
     owner-only mode of ``mkstemp``, so others sharing a workspace can read splits and annotations.
     """
+    if "://" in os.fspath(path) and not os.fspath(path).startswith("file://"):  # Path() would mangle a URL
+        raise ValueError(f"{path}: a URL; write objects through ghost_logs.storage, not as a local file")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)

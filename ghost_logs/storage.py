@@ -328,6 +328,66 @@ def remove_tree(url: str) -> None:
         raise failure(url, "deleting", exc) from None
 
 
+def name_of(where: Location) -> str:
+    """The last part of a path or URL (``ep.mcap``)."""
+    return where.name if isinstance(where, Path) else where.rstrip("/").rsplit("/", 1)[-1]
+
+
+def sibling(where: Location, name: str) -> Location:
+    """The file or object called ``name`` in the same folder / prefix as ``where``."""
+    if isinstance(where, Path):
+        return where.with_name(name)
+    return f"{where.rsplit('/', 1)[0]}/{name}"
+
+
+def read_small(where: Location, limit: int) -> bytes | None:
+    """The whole of a small file or object, or None when there is none; at most ``limit`` + 1
+    bytes are read, so the caller can refuse a bigger one."""
+    if isinstance(where, Path):
+        try:
+            with open(where, "rb") as f:
+                return f.read(limit + 1)
+        except FileNotFoundError:
+            return None
+    fs, path = filesystem(where)
+    try:
+        return fs.cat_file(path, start=0, end=limit + 1)
+    except FileNotFoundError:
+        return None
+    except _ENGINE_ERRORS as exc:
+        raise failure(where, "reading", exc) from None
+
+
+def put_bytes(url: str, data: bytes) -> None:
+    """Write a small object in one PUT: readers see the old object or the new one, never a part."""
+    fs, path = filesystem(url)
+    try:
+        fs.pipe_file(path, data)
+    except _ENGINE_ERRORS as exc:
+        raise failure(url, "uploading", exc) from None
+
+
+def copy_object(src: str, dst: str) -> None:
+    """Server-side copy ``src`` -> ``dst`` (metadata, the recorded sha256 included, kept); ``dst``
+    appears whole or not at all, as any S3 write."""
+    fs, path = filesystem(src)
+    try:
+        fs.copy(path, filesystem(dst)[1])
+    except _ENGINE_ERRORS as exc:
+        raise failure(src, f"copying to {dst}", exc) from None
+
+
+def delete(url: str) -> None:
+    """Delete one object; one that is already gone is no error."""
+    fs, path = filesystem(url)
+    try:
+        fs.rm_file(path)
+    except FileNotFoundError:
+        pass
+    except _ENGINE_ERRORS as exc:
+        raise failure(url, "deleting", exc) from None
+
+
 def cache_dir(url: str) -> Path:
     """The local folder that holds what a remote workspace keeps locally (its catalog, its splits):
     ``$GHOST_CACHE/remote/<url as a folder name>``, ``$GHOST_CACHE`` defaulting to ``~/.cache/ghost``."""

@@ -145,28 +145,40 @@ class Workspace:
         return p if p.is_absolute() else self.root / p
 
 
-def episode_stem(episode: Path) -> str:
-    """``ep.mcap`` -> ``ep``: the name its sidecars and exports share."""
-    return episode.name[: -len(EPISODE_SUFFIX)] if episode.name.endswith(EPISODE_SUFFIX) else episode.name
+def episode_stem(episode: storage.Location) -> str:
+    """``ep.mcap`` -> ``ep``: the name its sidecars and exports share (a path or a URL)."""
+    name = storage.name_of(episode)
+    return name[: -len(EPISODE_SUFFIX)] if name.endswith(EPISODE_SUFFIX) else name
 
 
-def annotations_path(episode: Path) -> Path:
-    """``ep.mcap`` -> ``ep.annotations.json`` beside it."""
-    return episode.with_name(episode_stem(episode) + ANNOTATIONS_SUFFIX)
+def annotations_path(episode: storage.Location) -> storage.Location:
+    """``ep.mcap`` -> ``ep.annotations.json`` beside it (beside the object, for a URL)."""
+    return storage.sibling(episode, episode_stem(episode) + ANNOTATIONS_SUFFIX)
 
 
-def meta_path(episode: Path) -> Path:
+def meta_path(episode: storage.Location) -> storage.Location:
     """``ep.mcap`` -> ``ep.meta.json`` beside it (outcome and metadata corrections)."""
-    return episode.with_name(episode_stem(episode) + META_SUFFIX)
+    return storage.sibling(episode, episode_stem(episode) + META_SUFFIX)
+
+
+def find_remote_objects(ws: Workspace, extra: Iterable[str | os.PathLike[str]] = ()) -> dict[str, storage.Stat]:
+    """``{url: Stat}`` of every object under a remote workspace's episodes (and each extra URL
+    prefix or object) — episodes and their sidecars alike: one listing per prefix."""
+    found: dict[str, storage.Stat] = {}
+    for prefix in [str(ws.episodes_location), *(os.fspath(e) for e in extra)]:
+        found.update(storage.list_files(prefix, ""))
+    return dict(sorted(found.items()))
+
+
+def episodes_only(listed: dict[str, storage.Stat]) -> dict[str, storage.Stat]:
+    """The ``.mcap`` objects of a listing."""
+    return {u: st for u, st in listed.items() if u.endswith(EPISODE_SUFFIX)}
 
 
 def find_remote_episodes(ws: Workspace, extra: Iterable[str | os.PathLike[str]] = ()) -> dict[str, storage.Stat]:
     """``{url: Stat}`` of every ``.mcap`` under a remote workspace's episodes (and each extra URL
     prefix or object): one listing per prefix, no request per object."""
-    found: dict[str, storage.Stat] = {}
-    for prefix in [str(ws.episodes_location), *(os.fspath(e) for e in extra)]:
-        found.update(storage.list_files(prefix, EPISODE_SUFFIX))
-    return dict(sorted(found.items()))
+    return episodes_only(find_remote_objects(ws, extra))
 
 
 def find_episode_files(ws: Workspace, extra: Iterable[str | os.PathLike[str]] = ()) -> list[Path]:
@@ -277,9 +289,27 @@ def not_a_link(path: str | os.PathLike[str], what: str) -> Path:
     return p
 
 
-def writable_sidecar(episode: Path, side: Path, workspace: str | os.PathLike[str] | Workspace | None) -> Path:
+def remote_contained(ws: Workspace, url: str, what: str, *, under: str | None = None) -> str:
+    """``url`` when it names an object under the remote workspace (or under ``under``, a prefix of
+    it) with no ``.``/``..`` part; else :class:`CatalogError` in one line naming both."""
+    base = (under or ws.remote or "").rstrip("/")
+    parts = url.split("://", 1)[-1].split("/")
+    if not ws.remote or not url.startswith(base + "/") or any(p in ("", ".", "..") for p in parts[1:]):
+        raise CatalogError(
+            f"{url}: the {what} is not an object under {base or ws.name}; ghost writes, moves and deletes only "
+            "there (give the workspace that holds it with --workspace URL)")
+    return url
+
+
+def writable_sidecar(episode: storage.Location, side: storage.Location,
+                     workspace: str | os.PathLike[str] | Workspace | None) -> storage.Location:
     """``side`` (a sidecar of ``episode``) when writing it stays inside the workspace: the episode is
-    no link and both resolve inside ``workspace`` (without one: inside the episode's own folder)."""
+    no link and both resolve inside ``workspace`` (without one: inside the episode's own folder).
+    A remote episode: both are objects under the workspace's URL (without one: beside the episode)."""
+    if isinstance(episode, str):
+        ws = Workspace.of(workspace) if workspace is not None else Workspace(Path(), str(storage.sibling(episode, "")).rstrip("/"))
+        remote_contained(ws, episode, "episode")
+        return remote_contained(ws, str(side), "sidecar")
     not_a_link(episode, "episode")
     ws = Workspace.of(workspace) if workspace is not None else Workspace(episode.parent)
     contained(ws, episode, "episode")

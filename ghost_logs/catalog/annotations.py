@@ -22,6 +22,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from ghost_logs import storage
 from ghost_logs.atomic import atomic_write_text
 from ghost_logs.errors import CatalogError
 from ghost_logs.metadata import validation_message
@@ -55,17 +56,18 @@ class AnnotationFile:
 MAX_SIDECAR_BYTES = 1 << 20  # a sidecar holds a few hundred bytes; a bigger one is not ours
 
 
-def read_sidecar_json(path: Path, fmt: str, what: str) -> dict[str, Any]:
+def read_sidecar_json(path: storage.Location, fmt: str, what: str) -> dict[str, Any]:
     """A sidecar's JSON object, checked to be of format ``fmt``; :class:`CatalogError` naming the file.
 
-    It must be a regular file (a folder or a FIFO in its place is refused, not skipped) of at most
-    :data:`MAX_SIDECAR_BYTES`."""
-    if not path.is_file():
+    It must be a regular file (a folder or a FIFO in its place is refused, not skipped) — or an
+    object, for a URL — of at most :data:`MAX_SIDECAR_BYTES`."""
+    if isinstance(path, Path) and not path.is_file():
         raise CatalogError(f"{path}: the {what} sidecar is not a regular file (a folder? a dangling link?); "
                            "delete it or put the JSON file there")
     try:
-        with open(path, "rb") as f:
-            raw = f.read(MAX_SIDECAR_BYTES + 1)
+        raw = storage.read_small(path, MAX_SIDECAR_BYTES)
+        if raw is None:
+            raise CatalogError(f"{path}: the {what} sidecar is gone (deleted meanwhile?); run the command again")
         if len(raw) > MAX_SIDECAR_BYTES:
             raise CatalogError(f"{path}: the {what} sidecar is larger than {MAX_SIDECAR_BYTES} bytes; not a GHOST "
                                "sidecar — fix or delete it")
@@ -75,6 +77,19 @@ def read_sidecar_json(path: Path, fmt: str, what: str) -> dict[str, Any]:
     if not isinstance(data, dict) or data.get("format") != fmt:
         raise CatalogError(f"{path}: not a GHOST {what} sidecar (format must be {fmt!r}); fix or delete it")
     return data
+
+
+def write_sidecar_text(path: storage.Location, text: str) -> None:
+    """Write a sidecar so a reader (or ``ghost index``) sees the old one or the new, never half:
+    a temp file and rename locally, one PUT for an object."""
+    if isinstance(path, Path):
+        atomic_write_text(path, text)
+    else:
+        storage.put_bytes(path, text.encode("utf-8"))
+
+
+def sidecar_exists(path: storage.Location) -> bool:
+    return path.exists() if isinstance(path, Path) else storage.stat(path) is not None
 
 
 def _printable(value: str) -> str:
@@ -125,16 +140,16 @@ def parse_annotations(data: object, where: str) -> AnnotationFile:
                                                  key=lambda a: a.step))
 
 
-def read_annotations(path: Path) -> AnnotationFile:
+def read_annotations(path: storage.Location) -> AnnotationFile:
     """Parse a sidecar; :class:`CatalogError` naming the file when it is not a valid one."""
     return parse_annotations(read_sidecar_json(path, FORMAT, "annotation"), str(path))
 
 
-def write_annotations(path: Path, doc: AnnotationFile) -> None:
+def write_annotations(path: storage.Location, doc: AnnotationFile) -> None:
     """Write atomically: a reader (or ``ghost index``) sees the old file or the new one, never half.
     What is written passes the schema first, so a label that could not be read back is refused."""
     parse_annotations(doc.to_json(), str(path))
-    atomic_write_text(path, json.dumps(doc.to_json(), indent=2) + "\n")
+    write_sidecar_text(path, json.dumps(doc.to_json(), indent=2) + "\n")
 
 
 def annotate(
@@ -146,11 +161,12 @@ def annotate(
     move_to: int | None = None,
     annotator: str = "",
     workspace: str | os.PathLike[str] | Workspace | None = None,
-) -> Path:
+) -> storage.Location:
     """Add (or relabel) the annotation at ``step``; or ``remove`` it; or move it to ``move_to``.
 
     Returns the sidecar path. The sidecar is written only inside ``workspace`` (without one: beside
     the episode), never for a symlinked episode (:func:`~ghost_logs.workspace.writable_sidecar`).
+    A remote episode (URL) gets its sidecar as an object beside it, uploaded in one PUT.
     The episode file is opened only to learn its id, step count and recorded annotations. The
     next ``ghost index`` re-reads this episode's sub-goals.
     """
@@ -158,7 +174,7 @@ def annotate(
         EpisodeReader,  # the reader pulls in cv2; keep `import` of this module light
     )
 
-    ep = Path(episode)
+    ep = storage.location(episode)
     if label is not None and not is_printable(label):
         raise CatalogError(f"--label {label!r}: a label must be printable text (no newline, tab or escape codes)")
     side = writable_sidecar(ep, annotations_path(ep), workspace)
@@ -166,7 +182,7 @@ def annotate(
         episode_id = r.record.episode_id
         num_steps = r.num_steps
         recorded = [s for s in r.subgoals() if s.source == "annotation"]
-    if side.exists():
+    if sidecar_exists(side):
         doc = read_annotations(side)
         if doc.episode_id and doc.episode_id != episode_id:
             raise CatalogError(

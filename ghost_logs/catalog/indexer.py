@@ -44,7 +44,7 @@ from ghost_logs import storage
 from ghost_logs.catalog.rows import EpisodeRows, FileStat, invalid_rows, read_episode_rows
 from ghost_logs.catalog.runs_index import FINGERPRINT_KEY, runs_fingerprint
 from ghost_logs.catalog.sandbox import attach_catalog
-from ghost_logs.catalog.scan import EpisodeScan, scan_episodes
+from ghost_logs.catalog.scan import EpisodeScan, scan_episodes, scan_remote
 from ghost_logs.catalog.schema import SCHEMA_VERSION
 from ghost_logs.catalog.sidecars import sidecar_digest
 from ghost_logs.catalog.steps import generation_damage, generations
@@ -56,7 +56,6 @@ from ghost_logs.workspace import (
     Workspace,
     annotations_path,
     find_episode_files,
-    find_remote_episodes,
 )
 
 HASH_THREADS = 2
@@ -182,10 +181,11 @@ def _digest(path: Path | str) -> _Digest:
     return _Digest(sha, problem)
 
 
-def _sidecar(path: Path | str) -> tuple[Path | None, str | None]:
+def _sidecar(path: Path | str) -> tuple[Path | str | None, str | None]:
     """The annotation sidecar (if any) and one hash over all sidecars (annotations, metadata)."""
-    if isinstance(path, str):
-        return None, None  # remote episodes have no sidecars
+    if isinstance(path, str):  # an extra remote object outside the listed prefixes: one lookup per sidecar
+        side = str(annotations_path(path))
+        return (side if storage.stat(side) is not None else None), sidecar_digest(path)
     side = annotations_path(path)
     return (side if os.path.lexists(side) else None), sidecar_digest(path)  # a folder there is refused, not skipped
 
@@ -204,12 +204,11 @@ def _split_files(ws: Workspace) -> dict[str, tuple[Path, int, int]]:
 
 
 def _episode_files(ws: Workspace, paths: Iterable[str | os.PathLike[str]], before: dict[str, dict[str, Any]],
-                   scan: EpisodeScan | None) -> tuple[dict[str, Path | str], dict[str, storage.Stat]]:
+                   scan: EpisodeScan) -> tuple[dict[str, Path | str], dict[str, storage.Stat]]:
     """``{key: location}`` of every episode file to consider, and the stats a listing already gave
     (a remote workspace: one listing, no request per object; a local one: the walk of ``episodes/``)."""
-    if ws.remote or scan is None:
-        listed = find_remote_episodes(ws, paths)
-        return {url: url for url in listed}, listed
+    if ws.remote:
+        return {url: url for url in scan.remote}, scan.remote
     files: dict[str, Path | str] = {key: p for key, (p, _) in scan.files.items()}
     stats = {key: storage.Stat(st.st_size, st.st_mtime_ns) for key, (_, st) in scan.files.items()}
     extra = list(paths)
@@ -275,15 +274,14 @@ def index_workspace(
 
 def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: bool, progress: Progress | None,
                   jobs: tuple[int | None, ExecutorSpec | None], report: IndexReport) -> None:
-    scan = None if ws.remote else scan_episodes(ws)
-    if scan is not None:
-        report.orphaned, report.skipped = [ws.key(p) for p in scan.orphaned], scan.dangling
-        report.vanished = list(scan.vanished)
+    scan = scan_remote(ws, paths) if ws.remote else scan_episodes(ws)
+    report.orphaned = [p if isinstance(p, str) else ws.key(p) for p in scan.orphaned]
+    report.skipped, report.vanished = scan.dangling, list(scan.vanished)
     prior = _known_state(ws.catalog_path)
     state = None if full or (prior is not None and prior.damage) else prior
     report.repaired = prior.damage if prior is not None else ""
     report.collected = collect_leftovers(ws, None if prior is None else prior.generations,
-                                         None if scan is None else scan.sidecar_temps)
+                                         None if ws.remote else scan.sidecar_temps)
     known = state.rows if state is not None else {}
     before = prior.rows if prior is not None else {}
     # Hashing reads whole files (images and all) and hashlib releases the GIL, so hashes run on
@@ -314,12 +312,12 @@ def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: 
 
 def _plan(ws: Workspace, paths: Iterable[str | os.PathLike[str]], known: dict[str, dict[str, Any]],
           before: dict[str, dict[str, Any]], hasher: ThreadPoolExecutor, report: IndexReport,
-          scan: EpisodeScan | None) -> _Plan:
+          scan: EpisodeScan) -> _Plan:
     """Which files to read, touch or leave; starts the hashes of the files that changed.
 
     ``known``: rows to build on (empty for a rebuild); ``before``: rows of the catalog as it is."""
     files, listed = _episode_files(ws, paths, before, scan)
-    sidecars = scan.sidecars if scan is not None else {}
+    sidecars = scan.sidecars
     plan = _Plan()
     undecided: list[FileStat] = []
     for key, path in sorted(files.items()):
@@ -432,7 +430,7 @@ def _claim_ids(results: list[EpisodeRows], known: dict[str, dict[str, Any]], rer
 def _filestat(row: dict[str, Any]) -> FileStat:
     side = row.get("annotations_path")
     return FileStat(row["path"], storage.location(row["path"]), row["size_bytes"], row["mtime_ns"], row["sha256"],
-                    Path(side) if side else None, row.get("annotations_sha256"))
+                    storage.location(side) if side else None, row.get("annotations_sha256"))
 
 
 def _read_all(to_read: list[FileStat], now: _dt.datetime,
@@ -454,4 +452,4 @@ def _absolute(fs: FileStat) -> FileStat:
     """``fs`` with absolute local paths: a Ray worker's folder need not be this one's."""
     side = fs.annotations_path
     return replace(fs, path=Path(fs.path).absolute() if isinstance(fs.path, Path) else fs.path,
-                   annotations_path=None if side is None else side.absolute())
+                   annotations_path=side.absolute() if isinstance(side, Path) else side)

@@ -19,8 +19,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from ghost_logs.atomic import atomic_write_text
-from ghost_logs.catalog.annotations import read_sidecar_json
+from ghost_logs import storage
+from ghost_logs.catalog.annotations import read_sidecar_json, sidecar_exists, write_sidecar_text
 from ghost_logs.errors import CatalogError
 from ghost_logs.metadata import MetadataSpec, OutcomeSpec, validation_message
 from ghost_logs.text import is_printable
@@ -78,7 +78,7 @@ class _MetaSidecar(BaseModel):
     edited_at: str = ""
 
 
-def read_episode_meta(path: Path) -> EpisodeMeta:
+def read_episode_meta(path: storage.Location) -> EpisodeMeta:
     """Parse a sidecar; :class:`CatalogError` naming the file when it is not a valid one."""
     data = read_sidecar_json(path, FORMAT, "metadata")
     try:
@@ -101,21 +101,22 @@ def set_episode_meta(
     clear: bool = False,
     editor: str = "",
     workspace: str | os.PathLike[str] | Workspace | None = None,
-) -> Path:
+) -> storage.Location:
     """Set (merge into the sidecar) an episode's outcome keys and metadata keys; returns the sidecar.
 
     ``outcome`` keys: success, steps_completed, steps_total, score, failure_reason; ``metadata``
     keys: task, instruction, operator, variant, objects. ``clear`` drops earlier corrections first.
     The next ``ghost index`` shows them in the catalog. The sidecar is written only inside
-    ``workspace`` (without one: beside the episode), never for a symlinked episode.
+    ``workspace`` (without one: beside the episode), never for a symlinked episode; beside a
+    remote episode it is an object, uploaded in one PUT.
     """
     from ghost_logs.log.reader import EpisodeReader  # cv2; keep importing this module light
 
-    ep = Path(episode)
+    ep = storage.location(episode)
     side = writable_sidecar(ep, meta_path(ep), workspace)
     with EpisodeReader(ep) as r:
         episode_id = r.record.episode_id
-    doc = read_episode_meta(side) if side.exists() and not clear else EpisodeMeta(episode_id)
+    doc = read_episode_meta(side) if not clear and sidecar_exists(side) else EpisodeMeta(episode_id)
     if doc.episode_id and doc.episode_id != episode_id:
         raise CatalogError(f"{side}: belongs to episode {doc.episode_id}, but {ep} is episode {episode_id}; "
                            "move or delete the sidecar")
@@ -127,17 +128,16 @@ def set_episode_meta(
     if not is_printable(editor):
         raise CatalogError(f"--editor {editor!r}: must be printable text (no newline, tab or escape)")
     doc = EpisodeMeta(episode_id, out, meta, editor, _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"))
-    atomic_write_text(side, json.dumps(doc.to_json(), indent=2) + "\n")
+    write_sidecar_text(side, json.dumps(doc.to_json(), indent=2) + "\n")
     return side
 
 
 def episode_overrides(episode: Path | str, episode_id: str) -> dict[str, Any]:
-    """The ``episodes`` columns the episode's sidecar overrides (``{}`` without one; a remote
-    episode, a URL, has no sidecars)."""
-    if isinstance(episode, str):
-        return {}
+    """The ``episodes`` columns the episode's sidecar overrides (``{}`` without one)."""
     side = meta_path(episode)
-    if not os.path.lexists(side):  # a folder or a dangling link in its place is refused by the read
+    if isinstance(side, Path) and not os.path.lexists(side):  # a folder or a dangling link is refused by the read
+        return {}
+    if isinstance(side, str) and storage.stat(side) is None:
         return {}
     doc = read_episode_meta(side)
     if doc.episode_id and doc.episode_id != episode_id:

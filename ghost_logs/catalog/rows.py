@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from ghost_logs import storage
 from ghost_logs.catalog.annotations import read_annotations
 from ghost_logs.catalog.derived_subgoals import trajectory_subgoal_rows, true_subgoal_rows
 from ghost_logs.catalog.metadata import episode_overrides
@@ -102,7 +103,7 @@ class FileStat:
     size_bytes: int
     mtime_ns: int
     sha256: str
-    annotations_path: Path | None = None
+    annotations_path: Path | str | None = None  # a URL beside a remote episode
     annotations_sha256: str | None = None
 
 
@@ -132,7 +133,7 @@ class EpisodeRows:
 def _base_row(st: FileStat, now: _dt.datetime) -> dict[str, Any]:
     return {
         "path": st.key, "size_bytes": st.size_bytes, "mtime_ns": st.mtime_ns, "sha256": st.sha256,
-        "annotations_path": None if st.annotations_path is None else str(st.annotations_path.name),
+        "annotations_path": None if st.annotations_path is None else storage.name_of(st.annotations_path),
         "annotations_sha256": st.annotations_sha256, "indexed_at": now, "duplicate_of": None, "reason": "",
     }
 
@@ -237,7 +238,8 @@ def _read(st: FileStat, now: _dt.datetime) -> EpisodeRows:
         **_recovery_columns(traj),
     )
     try:  # outcome and metadata corrections from the episode's `.meta.json` sidecar
-        row.update(episode_overrides(st.path, eid))
+        if not (isinstance(st.path, str) and st.annotations_sha256 is None):  # the listing showed none remotely
+            row.update(episode_overrides(st.path, eid))
     except GhostError as exc:
         return invalid_rows(st, str(exc), now, episode_id=eid)
     return EpisodeRows(row, {"cameras": _camera_rows(eid, cams), "subgoals": subgoal_rows, "outcomes": outcome_rows,

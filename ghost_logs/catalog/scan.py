@@ -1,4 +1,5 @@
-"""One walk of a local workspace's ``episodes/``: what ``ghost index`` needs to know without opening a file.
+"""One walk of a local workspace's ``episodes/`` (or one listing of a remote one's): what ``ghost
+index`` needs to know without opening a file.
 
 Every ``.mcap`` with its stat (links followed), which of its sidecars are there, dangling links,
 sidecars whose episode is gone, and sidecar temp files; one ``os.scandir`` per folder and one
@@ -11,12 +12,21 @@ from __future__ import annotations
 import fnmatch
 import os
 import stat
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ghost_logs import storage
 from ghost_logs.catalog.sidecars import SIDECAR_SUFFIXES, sidecar_digest
-from ghost_logs.workspace import ANNOTATIONS_SUFFIX, EPISODE_SUFFIX, META_SUFFIX, Workspace
+from ghost_logs.workspace import (
+    ANNOTATIONS_SUFFIX,
+    EPISODE_SUFFIX,
+    META_SUFFIX,
+    Workspace,
+    annotations_path,
+    episodes_only,
+    find_remote_objects,
+)
 
 SIDECAR_TMP_GLOB = f".*{ANNOTATIONS_SUFFIX}.*.tmp"  # what a killed annotation write leaves
 
@@ -24,11 +34,26 @@ SIDECAR_TMP_GLOB = f".*{ANNOTATIONS_SUFFIX}.*.tmp"  # what a killed annotation w
 @dataclass
 class EpisodeScan:
     files: dict[str, tuple[Path, os.stat_result]] = field(default_factory=dict)  # key -> (path, stat)
-    sidecars: dict[str, tuple[Path | None, str | None]] = field(default_factory=dict)  # key -> (annotations, digest)
+    # key -> (annotations sidecar, digest of all sidecars); URLs for a remote workspace
+    sidecars: dict[str, tuple[Path | str | None, str | None]] = field(default_factory=dict)
     dangling: list[tuple[str, str]] = field(default_factory=list)  # (key, "dangling symlink to TARGET")
     vanished: list[str] = field(default_factory=list)  # listed, gone before its stat
-    orphaned: list[Path] = field(default_factory=list)  # sidecars whose episode file is gone
+    orphaned: list[Path | str] = field(default_factory=list)  # sidecars whose episode file is gone
     sidecar_temps: list[Path] = field(default_factory=list)
+    remote: dict[str, storage.Stat] = field(default_factory=dict)  # a remote workspace's episodes: url -> Stat
+
+
+def scan_remote(ws: Workspace, extra: Iterable[str | os.PathLike[str]] = ()) -> EpisodeScan:
+    """A remote workspace's episodes, their sidecars and the orphaned sidecars, from one listing
+    per prefix (no request per object)."""
+    listed = find_remote_objects(ws, extra)
+    out = EpisodeScan(remote=episodes_only(listed))
+    for url in out.remote:
+        ann = str(annotations_path(url))
+        out.sidecars[url] = (ann if ann in listed else None), sidecar_digest(url, listed)
+    out.orphaned = [u for u in listed for suffix in SIDECAR_SUFFIXES
+                    if u.endswith(suffix) and u[: -len(suffix)] + EPISODE_SUFFIX not in listed]
+    return out
 
 
 def _entries(folder: Path) -> list[os.DirEntry[str]]:

@@ -29,7 +29,7 @@ from ghost_logs.catalog.sidecars import sidecar_digest
 from ghost_logs.catalog.split_manifest import BODY_SCHEMA, FORMAT, frame_counts, read_manifest, write_manifest
 from ghost_logs.errors import CatalogError
 from ghost_logs.text import printable
-from ghost_logs.workspace import Workspace, contained, find_remote_episodes
+from ghost_logs.workspace import Workspace, contained, find_remote_objects
 
 NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")  # checked with fullmatch: `$` allows a trailing "\n"
 STRATIFY_COLUMNS = ("task", "embodiment", "kind", "source", "variant", "policy")
@@ -266,15 +266,15 @@ def _stale(ws: Workspace, df: Any) -> list[str]:
             continue
         if (st.size_bytes, st.mtime_ns) != (r["size_bytes"], r["mtime_ns"]):
             out.append(f"{r['path']}: changed")
-        elif sidecar_digest(p) != r["annotations_sha256"]:
+        elif sidecar_digest(p, listed if ws.remote else None) != r["annotations_sha256"]:
             out.append(f"{r['path']}: sidecars changed")
     return out
 
 
 def _listed(ws: Workspace) -> dict[str, storage.Stat]:
-    """A remote workspace's episodes by one listing (``{}`` for a local one), so that checking a
-    split of N remote episodes costs N / 1000 listing requests, not N lookups."""
-    return find_remote_episodes(ws) if ws.remote else {}
+    """A remote workspace's objects (episodes and sidecars) by one listing (``{}`` for a local
+    one), so that checking a split of N remote episodes costs N / 1000 listing requests, not N lookups."""
+    return find_remote_objects(ws) if ws.remote else {}
 
 
 def load_split(workspace: str | os.PathLike[str] | Workspace, name: str) -> Split:
@@ -328,7 +328,7 @@ def check_split(
             if st.size_bytes != e["size_bytes"] or storage.sha256_of(p) != e["sha256"]:
                 result.changed.append((e["path"], "content changed (sha256 differs)"))
                 continue
-        if sidecar_digest(p) != e.get("annotations_sha256"):
+        if sidecar_digest(p, listed if ws.remote else None) != e.get("annotations_sha256"):
             result.changed.append((e["path"], "sidecars changed (sub-goal annotations or outcome/metadata)"))
     result.moved = _moved(ws, split, result.missing)
     result.ok = not (result.changed or result.missing)

@@ -123,10 +123,12 @@ def existing_workspace(workspace: str) -> Path:
     return root
 
 
-def resolve_episode(workspace: str, episode: str) -> Path:
-    """An episode given as a ``.mcap`` path, or as an episode id looked up in the catalog."""
+def resolve_episode(workspace: str, episode: str) -> Path | str:
+    """An episode given as a ``.mcap`` path or URL (kept a URL), or as an episode id looked up in the catalog."""
     if episode.endswith(".mcap"):
-        return Path(episode)
+        from ghost_logs.storage import location
+
+        return location(episode)
     from ghost_logs.catalog.catalog import Catalog
 
     with Catalog(workspace) as cat:
