@@ -8,6 +8,9 @@ the content hash, so the moved file is re-hashed, not re-read, and its episode i
 Containment: every file removed or moved, and every destination, must resolve inside the workspace
 (a move: inside its ``episodes/`` folder, where ``ghost index`` finds it); a symlinked episode is
 read-only and refused (:func:`~ghost_logs.workspace.contained`, ``not_a_link``).
+
+A remote episode (a URL; :mod:`ghost_logs.catalog.remote_files`) is moved by server-side copies
+then deletes (S3 has no rename) and removed by deletes, inside the workspace's URL.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from ghost_logs import storage
 from ghost_logs.catalog.sidecars import companions
 from ghost_logs.errors import CatalogError
 from ghost_logs.text import is_printable
@@ -46,9 +50,13 @@ def _belonging(ep: Path, ws: Workspace) -> list[Path]:
 
 
 def remove_episode(episode: str | os.PathLike[str], *,
-                   workspace: str | os.PathLike[str] | Workspace) -> list[Path]:
+                   workspace: str | os.PathLike[str] | Workspace) -> list[storage.Location]:
     """Delete the episode file, its sidecars and its ``.rrd``; returns what was removed."""
     ws = Workspace.of(workspace)
+    if storage.is_url(episode):
+        from ghost_logs.catalog.remote_files import remove_remote
+
+        return list(remove_remote(os.fspath(episode), ws))
     ep = _episode(episode, ws)
     gone = [*_belonging(ep, ws), ep]
     for p in gone:
@@ -73,11 +81,15 @@ def _destination(ep: Path, dest: str | os.PathLike[str], ws: Workspace) -> Path:
 
 
 def move_episode(episode: str | os.PathLike[str], dest: str | os.PathLike[str], *,
-                 workspace: str | os.PathLike[str] | Workspace) -> list[tuple[Path, Path]]:
+                 workspace: str | os.PathLike[str] | Workspace) -> list[tuple[storage.Location, storage.Location]]:
     """Move (rename) the episode and everything that belongs to it; ``dest`` is a new ``.mcap`` path
     or a folder under the workspace's ``episodes/`` (an existing one, or one ending in ``/``), which is
     created when missing. Refuses to overwrite; all or nothing. Returns ``[(old, new), ...]``."""
     ws = Workspace.of(workspace)
+    if storage.is_url(episode) or storage.is_url(dest):
+        from ghost_logs.catalog.remote_files import move_remote
+
+        return list(move_remote(os.fspath(episode), os.fspath(dest), ws))
     ep = _episode(episode, ws)
     dst = _destination(ep, dest, ws)
     old, new = episode_stem(ep), episode_stem(dst)
@@ -86,7 +98,7 @@ def move_episode(episode: str | os.PathLike[str], dest: str | os.PathLike[str], 
     if taken:
         raise CatalogError(f"{', '.join(taken)}: already exist(s); remove or choose another name")
     dst.parent.mkdir(parents=True, exist_ok=True)  # inside episodes/, checked by _destination
-    done: list[tuple[Path, Path]] = []
+    done: list[tuple[storage.Location, storage.Location]] = []
     try:
         for a, b in moves:
             os.rename(a, b)  # same file system: atomic; across file systems: OSError, rolled back
