@@ -17,7 +17,8 @@ EXIT_FINDINGS = 1
 
 
 def _doctor(args: argparse.Namespace) -> int:
-    paths = args.episodes or [str(Workspace(existing_workspace(args.workspace)).episodes_dir)]
+    ws = Workspace.of(args.workspace)  # a remote one: its episodes are listed in the bucket, no index needed
+    paths = args.episodes or [str(ws.episodes_location if ws.remote else Workspace(existing_workspace(args.workspace)).episodes_dir)]
     groups = None if args.checks is None else [g for item in args.checks for g in item.split(",") if g]
     from ghost_logs.doctor.run import doctor  # reads episodes: cv2 and mcap, imported when run
 
@@ -43,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Check episodes for data that would quietly break training; exits 1 when a finding at "
                     "--fail-on severity is raised. Rule IDs and thresholds: docs/doctor.md.")
     p.add_argument("episodes", nargs="*", metavar="EPISODE",
-                   help=".mcap files or folders (default: the workspace's episodes/)")
+                   help=".mcap files or folders, or URLs of objects or prefixes (default: the workspace's episodes/)")
     add_workspace(p)
     p.add_argument("--checks", action="append", metavar="GROUP[,GROUP...]",
                    help=f"check groups, comma separated or repeated, from {', '.join(CHECK_GROUPS)} "

@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
+from ghost_logs import storage
 from ghost_logs.doctor import calibration, robot, stats, subgoals, timing, tracking
 from ghost_logs.doctor.config import CHECK_GROUPS, IMAGE_GROUPS, DoctorConfig
 from ghost_logs.doctor.episode import load_episode
@@ -94,10 +94,14 @@ def doctor(paths: Sequence[str | os.PathLike[str]], config: DoctorConfig | None 
     return total
 
 
-def episode_files(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
-    out: list[Path] = []
-    for p in map(Path, paths):
-        if p.is_dir():
+def episode_files(paths: Sequence[str | os.PathLike[str]]) -> list[storage.Location]:
+    """The episodes of ``paths``: files, folders searched for ``.mcap``, and URLs (an object, or a
+    prefix listed once)."""
+    out: list[storage.Location] = []
+    for p in map(storage.location, paths):
+        if isinstance(p, str):
+            out += _remote_files(p)
+        elif p.is_dir():
             found = sorted(q for q in p.rglob("*.mcap") if q.is_file())
             if not found:
                 raise GhostError(f"{p}: folder holds no .mcap episode files")
@@ -107,3 +111,12 @@ def episode_files(paths: Sequence[str | os.PathLike[str]]) -> list[Path]:
         else:
             raise GhostError(f"{p}: no such episode file or folder")
     return out
+
+
+def _remote_files(url: str) -> list[str]:
+    if url.endswith(".mcap") and storage.stat(url) is not None:
+        return [url]
+    found = list(storage.list_files(url, ".mcap"))
+    if not found:
+        raise GhostError(f"{url}: no .mcap episode object there or under it")
+    return found

@@ -2,6 +2,8 @@
 
 Never in place: the copy gets its own file and episode id (uuid5 of the original id and the kept
 range, so trimming again gives the same id) and ``extra.trimmed_from``; the original stays.
+For a remote episode the copy is written in a local temporary folder and uploaded beside it
+(:func:`ghost_logs.storage.publish`: whole or not at all; a failed upload keeps the local copy).
 The copy is :func:`ghost_logs.log.copy.copy_episode`'s: steps keep their log times, events inside
 the range are kept with their steps renumbered, images are re-encoded in their camera's format.
 """
@@ -10,9 +12,12 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
+import tempfile
 import uuid
 from pathlib import Path
 
+from ghost_logs import storage
 from ghost_logs.doctor.config import DoctorConfig
 from ghost_logs.doctor.episode import load_episode
 from ghost_logs.doctor.robot import idle_trim
@@ -23,19 +28,32 @@ from ghost_logs.log.reader import EpisodeReader
 _TRIM_NAMESPACE = uuid.UUID("6f1c3c1e-5d0a-4c67-9a51-0b7e2f8d4a21")
 
 
-def trimmed_path(path: Path, first: int, last: int) -> Path:
-    return path.with_name(f"{path.name.removesuffix('.mcap')}.trim{first}-{last}.mcap")
+def trimmed_path(path: storage.Location, first: int, last: int) -> storage.Location:
+    return storage.sibling(path, f"{storage.name_of(path).removesuffix('.mcap')}.trim{first}-{last}.mcap")
 
 
-def trim_idle(path: str | os.PathLike[str], config: DoctorConfig | None = None) -> Path | None:
+def trim_idle(path: str | os.PathLike[str], config: DoctorConfig | None = None) -> storage.Location | None:
     """Write the trimmed copy of ``path`` beside it when its idle head or tail exceeds the
-    ROB005 threshold; returns the new file, or None when there is nothing to trim."""
-    path = Path(path)
-    with EpisodeReader(path) as reader:
+    ROB005 threshold; returns the new file (or object), or None when there is nothing to trim."""
+    where = storage.location(path)
+    with EpisodeReader(where) as reader:
         first, last, finding = idle_trim(load_episode(reader), config or DoctorConfig())
         if finding is None:
             return None
-        return write_range(reader, trimmed_path(path, first, last), first, last)
+        out = trimmed_path(where, first, last)
+        if isinstance(out, Path):
+            return write_range(reader, out, first, last)
+        return _upload_range(reader, out, first, last)
+
+
+def _upload_range(reader: EpisodeReader, url: str, first: int, last: int) -> str:
+    if storage.stat(url) is not None:
+        raise GhostError(f"{url}: already exists; delete it first to write the trimmed copy again")
+    tmp = Path(tempfile.mkdtemp(prefix="ghost-trim-"))
+    local = write_range(reader, tmp / storage.name_of(url), first, last)
+    storage.publish(local, url)  # on failure the message names the local copy, which stays
+    shutil.rmtree(tmp, ignore_errors=True)
+    return url
 
 
 def write_range(reader: EpisodeReader, out: Path, first: int, last: int) -> Path:
