@@ -28,13 +28,16 @@ def server_command(workspace: str | os.PathLike[str] | None = None, *, port: int
         "--server.address", host, "--server.port", str(int(port)), "--server.headless", "true",
         "--browser.gatherUsageStats", "false", "--server.fileWatcherType", "none",
         "--global.developmentMode", "false", "--client.toolbarMode", "viewer",
-        "--", "--workspace", str(ws.root.resolve()),
+        "--", "--workspace", ws.remote or str(ws.root.resolve()),
     ]
 
 
 def check_serve_args(workspace: str | os.PathLike[str] | None, port: int) -> Workspace:
     """The workspace to serve; a missing one, or a port that is none, is a :class:`GhostError`."""
     ws = Workspace.of(workspace)
+    if ws.remote and not ws.catalog_path.is_file():
+        raise GhostError(f"{ws.remote}: no local catalog of this remote workspace yet; run "
+                         f"`ghost index --workspace {ws.remote}` first")
     if not ws.root.is_dir():
         raise GhostError(f"workspace {ws.root} does not exist; pass -w WORKSPACE (a folder with catalog.duckdb, "
                          "made by `ghost index`)")
@@ -67,7 +70,7 @@ def serve(workspace: str | os.PathLike[str] | None = None, *, port: int = DEFAUL
 
 def _run(args: argparse.Namespace) -> int:
     check_serve_args(args.workspace, args.port)  # a bad argument is an error before any "serving ..." line
-    print(f"ghost dashboard: serving {Workspace.of(args.workspace).root} at http://{args.host}:{args.port}"
+    print(f"ghost dashboard: serving {Workspace.of(args.workspace).name} at http://{args.host}:{args.port}"
           + ("" if args.host in ("127.0.0.1", "localhost", "::1") else
              "  (exposed beyond this machine: anyone who reaches it sees every episode and can write splits "
              "and annotations)"), flush=True)

@@ -9,10 +9,10 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from pathlib import Path
 
 import streamlit as st
 
+from ghost_logs import storage
 from ghost_logs.errors import GhostError
 from ghost_logs.workspace import Workspace, default_workspace
 
@@ -22,7 +22,10 @@ def workspace() -> Workspace:
     parser.add_argument("--workspace", "-w")
     args, _ = parser.parse_known_args(sys.argv[1:])
     root = args.workspace or os.environ.get("GHOST_WORKSPACE") or default_workspace()
-    return Workspace(Path(root).expanduser().resolve())
+    where = storage.location(root)
+    if isinstance(where, str):  # a remote workspace: its catalog in the local cache, episodes read by URL
+        return Workspace.of(where)
+    return Workspace(where.expanduser().resolve())
 
 
 @st.cache_resource(show_spinner=False)
@@ -40,14 +43,14 @@ def catalog_version(ws: Workspace) -> tuple[int, int]:
 
 def open_catalog(ws: Workspace):  # noqa: ANN201 - Catalog
     """The workspace's catalog, or a page-wide notice saying what is missing (and the page stops)."""
-    if not ws.root.is_dir():
+    if not ws.remote and not ws.root.is_dir():  # a remote one without its cache folder: told to index below
         st.error(f"Workspace {ws.root} does not exist. Start the dashboard with `ghost dashboard -w WORKSPACE` "
                  "on a folder made by `ghost sim record` / `ghost ingest` and `ghost index`.")
         st.stop()
     if not ws.catalog_path.is_file():
-        st.error(f"Workspace {ws.root} has no catalog yet. Build it with `ghost index --workspace {ws.root}`.")
+        st.error(f"Workspace {ws.name} has no catalog yet. Build it with `ghost index --workspace {ws.name}`.")
         st.stop()
-    cat = _catalog(str(ws.root))
+    cat = _catalog(ws.name)
     try:
         cat.meta()
     except GhostError as exc:
@@ -58,7 +61,7 @@ def open_catalog(ws: Workspace):  # noqa: ANN201 - Catalog
 
 def header(title: str, ws: Workspace) -> None:
     st.title(title)
-    st.caption(f"workspace `{ws.root}`")
+    st.caption(f"workspace `{ws.name}`")
 
 
 def show_error(exc: BaseException) -> None:

@@ -16,6 +16,7 @@ import streamlit as st
 from dashboards import charts, player
 from ghost_logs.analysis.episode_view import EpisodeView, Overlays
 from ghost_logs.errors import GhostError
+from ghost_logs.storage import name_of
 
 LEGEND = ("dots = keypoints (base red, left tip green, right tip blue, centre yellow), magenta = next sub-goal, "
           "orange = sampled goal, cyan = true goal, white rings = GMM components (size = weight)")
@@ -129,7 +130,7 @@ def compare(view: EpisodeView, other: EpisodeView, step: int, ov: Overlays) -> N
     """The second episode beside the first, at the same step or at the same point of the same sub-goal."""
     mode = st.radio("align the second episode", ["same step", "same sub-goal"], key="cmp_mode", horizontal=True)
     at = other.same_subgoal_step(view, step) if mode == "same sub-goal" else min(step, other.num_steps - 1)
-    show_step(other, at, ov, title=f"{other.row['policy'] or other.row['kind']} · {other.path.name}")
+    show_step(other, at, ov, title=f"{other.row['policy'] or other.row['kind']} · {name_of(other.path)}")
 
 
 def annotation_tools(ws, view: EpisodeView, step: int, refresh) -> None:  # noqa: ANN001
@@ -157,7 +158,7 @@ def annotation_tools(ws, view: EpisodeView, step: int, refresh) -> None:  # noqa
                 side = annotate(view.path, step, annotator="dashboard", workspace=ws, **action)
                 index_workspace(ws)  # the catalog re-reads this episode's sub-goals
                 refresh()
-                st.session_state["ann_done"] = f"saved {side.name}; catalog refreshed"
+                st.session_state["ann_done"] = f"saved {name_of(side)}; catalog refreshed"
                 st.rerun()
             except GhostError as exc:
                 st.error(str(exc))
@@ -178,7 +179,7 @@ def step_view(ws, view: EpisodeView, other: EpisodeView | None, refresh) -> None
     if other is not None:
         left, right = st.columns(2)
         with left:
-            show_step(view, step, ov, title=f"{view.row['policy'] or view.row['kind']} · {view.path.name}")
+            show_step(view, step, ov, title=f"{view.row['policy'] or view.row['kind']} · {name_of(view.path)}")
         with right:
             compare(view, other, step, ov)
     else:

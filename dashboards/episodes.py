@@ -20,6 +20,8 @@ from dashboards.episode_step import step_view
 from ghost_logs.analysis import browse, findings
 from ghost_logs.analysis.episode_view import EpisodeView
 from ghost_logs.errors import GhostError
+from ghost_logs.storage import name_of
+from ghost_logs.workspace import episode_stem
 
 FILTER_FACETS = ("task", "kind", "embodiment", "source", "status", "outcome", "variant", "policy")
 
@@ -96,14 +98,14 @@ def filters(values: dict[str, list[str]], lengths: tuple[int, int]) -> browse.Ep
 def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
     """The table and facet counts; returns the chosen episode id and the ids and labels offered."""
     version = catalog_version(ws)
-    values, lengths = _facet_values(str(ws.root), version)
+    values, lengths = _facet_values(ws.name, version)
     if not any(values.values()):
         st.info("The catalog has no episodes yet. Record some (`ghost sim record`) or import them (`ghost ingest`), "
                 "then run `ghost index`.")
         return None, [], {}
-    quality, found = _quality(str(ws.root), version)
+    quality, found = _quality(ws.name, version)
     flt = filters(values, lengths)
-    table = findings.with_findings(_table(str(ws.root), version, flt), quality, found,
+    table = findings.with_findings(_table(ws.name, version, flt), quality, found,
                                    findings_filter(findings.rule_ids(found)))
     st.subheader(f"{table.height} episodes")
     # With an episode open, the list folds away so the episode view is what the page shows first.
@@ -153,12 +155,12 @@ def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
 
 def episode_view(ws, cat, episode_id: str, ids: list[str], labels: dict[str, str]) -> None:
     try:
-        view = _view(str(ws.root), catalog_version(ws), episode_id)
+        view = _view(ws.name, catalog_version(ws), episode_id)
     except GhostError as exc:
         show_error(exc)
         return
     r = view.row
-    st.header(f"{r['task']} · {r['kind']} · {Path(r['path']).name}")
+    st.header(f"{r['task']} · {r['kind']} · {name_of(r['path'])}")
     # names (embodiment, policy) go in a caption: a metric cuts a long value ("aloha-r…")
     st.caption(f"embodiment {r['embodiment']} · policy {r['policy'] or '—'} · source {r['source'] or '—'}")
     cols = st.columns(4)
@@ -212,7 +214,7 @@ def compare_pick(ws, episode_id: str, ids: list[str], labels: dict[str, str]) ->
     if pick is None:
         return None
     try:
-        return _view(str(ws.root), catalog_version(ws), pick)
+        return _view(ws.name, catalog_version(ws), pick)
     except GhostError as exc:
         show_error(exc)
         return None
@@ -225,7 +227,7 @@ def rrd_export(view: EpisodeView) -> None:
     if st.button("Export .rrd for Rerun", key="rrd"):
         try:
             with tempfile.TemporaryDirectory(prefix="ghost-rrd-") as tmp:  # nothing left in the workspace
-                out = Path(tmp) / f"{view.path.stem}.rrd"
+                out = Path(tmp) / f"{episode_stem(view.path)}.rrd"
                 export_rrd(view.path, out, annotations=sidecar_annotations(view.path))
                 st.session_state["_rrd_export"] = (view.episode_id, out.read_bytes(), out.name)
         except GhostError as exc:

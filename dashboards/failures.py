@@ -5,8 +5,6 @@ episodes behind every bar (opened at the failing step). One colour per method (`
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import altair as alt
 import polars as pl
 import streamlit as st
@@ -18,6 +16,7 @@ from ghost_logs.analysis import attribution as T
 from ghost_logs.analysis import grasps as G
 from ghost_logs.analysis import stats as A
 from ghost_logs.errors import GhostError
+from ghost_logs.storage import name_of
 
 
 @st.cache_data(max_entries=4, show_spinner="computing k-step success…")
@@ -215,13 +214,13 @@ def oracle_pairs(a: pl.DataFrame) -> None:
     for r in failed.head(30).iter_rows(named=True):
         c = st.columns([5, 4, 2])
         q = {"episode": r["episode_id"], "step": str(r["step"])}
-        c[0].page_link("pages/episodes.py", label=f"{Path(r['path']).name} · task step {r['subgoal_index']} "
+        c[0].page_link("pages/episodes.py", label=f"{name_of(r['path'])} · task step {r['subgoal_index']} "
                        f"({r['goal_error_m']:.3f} m off): {r['attribution']}", query_params=q)
         if r["oracle_episode_id"] is None:
             c[1].caption("no oracle rollout of this scene and π_lo")
             continue
         verdict = "succeeded" if r["oracle_success"] else "failed"
-        c[1].page_link("pages/episodes.py", label=f"oracle {Path(r['oracle_path']).name}: {verdict}",
+        c[1].page_link("pages/episodes.py", label=f"oracle {name_of(r['oracle_path'])}: {verdict}",
                        query_params={"episode": r["oracle_episode_id"], "step": str(r["oracle_step"] or 0)})
         c[2].page_link("pages/episodes.py", label="side by side", query_params={**q, "compare": r["oracle_episode_id"]})
 
@@ -257,7 +256,7 @@ def main() -> None:
     bad_goal_m = c2.number_input("bad-goal threshold without an oracle (m)", 0.001, 1.0, A.BAD_GOAL_M, 0.005,
                                  format="%.3f", key="bad_goal_m")
     try:
-        t = _tables(str(ws.root), catalog_version(ws), by, float(bad_goal_m))
+        t = _tables(ws.name, catalog_version(ws), by, float(bad_goal_m))
     except GhostError as exc:
         show_error(exc)
         return

@@ -27,7 +27,7 @@ def _methods(root: str, version: tuple[int, int]) -> tuple[str, ...]:
 
 def methods() -> tuple[str, ...]:
     ws = workspace()
-    return _methods(str(ws.root), catalog_version(ws)) if ws.catalog_path.is_file() else ()
+    return _methods(ws.name, catalog_version(ws)) if ws.catalog_path.is_file() else ()
 
 
 def colours(names: tuple[str, ...]) -> dict[str, str]:

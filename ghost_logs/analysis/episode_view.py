@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
+from ghost_logs import storage
 from ghost_logs.analysis.findings import episode_findings
-from ghost_logs.catalog.annotations import read_annotations
+from ghost_logs.catalog.annotations import read_annotations, sidecar_exists
 from ghost_logs.catalog.catalog import Catalog
 from ghost_logs.errors import CatalogError, GhostError
 from ghost_logs.geometry import goal_heatmaps, project_points, scale_intrinsics
@@ -67,12 +68,12 @@ class EpisodeView:
             raise CatalogError(f"episode {episode_id} is not in the catalog {catalog.path}; re-run `ghost index`")
         self.row = rows.row(0, named=True)
         self.episode_id = episode_id
-        self.path: Path = catalog.episode_path(self.row["path"])
+        self.path: Path | str = catalog.episode_path(self.row["path"])  # a URL in a remote workspace
         if self.row["status"] == "invalid":
             raise CatalogError(f"{self.row['path']}: invalid episode ({self.row['reason']})")
-        if not self.path.exists():
+        if storage.stat(self.path) is None:
             raise CatalogError(f"{self.row['path']}: the file was indexed but is gone; restore it or re-run "
-                               f"`ghost index --workspace {catalog.workspace.root}` to drop it")
+                               f"`ghost index --workspace {catalog.workspace.name}` to drop it")
         params = {"id": episode_id}
         self.cameras = catalog.cameras("episode_id = $id", params)
         self.subgoals = catalog.subgoals("episode_id = $id", params)
@@ -289,10 +290,10 @@ class EpisodeView:
                 self._reader = None
 
 
-def sidecar_annotations(episode: Path) -> list[tuple[int, str]] | None:
+def sidecar_annotations(episode: Path | str) -> list[tuple[int, str]] | None:
     """(step, label) of the episode's annotation sidecar, or None without one (for the .rrd export)."""
-    side = annotations_path(Path(episode))
-    return [(a.step, a.label) for a in read_annotations(side).annotations] if side.exists() else None
+    side = annotations_path(storage.location(episode))
+    return [(a.step, a.label) for a in read_annotations(side).annotations] if sidecar_exists(side) else None
 
 
 def _pt(uv: np.ndarray) -> tuple[int, int]:
