@@ -55,7 +55,6 @@ from ghost_logs.ingest.mapping import GripperGeometryMapping, Transform
 from ghost_logs.log.records import CameraSpec, EpisodeInfo, EpisodeOutcome, JointState
 from ghost_logs.metadata import OUTCOME_KEYS, parse_outcome, validation_message
 from ghost_logs.robots.fk import ARM_MODELS, VX300S_JOINTS
-from ghost_logs.workspace import Workspace
 
 ALOHA_ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate", "gripper")
 ALOHA_JOINT_NAMES = tuple(f"{side}_{j}" for side in ("left", "right") for j in ALOHA_ARM_JOINTS)
@@ -330,7 +329,7 @@ def ingest_aloha_hdf5(
     paths = [Path(p) for p in files]
     sources = [_inspect(p, calib, s, cameras, fk) for p in paths]
     names = [safe_name(p.stem if not name else name if len(paths) == 1 else f"{name}_{p.stem}") for p in paths]
-    batch = OutputBatch(Workspace.of(workspace).episodes_dir, overwrite=overwrite)
+    batch = OutputBatch.for_workspace(workspace, overwrite=overwrite)
     batch.check_free(names)
     with batch:
         for src, name in zip(sources, names, strict=True):

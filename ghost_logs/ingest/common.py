@@ -21,11 +21,13 @@ import cv2
 import numpy as np
 import yaml
 
+from ghost_logs import storage
 from ghost_logs.errors import GhostError, IngestError, LogFormatError
 from ghost_logs.geometry import matrix_from_quat_xyzw
 from ghost_logs.log.reader import EpisodeReader
 from ghost_logs.log.records import MOUNT_FRAMES, CameraSpec, SubGoal
 from ghost_logs.subgoals import extract_subgoals
+from ghost_logs.workspace import Workspace
 
 # Namespace of the deterministic episode ids of imported episodes (uuid5 over source and segment),
 # so importing the same bag twice gives the same ids and the catalog sees a duplicate, not a twin.
@@ -295,21 +297,52 @@ class OutputBatch:
 
     The temporary names do not end in ``.mcap``, so an indexer scanning the folder meanwhile never
     sees a half-written episode.
+
+    A remote workspace (``remote``: its ``episodes/`` URL): the episodes are written so in its
+    local cache folder, then each is uploaded (:func:`ghost_logs.storage.publish`, whole or not at
+    all) and its local copy dropped; ``written`` then holds URLs. A name is taken when the bucket
+    holds it. The check for a recording imported twice under two names reads the local folder
+    only; remotely ``ghost index`` reports such a pair as a duplicate.
     """
 
-    def __init__(self, out_dir: Path, *, overwrite: bool = False) -> None:
+    def __init__(self, out_dir: Path, *, overwrite: bool = False, remote: str | None = None) -> None:
         self.out_dir = Path(out_dir)
         self.overwrite = overwrite
+        self.remote = remote
         self._pending: list[tuple[Path, Path]] = []
-        self.written: list[Path] = []
+        self.written: list[Path | str] = []
+
+    @classmethod
+    def for_workspace(cls, workspace: str | os.PathLike[str] | Workspace, *, overwrite: bool = False) -> OutputBatch:
+        ws = Workspace.of(workspace)
+        return cls(ws.episodes_dir, overwrite=overwrite, remote=str(ws.episodes_location) if ws.remote else None)
+
+    def _url(self, final: Path) -> str:
+        return str(storage.join(self.remote or "", final.relative_to(self.out_dir).as_posix()))
+
+    def _taken(self, final: Path) -> bool:
+        return final.exists() or (self.remote is not None and storage.stat(self._url(final)) is not None)
+
+    def _upload(self) -> None:
+        """Each committed episode to the bucket, then its local copy dropped."""
+        for i, (_, final) in enumerate(self._pending):
+            try:
+                storage.publish(final, self._url(final))
+            except storage.StorageError as exc:
+                rest = ", ".join(str(f) for _, f in self._pending[i + 1:])
+                raise storage.StorageError(f"{exc}; uploaded before it: {len(self.written)}"
+                                           + (f"; not uploaded yet, kept locally: {rest}" if rest else "")) from None
+            final.unlink()
+            self.written.append(self._url(final))
 
     def reserve(self, name: str) -> Path:
         """Temporary path to write episode ``name`` to; refuses names already taken."""
         final = self.out_dir / f"{safe_name(name)}.mcap"
         if any(f == final for _, f in self._pending):
             raise IngestError(f"two episodes of this import would both be written to {final}; give them distinct names")
-        if final.exists() and not self.overwrite:
-            raise IngestError(f"{final} already exists; pass --overwrite to replace it, or choose another --name")
+        if self._taken(final) and not self.overwrite:
+            raise IngestError(f"{self._url(final) if self.remote else final} already exists; pass --overwrite to "
+                              "replace it, or choose another --name")
         tmp = self.out_dir / f".{final.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.partial"
         self._pending.append((tmp, final))
         return tmp
@@ -318,8 +351,9 @@ class OutputBatch:
         """Refuse up front (before any work) if an output name is taken."""
         for name in names:
             final = self.out_dir / f"{safe_name(name)}.mcap"
-            if final.exists() and not self.overwrite:
-                raise IngestError(f"{final} already exists; pass --overwrite to replace it, or choose another --name")
+            if self._taken(final) and not self.overwrite:
+                raise IngestError(f"{self._url(final) if self.remote else final} already exists; pass --overwrite "
+                                  "to replace it, or choose another --name")
         dupes = {n for n in names if names.count(n) > 1}
         if dupes:
             raise IngestError(f"several episodes of this import are named {sorted(dupes)}; give them distinct names")
@@ -363,10 +397,13 @@ class OutputBatch:
                 raise
             for tmp, final in self._pending:
                 os.replace(tmp, final)
-                self.written.append(final)
+                if self.remote is None:
+                    self.written.append(final)
+            if self.remote is not None:
+                self._upload()
         else:
             for tmp, _ in self._pending:
                 tmp.unlink(missing_ok=True)
 
-    def __iter__(self) -> Iterator[Path]:
+    def __iter__(self) -> Iterator[Path | str]:
         return iter(self.written)

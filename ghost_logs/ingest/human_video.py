@@ -45,7 +45,6 @@ from ghost_logs.ingest.common import (
 )
 from ghost_logs.log.records import CameraSpec, EpisodeInfo, EpisodeOutcome, SubGoal
 from ghost_logs.metadata import parse_outcome
-from ghost_logs.workspace import Workspace
 
 log = logging.getLogger(__name__)
 
@@ -345,7 +344,7 @@ def ingest_human_video(
                "keypoint_frame": demo.keypoint_frame, "subgoals": "annotation" if demo.subgoals else "none"},
     )
     out_name = safe_name(name or folder.name)
-    batch = OutputBatch(Workspace.of(workspace).episodes_dir, overwrite=overwrite)
+    batch = OutputBatch.for_workspace(workspace, overwrite=overwrite)
     batch.check_free([out_name])
     from ghost_logs.log.writer import EpisodeWriter
 

@@ -19,7 +19,6 @@ from ghost_logs.ingest.rosbag.bag import open_reader
 from ghost_logs.ingest.rosbag.plan import plan, segments
 from ghost_logs.ingest.rosbag.scan import scan
 from ghost_logs.ingest.rosbag.write import write_episode
-from ghost_logs.workspace import Workspace
 
 __all__ = ["bag_topics", "ingest_rosbag"]
 
@@ -66,7 +65,7 @@ def ingest_rosbag(
     try:
         sc = scan(reader, m, parts)
         plans = [plan(sc, m, s) for s in segments(sc, m, prefix)]
-        batch = OutputBatch(Workspace.of(workspace).episodes_dir, overwrite=overwrite)
+        batch = OutputBatch.for_workspace(workspace, overwrite=overwrite)
         batch.check_free([p.seg.name for p in plans])
         with batch:
             for p in plans:

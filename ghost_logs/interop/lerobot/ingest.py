@@ -383,7 +383,7 @@ def ingest_lerobot(
                   "T_world_base)")
     stem = safe_name(name or root.name)
     names = [f"{stem}_{e.index:03d}" if name or not ours else Path(e.ghost["source_path"]).stem for e in ds.episodes]
-    batch = OutputBatch(Workspace.of(workspace).episodes_dir, overwrite=overwrite)
+    batch = OutputBatch.for_workspace(workspace, overwrite=overwrite)
     batch.check_free(names)
     with batch:
         for ep, n in zip(tqdm(ds.episodes, desc=f"ingest {root.name}", unit="episode",
