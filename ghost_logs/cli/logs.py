@@ -19,7 +19,7 @@ from ghost_logs.errors import LogFormatError
 from ghost_logs.log.check import check_file
 from ghost_logs.log.info import episode_info, format_info
 from ghost_logs.log.recover import ORIGINAL_SUFFIX, recover
-from ghost_logs.workspace import Workspace
+from ghost_logs.workspace import Workspace, episode_stem
 
 EXIT_INVALID, EXIT_CRASH = 1, 3
 
@@ -94,6 +94,10 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _recover(args: argparse.Namespace) -> int:
+    for where in (args.input, args.output):
+        if storage.is_url(where):  # writers upload only closed episodes: an unclosed one is a local file
+            raise LogFormatError(f"{where}: recover works on local files; download the object, recover it "
+                                 "locally, then upload the result (or record it again)")
     n = recover(args.input, args.output, overwrite=args.overwrite, set_aside=not args.keep_original)
     print(f"recovered {n} complete steps into {args.output} (status: incomplete)")
     if not args.keep_original:
@@ -101,14 +105,17 @@ def _recover(args: argparse.Namespace) -> int:
     return 0
 
 
-def view_output(episode: str, rrd: str | None) -> Path:
-    """Where ``ghost logs view`` may write: a ``.rrd`` path in an existing folder, never the input."""
-    src = Path(episode)
-    out = Path(rrd) if rrd else src.with_suffix(".rrd")
-    if out.suffix != ".rrd":
+def view_output(episode: str, rrd: str | None) -> storage.Location:
+    """Where ``ghost logs view`` may write: a ``.rrd`` path in an existing folder, never the input;
+    for a remote episode without ``--rrd``, the object beside it (a URL ``--rrd`` is taken as is)."""
+    src = storage.location(episode)
+    out = storage.location(rrd) if rrd else storage.sibling(src, episode_stem(src) + ".rrd")
+    if not storage.name_of(out).endswith(".rrd"):
         raise LogFormatError(f"--rrd {out}: a Rerun recording must end in .rrd (this command never writes over "
                              "an episode or any other file type)")
-    if out.exists() and src.exists() and out.resolve() == src.resolve():
+    if isinstance(out, str):
+        return out
+    if isinstance(src, Path) and out.exists() and src.exists() and out.resolve() == src.resolve():
         raise LogFormatError(f"--rrd {out} is the input episode itself; choose another output path")
     if not out.parent.is_dir():
         raise LogFormatError(f"--rrd {out}: folder {out.parent} does not exist; create it first")
@@ -116,13 +123,21 @@ def view_output(episode: str, rrd: str | None) -> Path:
 
 
 def _view(args: argparse.Namespace) -> int:
+    import shutil
+    import tempfile
+
     from ghost_logs.analysis.episode_view import sidecar_annotations
     from ghost_logs.log.rerun_view import export_rrd
 
     out = view_output(args.file, args.rrd)
-    export_rrd(args.file, out, images=not args.no_images, every=args.every,
-               annotations=sidecar_annotations(Path(args.file)))
-    print(f"wrote {out}; open it with `rerun {out}`")
+    local = out if isinstance(out, Path) else Path(tempfile.mkdtemp(prefix="ghost-rrd-")) / storage.name_of(out)
+    export_rrd(args.file, local, images=not args.no_images, every=args.every,
+               annotations=sidecar_annotations(args.file))
+    if isinstance(out, str):  # written locally, uploaded whole (a failed upload keeps the local file)
+        storage.publish(local, out)
+        shutil.rmtree(local.parent, ignore_errors=True)
+    print(f"wrote {out}; open it with `rerun {out}`" if isinstance(out, Path) else
+          f"wrote {out}; download it and open it with `rerun FILE`")
     return 0
 
 

@@ -15,6 +15,7 @@ import numpy as np
 import rerun as rr
 from tqdm import tqdm
 
+from ghost_logs import storage
 from ghost_logs.log.reader import EpisodeReader
 
 KEYPOINT_COLORS = np.array([[230, 60, 60], [60, 200, 60], [60, 120, 230], [240, 200, 40]], dtype=np.uint8)
@@ -53,7 +54,7 @@ def export_rrd(episode: str | Path, rrd: str | Path, *, images: bool = True, eve
         _log_annotations(rec, r, annotations or [])
         _log_goals(rec, r)
         steps = r.iter_steps(images=images)
-        for step in tqdm(steps, total=r.num_steps, desc=f"rerun {r.path.name}", unit="step", leave=False):
+        for step in tqdm(steps, total=r.num_steps, desc=f"rerun {storage.name_of(r.path)}", unit="step", leave=False):
             if step.index % every:
                 continue
             rec.set_time("step", sequence=step.index)
