@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import tempfile
 import uuid
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
@@ -22,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ghost_logs import storage
 from ghost_logs.errors import GhostError
 from ghost_logs.executors import ExecutorSpec, Task, open_executor
 from ghost_logs.interop.lerobot import features as F
@@ -43,7 +45,7 @@ PARTS = ("train", "val", "all")
 
 @dataclass
 class ExportResult:
-    out: Path
+    out: Path | str  # a URL when exported to object storage
     episodes: int
     frames: int
 
@@ -331,6 +333,10 @@ def export_lerobot(
         raise L.ExportError(f"--video {video!r} is not one of {', '.join(VIDEO_CHOICES)}")
     if video != "images":
         require_av(f"--video {video}", L.ExportError)
+    if storage.is_url(out):  # written in a local staging folder, then uploaded file by file
+        return _export_to_url(str(storage.location(out)), lambda local: export_lerobot(
+            workspace, split_name, local, part=part, video=video, cameras=cameras, depth=depth, progress=progress,
+            workers=workers, executor=executor))
     out = Path(out)
     if out.exists():
         raise L.ExportError(f"{out}: already exists; give a new folder (the export never writes into an old one)")
@@ -366,6 +372,20 @@ def export_lerobot(
             raise L.ExportError(f"{out}: writing the dataset failed ({exc.strerror or exc}); nothing was kept") from None
         raise
     return ExportResult(out, len(entries), ctx.frames)
+
+
+def _export_to_url(url: str, export: Any) -> ExportResult:
+    """``export`` into a local staging folder, then every file uploaded under ``url`` (which must
+    hold nothing yet); the staging folder is removed either way."""
+    if storage.list_files(url, ""):
+        raise L.ExportError(f"{url}: already holds objects; give a new prefix (the export never writes into an old one)")
+    staging = Path(tempfile.mkdtemp(prefix="ghost-lerobot-"))
+    try:
+        r = export(staging / storage.name_of(url))
+        storage.publish_tree(Path(r.out), url)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return replace(r, out=url)
 
 
 def _write_all(ctx: _Ctx, ws: Workspace, entries: list[dict[str, Any]],
