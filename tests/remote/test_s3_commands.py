@@ -134,14 +134,16 @@ def test_mv_and_rm_carry_sidecars_and_the_catalog_follows(s3, bucket_url: str, t
 
     urls = _upload(tmp_path, bucket_url, 2)
     assert main(["annotate", urls[0], "--step", "2", "--label", "grasp", "-w", bucket_url]) == 0
+    assert main(["logs", "view", urls[0], "--no-images"]) == 0  # the .rrd goes beside the object
     index_workspace(bucket_url)
     (eid,) = _catalog(bucket_url, f"SELECT episode_id FROM episodes WHERE path = '{urls[0]}'")[0]
     new = f"{bucket_url}/episodes/moved/renamed.mcap"
     assert main(["episodes", "mv", urls[0], new, "-w", bucket_url]) == 0
-    assert _keys(s3, f"{bucket_url}/episodes") == {"ep1.mcap", "moved/renamed.mcap", "moved/renamed.annotations.json"}
+    moved = {"moved/renamed.mcap", "moved/renamed.annotations.json", "moved/renamed.rrd"}
+    assert _keys(s3, f"{bucket_url}/episodes") == {"ep1.mcap", *moved}
     assert _body(s3, new) == (tmp_path / "ep0.mcap").read_bytes()
     assert main(["episodes", "rm", urls[1], "-w", bucket_url]) == 0
-    assert _keys(s3, f"{bucket_url}/episodes") == {"moved/renamed.mcap", "moved/renamed.annotations.json"}
+    assert _keys(s3, f"{bucket_url}/episodes") == moved
     index_workspace(bucket_url)
     assert _catalog(bucket_url, "SELECT path, episode_id, status FROM episodes") == [(new, eid, "ok")]
     assert _catalog(bucket_url, "SELECT label FROM subgoals WHERE source = 'annotation'") == [("grasp",)]
@@ -190,30 +192,50 @@ def test_dashboard_data_on_a_remote_workspace(s3, bucket_url: str, tmp_path: Pat
     images — on an s3:// workspace: catalog from the local cache, frames from the bucket."""
     import numpy as np
 
-    from dashboards.context import workspace
+    from dashboards import episodes as page
+    from dashboards.context import catalog_version, workspace
     from ghost_logs.analysis import browse
-    from ghost_logs.analysis.episode_view import EpisodeView, Overlays
-    from ghost_logs.catalog.catalog import Catalog
+    from ghost_logs.analysis.episode_view import Overlays
     from ghost_logs.catalog.indexer import index_workspace
     from ghost_logs.log.reader import EpisodeReader
 
     urls = _upload(tmp_path, bucket_url, 2)
     index_workspace(bucket_url)
-    monkeypatch.setattr("sys.argv", ["app.py", "--workspace", bucket_url])
+    monkeypatch.setattr("sys.argv", ["app.py", "--workspace", bucket_url])  # as `ghost dashboard -w URL` starts it
     ws = workspace()
     assert ws.remote == bucket_url and ws.name == bucket_url
-    plain = Overlays(keypoints=False, subgoal=False, heatmap=False, gmm=False, display_width_px=1)  # raw pixels
-    with Catalog(ws.name) as cat:
-        table = browse.episode_table(cat, browse.EpisodeFilter())
-        assert sorted(table["path"].to_list()) == urls
-        view = EpisodeView(cat, table.filter(table["path"] == urls[1])["episode_id"][0])
-        try:
-            assert view.path == urls[1]
-            got = {f.camera: f.rgb for f in view.frames(3, plain)}
-        finally:
-            view.close()
+    version = catalog_version(ws)
+    table = page._table(ws.name, version, browse.EpisodeFilter())  # the page's cached data functions
+    assert sorted(table["path"].to_list()) == urls
+    view = page._view(ws.name, version, table.filter(table["path"] == urls[1])["episode_id"][0])
+    try:
+        assert view.path == urls[1]
+        plain = Overlays(keypoints=False, subgoal=False, heatmap=False, gmm=False, display_width_px=1)  # raw pixels
+        got = {f.camera: f.rgb for f in view.frames(3, plain)}
+    finally:
+        page._view.clear()
+        page._table.clear()
     with EpisodeReader(tmp_path / "ep1.mcap") as r:  # the same step decoded from the local file
         want = r.step(3).color
     assert got and set(got) == set(want)
     for cam, rgb in want.items():
         assert np.array_equal(got[cam], rgb)
+
+
+def test_an_import_into_a_remote_workspace_is_uploaded(s3, bucket_url: str, tmp_path: Path) -> None:
+    """What every importer writes through (``OutputBatch``): written locally, uploaded whole, the local
+    copy dropped; a name the bucket holds is refused before any work."""
+    from ghost_logs.errors import IngestError
+    from ghost_logs.ingest.common import OutputBatch
+    from ghost_logs.workspace import Workspace
+
+    batch = OutputBatch.for_workspace(bucket_url)
+    with batch:
+        tmp = batch.reserve("imported")
+        write_synthetic_episode(tmp, num_steps=4, seed=3, cameras=default_cameras(32, 24))
+        want = tmp.read_bytes()
+    url = f"{bucket_url}/episodes/imported.mcap"
+    assert batch.written == [url] and _body(s3, url) == want
+    assert not list(Workspace.of(bucket_url).episodes_dir.rglob("*.mcap"))  # nothing left in the cache folder
+    with pytest.raises(IngestError, match="already exists"):
+        OutputBatch.for_workspace(bucket_url).check_free(["imported"])
