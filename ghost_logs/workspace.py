@@ -181,6 +181,13 @@ def find_remote_episodes(ws: Workspace, extra: Iterable[str | os.PathLike[str]] 
     return episodes_only(find_remote_objects(ws, extra))
 
 
+def find_episode_urls(url: str) -> list[str]:
+    """The episode object ``url`` names, or every ``.mcap`` under the prefix ``url`` (one listing), sorted."""
+    if url.endswith(EPISODE_SUFFIX) and storage.stat(url) is not None:
+        return [url]
+    return sorted(storage.list_files(url, EPISODE_SUFFIX))
+
+
 def find_episode_files(ws: Workspace, extra: Iterable[str | os.PathLike[str]] = ()) -> list[Path]:
     """Every ``.mcap`` under ``ws/episodes`` (recursively) and under/at each extra path, sorted."""
     found: set[Path] = set()

@@ -19,7 +19,7 @@ from ghost_logs.errors import LogFormatError
 from ghost_logs.log.check import check_file
 from ghost_logs.log.info import episode_info, format_info
 from ghost_logs.log.recover import ORIGINAL_SUFFIX, recover
-from ghost_logs.workspace import Workspace, episode_stem
+from ghost_logs.workspace import Workspace, episode_stem, find_episode_urls
 
 EXIT_INVALID, EXIT_CRASH = 1, 3
 
@@ -55,7 +55,7 @@ def _episode_files(paths: list[str]) -> list[str]:
     out: list[str] = []
     for text in paths:
         if storage.is_url(text):  # an object, or a prefix standing for every .mcap under it
-            out += [text] if text.endswith(".mcap") else sorted(storage.list_files(text, ".mcap"))
+            out += [text] if text.endswith(".mcap") else find_episode_urls(text)
             continue
         p = Path(text)
         if p.is_dir():

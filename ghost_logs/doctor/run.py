@@ -13,6 +13,7 @@ from ghost_logs.doctor.episode import load_episode
 from ghost_logs.doctor.findings import Finding, severity_rank
 from ghost_logs.errors import GhostError, LogFormatError
 from ghost_logs.log.reader import EpisodeReader
+from ghost_logs.workspace import find_episode_urls
 
 _CHECKS = {"time": timing.check, "calibration": calibration.check, "tracking": tracking.check,
            "robot": robot.check, "subgoals": subgoals.check, "stats": stats.check}
@@ -114,9 +115,7 @@ def episode_files(paths: Sequence[str | os.PathLike[str]]) -> list[storage.Locat
 
 
 def _remote_files(url: str) -> list[str]:
-    if url.endswith(".mcap") and storage.stat(url) is not None:
-        return [url]
-    found = list(storage.list_files(url, ".mcap"))
+    found = find_episode_urls(url)
     if not found:
         raise GhostError(f"{url}: no .mcap episode object there or under it")
     return found

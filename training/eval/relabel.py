@@ -29,9 +29,10 @@ from typing import Any
 
 import numpy as np
 
+from ghost_logs import storage
 from ghost_logs.errors import GhostError, TrainingError
 from ghost_logs.log.records import EpisodeInfo, SubGoal
-from ghost_logs.workspace import Workspace
+from ghost_logs.workspace import Workspace, find_episode_urls
 
 RELABEL_NAMESPACE = uuid.UUID("3c9f5e2a-7b41-4d0e-8a6c-2f9e1b7d5a10")
 REPLAY_TOL_M = 1e-4    # replayed vs logged keypoints: the same physics reproduces them to float precision
@@ -39,8 +40,8 @@ REPLAY_TOL_M = 1e-4    # replayed vs logged keypoints: the same physics reproduc
 
 @dataclass(frozen=True)
 class RelabelResult:
-    source: Path
-    path: Path | None            # the labelled copy (None: refused)
+    source: Path | str           # a URL in a remote workspace, as is the copy
+    path: Path | str | None      # the labelled copy (None: refused)
     steps: int = 0
     replay_error_m: float = 0.0  # largest keypoint distance replayed vs logged
     refused: str = ""            # why not, one line
@@ -53,9 +54,11 @@ class RelabelResult:
         return f"{self.source} -> {self.path} ({how})"
 
 
-def relabelled_path(workspace: str | os.PathLike[str], source: Path) -> Path:
-    """``episodes/relabelled/<the rollout's folder>/<its name>``."""
-    return Workspace.of(workspace).episodes_dir / "relabelled" / source.parent.name / source.name
+def relabelled_path(workspace: str | os.PathLike[str] | Workspace, source: storage.Location) -> storage.Location:
+    """``episodes/relabelled/<the rollout's folder>/<its name>``: a URL in a remote workspace."""
+    ws = Workspace.of(workspace)
+    folder = source.parent.name if isinstance(source, Path) else source.rsplit("/", 2)[-2]
+    return storage.join(ws.episodes_location, "relabelled", folder, storage.name_of(source))
 
 
 def rollout_env(info: EpisodeInfo, width: int, height: int) -> Any:
@@ -132,9 +135,9 @@ def relabel_episode(source: str | os.PathLike[str], workspace: str | os.PathLike
     from ghost_logs.log.copy import copy_episode
     from ghost_logs.log.reader import EpisodeReader
 
-    src = Path(source)
+    src = storage.location(source)
     out = relabelled_path(workspace, src)
-    if out.exists():
+    if storage.stat(out) is not None:
         return RelabelResult(src, out, existed=True)
     with EpisodeReader(src) as r:
         info, traj = r.record.info, r.trajectory()
@@ -151,9 +154,13 @@ def relabel_episode(source: str | os.PathLike[str], workspace: str | os.PathLike
             return RelabelResult(src, None, replay_error_m=err, refused=why)
         new = dataclasses.replace(info, episode_id=str(uuid.uuid5(RELABEL_NAMESPACE, info.episode_id)),
                                   extra={**info.extra, "relabelled_from": info.episode_id})
-        out.parent.mkdir(parents=True, exist_ok=True)
-        copy_episode(r, out, new, expert_action=labels, intervention=np.zeros(len(labels), dtype=bool),
+        local = out if isinstance(out, Path) else Workspace.of(workspace).root / "relabelled" / storage.name_of(out)
+        local.parent.mkdir(parents=True, exist_ok=True)
+        copy_episode(r, local, new, expert_action=labels, intervention=np.zeros(len(labels), dtype=bool),
                      subgoals=subgoals_on_rollout(subgoals, index))
+    if isinstance(out, str):  # written in the cache folder, uploaded whole, the local copy dropped
+        storage.publish(local, out)
+        local.unlink()
     return RelabelResult(src, out, steps=len(labels), replay_error_m=err)
 
 
@@ -161,15 +168,17 @@ def relabel(episodes: list[str], workspace: str | os.PathLike[str], tol_m: float
             index: bool = True) -> list[RelabelResult]:
     """``ghost relabel`` as a function: every episode (files, or folders of ``.mcap`` files) relabelled
     or refused, then the workspace indexed. Arguments are checked before any work."""
-    ws = Path(workspace)
-    if not ws.is_dir():
-        raise TrainingError(f"-w {ws}: the workspace does not exist; pass the one holding the rollouts")
+    ws = Workspace.of(workspace)
+    if not ws.remote and not ws.root.is_dir():
+        raise TrainingError(f"-w {ws.root}: the workspace does not exist; pass the one holding the rollouts")
     if not (isinstance(tol_m, int | float) and 0 < tol_m < float("inf")):
         raise TrainingError(f"--tol-m {tol_m!r}: give a positive distance in metres")
-    files: list[Path] = []
+    files: list[storage.Location] = []
     for e in episodes:
-        p = Path(e)
-        if p.is_dir():
+        p = storage.location(e)
+        if isinstance(p, str):
+            files += find_episode_urls(p)
+        elif p.is_dir():
             files += sorted(p.rglob("*.mcap"))
         elif p.is_file():
             files.append(p)
