@@ -239,3 +239,22 @@ def test_an_import_into_a_remote_workspace_is_uploaded(s3, bucket_url: str, tmp_
     assert not list(Workspace.of(bucket_url).episodes_dir.rglob("*.mcap"))  # nothing left in the cache folder
     with pytest.raises(IngestError, match="already exists"):
         OutputBatch.for_workspace(bucket_url).check_free(["imported"])
+
+
+def test_lerobot_export_to_a_prefix_uploads_the_local_layout(s3, bucket_url: str, tmp_path: Path) -> None:
+    from ghost_logs.catalog.indexer import index_workspace
+    from ghost_logs.catalog.splits import create_split
+    from ghost_logs.interop.lerobot.export import export_lerobot
+    from ghost_logs.interop.lerobot.layout import ExportError
+
+    _upload(tmp_path, bucket_url, 2)
+    index_workspace(bucket_url)
+    create_split(bucket_url, "s", "true", val_frac=0.0)
+    out = f"{bucket_url}/datasets/s"
+    r = export_lerobot(bucket_url, "s", out, part="all", video="images", progress=False)
+    export_lerobot(bucket_url, "s", tmp_path / "ds", part="all", video="images", progress=False)
+    local = {p.relative_to(tmp_path / "ds").as_posix() for p in (tmp_path / "ds").rglob("*") if p.is_file()}
+    assert r.out == out and _keys(s3, out) == local and r.episodes == 2
+    assert _body(s3, f"{out}/meta/info.json") == (tmp_path / "ds" / "meta" / "info.json").read_bytes()
+    with pytest.raises(ExportError, match="already holds objects"):
+        export_lerobot(bucket_url, "s", out, part="all", video="images", progress=False)

@@ -38,7 +38,7 @@ from ghost_logs.interop.lerobot.video import (
     require_av,
 )
 from ghost_logs.log.records import CameraSpec
-from ghost_logs.workspace import Workspace
+from ghost_logs.workspace import Workspace, find_remote_episodes
 
 PARTS = ("train", "val", "all")
 
@@ -70,11 +70,13 @@ def _entries(ws: Workspace, split_name: str, part: str) -> tuple[Any, list[dict[
     entries = split.episodes if part == "all" else [e for e in split.episodes if e["split"] == part]
     if not entries:
         raise L.ExportError(f"split {split_name!r} has no {part} episodes; choose --part all or another split")
+    listed = find_remote_episodes(ws) if ws.remote else {}  # one listing, not a lookup per episode
     for e in entries:
         p = ws.resolve(e["path"])
-        if not p.is_file():
+        st = listed.get(e["path"]) if ws.remote else storage.stat(p)
+        if st is None:
             raise L.ExportError(f"{p}: episode of split {split_name!r} is missing; `ghost split check {split_name}`")
-        if p.stat().st_size != e["size_bytes"]:
+        if st.size_bytes != e["size_bytes"]:
             raise L.ExportError(f"{p}: changed since split {split_name!r} was made (size differs); the export would "
                                 f"not be the split — `ghost split check {split_name}`, then make a new split")
     return split, entries
