@@ -185,6 +185,20 @@ def test_mv_refused_or_cut_off_leaves_the_old_name_whole(s3, bucket_url: str, tm
     assert left - before == {"new.mcap"}  # the named leftover, and every old object still there
     assert _body(s3, urls[0]) == (tmp_path / "ep0.mcap").read_bytes()
 
+    monkeypatch.setattr(storage, "copy_object", real)
+    storage.delete(f"{bucket_url}/episodes/new.mcap")
+
+    def refused(url: str) -> None:  # every copy made, then the old name cannot be deleted
+        raise storage.StorageError(f"{url}: deleting failed (AccessDenied)")
+
+    monkeypatch.setattr(storage, "delete", refused)
+    with pytest.raises(storage.StorageError) as err:
+        move_episode(urls[0], f"{bucket_url}/episodes/new.mcap", workspace=bucket_url)
+    msg = str(err.value)
+    assert "\n" not in msg and "new.mcap is complete with its sidecars" in msg and "both names hold" in msg
+    assert _keys(s3, f"{bucket_url}/episodes") == before | {"new.mcap", "new.annotations.json"}
+    assert _body(s3, f"{bucket_url}/episodes/new.mcap") == _body(s3, urls[0])
+
 
 def test_dashboard_data_on_a_remote_workspace(s3, bucket_url: str, tmp_path: Path,
                                               monkeypatch: pytest.MonkeyPatch) -> None:
