@@ -181,9 +181,14 @@ def _runs_convert(args: argparse.Namespace) -> int:
 
 
 def _runs_export(args: argparse.Namespace) -> int:
+    from ghost_logs import storage
     from training.run_export import export_run
 
     out = export_run(args.run, args.out, workspace=args.workspace, dtype=args.dtype, overwrite=args.overwrite)
+    if isinstance(out, str):  # uploaded
+        size = sum(st.size_bytes for st in storage.list_files(out, "").values())
+        print(f"wrote {out} ({size / 1e6:.1f} MB, {args.dtype}); SHA256SUMS, uploaded last, lists every file's hash")
+        return 0
     size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
     print(f"wrote {out} ({size / 1e6:.1f} MB, {args.dtype}); check it with `cd {out} && sha256sum -c SHA256SUMS`")
     return 0

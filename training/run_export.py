@@ -1,7 +1,8 @@
 """A run folder to hand out: the weights evaluation uses (the EMA where the run kept one), optionally
 as float16, with the run's config and normalisation statistics — no optimiser, scheduler, EMA copy
 or RNG state, so a π_lo of 72 MB becomes ~9 MB. Loads like any run (``ghost eval --lo FOLDER``);
-it cannot be resumed. ``SHA256SUMS`` beside it lists every file's hash (``sha256sum -c``)."""
+it cannot be resumed. ``SHA256SUMS`` beside it lists every file's hash (``sha256sum -c``). ``out`` may be
+an ``s3://`` prefix."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import torch
 
+from ghost_logs import storage
 from ghost_logs.catalog.rows import sha256_file
 from ghost_logs.errors import TrainingError
 from training.runs import RunLayout, apply_ema, build_model, load_checkpoint, resolve_run, save_checkpoint
@@ -21,14 +23,42 @@ DTYPES = {"float32": torch.float32, "float16": torch.float16}
 
 
 def export_run(run: str | os.PathLike[str], out: str | os.PathLike[str], *, workspace: str | os.PathLike[str] | None = None,
-               dtype: str = "float16", overwrite: bool = False) -> Path:
-    """Write the slim copy of ``run``'s latest checkpoint to the folder ``out``; returns it."""
+               dtype: str = "float16", overwrite: bool = False) -> Path | str:
+    """Write the slim copy of ``run``'s latest checkpoint to the folder ``out`` (a path, or an
+    ``s3://…`` URL: built locally, then uploaded with ``SHA256SUMS`` last); returns ``out``."""
     if dtype not in DTYPES:
         raise TrainingError(f"dtype {dtype!r}: use one of {sorted(DTYPES)}")
     src = resolve_run(run, workspace)
-    dst = Path(out)
-    if dst.exists() and not overwrite:
-        raise TrainingError(f"{dst} exists; choose another folder or pass --overwrite")
+    remote = storage.is_url(out)
+    if remote:
+        taken = storage.list_files(str(out).rstrip("/"), "")
+        if taken and not overwrite:
+            raise TrainingError(f"{out} holds {len(taken)} object(s); choose another prefix or pass --overwrite")
+        parent = Path(tempfile.mkdtemp(prefix="ghost-run-export-"))
+    else:
+        taken, parent = {}, Path(out).parent
+        if Path(out).exists() and not overwrite:
+            raise TrainingError(f"{out} exists; choose another folder or pass --overwrite")
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{storage.name_of(storage.location(out))}.tmp-", dir=parent))
+    tmp.chmod(0o755)  # mkdtemp makes it private; an export is for others to read
+    try:  # built aside, then renamed (or uploaded): no half-written export under the final name
+        _write_slim(src, tmp, dtype)
+        if not remote:
+            dst = Path(out)
+            if dst.exists():
+                shutil.rmtree(dst)
+            os.replace(tmp, dst)
+            return dst
+        _upload(tmp, str(out).rstrip("/"), stale=set(taken))
+        return str(out).rstrip("/")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if remote:
+            shutil.rmtree(parent, ignore_errors=True)
+
+
+def _write_slim(src: Path, tmp: Path, dtype: str) -> None:
     ck = load_checkpoint(src)
     model, _ = build_model(ck["method"], ck["config"], ck.get("stats") or {})
     model.load_state_dict(ck["model"])
@@ -39,20 +69,19 @@ def export_run(run: str | os.PathLike[str], out: str | os.PathLike[str], *, work
     info = json.loads(RunLayout(src).config_path.read_text())
     info.update(status="finished", exported={"from_step": int(ck["step"]), "dtype": dtype,
                                              "weights": "ema" if (ck.get("ema") or {}).get("shadow_params") else "raw"})
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.tmp-", dir=dst.parent))
-    tmp.chmod(0o755)  # mkdtemp makes it private; an export is for others to read
-    try:  # built aside, then renamed: no half-written export under the final name
-        (tmp / RunLayout(tmp).config_path.name).write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
-        save_checkpoint(tmp, int(ck["step"]), {**keep, "model": weights, "optimizer": None, "scheduler": None,
-                                               "ema": None, "rng": None})
-        sums = [f"{sha256_file(p)}  {p.relative_to(tmp).as_posix()}" for p in sorted(tmp.rglob("*")) if p.is_file()]
-        (tmp / "SHA256SUMS").write_text("\n".join(sums) + "\n")
-        if dst.exists():
-            shutil.rmtree(dst)
-        os.replace(tmp, dst)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return dst
+    (tmp / RunLayout(tmp).config_path.name).write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
+    save_checkpoint(tmp, int(ck["step"]), {**keep, "model": weights, "optimizer": None, "scheduler": None,
+                                           "ema": None, "rng": None})
+    sums = [f"{sha256_file(p)}  {p.relative_to(tmp).as_posix()}" for p in sorted(tmp.rglob("*")) if p.is_file()]
+    (tmp / "SHA256SUMS").write_text("\n".join(sums) + "\n")
 
+
+def _upload(local: Path, url: str, stale: set[str]) -> None:
+    """Every file, each whole (``storage.publish``), ``SHA256SUMS`` last: a reader that waits for it
+    sees a complete export. Objects of an overwritten export that this one lacks are deleted first."""
+    files = sorted((p for p in local.rglob("*") if p.is_file()), key=lambda p: p.name == "SHA256SUMS")
+    targets = [str(storage.join(url, p.relative_to(local).as_posix())) for p in files]
+    for old in sorted(stale - set(targets)) + ([f"{url}/SHA256SUMS"] if f"{url}/SHA256SUMS" in stale else []):
+        storage.delete(old)
+    for p, target in zip(files, targets, strict=True):
+        storage.publish(p, target)

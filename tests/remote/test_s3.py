@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import struct
@@ -88,6 +89,13 @@ def test_record_index_split_train_eval_export_on_s3(bucket_url: str, tmp_path: P
     uploaded = storage.list_files(f"{bucket_url}/runs/{run.run_id}", "")  # ... and uploaded when finished
     assert {u.rsplit(f"/{run.run_id}/", 1)[1] for u in uploaded} >= {"config.json", "metrics.parquet",
                                                                     "checkpoints/step_3.pt"}
+    slim = f"{bucket_url}/handout/dp-slim"  # `ghost runs export` to a prefix: every file listed in SHA256SUMS
+    assert main(["runs", "export", run.run_id, slim, "-w", bucket_url]) == 0
+    fs, _ = storage.filesystem(slim)
+    sums = dict(reversed(line.split("  ")) for line in fs.cat(f"{slim}/SHA256SUMS").decode().splitlines())
+    assert "checkpoints/step_3.pt" in sums and "config.json" in sums
+    assert all(hashlib.sha256(fs.cat(f"{slim}/{name}")).hexdigest() == d for name, d in sums.items())
+    assert main(["runs", "export", run.run_id, slim, "-w", bucket_url]) == 2  # taken: refused in one line
     local_ck = run.checkpoint_path(3).read_bytes()
     shutil.rmtree(run.root)  # another machine: it has the bucket, not this cache folder
     capsys.readouterr()
