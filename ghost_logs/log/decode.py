@@ -50,14 +50,14 @@ def _byte_array(data: object) -> np.ndarray:
 
 
 def decode_color(msg: object) -> np.ndarray:
-    """CompressedImage -> (H, W, 3) uint8 RGB."""
+    """CompressedImage -> (H, W, 3) uint8 RGB (the decoder writes RGB: no BGR pass and copy after it)."""
     try:
-        bgr = cv2.imdecode(_byte_array(msg.data), cv2.IMREAD_COLOR)
+        rgb = cv2.imdecode(_byte_array(msg.data), cv2.IMREAD_COLOR_RGB)
     except cv2.error:
-        bgr = None
-    if bgr is None:
+        rgb = None
+    if rgb is None:
         raise LogFormatError(f"a colour image ({msg.format}) at {msg.header.stamp.sec}s could not be decoded")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return rgb
 
 
 def decode_depth(msg: object) -> np.ndarray:

@@ -20,6 +20,7 @@ What each check covers:
 
 from __future__ import annotations
 
+import bisect
 import hashlib
 import heapq
 import io
@@ -92,7 +93,8 @@ def verify_summary_crc(f: BinaryIO, footer: Footer, path: Path) -> None:
         raise LogFormatError(f"{path}: summary CRC mismatch: the indexes at the end of the file are damaged")
 
 
-def _read_record(f: BinaryIO, offset: int, opcode: int, length: int | None, size: int, path: Path, what: str) -> bytes:
+def _read_record(f: BinaryIO, offset: int, opcode: int, length: int | None, size: int, path: Path,
+                 what: str) -> bytes | memoryview:
     """The body of the record at ``offset``, checked to be ``opcode`` and to lie inside the file."""
     if offset < len(MAGIC) or offset + 9 > size:
         raise LogFormatError(f"{path}: {what} at offset {offset} lies outside the file")
@@ -104,7 +106,7 @@ def _read_record(f: BinaryIO, offset: int, opcode: int, length: int | None, size
     body_len = struct.unpack_from("<Q", head, 1)[0]
     if head[0] != opcode or offset + 9 + body_len > size or (length is not None and 9 + body_len != length):
         raise LogFormatError(f"{path}: {what} at offset {offset} is damaged (wrong record type or length)")
-    return whole[9:] if whole is not None else f.read(body_len)
+    return memoryview(whole)[9:] if whole is not None else f.read(body_len)  # the body, not copied
 
 
 def read_chunk(f: BinaryIO, idx: ChunkIndex, size: int, path: Path, *,
@@ -251,17 +253,17 @@ class _LRU:
 
     def __init__(self, budget: int) -> None:
         self.budget = budget
-        self.items: OrderedDict[int, tuple[int, list[Schema | Channel | Message]]] = OrderedDict()
+        self.items: OrderedDict[int, tuple[int, TimedRecords]] = OrderedDict()
         self.bytes = 0
 
-    def get(self, key: int) -> list[Schema | Channel | Message] | None:
+    def get(self, key: int) -> TimedRecords | None:
         hit = self.items.get(key)
         if hit is None:
             return None
         self.items.move_to_end(key)
         return hit[1]
 
-    def put(self, key: int, size: int, recs: list[Schema | Channel | Message]) -> None:
+    def put(self, key: int, size: int, recs: TimedRecords) -> None:
         if size > self.budget:
             return
         self.items[key] = (size, recs)
@@ -280,15 +282,33 @@ class ChunkCache:
 
     def __init__(self, budget: int = 8 << 20, small: int = 256 << 10, small_budget: int = 2 << 20) -> None:
         self.small = small
-        self._pools = (_LRU(small_budget), _LRU(budget))
+        self._pools: tuple[_LRU, _LRU] = (_LRU(small_budget), _LRU(budget))
 
-    def records(self, f: BinaryIO, idx: ChunkIndex, size: int, path: Path) -> list[Schema | Channel | Message]:
+    def records(self, f: BinaryIO, idx: ChunkIndex, size: int, path: Path) -> TimedRecords:
         pool = self._pools[idx.uncompressed_size > self.small]
         recs = pool.get(idx.chunk_start_offset)
         if recs is None:
-            recs = read_chunk(f, idx, size, path, views=True)
+            recs = TimedRecords(read_chunk(f, idx, size, path, views=True))
             pool.put(idx.chunk_start_offset, idx.uncompressed_size, recs)
         return recs
+
+
+class TimedRecords:
+    """A chunk's records with its messages ordered by log time, so that a time range is found by
+    bisection (``step(k)`` asks one small chunk for one step's messages out of many)."""
+
+    def __init__(self, records: list[Schema | Channel | Message]) -> None:
+        self.records = records
+        # message positions by (log time, position): the order the merge yields them in
+        self.order = sorted((i for i, r in enumerate(records) if isinstance(r, Message)),
+                            key=lambda i: records[i].log_time)  # type: ignore[union-attr]
+        self.times = [records[i].log_time for i in self.order]  # type: ignore[union-attr]
+
+    def between(self, start_ns: int | None, end_ns: int | None) -> list[int]:
+        """Positions of the messages with ``start_ns <= log_time < end_ns``, in log-time order."""
+        lo = 0 if start_ns is None else bisect.bisect_left(self.times, start_ns)
+        hi = len(self.times) if end_ns is None else bisect.bisect_left(self.times, end_ns)
+        return self.order[lo:hi]
 
 
 def iter_messages(
@@ -311,13 +331,12 @@ def iter_messages(
     while heap:
         _, offset, _, item = heapq.heappop(heap)
         if isinstance(item, ChunkIndex):
-            recs = cache.records(f, item, size, path) if cache is not None else read_chunk(f, item, size, path, views=True)
-            for i, rec in enumerate(recs):
-                if not isinstance(rec, Message):
-                    continue
+            timed = cache.records(f, item, size, path) if cache is not None \
+                else TimedRecords(read_chunk(f, item, size, path, views=True))
+            recs = timed.records
+            for i in timed.between(start_ns, end_ns):
+                rec = recs[i]
                 if channel_ids is not None and rec.channel_id not in channel_ids:
-                    continue
-                if (start_ns is not None and rec.log_time < start_ns) or (end_ns is not None and rec.log_time >= end_ns):
                     continue
                 channel = summary.channels.get(rec.channel_id)
                 if channel is None:

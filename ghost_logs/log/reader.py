@@ -35,6 +35,7 @@ from ghost_logs.log.decode import (
     transform_to_matrix,
 )
 from ghost_logs.log.integrity import DAMAGE_ERRORS, CountingReader
+from ghost_logs.log.malloc import keep_freed_memory
 from ghost_logs.log.records import (
     EPISODE_METADATA,
     EPISODE_START_METADATA,
@@ -95,6 +96,7 @@ class EpisodeReader:
     read by range requests: :mod:`ghost_logs.storage`). Use as a context manager (or call :meth:`close`)."""
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
+        keep_freed_memory()  # a step's buffers are not faulted in afresh every step (ghost_logs.log.malloc)
         self.path: Path | str = storage.location(path)
         try:
             raw = storage.open_read(self.path)
