@@ -1,8 +1,8 @@
 """Read path: random ``step(k)`` and sequential ``iter_steps`` against the decode floor.
 ``python -m bench.read [FILE.mcap] [--repeats N] [--profile]``.
 
-The floor is decoding the same images from bytes already in memory: ``cv2.imdecode`` + RGB
-conversion of every colour JPEG and one copy of every depth image into its own (H, W) uint16
+The floor is decoding the same images from bytes already in memory: ``cv2.imdecode`` to RGB
+of every colour JPEG and one copy of every depth image into its own (H, W) uint16
 array, which is what a step hands its caller. Everything the reader does beyond that (chunk
 reads, CRCs, decompression, CDR decoding, the small topics, the format checks) is its overhead.
 Times are CPU seconds of this process (``time.process_time``), so that other jobs on a shared
@@ -58,7 +58,7 @@ def load_images(path: Path) -> list[StepImages]:
 def decode_floor(images: StepImages) -> None:
     """What a step's images cost to decode from memory: the reader's output, no more."""
     for data in images.color:
-        cv2.cvtColor(cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR_RGB)
     for data, h, w in images.depth:
         np.frombuffer(data, "<u2").reshape(h, w).copy()
 
@@ -81,6 +81,45 @@ def chunk_floor(chunks: list[object]) -> None:
 
     for c in chunks:
         zlib.crc32(integrity._decompress(c, "bench"))
+
+
+# what the reader's CPU is spent on, beyond the whole: (key, module, function name)
+_SPLIT = (("colour", "decode", "decode_color"), ("depth", "decode", "decode_depth"),
+          ("decompress", "integrity", "_decompress"), ("crc", "zlib", "crc32"))
+
+
+def split(fn: Callable[[], object]) -> dict[str, float]:
+    """CPU seconds of one more pass of ``fn``, split: colour decode (the floor's work in the
+    reader), depth copies, chunk decompression, CRCs, CDR decoding of every message, and the rest
+    (chunk reads and parsing, index lookups, the per-message plumbing). Timed apart from the
+    measured passes (the timers cost a little)."""
+    import zlib
+
+    from ghost_logs.log import decode, integrity
+
+    owners = {"decode": decode, "integrity": integrity, "zlib": zlib}
+    cpu = dict.fromkeys([k for k, _, _ in _SPLIT] + ["cdr"], 0.0)
+    targets = [(owners[o], name, key) for key, o, name in _SPLIT] + [(EpisodeReader, "_decode", "cdr")]
+    saved = [(owner, name, getattr(owner, name)) for owner, name, _ in targets]
+
+    def timer(f, key):  # noqa: ANN001, ANN202
+        def timed(*a, **kw):  # noqa: ANN002, ANN003, ANN202
+            c0 = time.process_time()
+            try:
+                return f(*a, **kw)
+            finally:
+                cpu[key] += time.process_time() - c0
+        return timed
+
+    for (owner, name, key), (_, _, f) in zip(targets, saved, strict=True):
+        setattr(owner, name, timer(f, key))
+    try:
+        total = _cpu(fn)
+    finally:
+        for owner, name, f in saved:
+            setattr(owner, name, f)
+    cpu["rest"] = total - sum(cpu.values())
+    return cpu
 
 
 def record_episode(folder: Path, width: int = 640, height: int = 480) -> Path:
@@ -137,6 +176,9 @@ def bench(path: Path, repeats: int = 3, random_steps: int | None = None, seed: i
     for _ in range(repeats):
         for k, fn in runs.items():
             best[k] = min(best[k], _cpu(fn))
+    for name in ("random", "sequential"):
+        out_split = split(runs[name])
+        best.update({f"split_{name}_{k}": v for k, v in out_split.items()})
     if profile:
         for name in ("random", "sequential"):
             prof = cProfile.Profile()
@@ -146,6 +188,7 @@ def bench(path: Path, repeats: int = 3, random_steps: int | None = None, seed: i
             print(f"--- {name}\n{s.getvalue()}")
     per = {"random": len(order), "floor_random": len(order), "sequential": n, "floor": n, "chunks": n}
     out = {f"{k}_ms_per_step": 1e3 * best[k] / per[k] for k in runs}
+    out.update({k: 1e3 * v / per[k.split("_")[1]] for k, v in best.items() if k.startswith("split_")})
     out["random_ratio"] = out["random_ms_per_step"] / out["floor_random_ms_per_step"]
     out["sequential_ratio"] = out["sequential_ms_per_step"] / out["floor_ms_per_step"]
     out["steps"] = float(n)
@@ -165,10 +208,19 @@ def rows(r: dict[str, float]) -> list[dict[str, object]]:
         # are raw uint16 inside them), once per step's share of the file
         fmt = (r[f"{floor}_ms_per_step"] + r["chunks_ms_per_step"]) / r[f"{floor}_ms_per_step"]
         note = (f"decompress + CRC of the chunks alone: {r['chunks_ms_per_step']:.2f} ms/step "
-                f"({r['uncompressed_mb']:.0f} MB uncompressed); floor + that = {fmt:.2f}x")
+                f"({r['uncompressed_mb']:.0f} MB uncompressed); floor + that = {fmt:.2f}x; {split_note(r, key)}")
         out.append(dict(stage=stage, ours=r[f"{key}_ms_per_step"], reference=r[f"{floor}_ms_per_step"], ratio=ratio,
                         goal=f"<= {goal}x decode floor", status="pass" if ratio <= goal else "short", note=note))
     return out
+
+
+def split_note(r: dict[str, float], key: str) -> str:
+    """Where one pass's CPU went (``split``), in words, for the bench table."""
+    g = {k: r[f"split_{key}_{k}"] for k in ("colour", "depth", "decompress", "crc", "cdr", "rest")}
+    return (f"in the reader, CPU ms/step: colour decode {g['colour']:.2f} + depth copies {g['depth']:.2f} "
+            f"(the floor's work), decompress {g['decompress']:.2f}, CRC {g['crc']:.2f}, CDR decoding "
+            f"{g['cdr']:.2f}, the rest {g['rest']:.2f} (chunk reads and parsing, index lookups, per-message "
+            f"plumbing; {sum(g.values()):.2f} in all, an extra pass with timers)")
 
 
 def main() -> None:
