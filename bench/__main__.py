@@ -96,7 +96,7 @@ def stage_sim(z: Sizes) -> list[Row]:
                 continue  # the baseline and the 50 steps/s goal are the small resolution's
             ref_is = "committed baseline" if row["stage"].startswith("bare loop") else "bare step + render loop"
             out.append(Row(f"sim {w}x{h}: {row['stage']}", row["ours"], row["reference"], row["ratio"], row["goal"],
-                           row["status"], reference_is=ref_is))
+                           row["status"], reference_is=ref_is, note=row["note"]))
         if (w, h) == (w1, h1):
             share = r["loop_writer_share"]
             out.append(Row(f"sim {w}x{h}: writer's share of a recorded step (on the step loop, background encoder)",

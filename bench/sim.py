@@ -75,6 +75,7 @@ def bench(task: str = "mug-in-bin", seed: int = 0, repeats: int = 5, width: int 
         _run_all(task, seed, repeats, cfg, sync, times, prof)
     finally:
         EpisodeWriter.write_step = original  # type: ignore[method-assign]
+    split = bare_split(task, seed, cfg)
     steps = int(times.pop("steps")[0])
     # the step loop's own time in the writer with the background encoder (the default recording):
     # handing steps over, waiting for the one in flight, closing — per step, and its share of the step
@@ -100,11 +101,75 @@ def bench(task: str = "mug-in-bin", seed: int = 0, repeats: int = 5, width: int 
     out["loop_writer_ms_per_step"] = 1e3 * sum(loop_writer_s) / (repeats * steps)
     out["recorded_ms_per_step"] = 1e3 * sum(times["recorded"]) / (repeats * steps)
     out["loop_writer_share"] = out["loop_writer_ms_per_step"] / out["recorded_ms_per_step"]
+    out.update({f"split_{k}_ms": v for k, v in split.items()})
     if prof is not None:
         s = io.StringIO()
         pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(15)
         print(s.getvalue())
     return out
+
+
+# where a bare step's CPU goes: (key, what is timed); the rest is the expert, the checks, the
+# observation's assembly and the episode's setup
+_SPLIT = (("physics", "AlohaScene.step_physics and settle (mj_step)"), ("draws", "mujoco.mjr_render"),
+          ("readback", "mujoco.mjr_readPixels"), ("render", "AlohaScene.render"))
+
+
+def bare_split(task: str, seed: int, cfg: EpisodeConfig) -> dict[str, float]:
+    """CPU ms per step of one more bare episode, split: physics, the draws (``mjr_render``), the
+    read-back (``mjr_readPixels``, which waits for llvmpipe's rasteriser threads: their CPU lands
+    there), the rest of rendering (culling, flips, depth to mm) and everything else. Timed apart
+    from the measured runs (the timers cost a little)."""
+    import mujoco
+
+    from sim.scene import AlohaScene
+
+    cpu = dict.fromkeys(("physics", "draws", "readback", "render"), 0.0)
+    targets = [(AlohaScene, "step_physics", "physics"), (AlohaScene, "settle", "physics"),
+               (mujoco, "mjr_render", "draws"), (mujoco, "mjr_readPixels", "readback"), (AlohaScene, "render", "render")]
+    saved = [(owner, name, getattr(owner, name)) for owner, name, _ in targets]
+
+    def timer(fn, key):  # noqa: ANN001, ANN202
+        def timed(*a, **kw):  # noqa: ANN002, ANN003, ANN202
+            c0 = time.process_time()
+            try:
+                return fn(*a, **kw)
+            finally:
+                cpu[key] += time.process_time() - c0
+        return timed
+
+    for (owner, name, key), (_, _, fn) in zip(targets, saved, strict=True):
+        setattr(owner, name, timer(fn, key))
+    try:
+        c0 = time.process_time()
+        steps = run_episode(task, seed, "robot", cfg, render_unlogged=True).num_steps
+        total = time.process_time() - c0
+    finally:
+        for owner, name, fn in saved:
+            setattr(owner, name, fn)
+    ms = {k: 1e3 * v / steps for k, v in cpu.items()}
+    ms["render_python"] = ms.pop("render") - ms["draws"] - ms["readback"]
+    ms["rest"] = 1e3 * total / steps - sum(ms.values())
+    ms["total"] = 1e3 * total / steps
+    return ms
+
+
+def split_note(r: dict[str, float]) -> str:
+    """The bare step's CPU split, in words, for the bench table."""
+    return (f"CPU ms per step: physics {r['split_physics_ms']:.1f} (mj_step x 30 substeps, settling included), "
+            f"draws {r['split_draws_ms']:.1f} (mjr_render, 3 cameras), read-back {r['split_readback_ms']:.1f} "
+            f"(mjr_readPixels, the rasteriser threads' work), rendering's Python {r['split_render_python_ms']:.1f} "
+            f"(culling, flips, depth to mm), the rest {r['split_rest_ms']:.1f} (expert, checks, observation, "
+            f"episode setup); {r['split_total_ms']:.1f} in all, load average {r['load_avg_1min']:.1f}")
+
+
+def recording_note(r: dict[str, float]) -> str:
+    """What recording adds to a step, in CPU, for the bench table."""
+    added = r["cpu_ms_per_step_recorded"] - r["cpu_ms_per_step_bare"]
+    return (f"recording adds {added:.1f} ms of CPU per step to the bare {r['cpu_ms_per_step_bare']:.1f} "
+            f"(CPU ratio {r['cpu_ratio']:.3f}): the encoder thread's JPEG, CDR, zstd and CRCs "
+            f"({r['write_ms_per_step']:.1f} ms inline), {r['loop_writer_ms_per_step']:.2f} ms of it on the step "
+            "loop; with both cores busy the thread's CPU is taken from the loop")
 
 
 def _run_all(task: str, seed: int, repeats: int, cfg: EpisodeConfig, sync: EpisodeConfig,
@@ -162,10 +227,11 @@ def rows(r: dict[str, float], baseline: dict[str, float] | None) -> list[dict[st
         target = [f">= {goal:g} steps/s"] if goal else []
         target += [f"ratio >= {1 - MAX_REGRESSION:.2f}"] if held else []
         out.append(dict(stage=what, ours=r[key], reference=ref, ratio=ratio, goal=", ".join(target) or "-",
-                        status="pass" if ok else "short"))
+                        status="pass" if ok else "short", note=split_note(r) if "split_total_ms" in r else ""))
+    ok = r["paired_ratio"] >= GOAL_RECORDED_RATIO
     out.append(dict(stage="recorded / bare (paired median)", ours=r["paired_ratio"], reference=1.0,
-                    ratio=r["paired_ratio"], goal=f">= {GOAL_RECORDED_RATIO}",
-                    status="pass" if r["paired_ratio"] >= GOAL_RECORDED_RATIO else "short"))
+                    ratio=r["paired_ratio"], goal=f">= {GOAL_RECORDED_RATIO}", status="pass" if ok else "short",
+                    note=recording_note(r) if "write_ms_per_step" in r else ""))
     return out
 
 
@@ -207,6 +273,8 @@ def main() -> None:
           f"{r['inline_ms_per_step']:.1f} ms per recorded step ({100 * r['writer_share']:.1f} %)")
     print(f"the step loop in the writer (background):  {r['loop_writer_ms_per_step']:.2f} ms of "
           f"{r['recorded_ms_per_step']:.1f} ms per recorded step ({100 * r['loop_writer_share']:.1f} %)")
+    print(f"bare step, {split_note(r)}")
+    print(recording_note(r))
     baseline = load_baseline(key)
     print(f"\nagainst the baseline of {key!r}" + ("" if baseline else " (none committed)") + ":")
     _print_rows(rows(r, baseline))
