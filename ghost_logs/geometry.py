@@ -74,6 +74,22 @@ def project_points(
     return uv, z
 
 
+def project_points_many(
+    points_world: np.ndarray, K: np.ndarray, T_world_optical: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`project_points` (no distortion) of world points (N, 3) into M cameras at once:
+    ``K`` (M, 3, 3), ``T_world_optical`` (M, 4, 4) -> ``(uv_px (M, N, 2), depth_m (M, N))``."""
+    pts = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    R, t = T_world_optical[:, :3, :3], T_world_optical[:, :3, 3]
+    p_cam = np.einsum("mnk,mkj->mnj", pts[None] - t[:, None], R)  # R^T (p - t), row vectors
+    z = p_cam[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xy = p_cam[..., :2] / z[..., None]
+    uv = np.einsum("mnk,mjk->mnj", xy, K[:, :2, :2]) + K[:, None, :2, 2]
+    uv[z <= 0] = np.nan
+    return uv, z
+
+
 def unproject_pixels(
     uv_px: np.ndarray, depth_m: np.ndarray, K: np.ndarray, T_world_optical: np.ndarray
 ) -> np.ndarray:
@@ -158,18 +174,25 @@ def gripper_pose_from_keypoints(keypoints: np.ndarray) -> tuple[np.ndarray, floa
 def ee_heatmaps(points_px: np.ndarray, height: int, width: int) -> np.ndarray:
     """End-effector heatmaps of the paper: ``H(x, y) = sqrt(||(x, y) - p|| / sqrt(h² + w²))``.
 
-    ``points_px`` (C, 2) pixel coordinates (may lie outside the image) -> (C, H, W) float32, one
-    channel per point. A NaN point (behind the camera) gives a channel of ones, "far everywhere".
+    ``points_px`` (..., C, 2) pixel coordinates (may lie outside the image) -> (..., C, H, W)
+    float32, one channel per point. A NaN point (behind the camera) gives a channel of ones, "far
+    everywhere". The offsets are float64, the distance and roots float32 (the channel's own
+    precision: within 2 ulp of the float64 formula) — a loader renders a dozen channels per sample.
     """
-    pts = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
-    diag = np.hypot(height, width)
-    xs = np.arange(width, dtype=np.float64)
-    ys = np.arange(height, dtype=np.float64)[:, None]
+    pts = np.asarray(points_px, dtype=np.float64)
+    lead = pts.shape[:-1]
+    pts = pts.reshape(-1, 2)
     out = np.ones((len(pts), height, width), dtype=np.float32)
-    for c, (px, py) in enumerate(pts):
-        if np.isfinite(px) and np.isfinite(py):
-            out[c] = np.sqrt(np.hypot(xs - px, ys - py) / diag)  # broadcast (H, 1) x (W,) -> (H, W)
-    return out
+    ok = np.isfinite(pts).all(axis=1)
+    if ok.any():
+        p = pts[ok]
+        dx2 = np.square(np.arange(width) - p[:, :1]).astype(np.float32)   # (C', W) separable offsets
+        dy2 = np.square(np.arange(height) - p[:, 1:]).astype(np.float32)  # (C', H)
+        d = dy2[:, :, None] + dx2[:, None, :]
+        np.sqrt(d, out=d)
+        d *= np.float32(1.0 / np.hypot(height, width))
+        out[ok] = np.sqrt(d, out=d)
+    return out.reshape(*lead, height, width)
 
 
 # Heatmap channels of the paper: gripper base (wrist) and the two fingertips, non-collinear.
@@ -184,12 +207,16 @@ def goal_heatmaps(
     width: int,
     channels: tuple[int, ...] = HEATMAP_KEYPOINTS,
 ) -> np.ndarray:
-    """Heatmaps (len(channels), H, W) of goal keypoints (4, 3) projected into one camera.
+    """Heatmaps (len(channels), H, W) of goal keypoints (4, 3) projected into one camera; with
+    ``K`` (M, 3, 3) and ``T_world_optical`` (M, 4, 4), into M cameras at once: (M, len(channels), H, W).
 
     ``K`` must be the intrinsics at the heatmap's resolution (see :func:`scale_intrinsics`).
     """
-    uv, _ = project_points(np.asarray(keypoints_world)[list(channels)], K, T_world_optical)
-    return ee_heatmaps(uv, height, width)
+    one = np.ndim(T_world_optical) == 2
+    K, T = (np.asarray(a, dtype=np.float64)[None] if one else np.asarray(a, dtype=np.float64) for a in (K, T_world_optical))
+    uv, _ = project_points_many(np.asarray(keypoints_world)[list(channels)], K, T)
+    heat = ee_heatmaps(uv, height, width)
+    return heat[0] if one else heat
 
 
 def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:

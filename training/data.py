@@ -35,8 +35,9 @@ from training.preprocess import (
     PreprocessConfig,
     embodiment_id,
     gripper_state,
-    heatmaps_for,
+    heatmaps_many,
     hi_inputs,
+    rgb_chw,
 )
 from training.registry import DataRequest
 from training.text import InstructionCache
@@ -124,11 +125,6 @@ def _instruction_table(workspace: Path | str, texts: list[str]) -> np.ndarray:
     return InstructionCache(Workspace.of(workspace).cache_dir).get(texts) if texts else np.zeros((0, 384), np.float32)
 
 
-def _rgb_tensor(img: np.ndarray) -> np.ndarray:
-    """(H, W, 3) uint8 -> (3, H, W) float32 0..1."""
-    return np.ascontiguousarray(img.transpose(2, 0, 1), dtype=np.float32) / 255.0
-
-
 class _Base(torch.utils.data.Dataset):
     """``shard`` (local rank, local rank count): under torchrun the ranks of a machine decode their
     own share of the episodes and local rank 0 the instruction embeddings, then each opens all."""
@@ -148,6 +144,7 @@ class _Base(torch.utils.data.Dataset):
         table = _instruction_table(workspace, texts) if table is None else table
         self.instruction_emb = {t: table[i] for i, t in enumerate(texts)}
         self.samples: np.ndarray = np.zeros((0, 2), dtype=np.int64)
+        self._grip: dict[int, np.ndarray] = {}  # episode -> (T, 10) gripper tokens, filled on first use
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -204,6 +201,13 @@ class HiDataset(_Base):
                 rows += [(e, t)] * (data.start_repeat if t < data.start_steps else 1)
         self.samples = np.array(rows, dtype=np.int64).reshape(-1, 2)
 
+    def _gripper_tokens(self, e: int) -> np.ndarray:
+        """(T, 10) gripper tokens of episode ``e``, computed on its first sample (a token's pose
+        from keypoints was a fifth of a sample's time); lazily, so a large split opens at once."""
+        if e not in self._grip:
+            self._grip[e] = proprio(self.cache[e])
+        return self._grip[e]
+
     def __getitem__(self, key: int | tuple[int, int | None]) -> dict[str, np.ndarray]:
         i, rng = self._key(key)
         e, t = (int(x) for x in self.samples[i])
@@ -218,7 +222,7 @@ class HiDataset(_Base):
                     img, depth, calib = crop_resize(img, depth, calib, rng, self.data.image_aug.crop_scale)
                 img = photometric(img, rng, self.data.image_aug)
             frames.rgb[cam], frames.depth_mm[cam], calibs[cam] = img, depth, calib
-        grip = gripper_state(c.keypoints[t])
+        grip = self._gripper_tokens(e)[t].copy()
         if rng is not None:
             grip = noisy_gripper(grip, rng, self.data.gripper_noise)
         n = c.num_steps
@@ -327,17 +331,29 @@ def _lo_images(ds: LoDataset, c: CachedEpisode, obs_t: list[int], goal: np.ndarr
     draws (its noise seed) do not depend on which images are built."""
     shape = (len(obs_t), len(ds.pre.cameras), 3, *ds.pre.image_hw)
     want = set(ds.data.images)
-    rgb = np.zeros(shape, np.float32) if "rgb" in want else None
-    heat = np.zeros(shape, np.float32) if "heatmaps" in want else None
+    rgb = np.empty(shape, np.float32) if "rgb" in want else None
     for a, s in enumerate(obs_t):
         for b, cam in enumerate(ds.pre.cameras):
             aug = draw_photometric(rng, ds.data.image_aug) if rng is not None else None
             if rgb is not None:
                 img = np.asarray(c.rgb[cam][s])
-                rgb[a, b] = _rgb_tensor(img if aug is None else apply_photometric(img, aug))
-            if heat is not None:
-                heat[a, b] = heatmaps_for(goal, c.calib(cam, s), ds.pre.image_hw)
-    return {k: v for k, v in (("rgb", rgb), ("heatmaps", heat)) if v is not None}
+                rgb_chw(img if aug is None else apply_photometric(img, aug), out=rgb[a, b])
+    out = {"rgb": rgb} if rgb is not None else {}
+    if "heatmaps" in want:
+        out["heatmaps"] = _lo_heatmaps(ds, c, obs_t, goal)
+    return out
+
+
+def _lo_heatmaps(ds: LoDataset, c: CachedEpisode, obs_t: list[int], goal: np.ndarray) -> np.ndarray:
+    """(To, N, 3, H, W) heatmaps of the goal in every camera at every observation step, rendered in
+    one batch; a camera whose pose is the same at every step (a fixed one) is rendered once."""
+    cams = ds.pre.cameras
+    moving = [not bool(np.array_equal(c.poses[cam][obs_t[0]], c.poses[cam][s])) for cam in cams for s in obs_t[1:]]
+    if not any(moving):
+        heat = heatmaps_many(goal, [c.calib(cam, obs_t[0]) for cam in cams], ds.pre.image_hw)
+        return np.broadcast_to(heat, (len(obs_t), *heat.shape)).copy()
+    heat = heatmaps_many(goal, [c.calib(cam, s) for s in obs_t for cam in cams], ds.pre.image_hw)
+    return heat.reshape(len(obs_t), len(cams), *heat.shape[1:])
 
 
 def proprio(c: CachedEpisode) -> np.ndarray:

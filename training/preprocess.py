@@ -8,9 +8,9 @@ Geometry (unprojection, projection, heatmaps, intrinsics scaling, 6D rotations) 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
-import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -94,6 +94,12 @@ def resize_depth(depth_mm: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     return cv2.resize(depth_mm, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
+def rgb_chw(img: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """(H, W, 3) uint8 -> (3, H, W) float32 0..1, into ``out`` when given (one pass, no temporary)."""
+    out = np.empty((3, *img.shape[:2]), np.float32) if out is None else out
+    return np.divide(img.transpose(2, 0, 1), np.float32(255.0), out=out, dtype=np.float32)
+
+
 def calib_at_size(K: np.ndarray, width: int, height: int, T_world_optical: np.ndarray, hw: tuple[int, int],
                   has_depth: bool = True) -> CameraCalib:
     """Calibration of a ``width x height`` camera resized to ``hw``."""
@@ -103,8 +109,12 @@ def calib_at_size(K: np.ndarray, width: int, height: int, T_world_optical: np.nd
 
 def patch_centres_px(cfg: PreprocessConfig) -> np.ndarray:
     """Pixel coordinates (P, 2) (u, v) of the patch centres at the input size, row-major over the grid."""
-    gh, gw = cfg.grid_hw
-    p = cfg.patch_px
+    return _patch_centres(cfg.grid_hw, cfg.patch_px).copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _patch_centres(grid_hw: tuple[int, int], p: int) -> np.ndarray:
+    gh, gw = grid_hw
     v, u = np.mgrid[0:gh, 0:gw].astype(np.float64)
     return np.stack([u.ravel() * p + (p - 1) / 2, v.ravel() * p + (p - 1) / 2], axis=1)
 
@@ -116,22 +126,40 @@ def patch_points(depth_mm: np.ndarray, calib: CameraCalib, cfg: PreprocessConfig
     valid pixel, or depth beyond ``max_depth_m``, is flagged invalid and its point set to 0 — never
     a point at the camera origin.
     """
+    z = patch_median_depth_m(depth_mm, cfg)
+    valid = np.isfinite(z) & (z > 0) & (z <= cfg.max_depth_m)
+    pts = geo.unproject_pixels(_patch_centres(cfg.grid_hw, cfg.patch_px), np.where(valid, z, 1.0), calib.K,
+                               calib.T_world_optical)
+    pts[~valid] = 0.0
+    return pts, valid
+
+
+def patch_median_depth_m(depth_mm: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
+    """(P,) median depth in metres of each patch's valid (> 0) pixels, NaN for a patch without one:
+    ``np.nanmedian`` of the patch, by one sort of every patch with the holes sorted last (masked
+    medians cost 1 ms a camera)."""
     gh, gw = cfg.grid_hw
     p = cfg.patch_px
     d = depth_mm.astype(np.float64).reshape(gh, p, gw, p).transpose(0, 2, 1, 3).reshape(gh * gw, p * p) / 1000.0
-    d[d <= 0] = np.nan
-    with warnings.catch_warnings():  # an all-hole patch is expected: it becomes NaN, flagged below
-        warnings.simplefilter("ignore", RuntimeWarning)
-        z = np.nanmedian(d, axis=1)
-    valid = np.isfinite(z) & (z > 0) & (z <= cfg.max_depth_m)
-    pts = geo.unproject_pixels(patch_centres_px(cfg), np.where(valid, z, 1.0), calib.K, calib.T_world_optical)
-    pts[~valid] = 0.0
-    return pts, valid
+    hole = ~(d > 0)  # zeros and NaN
+    d[hole] = np.inf
+    d.sort(axis=1)
+    n = p * p - hole.sum(axis=1)
+    rows = np.arange(gh * gw)
+    lo, hi = d[rows, np.maximum(n - 1, 0) // 2], d[rows, n // 2]
+    return np.where(n > 0, (lo + hi) / 2, np.nan)
 
 
 def heatmaps_for(keypoints_world: np.ndarray, calib: CameraCalib, hw: tuple[int, int]) -> np.ndarray:
     """Goal heatmaps (3, H, W) float32 of keypoints (4, 3): base, left tip, right tip (ghost_logs.geometry)."""
     return geo.goal_heatmaps(keypoints_world, calib.K, calib.T_world_optical, hw[0], hw[1])
+
+
+def heatmaps_many(keypoints_world: np.ndarray, calibs: list[CameraCalib], hw: tuple[int, int]) -> np.ndarray:
+    """:func:`heatmaps_for` of one goal in many camera poses at once: (len(calibs), 3, H, W) float32."""
+    K = np.stack([c.K for c in calibs])
+    T = np.stack([c.T_world_optical for c in calibs])
+    return geo.goal_heatmaps(keypoints_world, K, T, hw[0], hw[1])
 
 
 def gripper_state(keypoints: np.ndarray) -> np.ndarray:
@@ -184,7 +212,7 @@ def hi_inputs(cfg: PreprocessConfig, frames: Frames, calibs: dict[str, CameraCal
     rgb, xyz, valid = [], [], []
     for cam in cfg.cameras:
         pts, ok = patch_points(frames.depth_mm[cam], calibs[cam], cfg)
-        rgb.append(np.ascontiguousarray(frames.rgb[cam].transpose(2, 0, 1), dtype=np.float32) / 255.0)
+        rgb.append(rgb_chw(frames.rgb[cam]))
         xyz.append(pts.astype(np.float32))
         valid.append(ok)
     return {"rgb": np.stack(rgb), "patch_xyz": np.stack(xyz), "patch_valid": np.stack(valid),
@@ -201,7 +229,7 @@ def lo_inputs(cfg: PreprocessConfig, history: list[tuple[Frames, dict[str, Camer
     heat = np.ones_like(rgb)
     for a, (frames, calibs) in enumerate(history):
         for b, cam in enumerate(cfg.cameras):
-            rgb[a, b] = np.ascontiguousarray(frames.rgb[cam].transpose(2, 0, 1), dtype=np.float32) / 255.0
+            rgb_chw(frames.rgb[cam], out=rgb[a, b])
             if goal_keypoints is not None:
                 heat[a, b] = heatmaps_for(goal_keypoints, calibs[cam], cfg.image_hw)
     out = {"rgb": rgb, "heatmaps": heat, "state": np.asarray(states, np.float32).reshape(To, -1)}
