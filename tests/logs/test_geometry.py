@@ -129,6 +129,35 @@ def test_goal_heatmaps_minimum_at_projection(camera):
         assert abs(u - uv[c, 0]) <= 0.5 and abs(v - uv[c, 1]) <= 0.5
 
 
+def test_heatmaps_of_many_cameras_match_opencv_and_the_float64_formula():
+    """Goal heatmaps rendered for M camera poses in one batch: each channel is the paper's formula
+    in float64 around OpenCV's projection of that keypoint (within float32 rounding), a keypoint
+    behind a camera a channel of ones; one camera alone gives the same maps."""
+    rng = np.random.default_rng(4)
+    h, w = 24, 32
+    K = g.scale_intrinsics(np.array([[300.0, 0, 159.5], [0, 310.0, 119.5], [0, 0, 1]]), w / 320, h / 240)
+    Ts = np.stack([look_at(rng.uniform([0.4, -0.6, 0.5], [0.8, 0.6, 0.9]), rng.uniform(-0.05, 0.05, 3)) for _ in range(5)])
+    kp = np.vstack([rng.uniform(-0.1, 0.1, (3, 3)), [[0.0, 0.0, 0.0]]])
+    kp[2] = Ts[1, :3, 3] - 0.05 * Ts[1, :3, 2]  # right tip behind camera 1
+    heat = g.goal_heatmaps(kp, np.stack([K] * len(Ts)), Ts, h, w)
+    assert heat.shape == (5, 3, h, w) and heat.dtype == np.float32
+    xs, ys = np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)[:, None]
+    behind = []
+    for m, T in enumerate(Ts):
+        T_cam = np.linalg.inv(T)
+        for c in range(3):
+            if (T_cam @ np.append(kp[c], 1))[2] <= 0:
+                assert np.all(heat[m, c] == 1.0)
+                behind.append((m, c))
+                continue
+            rvec, _ = cv2.Rodrigues(T_cam[:3, :3])
+            (u, v), = cv2.projectPoints(kp[c : c + 1], rvec, T_cam[:3, 3], K, None)[0][:, 0]
+            want = np.sqrt(np.hypot(xs - u, ys - v) / np.hypot(h, w))
+            np.testing.assert_allclose(heat[m, c], want, rtol=3e-7, atol=1e-7)
+        np.testing.assert_array_equal(g.goal_heatmaps(kp, K, T, h, w), heat[m])
+    assert (1, 2) in behind and len(behind) < 5  # both cases were checked
+
+
 def test_scale_intrinsics_consistent_with_resize(camera):
     K, T = camera
     p = np.array([[0.05, 0.02, 0.0]])

@@ -13,7 +13,7 @@ from ghost_logs.workspace import Workspace
 from tests.training.train_fixtures import TINY_PRE, workspace  # noqa: F401
 from training import frame_cache
 from training.data import HiDataConfig, HiDataset, LoDataConfig, LoDataset, split_episodes
-from training.preprocess import CameraCalib, PreprocessConfig, patch_points
+from training.preprocess import CameraCalib, PreprocessConfig, patch_median_depth_m, patch_points
 
 
 def pinhole(p_world: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
@@ -106,6 +106,51 @@ def test_patch_points_flag_missing_and_far_depth() -> None:
         np.testing.assert_allclose(back, [u, v], atol=1e-9)
         z = (np.linalg.inv(T) @ np.append(pts[i], 1))[2]
         assert abs(z - (0.7 if i == 5 else 0.8)) < 1e-9
+
+
+def test_patch_depth_is_numpys_nanmedian_of_the_valid_pixels() -> None:
+    """Per patch: holes (0) ignored, even and odd counts of valid pixels, one valid pixel, none."""
+    pre = PreprocessConfig(image_hw=(32, 48), patch_px=8)
+    rng = np.random.default_rng(5)
+    depth = rng.integers(300, 2500, (32, 48)).astype(np.uint16)
+    depth[rng.random((32, 48)) < np.repeat(np.repeat(rng.uniform(0, 1, (4, 6)), 8, 0), 8, 1)] = 0
+    depth[0:8, 0:8] = 0
+    depth[8:16, 0:8] = 0
+    depth[9, 3] = 1234
+    z = patch_median_depth_m(depth, pre)
+    patches = depth.reshape(4, 8, 6, 8).transpose(0, 2, 1, 3).reshape(24, 64).astype(np.float64) / 1000.0
+    want = [np.median(q[q > 0]) if (q > 0).any() else np.nan for q in patches]
+    assert len({int((q > 0).sum()) % 2 for q in patches[2:]}) == 2  # even and odd counts both checked
+    np.testing.assert_array_equal(z, want)
+    assert np.isnan(z[0]) and z[6] == 1.234
+
+
+def test_lo_heatmaps_match_a_float64_render_with_fixed_and_moving_cameras(workspace) -> None:  # noqa: F811
+    """Every heatmap channel of a π_lo sample is the paper's formula in float64 around the goal
+    keypoint projected by hand, per observation step and camera, also when one camera moves."""
+    pre = PreprocessConfig(cameras=("left", "right"), image_hw=(24, 32), patch_px=0, depth_cameras=())
+    _, eps = split_episodes(workspace, "robot")
+    ds = LoDataset(eps, pre, workspace, LoDataConfig(images=("heatmaps",)), progress=False)
+    h, w = pre.image_hw
+    xs, ys = np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)[:, None]
+    for c in ds.cache:  # "right" on the gripper: a pose that changes every step
+        drift = np.tile(np.eye(4), (c.num_steps, 1, 1))
+        drift[:, :3, 3] = np.linspace(0, 0.05, c.num_steps)[:, None] * [1.0, -0.5, 0.2]
+        c.poses["right"] = drift @ c.poses["right"]
+    for i in range(1, len(ds), 9):
+        item = ds[(i, i)]
+        e, t = (int(x) for x in ds.samples[i])
+        c, ep = ds.cache[e], ds.episodes[e]
+        g = ep.next_subgoal(t)
+        goal = ep.subgoal_keypoints[len(ep.subgoal_steps) - 1 if g is None else g]  # float64, the catalog's
+        np.testing.assert_array_equal(item["goal"], goal.astype(np.float32))
+        for a, s in enumerate([max(0, t - 1), t]):
+            for b, cam in enumerate(pre.cameras):
+                for ch in range(3):
+                    u, v = pinhole(goal[ch], c.K[cam], c.poses[cam][s])
+                    want = np.sqrt(np.hypot(xs - u, ys - v) / np.hypot(h, w))
+                    np.testing.assert_allclose(item["heatmaps"][a, b, ch], want, rtol=3e-7, atol=1e-7)
+    assert not np.array_equal(item["heatmaps"][0, 1], item["heatmaps"][1, 1])  # the moving camera moved
 
 
 def test_lo_batch_format_and_padding(workspace) -> None:  # noqa: F811
