@@ -152,15 +152,14 @@ def stage_training(z: Sizes, tmp: Path) -> list[Row]:
     from bench import training
 
     ws, split = training.synthetic_workspace(tmp / "train", z.train_episodes)
-    models = training.bench_models(ws, split, z.train_steps, False)
-    loaders = training.bench_loaders(ws, split, z.loader_batches)
     out = []
-    for name, lv in loaders.items():
-        need = models[name]["samples_per_s"]
-        ratio = lv["cached_samples_per_s"] / need
-        out.append(Row(f"training loader {name} (frame cache)", lv["cached_samples_per_s"], need, ratio,
-                       ">= 3x the model", _status(ratio >= 3), "samples/s",
-                       "the model's own training step on the same batches"))
+    for name, v in training.bench_paired(ws, split, z.train_steps, z.loader_batches).items():
+        ours, need = v["loader_samples_per_s"], v["model_samples_per_s"]
+        out.append(Row(f"training loader {name} (frame cache)", ours, need, ours / need,
+                       ">= 3x the model", _status(ours / need >= 3), "samples/s",
+                       "the model's own training step on the same batches, alternated with it",
+                       f"{1e3 / ours:.2f} ms/sample, of it (cProfile): {training.split_note(v['split'])}; "
+                       f"model {v['model_ms_per_step']:.0f} ms/step"))
     return out
 
 

@@ -82,32 +82,37 @@ def bench_loaders(ws: Path, split: str, batches: int) -> dict[str, dict[str, flo
     return out
 
 
+def _model_step(m, cfg, ws: Path, eps: list, n: int):
+    """(train step on one batch, the first ``n`` collated batches of the training dataset, params)."""
+    from training.data import collate
+    from training.trainer import TrainConfig, _to, epoch_batches, make_datasets
+
+    train_ds, _ = make_datasets(m, cfg, TrainConfig(), ws, eps, False)
+    torch.manual_seed(0)
+    stats = train_ds.stats() if hasattr(train_ds, "stats") else {}
+    model = m.model(cfg, stats).train()
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
+    data = [collate([train_ds[k] for k in b]) for b in epoch_batches(train_ds, cfg.batch_size, 0, 0, 1, 0)[:n]]
+
+    def step(b, model=model, opt=opt):
+        loss = model(_to(b, "cpu"))["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    return step, data, sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
 def bench_models(ws: Path, split: str, steps: int, profile: bool) -> dict[str, dict[str, float]]:
     from training.data import split_episodes
     from training.registry import get_method, trainable
-    from training.trainer import TrainConfig, _to, epoch_batches, make_datasets
 
     _, eps = split_episodes(ws, split)
     out = {}
     for name in trainable():
         m = get_method(name)
         cfg = m.make_config("cpu")
-        train_ds, _ = make_datasets(m, cfg, TrainConfig(), ws, eps, False)
-        torch.manual_seed(0)
-        stats = train_ds.stats() if hasattr(train_ds, "stats") else {}
-        model = m.model(cfg, stats).train()
-        opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
-        batches = epoch_batches(train_ds, cfg.batch_size, 0, 0, 1, 0)
-        from training.data import collate
-
-        data = [collate([train_ds[k] for k in b]) for b in batches[: steps + 3]]
-
-        def step(b, model=model, opt=opt):
-            loss = model(_to(b, "cpu"))["loss"]
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-
+        step, data, params = _model_step(m, cfg, ws, eps, steps + 3)
         warm = min(3, len(data) - 1)  # a tiny split still times at least one step
         for b in data[:warm]:  # warm-up
             step(b)
@@ -115,7 +120,6 @@ def bench_models(ws: Path, split: str, steps: int, profile: bool) -> dict[str, d
         for b in data[warm:]:
             step(b)
         dt = (time.perf_counter() - t) / max(1, len(data) - warm)
-        params = sum(p.numel() for p in model.parameters() if p.requires_grad)
         out[name] = {"step_ms": 1e3 * dt, "steps_per_s": 1 / dt, "samples_per_s": cfg.batch_size / dt,
                      "batch": cfg.batch_size, "trainable_params": params}
         if profile and name == trainable()[0]:
@@ -123,8 +127,87 @@ def bench_models(ws: Path, split: str, steps: int, profile: bool) -> dict[str, d
             from torch.profiler import profile as prof
 
             with prof(activities=[ProfilerActivity.CPU]) as p:
-                step(data[3])
+                step(data[min(3, len(data) - 1)])
             print(p.key_averages().table(sort_by="self_cpu_time_total", row_limit=12))
+    return out
+
+
+# Where a loader's time goes: the functions (by name, in training/) whose cumulative cProfile time
+# makes each part of the split; none calls another's.
+LOADER_PARTS = {
+    "heatmaps": ("heatmaps_many", "heatmaps_for"),
+    "patch points": ("patch_points",),
+    "augmentation": ("crop_resize", "apply_photometric", "draw_photometric", "noisy_gripper"),
+    "RGB to float": ("rgb_chw",),
+    "gripper tokens": ("_gripper_tokens",),
+    "per-sample seeding": ("_key",),
+    "collate": ("collate",),
+}
+
+
+def loader_split(ds, keys: list[list[tuple[int, int]]]) -> dict[str, float]:
+    """Fractions of building the batches ``keys`` spent in each of :data:`LOADER_PARTS` (cProfile,
+    cumulative), "rest" the remainder (frame reads from the cache, sample assembly, stacking)."""
+    import cProfile
+    import pstats
+
+    from training.data import collate
+
+    prof = cProfile.Profile()
+    t = time.perf_counter()
+    prof.enable()
+    for b in keys:
+        collate([ds[k] for k in b])
+    prof.disable()
+    total = time.perf_counter() - t
+    cum: dict[str, float] = {}
+    for (file, _line, func), (_cc, _nc, _tt, ct, _callers) in pstats.Stats(prof).stats.items():
+        if "/training/" in file.replace("\\", "/"):
+            cum[func] = cum.get(func, 0.0) + ct
+    out = {part: sum(cum.get(f, 0.0) for f in funcs) / total for part, funcs in LOADER_PARTS.items()}
+    out["rest"] = max(0.0, 1.0 - sum(out.values()))
+    return out
+
+
+def split_note(split: dict[str, float]) -> str:
+    """``"patch points 31%, augmentation 22%, ..."``, largest first, parts under 1% left out."""
+    parts = sorted(((v, k) for k, v in split.items() if v >= 0.01 and k != "rest"), reverse=True)
+    return ", ".join(f"{k} {100 * v:.0f}%" for v, k in parts) + f", rest (frame reads, assembly) {100 * split['rest']:.0f}%"
+
+
+def bench_paired(ws: Path, split: str, steps: int, batches: int, rounds: int = 3) -> dict[str, dict[str, float]]:
+    """Per method: its model's training step and its loader's cached batches (augmented keys),
+    alternated over ``rounds`` rounds so a busy spell of a shared machine falls on both; then
+    where the loader's time goes (:func:`loader_split`)."""
+    from training.data import collate, split_episodes
+    from training.registry import DataRequest, get_method, trainable
+
+    _, eps = split_episodes(ws, split)
+    rounds = max(1, min(rounds, steps, batches))
+    out = {}
+    for name in trainable():
+        m = get_method(name)
+        cfg = m.make_config("cpu")
+        step, data, _ = _model_step(m, cfg, ws, eps, steps + 1)
+        data = data if len(data) > 1 else data * 2  # a tiny split: time its one batch again
+        ds = m.datasets(cfg, DataRequest([e for e in eps if e.part == "train"], ws, 5, False))[0]
+        rng = np.random.default_rng(0)
+        keys = [[(int(i), int(i)) for i in rng.integers(0, len(ds), cfg.batch_size)] for _ in range(batches + 1)]
+        step(data[0])  # warm-up of both
+        collate([ds[k] for k in keys[0]])
+        t_model = t_loader = 0.0
+        for r in range(rounds):
+            t = time.perf_counter()
+            for b in data[1 + r :: rounds]:
+                step(b)
+            t_model += time.perf_counter() - t
+            t = time.perf_counter()
+            for b in keys[1 + r :: rounds]:
+                collate([ds[k] for k in b])
+            t_loader += time.perf_counter() - t
+        out[name] = {"model_samples_per_s": (len(data) - 1) * cfg.batch_size / t_model,
+                     "loader_samples_per_s": batches * cfg.batch_size / t_loader,
+                     "model_ms_per_step": 1e3 * t_model / (len(data) - 1), "split": loader_split(ds, keys[1:])}
     return out
 
 

@@ -99,7 +99,10 @@ def draw_photometric(rng: np.random.Generator, cfg: ImageAugConfig) -> Photometr
 
 
 def apply_photometric(rgb: np.ndarray, p: Photometric) -> np.ndarray:
-    """Drawn colour jitter, grayscale and blur on (H, W, 3) uint8 -> (H, W, 3) uint8."""
+    """Drawn colour jitter, grayscale and blur on (H, W, 3) uint8 -> (H, W, 3) uint8 (the image
+    itself when nothing was drawn: the float round trip would give the same bytes)."""
+    if p.jitter is None and not p.grayscale and p.blur_sigma is None:
+        return rgb
     img = rgb.astype(np.float32)
     if p.jitter is not None:
         img = img * p.jitter[0]
