@@ -135,36 +135,48 @@ def bench_index(num_episodes: int, steps: int, add: int, image_size: tuple[int, 
 def index_vs_stat(root: Path, num_episodes: int, repeats: int, steps: int = 45) -> dict[str, float]:
     """``ghost index`` of ``num_episodes`` synthetic episodes (64x48 images): fresh (ms per
     episode), and a no-change re-index (ms in all) interleaved with ``os.stat`` of the same files
-    (ms per file) and with the catalog read it makes (DuckDB open, state, step check; ms in all);
-    medians over ``repeats``."""
-    from ghost_logs.catalog.indexer import _known_state, index_workspace
+    (ms per file), with its parts (the walk of ``episodes/``; the state check against the catalog's
+    state file) and with the catalog read the full path makes (DuckDB open, state, step check; ms
+    in all, what the state file saves); medians over ``repeats``."""
+    from ghost_logs.catalog import index_state
+    from ghost_logs.catalog.indexer import _known_state, _split_files, index_workspace
+    from ghost_logs.catalog.runs_index import runs_fingerprint
+    from ghost_logs.catalog.scan import scan_episodes
     from ghost_logs.testing.episodes import default_cameras, write_synthetic_episode
 
-    eps = Workspace(root).episodes_dir
-    eps.mkdir(parents=True)
+    ws = Workspace(root)
+    ws.episodes_dir.mkdir(parents=True)
     cams = default_cameras(64, 48)
     for i in range(num_episodes):
-        write_synthetic_episode(eps / f"ep{i:05d}.mcap", num_steps=steps, seed=i, task=("a", "b", "c")[i % 3],
+        write_synthetic_episode(ws.episodes_dir / f"ep{i:05d}.mcap", num_steps=steps, seed=i, task=("a", "b", "c")[i % 3],
                                 cameras=cams)
-    files = sorted(eps.glob("*.mcap"))
+    files = sorted(ws.episodes_dir.glob("*.mcap"))
     t = time.perf_counter()
     rep = index_workspace(root, jobs=1)
     fresh = time.perf_counter() - t
     assert len(rep.added) == num_episodes and not rep.invalid, rep
-    again, stat, known = [], [], []
+    times: dict[str, list[float]] = {"again": [], "stat": [], "walk": [], "check": [], "duckdb": []}
     for _ in range(repeats):
         t = time.perf_counter()
         assert not index_workspace(root).wrote
-        again.append(time.perf_counter() - t)
+        times["again"].append(time.perf_counter() - t)
         t = time.perf_counter()
         for f in files:
             os.stat(f)
-        stat.append(time.perf_counter() - t)
+        times["stat"].append(time.perf_counter() - t)
         t = time.perf_counter()
-        _known_state(Workspace(root).catalog_path)  # the DuckDB part of it: open, read the state, check steps
-        known.append(time.perf_counter() - t)
-    return {"fresh_ms": 1e3 * fresh / num_episodes, "again_ms": 1e3 * statistics.median(again),
-            "stat_ms": 1e3 * statistics.median(stat) / num_episodes, "duckdb_ms": 1e3 * statistics.median(known)}
+        scan = scan_episodes(ws)
+        times["walk"].append(time.perf_counter() - t)
+        t = time.perf_counter()
+        splits = {n: (sz, mt) for n, (_, sz, mt) in _split_files(ws).items()}
+        assert index_state.unchanged(ws, scan, splits, runs_fingerprint(ws)) is not None
+        times["check"].append(time.perf_counter() - t)
+        t = time.perf_counter()
+        _known_state(ws.catalog_path)  # the full path's DuckDB part: open, read the state, check steps
+        times["duckdb"].append(time.perf_counter() - t)
+    med = {k: 1e3 * statistics.median(v) for k, v in times.items()}
+    return {"fresh_ms": 1e3 * fresh / num_episodes, "again_ms": med["again"], "stat_ms": med["stat"] / num_episodes,
+            "walk_ms": med["walk"], "check_ms": med["check"], "duckdb_ms": med["duckdb"]}
 
 
 SPLIT_WHERE = "kind <> 'human' AND task IN ($a, $b) AND success AND num_steps BETWEEN $lo AND $hi"

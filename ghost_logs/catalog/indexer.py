@@ -41,6 +41,7 @@ from typing import Any
 import duckdb
 
 from ghost_logs import storage
+from ghost_logs.catalog import index_state
 from ghost_logs.catalog.rows import EpisodeRows, FileStat, invalid_rows, read_episode_rows
 from ghost_logs.catalog.runs_index import FINGERPRINT_KEY, runs_fingerprint
 from ghost_logs.catalog.sandbox import attach_catalog
@@ -210,7 +211,7 @@ def _episode_files(ws: Workspace, paths: Iterable[str | os.PathLike[str]], befor
     if ws.remote or scan is None:
         listed = find_remote_episodes(ws, paths)
         return {url: url for url in listed}, listed
-    files: dict[str, Path | str] = {key: p for key, (p, _) in scan.files.items()}
+    files: dict[str, Path | str] = {key: Path(p) for key, (p, _) in scan.files.items()}
     stats = {key: storage.Stat(st.st_size, st.st_mtime_ns) for key, (_, st) in scan.files.items()}
     extra = list(paths)
     if extra:  # files or folders given on the command line, besides episodes/
@@ -275,10 +276,19 @@ def index_workspace(
 
 def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: bool, progress: Progress | None,
                   jobs: tuple[int | None, ExecutorSpec | None], report: IndexReport) -> None:
+    paths = list(paths)
     scan = None if ws.remote else scan_episodes(ws)
     if scan is not None:
         report.orphaned, report.skipped = [ws.key(p) for p in scan.orphaned], scan.dangling
         report.vanished = list(scan.vanished)
+    splits_now = _split_files(ws)
+    split_stats = {n: (sz, mt) for n, (_, sz, mt) in splits_now.items()}
+    runs_fp = runs_fingerprint(ws)  # training runs under W/runs/: mirrored into the runs table
+    if scan is not None and not (full or paths):
+        invalid_total = index_state.unchanged(ws, scan, split_stats, runs_fp)
+        if invalid_total is not None:  # nothing changed since a sound catalog was last seen: no DuckDB
+            report.unchanged, report.invalid_total = len(scan.files), invalid_total
+            return
     prior = _known_state(ws.catalog_path)
     state = None if full or (prior is not None and prior.damage) else prior
     report.repaired = prior.damage if prior is not None else ""
@@ -292,11 +302,10 @@ def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: 
         plan = _plan(ws, paths, known, before, hasher, report, scan)
         rereads = {fs.key for fs in plan.to_read} | set(report.removed)
         report.invalid_total = sum(1 for k, r in known.items() if r["status"] == "invalid" and k not in rereads)
-        splits_now = _split_files(ws)
-        splits_changed = {n: (sz, mt) for n, (_, sz, mt) in splits_now.items()} != (state.splits if state else {})
-        runs_fp = runs_fingerprint(ws)  # training runs under W/runs/: mirrored into the runs table
+        splits_changed = split_stats != (state.splits if state else {})
         runs_changed = runs_fp != (prior.runs_fingerprint if prior is not None else "")
         if not (state is None or plan.to_read or plan.touched or report.removed or splits_changed or runs_changed):
+            index_state.save(ws, index_state.rows_digest(known, split_stats, runs_fp), report.invalid_total)
             return
         now = _dt.datetime.now(_dt.UTC)
         results = _read_verified(plan, now, jobs, progress, report)
@@ -310,6 +319,10 @@ def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: 
     report.invalid_total += len(report.invalid)
     write_catalog(ws, state is None, known, results, plan.touched, report.removed, splits_now, now, runs_fp)
     report.wrote = True
+    after = _known_state(ws.catalog_path)  # what was written, read back: the next no-change run needs no DuckDB
+    if after is not None and not after.damage:
+        index_state.save(ws, index_state.rows_digest(after.rows, after.splits, after.runs_fingerprint),
+                         sum(1 for r in after.rows.values() if r["status"] == "invalid"))
 
 
 def _plan(ws: Workspace, paths: Iterable[str | os.PathLike[str]], known: dict[str, dict[str, Any]],

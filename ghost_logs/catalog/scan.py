@@ -19,11 +19,12 @@ from ghost_logs.catalog.sidecars import SIDECAR_SUFFIXES, sidecar_digest
 from ghost_logs.workspace import ANNOTATIONS_SUFFIX, EPISODE_SUFFIX, META_SUFFIX, Workspace
 
 SIDECAR_TMP_GLOB = f".*{ANNOTATIONS_SUFFIX}.*.tmp"  # what a killed annotation write leaves
+_NO_SIDECAR: tuple[Path | None, str | None] = (None, None)
 
 
 @dataclass
 class EpisodeScan:
-    files: dict[str, tuple[Path, os.stat_result]] = field(default_factory=dict)  # key -> (path, stat)
+    files: dict[str, tuple[str, os.stat_result]] = field(default_factory=dict)  # key -> (path, stat)
     sidecars: dict[str, tuple[Path | None, str | None]] = field(default_factory=dict)  # key -> (annotations, digest)
     dangling: list[tuple[str, str]] = field(default_factory=list)  # (key, "dangling symlink to TARGET")
     vanished: list[str] = field(default_factory=list)  # listed, gone before its stat
@@ -62,15 +63,15 @@ def scan_episodes(ws: Workspace) -> EpisodeScan:
     base = ws.key(ws.episodes_dir) + "/"  # keys are lexical under the workspace: no realpath per file
     for folder, rel, entries in _walk(ws.episodes_dir):
         names = {e.name for e in entries}
+        sidecars = {name for name in names if name.endswith(SIDECAR_SUFFIXES)}
         present: set[str] = set()
+        prefix = base + rel
         for e in entries:
             if e.name.endswith(EPISODE_SUFFIX):
-                _episode(out, folder, base + rel, e, names, present)
+                _episode(out, folder, prefix, e, sidecars, present)
             elif fnmatch.fnmatchcase(e.name, SIDECAR_TMP_GLOB):
                 out.sidecar_temps.append(folder / e.name)
-        for name in names:
-            if not name.endswith(SIDECAR_SUFFIXES):
-                continue
+        for name in sidecars:
             suffix = next(s for s in SIDECAR_SUFFIXES if name.endswith(s))
             if name[: -len(suffix)] + EPISODE_SUFFIX not in present:
                 out.orphaned.append(folder / name)
@@ -80,24 +81,28 @@ def scan_episodes(ws: Workspace) -> EpisodeScan:
     return out
 
 
-def _episode(out: EpisodeScan, folder: Path, prefix: str, e: os.DirEntry[str], names: set[str],
+def _episode(out: EpisodeScan, folder: Path, prefix: str, e: os.DirEntry[str], sidecars: set[str],
              present: set[str]) -> None:
-    path, key = folder / e.name, prefix + e.name
+    """One ``.mcap`` entry; ``sidecars``: the folder's sidecar names (usually none, so the common
+    file costs its stat and a few dict operations: the walk is most of an unchanged re-index)."""
+    key = prefix + e.name
     try:
         st = e.stat()  # follows a link, as the indexer reads through it
     except OSError:
         if e.is_symlink():
-            out.dangling.append((key, f"dangling symlink to {os.readlink(path)}"))
-        elif not os.path.lexists(path):
+            out.dangling.append((key, f"dangling symlink to {os.readlink(e.path)}"))
+        elif not os.path.lexists(e.path):
             out.vanished.append(key)
         return
     present.add(e.name)
     if not stat.S_ISREG(st.st_mode):
         return
-    out.files[key] = (path, st)
-    stem = e.name[: -len(EPISODE_SUFFIX)]
-    ann, meta = stem + ANNOTATIONS_SUFFIX, stem + META_SUFFIX
-    if ann in names or meta in names:  # hashed only when there is one (a few hundred bytes)
-        out.sidecars[key] = (path.with_name(ann) if ann in names else None, sidecar_digest(path))
-    else:
-        out.sidecars[key] = (None, None)
+    out.files[key] = (e.path, st)  # a str: a Path per file would be half of an unchanged re-index's walk
+    if sidecars:
+        stem = e.name[: -len(EPISODE_SUFFIX)]
+        ann, meta = stem + ANNOTATIONS_SUFFIX, stem + META_SUFFIX
+        if ann in sidecars or meta in sidecars:  # hashed only when there is one (a few hundred bytes)
+            path = folder / e.name
+            out.sidecars[key] = (path.with_name(ann) if ann in sidecars else None, sidecar_digest(path))
+            return
+    out.sidecars[key] = _NO_SIDECAR

@@ -46,6 +46,7 @@ BATCH_FILES = 128  # files per write transaction: bounded memory, one transactio
 TMP_PREFIX = ".catalog.duckdb.tmp-"
 # An annotation sidecar's temp file older than this belongs to a killed `ghost annotate`.
 STALE_SIDECAR_TMP_S = 60.0
+_PID_WIDTH = 20  # the lock file's pid field
 
 
 def collect_leftovers(ws: Workspace, live_generations: set[str] | None,
@@ -102,8 +103,8 @@ def writer_lock(ws: Workspace, wait_s: float) -> Iterator[None]:
                         f"{wait_s:.0f} s. Run again when it finishes, or pass a longer --wait"
                     ) from None
                 time.sleep(0.05)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        # the holder's pid, space-padded to a fixed width (no truncate: that cost milliseconds a run)
+        os.pwrite(fd, f"{os.getpid():<{_PID_WIDTH}d}".encode(), 0)
         yield
     finally:
         os.close(fd)  # closing the descriptor releases the flock
@@ -128,6 +129,9 @@ def write_catalog(
     runs_fp: str = "",
 ) -> None:
     """Apply the changes to a copy of the catalog and swap it in atomically (module docstring)."""
+    from ghost_logs.catalog import index_state
+
+    index_state.invalidate(ws)  # before the swap: a run killed after it must not trust the old state
     tmp = ws.root / f"{TMP_PREFIX}{os.getpid()}-{uuid.uuid4().hex[:8]}"
     folder = steps_dir(ws.catalog_path)
     created: list[Path] = []  # generation files of this run: deleted again if the run fails

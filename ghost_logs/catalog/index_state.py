@@ -1,0 +1,131 @@
+"""The no-change check of ``ghost index``: a compact state file beside the catalog, so that a
+re-index of an unchanged workspace needs the walk of ``episodes/`` and no DuckDB at all.
+
+``.catalog.state.json`` holds one digest of every indexed episode's (path, size, mtime_ns,
+sidecar hash), of the split files' (name, size, mtime_ns) and of the run files' fingerprint, and
+the catalog's identity: the stat (size, mtime_ns, inode, ctime_ns) of ``catalog.duckdb``, of its
+WAL and of every step-generation file, and a hash of the catalog's file headers (DuckDB rewrites
+them at every checkpoint: the catalog's own version). It is written only under the writer lock, from a catalog the
+full path has just opened and found sound (no damage, no leftovers), and deleted before the
+catalog is replaced. A run trusts it only when the catalog's identity is what it recorded — any
+other writer (one that opened ``catalog.duckdb`` in place, a copy put over it) changes that stat
+and sends the run down the full path — and when the walk gives the same digest; any change to
+any episode, sidecar, split or run file does the same. Leftovers of killed runs (temp catalogs,
+stray generations, sidecar temp files) also send it down the full path, which collects them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+from array import array
+from pathlib import Path
+from typing import Any
+
+from ghost_logs.atomic import atomic_write_text
+from ghost_logs.catalog.scan import EpisodeScan
+from ghost_logs.catalog.schema import SCHEMA_VERSION
+from ghost_logs.catalog.steps import steps_dir
+from ghost_logs.catalog.store import TMP_PREFIX
+from ghost_logs.workspace import Workspace
+
+STATE_FILE = ".catalog.state.json"
+FORMAT = 1
+HEADER_BYTES = 12288  # DuckDB's main header and its two database headers (4 KiB each)
+
+
+def _stat(path: os.PathLike[str] | str) -> list[int] | None:
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    return [st.st_size, st.st_mtime_ns, st.st_ino, st.st_ctime_ns]
+
+
+def _header_digest(path: Path) -> str | None:
+    """sha256 of the catalog's first :data:`HEADER_BYTES`: DuckDB's file headers, rewritten (their
+    iteration counter) by every checkpoint — a write the stat alone could miss (same size, within
+    the clock's tick) still changes them."""
+    try:
+        with open(path, "rb") as f:
+            return hashlib.sha256(f.read(HEADER_BYTES)).hexdigest()
+    except FileNotFoundError:
+        return None
+
+
+def catalog_identity(ws: Workspace) -> list[Any] | None:
+    """The stat of the catalog, its WAL and every file of its step folder, and the digest of the
+    catalog's headers; None when there is no catalog or a killed writer's temp copy lies beside it
+    (the full path collects it)."""
+    cat = _stat(ws.catalog_path)
+    if cat is None:
+        return None
+    cat.append(_header_digest(ws.catalog_path))
+    with os.scandir(ws.root) as it:
+        if any(e.name.startswith(TMP_PREFIX) for e in it):
+            return None
+    folder = steps_dir(ws.catalog_path)
+    try:
+        with os.scandir(folder) as it:
+            steps = sorted([e.name, _stat(e.path)] for e in it)
+    except FileNotFoundError:
+        steps = []
+    return [FORMAT, SCHEMA_VERSION, cat, _stat(f"{ws.catalog_path}.wal"), steps]
+
+
+def content_digest(keys: list[str], sizes: list[int], mtimes_ns: list[int], sides: list[str | None],
+                   splits: dict[str, tuple[int, int]], runs_fingerprint: str) -> str:
+    """One hash of (key, size, mtime_ns, sidecar hash) per episode file, in key order, the split
+    files' (size, mtime_ns) and the runs fingerprint (joined whole: a string per file costs more)."""
+    order = sorted(range(len(keys)), key=keys.__getitem__)
+    h = hashlib.sha256("\0".join([keys[i] for i in order]).encode())
+    h.update(array("q", [sizes[i] for i in order]).tobytes())
+    h.update(array("q", [mtimes_ns[i] for i in order]).tobytes())
+    h.update("\0".join([sides[i] or "" for i in order]).encode())
+    h.update(json.dumps([sorted(splits.items()), runs_fingerprint]).encode())
+    return h.hexdigest()
+
+
+def scan_digest(scan: EpisodeScan, splits: dict[str, tuple[int, int]], runs_fingerprint: str) -> str:
+    stats = [st for _, st in scan.files.values()]
+    return content_digest(list(scan.files), [st.st_size for st in stats], [st.st_mtime_ns for st in stats],
+                          [scan.sidecars[k][1] for k in scan.files], splits, runs_fingerprint)
+
+
+def rows_digest(rows: dict[str, dict[str, Any]], splits: dict[str, tuple[int, int]], runs_fingerprint: str) -> str:
+    """The digest of the catalog's own rows (:func:`ghost_logs.catalog.indexer._known_state`)."""
+    r = list(rows.values())
+    return content_digest(list(rows), [x["size_bytes"] for x in r], [x["mtime_ns"] for x in r],
+                          [x["annotations_sha256"] for x in r], splits, runs_fingerprint)
+
+
+def save(ws: Workspace, digest: str, invalid_total: int) -> None:
+    """Record that the catalog as it is now mirrors content ``digest``. Under the writer lock only."""
+    identity = catalog_identity(ws)
+    if identity is None:
+        invalidate(ws)
+        return
+    atomic_write_text(ws.root / STATE_FILE, json.dumps({"identity": identity, "digest": digest,
+                                                        "invalid_total": invalid_total}))
+
+
+def invalidate(ws: Workspace) -> None:
+    """Forget the state: the catalog is about to change."""
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(ws.root / STATE_FILE)
+
+
+def unchanged(ws: Workspace, scan: EpisodeScan, splits: dict[str, tuple[int, int]], runs_fingerprint: str) -> int | None:
+    """The catalog's count of invalid rows when nothing changed since the state was saved (the
+    catalog, the walk, the splits and runs), else None: the full path decides."""
+    if scan.sidecar_temps:
+        return None
+    try:
+        state = json.loads((ws.root / STATE_FILE).read_text(encoding="utf-8"))
+        if state["identity"] != catalog_identity(ws) or state["digest"] != scan_digest(scan, splits, runs_fingerprint):
+            return None
+        return int(state["invalid_total"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
