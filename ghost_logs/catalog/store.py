@@ -129,9 +129,6 @@ def write_catalog(
     runs_fp: str = "",
 ) -> None:
     """Apply the changes to a copy of the catalog and swap it in atomically (module docstring)."""
-    from ghost_logs.catalog import index_state
-
-    index_state.invalidate(ws)  # before the swap: a run killed after it must not trust the old state
     tmp = ws.root / f"{TMP_PREFIX}{os.getpid()}-{uuid.uuid4().hex[:8]}"
     folder = steps_dir(ws.catalog_path)
     created: list[Path] = []  # generation files of this run: deleted again if the run fails
