@@ -132,7 +132,7 @@ def stage_index(z: Sizes, tmp: Path) -> list[Row]:
             r["again_ms"] / (r["stat_ms"] * n), "<= 2x os.stat", _status(r["again_ms"] <= 2 * r["stat_ms"] * n),
             "ms in all", "os.stat of the same files",
             f"the walk of episodes/ (one scandir per folder, one stat per file) {r['walk_ms']:.1f} ms, the check "
-            f"against the catalog's state file {r['check_ms']:.1f} ms, the rest the lock; no DuckDB (the full path's "
+            f"against the catalog's state file (split and run files listed) {r['check_ms']:.1f} ms, the rest the lock; no DuckDB (the full path's "
             f"catalog read, which the state file saves: {r['duckdb_ms']:.0f} ms)"),
     ]
 

@@ -77,27 +77,30 @@ def catalog_identity(ws: Workspace) -> list[Any] | None:
 
 def content_digest(keys: list[str], sizes: list[int], mtimes_ns: list[int], sides: list[str | None],
                    splits: dict[str, tuple[int, int]], runs_fingerprint: str) -> str:
-    """One hash of (key, size, mtime_ns, sidecar hash) per episode file, in key order, the split
-    files' (size, mtime_ns) and the runs fingerprint (joined whole: a string per file costs more)."""
-    order = sorted(range(len(keys)), key=keys.__getitem__)
-    h = hashlib.sha256("\0".join([keys[i] for i in order]).encode())
-    h.update(array("q", [sizes[i] for i in order]).tobytes())
-    h.update(array("q", [mtimes_ns[i] for i in order]).tobytes())
-    h.update("\0".join([sides[i] or "" for i in order]).encode())
+    """One hash of (key, size, mtime_ns, sidecar hash) per episode file, the lists in key order,
+    the split files' (size, mtime_ns) and the runs fingerprint (joined whole: a string per file
+    costs more)."""
+    h = hashlib.sha256("\0".join(keys).encode())
+    h.update(array("q", sizes).tobytes())
+    h.update(array("q", mtimes_ns).tobytes())
+    h.update("\0".join([x or "" for x in sides]).encode())
     h.update(json.dumps([sorted(splits.items()), runs_fingerprint]).encode())
     return h.hexdigest()
 
 
 def scan_digest(scan: EpisodeScan, splits: dict[str, tuple[int, int]], runs_fingerprint: str) -> str:
+    """The digest of a walk (its files are in key order)."""
     stats = [st for _, st in scan.files.values()]
+    sides = scan.sidecars
     return content_digest(list(scan.files), [st.st_size for st in stats], [st.st_mtime_ns for st in stats],
-                          [scan.sidecars[k][1] for k in scan.files], splits, runs_fingerprint)
+                          [sides[k][1] for k in scan.files], splits, runs_fingerprint)
 
 
 def rows_digest(rows: dict[str, dict[str, Any]], splits: dict[str, tuple[int, int]], runs_fingerprint: str) -> str:
     """The digest of the catalog's own rows (:func:`ghost_logs.catalog.indexer._known_state`)."""
-    r = list(rows.values())
-    return content_digest(list(rows), [x["size_bytes"] for x in r], [x["mtime_ns"] for x in r],
+    keys = sorted(rows)
+    r = [rows[k] for k in keys]
+    return content_digest(keys, [x["size_bytes"] for x in r], [x["mtime_ns"] for x in r],
                           [x["annotations_sha256"] for x in r], splits, runs_fingerprint)
 
 
