@@ -346,7 +346,7 @@ def _lo_images(ds: LoDataset, c: CachedEpisode, obs_t: list[int], goal: np.ndarr
 
 def _lo_heatmaps(ds: LoDataset, c: CachedEpisode, obs_t: list[int], goal: np.ndarray) -> np.ndarray:
     """(To, N, 3, H, W) heatmaps of the goal in every camera at every observation step, rendered in
-    one batch; a camera whose pose is the same at every step (a fixed one) is rendered once."""
+    one batch; when no camera moved between the steps (fixed cameras) each is rendered once."""
     cams = ds.pre.cameras
     moving = [not bool(np.array_equal(c.poses[cam][obs_t[0]], c.poses[cam][s])) for cam in cams for s in obs_t[1:]]
     if not any(moving):

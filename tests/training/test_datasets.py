@@ -128,7 +128,8 @@ def test_patch_depth_is_numpys_nanmedian_of_the_valid_pixels() -> None:
 def test_lo_heatmaps_match_a_float64_render_with_fixed_and_moving_cameras(workspace) -> None:  # noqa: F811
     """Every heatmap channel of a π_lo sample is the paper's formula in float64 around the goal
     keypoint projected by hand, per observation step and camera, also when one camera moves."""
-    pre = PreprocessConfig(cameras=("left", "right"), image_hw=(24, 32), patch_px=0, depth_cameras=())
+    # (a size no other test caches: one checks that (24, 32) is not cached before it asks)
+    pre = PreprocessConfig(cameras=("left", "right"), image_hw=(36, 48), patch_px=0, depth_cameras=())
     _, eps = split_episodes(workspace, "robot")
     ds = LoDataset(eps, pre, workspace, LoDataConfig(images=("heatmaps",)), progress=False)
     h, w = pre.image_hw
