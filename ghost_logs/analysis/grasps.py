@@ -14,10 +14,9 @@ keypoints (index :data:`CENTRE` of the (4, 3) keypoints), metres, in the world f
 
 from __future__ import annotations
 
-import numpy as np
 import polars as pl
 
-from ghost_logs.analysis.stats import _IN_ROLLOUTS, GROUP_COLUMNS, KEYPOINT_NAMES, rollout_episodes
+from ghost_logs.analysis.stats import GROUP_COLUMNS, KEYPOINT_NAMES, ROLLOUTS
 from ghost_logs.catalog.catalog import Catalog
 
 CENTRE = KEYPOINT_NAMES.index("center")  # of the (4, 3) keypoints: the grasp centre
@@ -26,48 +25,35 @@ SCHEMA = {"episode_id": pl.Utf8, "path": pl.Utf8, **{c: pl.Utf8 for c in GROUP_C
           "goal_step": pl.Int32, "subgoal_index": pl.Int32, "landing_to_given_m": pl.Float64,
           "given_to_true_m": pl.Float64, "landing_to_true_m": pl.Float64}
 
-
-def grasp_closes(catalog: Catalog) -> pl.DataFrame:
-    """(episode_id, step, centre_m (3,)) of every gripper close in the ok rollouts."""
-    s = catalog.steps(_IN_ROLLOUTS, columns=["episode_id", "step", "gripper_closed", "keypoints_m"])
-    if s.height == 0:
-        return pl.DataFrame(schema={"episode_id": pl.Utf8, "step": pl.Int32, "centre_m": pl.Array(pl.Float64, 3)})
-    s = s.sort("episode_id", "step").with_columns(
-        pl.col("gripper_closed").shift(1).over("episode_id").fill_null(False).alias("was_closed"))
-    closes = s.filter(pl.col("gripper_closed") & ~pl.col("was_closed") & pl.col("keypoints_m").is_not_null())
-    centre = closes["keypoints_m"].to_numpy().reshape(-1, 4, 3)[:, CENTRE] if closes.height else np.zeros((0, 3))
-    return closes.select("episode_id", "step").with_columns(
-        pl.Series("centre_m", centre, dtype=pl.Array(pl.Float64, 3)))
+# One query over the steps view (every generation file) and the goal predictions: only the closes
+# and their grasp centres leave DuckDB, never a rollout's every step. DuckDB arrays are 1-based.
+_C = CENTRE + 1
+LANDINGS_SQL = f"""
+WITH r AS (SELECT episode_id, path, {", ".join(f"coalesce({c}, '') AS {c}" for c in GROUP_COLUMNS)}
+           FROM episodes WHERE {ROLLOUTS}),
+s AS (SELECT s.episode_id, s.step, s.gripper_closed, s.keypoints_m[{_C}] AS land,
+             lag(s.gripper_closed) OVER (PARTITION BY s.episode_id ORDER BY s.step) AS was_closed
+      FROM steps s SEMI JOIN r ON s.episode_id = r.episode_id),
+closes AS (SELECT episode_id, step, land FROM s
+           WHERE gripper_closed AND NOT coalesce(was_closed, false) AND land IS NOT NULL),
+g AS (SELECT episode_id, step AS goal_step, subgoal_index, sampled_m[{_C}] AS given, target_m[{_C}] AS truth
+      FROM goal_predictions g SEMI JOIN r ON g.episode_id = r.episode_id
+      WHERE target_m IS NOT NULL AND sampled_m IS NOT NULL
+      -- two predictions at one step: the later sub-goal's is the one in force
+      QUALIFY row_number() OVER (PARTITION BY episode_id, step ORDER BY subgoal_index DESC) = 1)
+SELECT c.episode_id, r.path, {", ".join(f"r.{c}" for c in GROUP_COLUMNS)}, c.step, g.goal_step, g.subgoal_index,
+       array_distance(c.land, g.given) AS landing_to_given_m, array_distance(g.given, g.truth) AS given_to_true_m,
+       array_distance(c.land, g.truth) AS landing_to_true_m
+FROM closes c ASOF JOIN g ON c.episode_id = g.episode_id AND c.step >= g.goal_step
+JOIN r ON c.episode_id = r.episode_id
+ORDER BY c.episode_id, c.step
+"""
 
 
 def grasp_landings(catalog: Catalog) -> pl.DataFrame:
-    """One row per gripper close that has a goal in force with a true goal (columns: :data:`SCHEMA`)."""
-    closes = grasp_closes(catalog)
-    gp = catalog.goal_predictions(f"{_IN_ROLLOUTS} AND target_m IS NOT NULL AND sampled_m IS NOT NULL",
-                                  columns=["episode_id", "step", "subgoal_index", "sampled_m", "target_m"])
-    if closes.height == 0 or gp.height == 0:
-        return pl.DataFrame(schema=SCHEMA)
-    given = gp["sampled_m"].to_numpy().reshape(-1, 4, 3)[:, CENTRE]
-    true = gp["target_m"].to_numpy().reshape(-1, 4, 3)[:, CENTRE]
-    gp = gp.select("episode_id", pl.col("step").alias("goal_step"), "subgoal_index").with_columns(
-        pl.Series("given_m", given, dtype=pl.Array(pl.Float64, 3)),
-        pl.Series("true_m", true, dtype=pl.Array(pl.Float64, 3))).sort("episode_id", "goal_step")
-    # the goal in force at a close: the latest prediction made at or before it (both sides are sorted
-    # by step within each episode, which polars cannot check when grouping)
-    joined = closes.sort("episode_id", "step").join_asof(gp, left_on="step", right_on="goal_step", by="episode_id",
-                                                          strategy="backward", check_sortedness=False
-                                                          ).drop_nulls("goal_step")
-    if joined.height == 0:
-        return pl.DataFrame(schema=SCHEMA)
-    land = joined["centre_m"].to_numpy().reshape(-1, 3)
-    g = joined["given_m"].to_numpy().reshape(-1, 3)
-    t = joined["true_m"].to_numpy().reshape(-1, 3)
-    out = joined.select("episode_id", "step", "goal_step", "subgoal_index").with_columns(
-        pl.Series("landing_to_given_m", np.linalg.norm(land - g, axis=1)),
-        pl.Series("given_to_true_m", np.linalg.norm(g - t, axis=1)),
-        pl.Series("landing_to_true_m", np.linalg.norm(land - t, axis=1)))
-    eps = rollout_episodes(catalog).select("episode_id", "path", *GROUP_COLUMNS)
-    out = out.join(eps, on="episode_id", how="inner").with_columns(*(pl.col(c).fill_null("") for c in GROUP_COLUMNS))
+    """One row per gripper close of an ok rollout that has a goal in force (the latest prediction
+    with a true goal made at or before the close) (columns: :data:`SCHEMA`)."""
+    out = catalog.aggregate(LANDINGS_SQL, what="grasp landings")
     return out.select(list(SCHEMA)).cast(SCHEMA)  # type: ignore[arg-type]
 
 

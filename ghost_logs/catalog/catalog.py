@@ -166,6 +166,15 @@ class Catalog:
     def splits(self, where: str | None = None, params: Mapping[str, Any] | None = None, **kw: Any) -> pl.DataFrame:
         return self.query("splits", where, params, **kw)
 
+    def aggregate(self, sql: str, params: Mapping[str, Any] | None = None, *, what: str) -> pl.DataFrame:
+        """Run the library's own ``sql`` (trusted text, never a user's; ``$name`` binds ``params``)
+        over the catalog's tables and the ``steps`` view within :attr:`limits` (time; memory and
+        threads are the connection's): the analyses' joins and window functions in one query.
+        ``what`` names it in errors."""
+        from ghost_logs.catalog.query import run_bounded
+
+        return run_bounded(self._connection(), sql, params, self.limits, what)
+
     def summary(
         self, by: str | list[str] = "task", where: str | None = None, params: Mapping[str, Any] | None = None,
         *, table: str = "episodes",
