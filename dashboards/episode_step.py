@@ -9,6 +9,8 @@ or linked into the URL moves it, as does a click on a timeline.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import astuple
 
 import polars as pl
 import streamlit as st
@@ -39,11 +41,10 @@ def step_controls(view: EpisodeView) -> int:
     c1, c2 = st.columns([6, 1])
     with c2:
         playing = st.toggle("play", key="playing", help="space: play/pause · ←/→: one step")
-    if playing and "_play_next" in st.session_state:  # the next window of playback starts here
-        st.session_state["step"] = st.session_state.pop("_play_next") % n
-    elif not playing and "_play_at" in st.session_state:  # paused: stay at the step the page showed
-        steps, sent, fps = st.session_state.pop("_play_at")
-        st.session_state["step"] = steps[min(int((time.monotonic() - sent) * fps), len(steps) - 1)] % n
+    # playing: the next window starts here; paused: stay at the step the page showed
+    resumed = player.resume_step(st.session_state, view.episode_id, playing, n, time.monotonic())
+    if resumed is not None:
+        st.session_state["step"] = resumed
     with c1:
         # bound to the URL's ``step``: the browser updates the URL as the slider moves (one history
         # entry per move), and a linked, reloaded or Back-navigated URL sets the slider
@@ -174,7 +175,6 @@ def step_view(ws, view: EpisodeView, other: EpisodeView | None, refresh) -> None
     if st.session_state.get("playing"):
         play(view, other, step, ov)
         return
-    st.session_state.pop("_play_next", None)
     if other is not None:
         left, right = st.columns(2)
         with left:
@@ -196,32 +196,50 @@ def _images(view: EpisodeView, step: int, ov: Overlays, prefix: str = "") -> lis
     return out
 
 
-def play(view: EpisodeView, other: EpisodeView | None, step: int, ov: Overlays) -> None:
-    """Play at the recording's rate: a window of steps goes to the page at once (:mod:`dashboards.player`),
-    the next is composed meanwhile and sent before this one ends; then the fragment reruns from there."""
-    fps = float(view.row["fps"] or 15.0)
-    w = player.plan(step, view.num_steps, fps, first="_play_at" not in st.session_state)
-    try:
-        frames = []
-        for k in w.steps:
-            row = _images(view, k, ov)
-            if other is not None:  # the second episode at the same step (held at its last)
-                row += _images(other, min(k, other.num_steps - 1), ov, prefix="B · ")
-            frames.append(row)
-    except GhostError as exc:
-        st.error(str(exc))
-        return
-    view.prefetch(player.plan(w.next_start, view.num_steps, fps).steps, ov)  # decoded while this one plays
+@st.cache_resource(show_spinner=False)
+def _composer() -> ThreadPoolExecutor:
+    """The server's background threads that compose the next playback window while one plays."""
+    return ThreadPoolExecutor(max_workers=2, thread_name_prefix="ghost-player")
+
+
+def window_html(view: EpisodeView, other: EpisodeView | None, w: player.Window, ov: Overlays, fps: float) -> str:
+    """The player of window ``w``: every image of every step composed and JPEG-encoded."""
+    frames = []
+    for k in w.steps:
+        row = _images(view, k, ov)
+        if other is not None:  # the second episode at the same step (held at its last)
+            row += _images(other, min(k, other.num_steps - 1), ov, prefix="B · ")
+        frames.append(row)
     tl = view.timeline()
     times = [float(tl["time_s"][k]) if k < tl.height else k / fps for k in w.steps]
     title = f"{view.row['policy'] or view.row['kind']} · " if other is not None else ""
-    st.html(player.html(frames, w, times, fps, view.num_steps, title=title), unsafe_allow_javascript=True)
-    st.session_state["_play_at"] = (w.steps[w.start_index:], time.monotonic(), fps)
+    return player.html(frames, w, times, fps, view.num_steps, title=title)
+
+
+def play(view: EpisodeView, other: EpisodeView | None, step: int, ov: Overlays) -> None:
+    """Play at the recording's rate: a window of steps goes to the page at once (:mod:`dashboards.player`);
+    the next is composed and encoded in the background meanwhile and sent before this one ends
+    (the fragment reruns for it and only picks it up)."""
+    fps = float(view.row["fps"] or 15.0)
+    w = player.plan(step, view.num_steps, fps, first=player.is_first(st.session_state, view.episode_id))
+    ids = (view.episode_id, other.episode_id if other is not None else None, astuple(ov))
+    job = st.session_state.pop("_play_job", None)
+    try:
+        page = job[1].result() if job is not None and job[0] == (*ids, tuple(w.steps)) else \
+            window_html(view, other, w, ov, fps)
+    except GhostError as exc:
+        st.error(str(exc))
+        return
+    st.html(page, unsafe_allow_javascript=True)
+    player.sent(st.session_state, view.episode_id, w, time.monotonic(), fps)
+    nxt = player.plan(w.next_start, view.num_steps, fps)
+    st.session_state["_play_job"] = ((*ids, tuple(nxt.steps)),
+                                     _composer().submit(window_html, view, other, nxt, ov, fps))
     st.caption("charts and annotations pause while playing; pause to see them at the step shown")
     tick = st.empty()  # each update lets Streamlit stop this run at once when the user pauses
     until = time.monotonic() + w.send_next_after_s
     while (left := until - time.monotonic()) > 0:
         time.sleep(min(0.1, left))
         tick.empty()
-    st.session_state["_play_next"] = w.next_start
+    player.due(st.session_state, view.episode_id, w)
     st.rerun(scope="fragment")

@@ -15,7 +15,9 @@ from __future__ import annotations
 import base64
 import json
 import time
+from collections.abc import Mapping, MutableMapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -74,11 +76,53 @@ def plan(start: int, num_steps: int, fps: float, first: bool = False) -> Window:
     return Window(steps, back, (start + n - overlap) % num_steps, (n - overlap) / fps)
 
 
+# Session keys of playback: where the next window starts, and what the page was sent last (to
+# pause at the step it showed). Each holds its episode's id: a window of another episode is stale.
+NEXT_KEY, SENT_KEY = "_play_next", "_play_at"
+
+
+def sent(state: MutableMapping[str, Any], episode_id: str, window: Window, sent_s: float, fps: float) -> None:
+    """Note the window just sent to the page at monotonic time ``sent_s`` (a pause lands in it)."""
+    state[SENT_KEY] = (episode_id, window.steps[window.start_index:], sent_s, fps)
+
+
+def due(state: MutableMapping[str, Any], episode_id: str, window: Window) -> None:
+    """The next window is due: it starts where ``window`` said."""
+    state[NEXT_KEY] = (episode_id, window.next_start)
+
+
+def resume_step(state: MutableMapping[str, Any], episode_id: str, playing: bool, num_steps: int,
+                now_s: float) -> int | None:
+    """The step the view continues at: playing, where the next window starts; paused after playing,
+    the step the page was showing at ``now_s`` (its timer's position in the last window sent);
+    else None (the slider's own). Playback state of another episode (switched while playing) is
+    dropped, never applied to this one."""
+    for key in (NEXT_KEY, SENT_KEY):
+        if key in state and state[key][0] != episode_id:
+            del state[key]
+    if playing:
+        nxt = state.pop(NEXT_KEY, None)
+        return None if nxt is None else nxt[1] % num_steps
+    state.pop(NEXT_KEY, None)
+    sent = state.pop(SENT_KEY, None)
+    if sent is None:
+        return None
+    _, steps, sent_s, fps = sent
+    return steps[min(max(int((now_s - sent_s) * fps), 0), len(steps) - 1)] % num_steps
+
+
+def is_first(state: Mapping[str, Any], episode_id: str) -> bool:
+    """Whether the next window is the first of a playback of ``episode_id`` (nothing sent yet)."""
+    return state.get(SENT_KEY, ("",))[0] != episode_id
+
+
 def jpeg_data_url(rgb: np.ndarray, quality: int = 85) -> str:
     """``rgb`` (H, W, 3) uint8 as a ``data:image/jpeg;base64,...`` URL."""
     import cv2
 
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    # cvtColor, not rgb[..., ::-1]: numpy's copy of the reversed view costs more than the encode
+    bgr = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
+    ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:  # cv2 fails only on an empty or malformed array, which the composer never makes
         raise ValueError("JPEG encoding failed")
     return "data:image/jpeg;base64," + base64.b64encode(buf.tobytes()).decode("ascii")

@@ -79,3 +79,24 @@ def test_rows_of_different_images_are_refused():
     rgb = np.zeros((8, 8, 3), np.uint8)
     with pytest.raises(ValueError, match="same images"):
         player.html([[("a", rgb)], [("a", rgb), ("b", rgb)]], w, [0.0, 0.1], 15.0, 2)
+
+
+def test_a_pause_lands_in_the_window_of_the_episode_shown():
+    """Pause after playing: the step the page's timer had reached in the last window sent. Switching
+    episode while playing drops the old episode's window, so neither the new episode's next window
+    nor its pause lands on a step of the old one."""
+    fps, state = 15.0, {}
+    a = player.plan(40, 120, fps)  # a window of episode A, sent at t = 100 s
+    player.sent(state, "A", a, 100.0, fps)
+    # paused 0.5 s later: the timer had shown 7 steps after the window's start (1 step per 1/15 s)
+    assert player.resume_step(dict(state), "A", False, 120, 100.5) == a.steps[a.start_index + 7]
+    player.due(state, "A", a)
+    assert player.resume_step(dict(state), "A", True, 120, 101.0) == a.next_start  # the next window of A
+    # switched to B (60 steps) while A played: nothing of A's carries over
+    assert player.is_first(state, "B")
+    assert player.resume_step(state, "B", True, 60, 101.0) is None and not state
+    b = player.plan(0, 60, fps, first=True)
+    player.sent(state, "B", b, 102.0, fps)
+    assert player.resume_step(state, "B", False, 60, 102.2) == b.steps[b.start_index + 3]
+    player.sent(state, "A", a, 100.0, fps)  # a stale window of A, then paused on B: B's slider stays
+    assert player.resume_step(state, "B", False, 60, 100.5) is None and not state
