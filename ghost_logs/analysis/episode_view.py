@@ -82,6 +82,7 @@ class EpisodeView:
             "step", "time_s", "gripper_opening_m", "gripper_closed", "keypoint_confidence", "keypoints_m", "action"])
         self.num_steps = int(self.row["num_steps"] or 0)
         self.findings = episode_findings(catalog, episode_id)  # `ghost doctor`'s, worst first
+        self._memo: dict[tuple, dict | None] = {}  # per-step lookups of the catalog tables above
         self._reader = None
         self._lock = threading.Lock()  # one reader, shared by the reruns of a dashboard session
         self._ahead: dict[tuple[int, tuple], Future] = {}  # frames decoded ahead (playback), by step and overlays
@@ -109,7 +110,14 @@ class EpisodeView:
 
     def next_subgoal(self, step: int, source: str | None = None) -> dict | None:
         """The first sub-goal at or after ``step`` of ``source``; by default a gripper or annotated one
-        (gripper first at a shared step), a rollout's true sub-goal only where neither is ahead."""
+        (gripper first at a shared step), a rollout's true sub-goal only where neither is ahead.
+        Remembered per (step, source): every composed step asks (playback: 15 times a second)."""
+        key = ("next_subgoal", step, source)
+        if key not in self._memo:
+            self._memo[key] = self._next_subgoal(step, source)
+        return self._memo[key]
+
+    def _next_subgoal(self, step: int, source: str | None) -> dict | None:
         sg = self.subgoals if source is None else self.subgoals.filter(pl.col("source") == source)
         rank = pl.col("source").replace_strict(SOURCE_ORDER, default=len(SOURCE_ORDER), return_dtype=pl.Int32)
         ahead = sg.filter(pl.col("step") >= step).with_columns(rank.alias("_rank"))
@@ -148,7 +156,13 @@ class EpisodeView:
         return pl.concat(parts).select("group", "signal", "step", "value").drop_nulls("value")
 
     def goal_at(self, step: int) -> dict | None:
-        """The latest goal prediction made at or before ``step``."""
+        """The latest goal prediction made at or before ``step`` (remembered per step)."""
+        key = ("goal_at", step)
+        if key not in self._memo:
+            self._memo[key] = self._goal_at(step)
+        return self._memo[key]
+
+    def _goal_at(self, step: int) -> dict | None:
         before = self.goals.filter(pl.col("step") <= step).sort("step")
         return before.row(-1, named=True) if before.height else None
 
