@@ -25,49 +25,36 @@ def _marks(field: str = "what") -> alt.Color:
                      legend=alt.Legend(orient="bottom", columns=4, labelLimit=220, symbolType="square"))
 
 
-def count_bars(df: pl.DataFrame, column: str, title: str | None = None) -> alt.Chart:
-    """Horizontal bars of ``count`` per ``column`` value (a facet's counts)."""
-    return alt.Chart(df.to_pandas()).mark_bar().encode(
-        x=alt.X("count:Q", title="episodes", axis=alt.Axis(tickMinStep=1, format="d")),
-        # No vertical axis title: a rotated word longer than the plot squeezes the bars (the page's
-        # caption names the facet); ``title`` still labels it where a caller asks.
-        y=alt.Y(f"{column}:N", sort="-x", title=title),
-        tooltip=[column, "count"],
-    # Streamlit fits a stretched chart's *whole* height (axes included) to this number, so leave
-    # room for the x axis and its title below the bars, or two bars squeeze into a few pixels.
-    ).properties(height=60 + 26 * max(df.height, 1))
-
-
-CURSOR = "cursor_step"  # the Vega parameter that places the cursor: a slider move changes only it
+CURSOR = "cursor_step"  # the Vega parameter that places a faceted chart's cursor (signals)
+CURSOR_DATA = "ghost_cursor"  # the named dataset that places every other chart's cursor: one row, ``step``
 
 
 def cursor(step: int | None, legend: bool = False) -> list[alt.Chart]:
-    """The current step as a dark dashed rule at the value of parameter :data:`CURSOR` (none when
-    ``step`` is None); ``legend``: an entry in the timeline's marks legend (other charts colour by
-    their own field, so a fixed colour there)."""
+    """The current step as a dark dashed rule over the one row of the named dataset
+    :data:`CURSOR_DATA` (none when ``step`` is None); ``legend``: an entry in the timeline's marks
+    legend (other charts colour by their own field, so a fixed colour there). A slider move changes
+    only that dataset (:func:`at_step`): the spec stays the same, so the browser updates the chart's
+    data in place instead of drawing it anew."""
     if step is None:
         return []
-    rule = alt.Chart(pl.DataFrame({"what": ["current step"]}).to_pandas()).transform_calculate(
-        step=CURSOR).mark_rule(strokeWidth=2, strokeDash=[4, 2], color=MARKS["current step"])
-    return [rule.encode(x="step:Q", tooltip=["step:Q"], **({"color": _marks()} if legend else {}))
-            .add_params(alt.param(name=CURSOR, value=step))]
+    rule = alt.Chart(alt.NamedData(CURSOR_DATA)).mark_rule(strokeWidth=2, strokeDash=[4, 2],
+                                                           color=MARKS["current step"])
+    return [rule.encode(x="step:Q", tooltip=["step:Q"], **({"color": _marks()} if legend else {}))]
 
 
 def at_step(spec: dict, step: int) -> dict:
-    """A chart's Vega-Lite dict with the cursor moved to ``step`` (no rebuild, no re-validation)."""
+    """A chart's Vega-Lite dict with the cursor moved to ``step``: the :data:`CURSOR_DATA` row, or
+    (a faceted chart) parameter :data:`CURSOR`; no rebuild, no re-validation, datasets shared."""
     import copy
 
-    out = copy.deepcopy(spec)
-    stack = [out]
-    while stack:
-        node = stack.pop()
-        if isinstance(node, dict):
-            for p in node.get("params", []) if isinstance(node.get("params"), list) else []:
-                if isinstance(p, dict) and p.get("name") == CURSOR:
-                    p["value"] = step
-            stack.extend(v for k, v in node.items() if k not in ("datasets", "data"))
-        elif isinstance(node, list):
-            stack.extend(node)
+    out = {k: v for k, v in spec.items() if k != "datasets"}
+    out["datasets"] = {**spec.get("datasets", {}), CURSOR_DATA: [{"step": step, "what": "current step"}]}
+    if not any(isinstance(p, dict) and p.get("name") == CURSOR for p in spec.get("params", [])):
+        return out
+    out["params"] = copy.deepcopy(spec["params"])
+    for p in out["params"]:
+        if isinstance(p, dict) and p.get("name") == CURSOR:
+            p["value"] = step
     return out
 
 
