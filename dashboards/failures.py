@@ -5,7 +5,9 @@ episodes behind every bar (opened at the failing step). One colour per method (`
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import altair as alt
 import polars as pl
@@ -33,6 +35,18 @@ def _tables(root: str, version: tuple[int, int], by: tuple[str, ...], bad_goal_m
                 "landings": G.grasp_landings(cat)}
 
 
+@st.cache_data(max_entries=64, show_spinner=False)
+def _spec(key: tuple, name: str, _build: Callable[[], alt.TopLevelMixin]) -> dict:
+    """Chart ``name``'s Vega-Lite dict, built (data prepared, Altair's validation) once per catalog
+    version and page setting (``key``), not per visit: ``_build`` is not part of the cache key."""
+    return _build().to_dict()
+
+
+def chart(t: dict[str, Any], name: str, build: Callable[[], alt.TopLevelMixin], where: Any = st, **kw: Any) -> Any:
+    """Draw chart ``name`` (``build`` makes it) from the per-version cache; returns the selection event."""
+    return where.vega_lite_chart(_spec(t["key"], name, build), **kw)
+
+
 def _method(df: pl.DataFrame, by: tuple[str, ...]) -> pl.DataFrame:
     return df.with_columns(pl.concat_str([pl.col(c) for c in by if c != "task"], separator=" · ").alias("method"))
 
@@ -44,10 +58,8 @@ def small_n_warning(n: pl.Series, what: str) -> None:
                    "are wide — read the bounds, not the point estimate")
 
 
-def kstep_section(t: dict[str, pl.DataFrame], by: tuple[str, ...]) -> None:
-    st.subheader("k-step success (95% Wilson interval, n trials)")
-    ks = _method(t["kstep"], by)
-    small_n_warning(ks["n"], "these rates")
+def kstep_chart(ks: pl.DataFrame) -> alt.FacetChart:
+    """Success (%) against k, one curve per method, 95% intervals as error bars; selection ``bar``."""
     base = alt.Chart(ks.to_pandas()).encode(x=alt.X("k:O", title="k (task steps)"), xOffset="method:N",
                                             color=method_color(), detail="method:N")
     pick = alt.selection_point(name="bar", fields=["method", "task", "k"])
@@ -59,8 +71,14 @@ def kstep_section(t: dict[str, pl.DataFrame], by: tuple[str, ...]) -> None:
                  alt.Tooltip("low_pct:Q", format=".1f", title="95% low (%)"),
                  alt.Tooltip("high_pct:Q", format=".1f", title="95% high (%)")]).add_params(pick)
     err = base.mark_errorbar(ticks=True).encode(y=alt.Y("low_pct:Q", title="success (%)"), y2="high_pct:Q")
-    chart = alt.layer(line, err, bars).properties(height=220, width=260).facet(column=alt.Column("task:N", title="task"))
-    event = st.altair_chart(chart, on_select="rerun", key="kstep_chart")
+    return alt.layer(line, err, bars).properties(height=220, width=260).facet(column=alt.Column("task:N", title="task"))
+
+
+def kstep_section(t: dict[str, Any], by: tuple[str, ...]) -> None:
+    st.subheader("k-step success (95% Wilson interval, n trials)")
+    ks = _method(t["kstep"], by)
+    small_n_warning(ks["n"], "these rates")
+    event = chart(t, "kstep", lambda: kstep_chart(ks), on_select="rerun", key="kstep_chart")
     sel = (event.selection.get("bar") if event is not None and hasattr(event, "selection") else None) or []
     if sel:  # a clicked bar fills the drill-down below
         s = sel[0]
@@ -72,20 +90,20 @@ def kstep_section(t: dict[str, pl.DataFrame], by: tuple[str, ...]) -> None:
     st.dataframe(table.select(*by, "k", "n", "successes", "success (%)"), hide_index=True, key="kstep_table")
 
 
-def reasons_section(t: dict[str, pl.DataFrame]) -> None:
+def reasons_section(t: dict[str, Any]) -> None:
     st.subheader("Failure reasons")
     r = t["reasons"]
     if r.height == 0:
         st.caption("no failed rollouts")
         return
-    st.altair_chart(fit_x(alt.Chart(r.to_pandas()).mark_bar().encode(
+    chart(t, "reasons", lambda: fit_x(alt.Chart(r.to_pandas()).mark_bar().encode(
         x=alt.X("count:Q", title="failed rollouts", axis=alt.Axis(tickMinStep=1, format="d")),
         y=alt.Y("failure_reason:N", title=None, sort="-x", axis=alt.Axis(labelLimit=520)),
         color=method_color(), tooltip=["policy", "failure_reason", "count"]
     ).properties(height=28 * r["failure_reason"].n_unique())), width="stretch")
 
 
-def goal_error_section(t: dict[str, pl.DataFrame]) -> None:
+def goal_error_section(t: dict[str, Any]) -> None:
     st.subheader("Goal-prediction error")
     e = t["errors"]
     if e.height == 0:
@@ -93,12 +111,14 @@ def goal_error_section(t: dict[str, pl.DataFrame]) -> None:
         return
     e = e.with_columns(pl.concat_str(["policy", "checkpoint"], separator=" · ").alias("run"))
     st.dataframe(A.goal_error_summary(e, by=("policy", "checkpoint")), hide_index=True, key="goal_summary")
-    long = A.goal_errors_long(e)
     c1, c2 = st.columns(2)
-    c1.altair_chart(box_chart(A.box_stats(long, "error_m", ["policy", "run", "keypoint"]), "keypoint:N", "keypoint",
-                              "sampled-goal error (m)"), width="stretch")
-    c2.altair_chart(box_chart(A.box_stats(e, "mean_error_m", ["policy", "run", "subgoal_index"]), "subgoal_index:O",
-                              "sub-goal index", "goal error (m)"), width="stretch")
+    chart(t, "error_by_keypoint", lambda: box_chart(A.box_stats(A.goal_errors_long(e), "error_m",
+                                                                ["policy", "run", "keypoint"]),
+                                                    "keypoint:N", "keypoint", "sampled-goal error (m)"),
+          where=c1, width="stretch")
+    chart(t, "error_by_subgoal", lambda: box_chart(A.box_stats(e, "mean_error_m", ["policy", "run", "subgoal_index"]),
+                                                   "subgoal_index:O", "sub-goal index", "goal error (m)"),
+          where=c2, width="stretch")
     shown = A.sample_rows(e)
     if shown.height < e.height:
         st.caption(f"scatter plots show a seeded sample of {shown.height} of {e.height} predictions")
@@ -108,12 +128,12 @@ def goal_error_section(t: dict[str, pl.DataFrame]) -> None:
         if timed.height == 0:
             st.caption("time to the sub-goal: no prediction has a gripper sub-goal of its index to time it against")
         else:
-            point_links(st.altair_chart(fit_x(scatter(timed, "time_to_subgoal_s", "time to the sub-goal (s)",
-                                                      "mean_error_m", "goal error (m)").properties(height=300)),
-                                        width="stretch", on_select="rerun",
-                                        key="error_scatter"))
+            point_links(chart(t, "error_scatter", lambda: fit_x(scatter(
+                timed, "time_to_subgoal_s", "time to the sub-goal (s)", "mean_error_m", "goal error (m)")
+                .properties(height=300)), width="stretch", on_select="rerun", key="error_scatter"))
     with c4:
-        point_links(st.altair_chart(chosen_vs_best(shown), width="content", on_select="rerun", key="chosen_scatter"))
+        point_links(chart(t, "chosen_scatter", lambda: chosen_vs_best(shown), width="content", on_select="rerun",
+                          key="chosen_scatter"))
 
 
 def scatter(df: pl.DataFrame, x: str, x_title: str, y: str, y_title: str) -> alt.Chart:
@@ -157,7 +177,7 @@ def box_chart(stats: pl.DataFrame, x: str, x_title: str, y_title: str) -> alt.La
     return fit_x(alt.layer(whisker, box, median).properties(height=220))
 
 
-def landing_section(t: dict[str, pl.DataFrame]) -> None:
+def landing_section(t: dict[str, Any]) -> None:
     st.subheader("Where grasps land (grasp centre at each gripper close)")
     g = t["landings"]
     if g.height == 0:
@@ -167,20 +187,24 @@ def landing_section(t: dict[str, pl.DataFrame]) -> None:
                "the goal (0 for an oracle) · landing → true goal: what the task sees. Click a point to open it.")
     st.dataframe(G.landing_summary(g), hide_index=True, key="landing_summary")
     g = g.with_columns(pl.concat_str(["policy", "checkpoint"], separator=" · ").alias("run"))
-    long = g.unpivot(["landing_to_given_m", "given_to_true_m", "landing_to_true_m"],
-                     index=["episode_id", "policy", "run", "task", "step"], variable_name="distance", value_name="m")
     c1, c2 = st.columns(2)
-    c1.altair_chart(box_chart(A.box_stats(long, "m", ["policy", "run", "distance"]), "distance:N", "distance",
-                              "distance (m)"), width="stretch")
+
+    def boxes() -> alt.LayerChart:
+        long = g.unpivot(["landing_to_given_m", "given_to_true_m", "landing_to_true_m"],
+                         index=["episode_id", "policy", "run", "task", "step"], variable_name="distance",
+                         value_name="m")
+        return box_chart(A.box_stats(long, "m", ["policy", "run", "distance"]), "distance:N", "distance",
+                         "distance (m)")
+
+    chart(t, "landing_boxes", boxes, where=c1, width="stretch")
     with c2:
-        shown = A.sample_rows(g)
-        point_links(st.altair_chart(fit_x(scatter(shown, "given_to_true_m", "given goal → true goal (m)",
-                                                  "landing_to_given_m", "landing → given goal (m)")
-                                          .properties(height=300)), width="stretch", on_select="rerun",
-                                    key="landing_scatter"))
+        point_links(chart(t, "landing_scatter", lambda: fit_x(scatter(
+            A.sample_rows(g), "given_to_true_m", "given goal → true goal (m)", "landing_to_given_m",
+            "landing → given goal (m)").properties(height=300)), width="stretch", on_select="rerun",
+            key="landing_scatter"))
 
 
-def attribution_section(t: dict[str, pl.DataFrame], bad_goal_m: float) -> None:
+def attribution_section(t: dict[str, Any], bad_goal_m: float) -> None:
     st.subheader("Bad goal or bad execution? (against the same scene's oracle)")
     a = t["attributed"]
     if a.height == 0:
@@ -190,6 +214,16 @@ def attribution_section(t: dict[str, pl.DataFrame], bad_goal_m: float) -> None:
                "eval seed) with the true goals — succeeded at it, as **bad execution** when the oracle failed it "
                f"too; without an oracle, a goal more than the task's precision off is a bad goal (precision from the "
                f"goal-noise oracle curve where one exists, else {bad_goal_m * 100:.0f} cm, set above).")
+    point_links(chart(t, "attribution", lambda: attribution_chart(a, bad_goal_m), width="stretch",
+                      on_select="rerun", key="attribution_chart"))
+    counts = T.attribution_counts(a)
+    small_n_warning(counts["failed steps"], "these shares")
+    st.dataframe(counts, hide_index=True, key="attribution_table")
+    oracle_pairs(a)
+
+
+def attribution_chart(a: pl.DataFrame, bad_goal_m: float) -> alt.LayerChart:
+    """Each task step's mean goal error as a tick, by step outcome, the bad-goal threshold dashed."""
     pick = alt.selection_point(name="pt", fields=["episode_id", "step"])
     shown = A.sample_rows(a).with_columns(pl.when(pl.col("success")).then(pl.lit("succeeded"))
                                           .otherwise(pl.lit("failed")).alias("step outcome"))
@@ -199,12 +233,7 @@ def attribution_section(t: dict[str, pl.DataFrame], bad_goal_m: float) -> None:
         tooltip=["path", "subgoal_index", "step", "goal_error_m", "attribution", "oracle_path"]).add_params(pick)
     rule = alt.Chart(pl.DataFrame({"m": [bad_goal_m]}).to_pandas()).mark_rule(color="#222", strokeDash=[4, 3]).encode(
         x="m:Q", tooltip=[alt.Tooltip("m:Q", title="default bad-goal threshold (m)")])
-    point_links(st.altair_chart(fit_x(alt.layer(dots, rule).properties(height=90)), width="stretch", on_select="rerun",
-                                key="attribution_chart"))
-    counts = T.attribution_counts(a)
-    small_n_warning(counts["failed steps"], "these shares")
-    st.dataframe(counts, hide_index=True, key="attribution_table")
-    oracle_pairs(a)
+    return fit_x(alt.layer(dots, rule).properties(height=90))
 
 
 def oracle_pairs(a: pl.DataFrame) -> None:
@@ -226,7 +255,7 @@ def oracle_pairs(a: pl.DataFrame) -> None:
         c[2].page_link("pages/episodes.py", label="side by side", query_params={**q, "compare": r["oracle_episode_id"]})
 
 
-def drill_down(t: dict[str, pl.DataFrame], by: tuple[str, ...]) -> None:
+def drill_down(t: dict[str, Any], by: tuple[str, ...]) -> None:
     st.subheader("Episodes behind a bar")
     table = _method(t["table"], by)
     methods, tasks = sorted(table["method"].unique().to_list()), sorted(table["task"].unique().to_list())
@@ -257,10 +286,11 @@ def main() -> None:
     bad_goal_m = c2.number_input("bad-goal threshold without an oracle (m)", 0.001, 1.0, A.BAD_GOAL_M, 0.005,
                                  format="%.3f", key="bad_goal_m")
     try:
-        t = _tables(str(ws.root), catalog_version(ws), by, float(bad_goal_m))
+        t: dict[str, Any] = _tables(str(ws.root), catalog_version(ws), by, float(bad_goal_m))
     except GhostError as exc:
         show_error(exc)
         return
+    t["key"] = (str(ws.root), catalog_version(ws), by, float(bad_goal_m))  # of every chart's cached spec
     n = t["table"]["episode_id"].n_unique() if t["table"].height else 0
     if n == 0:
         st.info("No rollout episodes (kind 'rollout') in the catalog yet. Evaluate a policy with `ghost eval`, "
