@@ -21,6 +21,8 @@ from ghost_logs.analysis import browse, findings
 from ghost_logs.analysis.episode_view import EpisodeView
 from ghost_logs.errors import GhostError
 
+# Rows the table sends: 10,000 rows of 17 columns are ~3 MB the browser parses before the page is idle.
+TABLE_ROWS = 1000
 FILTER_FACETS = ("task", "kind", "embodiment", "source", "status", "outcome", "variant", "policy")
 
 
@@ -93,6 +95,31 @@ def filters(values: dict[str, list[str]], lengths: tuple[int, int]) -> browse.Ep
     return flt
 
 
+def list_and_counts(table: pl.DataFrame, shown: pl.DataFrame):  # noqa: ANN201 - the table's selection event
+    """The facet counts and the table (at most :data:`TABLE_ROWS` rows), behind a toggle that is off
+    with an episode open: then none of it is sent (a 10,000-row table costs the browser seconds
+    before the episode view). No key: opening an episode turns it off again. None when off."""
+    if not st.toggle("show the episode list and facet counts", value=not st.query_params.get("episode")):
+        return None
+    counts = browse.facet_counts(table, ("task", "kind", "embodiment", "status", "outcome"))
+    counts["worst severity"] = findings.severity_counts(table).rename({"worst severity": "value"})
+    for col, (facet, df) in zip(st.columns(len(counts)), counts.items(), strict=True):
+        with col:
+            st.caption(facet)
+            st.dataframe(df.rename({"value": facet}), hide_index=True, height=min(35 * (df.height + 1) + 3, 220))
+    if shown.height > TABLE_ROWS:
+        st.caption(f"the first {TABLE_ROWS:,} of {shown.height:,} episodes (by path); the filters narrow the list, "
+                   "the counts above are for all of them")
+    return st.dataframe(shown.head(TABLE_ROWS), hide_index=True, on_select="rerun", selection_mode="single-row", key="table",
+                         column_config={"duration_s": st.column_config.NumberColumn("duration (s)", format="%.1f"),
+                                        "num_steps": st.column_config.NumberColumn("steps"),
+                                        "worst_severity": st.column_config.TextColumn(
+                                            "worst finding", help="`ghost doctor`'s worst severity"),
+                                        "quality_score": st.column_config.NumberColumn(
+                                            "quality", format="%.2f", help="0.5^errors × 0.9^warnings "
+                                            "(distinct rules); 1 = clean")})
+
+
 def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
     """The table and facet counts; returns the chosen episode id and the ids and labels offered."""
     version = catalog_version(ws)
@@ -106,25 +133,10 @@ def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
     table = findings.with_findings(_table(str(ws.root), version, flt), quality, found,
                                    findings_filter(findings.rule_ids(found)))
     st.subheader(f"{table.height} episodes")
-    # With an episode open, the list folds away so the episode view is what the page shows first.
-    with st.expander("episode list and facet counts", expanded=not st.query_params.get("episode")):
-        counts = browse.facet_counts(table, ("task", "kind", "embodiment", "status", "outcome"))
-        counts["worst severity"] = findings.severity_counts(table).rename({"worst severity": "value"})
-        for col, (facet, df) in zip(st.columns(len(counts)), counts.items(), strict=True):
-            with col:
-                st.caption(facet)
-                st.dataframe(df.rename({"value": facet}), hide_index=True, height=min(35 * (df.height + 1) + 3, 220))
-        shown = table.select("path", "status", "kind", "embodiment", "task", "variant", "policy", "outcome",
-                             "worst_severity", "quality_score", "steps_completed", "steps_total", "num_steps",
-                             "duration_s", "recorded_at", "reason", "episode_id")
-        event = st.dataframe(shown, hide_index=True, on_select="rerun", selection_mode="single-row", key="table",
-                             column_config={"duration_s": st.column_config.NumberColumn("duration (s)", format="%.1f"),
-                                            "num_steps": st.column_config.NumberColumn("steps"),
-                                            "worst_severity": st.column_config.TextColumn(
-                                                "worst finding", help="`ghost doctor`'s worst severity"),
-                                            "quality_score": st.column_config.NumberColumn(
-                                                "quality", format="%.2f", help="0.5^errors × 0.9^warnings "
-                                                "(distinct rules); 1 = clean")})
+    shown = table.select("path", "status", "kind", "embodiment", "task", "variant", "policy", "outcome",
+                         "worst_severity", "quality_score", "steps_completed", "steps_total", "num_steps",
+                         "duration_s", "recorded_at", "reason", "episode_id")
+    event = list_and_counts(table, shown)
     url = st.query_params.get("episode")
     if url != st.session_state.get("_url_episode"):  # a link or a typed URL: the selection follows it
         st.session_state["_url_episode"] = url
@@ -135,7 +147,7 @@ def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
         st.session_state["_table_pick"] = picked_row
         if picked_row is not None:
             st.session_state["open_episode"] = picked_row
-    opts = shown.filter(pl.col("episode_id").is_not_null()).head(1000)
+    opts = shown.filter(pl.col("episode_id").is_not_null()).head(TABLE_ROWS)
     ids = opts["episode_id"].to_list()
     labels = dict(zip(ids, opts["path"].to_list(), strict=True))
     current = st.session_state.get("open_episode")
@@ -148,6 +160,8 @@ def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
         _to_url("episode", pick)
         st.session_state["step"] = 0  # a new episode opens at its start (the slider owns the URL's step)
         st.query_params.pop("compare", None)
+        if pick is not None:
+            st.rerun()  # the list folds away (its toggle's default follows the URL) before the view is drawn
     return pick, ids, labels
 
 
@@ -219,10 +233,11 @@ def compare_pick(ws, episode_id: str, ids: list[str], labels: dict[str, str]) ->
 
 
 def rrd_export(view: EpisodeView) -> None:
-    from ghost_logs.analysis.episode_view import sidecar_annotations
-    from ghost_logs.log.rerun_view import export_rrd
-
     if st.button("Export .rrd for Rerun", key="rrd"):
+        # imported on the click only: the Rerun SDK's import costs ~2 s, every first episode view paid it
+        from ghost_logs.analysis.episode_view import sidecar_annotations
+        from ghost_logs.log.rerun_view import export_rrd
+
         try:
             with tempfile.TemporaryDirectory(prefix="ghost-rrd-") as tmp:  # nothing left in the workspace
                 out = Path(tmp) / f"{view.path.stem}.rrd"

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import streamlit as st
 
-from dashboards import charts
 from dashboards.context import header, open_catalog, show_error, workspace
 from ghost_logs.analysis import browse
 from ghost_logs.catalog.splits import STRATIFY_COLUMNS, check_split, create_split
@@ -29,8 +28,10 @@ def builder(ws, cat) -> None:
     for col, (by, df) in zip(st.columns(len(prev.counts)), prev.counts.items(), strict=True):
         with col:
             st.caption(f"by {by}")
-            if df.height:
-                st.altair_chart(charts.count_bars(df, by), width="stretch")
+            if df.height:  # a table with in-cell bars: no chart to draw (a Vega view costs the browser seconds)
+                st.dataframe(df, hide_index=True, height=min(35 * (df.height + 1) + 3, 250), column_config={
+                    "count": st.column_config.ProgressColumn("ok episodes", format="%d", min_value=0,
+                                                             max_value=int(df["count"].max()))})
     st.caption(f"first {prev.rows.height} of {prev.ok} ok episodes")
     st.dataframe(prev.rows, hide_index=True)
     with st.form("save_split"):
