@@ -5,11 +5,13 @@ The workspace of :mod:`bench.dashboards` (``--episodes`` catalog rows, 4 real fi
 ``chromium`` through playwright. Measured, from the browser's side:
 
 1. each page: navigation to an idle page (Streamlit's status widget gone, no element still a
-   skeleton, the page's own text shown) — the first visit (cold caches) and ``--repeats`` later
-   visits in fresh tabs, against 2 s;
+   skeleton, the page's own text shown) — the first visit (a new browser profile, cold server
+   caches) and ``--repeats`` later visits in new tabs of one profile, against 2 s;
 2. a slider step in the episode view of a real file: → pressed to the next step's caption shown
    and the page idle, against 200 ms;
-3. playback: steps shown per second over ``--play-s`` seconds with *play* on, against 15 steps/s.
+3. playback: distinct steps the page's player shows per second (recorded in the page as they are
+   shown), from its first frame over the rest of ``--play-s`` seconds, against 15 steps/s; and
+   the time from the click on *play* to that first frame.
 
 Prints p50 / p90 and the machine's load; never asserts on them. :func:`measure` returns the same
 figures (``python -m bench``'s dashboard stage).
@@ -44,7 +46,8 @@ class BrowserTimes:
     first: dict[str, float] = field(default_factory=dict)
     later: dict[str, list[float]] = field(default_factory=dict)
     steps: list[float] = field(default_factory=list)
-    play_steps_per_s: float | None = None
+    play_steps_per_s: float | None = None  # distinct steps shown per second from the first frame on
+    play_start_s: float | None = None      # from the click on *play* to the player's first frame
 
 
 def chromium() -> str | None:
@@ -63,8 +66,11 @@ def missing() -> str:
     return ""
 
 
-def _visit(browser, url: str, text: str) -> float:  # noqa: ANN001 - playwright Browser
-    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+VIEWPORT = {"width": 1400, "height": 1000}
+
+
+def _visit(context, url: str, text: str) -> float:  # noqa: ANN001 - playwright BrowserContext
+    page = context.new_page()
     try:
         t = time.perf_counter()
         page.goto(url, wait_until="domcontentloaded", timeout=120_000)
@@ -76,15 +82,25 @@ def _visit(browser, url: str, text: str) -> float:  # noqa: ANN001 - playwright 
 
 
 def bench_pages(browser, base: str, rollout: str, repeats: int, pages: tuple[str, ...], out: BrowserTimes) -> None:  # noqa: ANN001
+    """First visit: a new browser profile (nothing cached, the server's caches cold too). Later
+    visits: new tabs of one profile, as a researcher's browser opens them (Streamlit's scripts in
+    its HTTP cache; a new session on the server each)."""
+    tabs = browser.new_context(viewport=VIEWPORT)
+    prime = tabs.new_page()  # the profile holds the app's scripts before any visit is timed
+    prime.goto(f"{base}/runs", wait_until="load", timeout=120_000)
+    prime.close()
     for name, path, text in PAGES:
         if name in pages:
             url = f"{base}/{path.format(rollout=rollout)}"
-            out.first[name] = _visit(browser, url, text)
-            out.later[name] = [_visit(browser, url, text) for _ in range(repeats)]
+            cold = browser.new_context(viewport=VIEWPORT)
+            out.first[name] = _visit(cold, url, text)
+            cold.close()
+            out.later[name] = [_visit(tabs, url, text) for _ in range(repeats)]
+    tabs.close()
 
 
 def bench_steps(browser, base: str, rollout: str, steps: int, play_s: float, out: BrowserTimes) -> None:  # noqa: ANN001
-    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    page = browser.new_page(viewport=VIEWPORT)
     t = time.perf_counter()
     page.goto(f"{base}/?episode={rollout}&step=1", wait_until="domcontentloaded", timeout=120_000)
     page.get_by_text("step 1 · t =").first.wait_for(timeout=120_000)
@@ -97,16 +113,32 @@ def bench_steps(browser, base: str, rollout: str, steps: int, play_s: float, out
         page.wait_for_function(IDLE, timeout=60_000, polling=10)
         out.steps.append(time.perf_counter() - t)
     if play_s > 0:
-        page.get_by_text("play", exact=True).click()
-        seen, t0 = set(), time.perf_counter()
-        while time.perf_counter() - t0 < play_s:
-            # the step label of the page's player (or a step caption while the server steps it)
-            seen.add(page.evaluate("() => [...document.querySelectorAll('[data-testid=ghost-player-step],"
-                                   " [data-testid=stCaptionContainer]')]"
-                                   ".map(e => e.innerText).find(s => /^step \\d+ · t =/.test(s)) || ''"))
-            time.sleep(0.01)
-        page.get_by_text("play", exact=True).click()
-        out.play_steps_per_s = len(seen - {""}) / play_s
+        out.play_start_s, out.play_steps_per_s = _play(page, play_s)
+
+
+# Records every step label the page's player shows, with its time, from inside the page (no polling
+# from here can miss one or slow the page down): window.__ghostSeen = [[ms, "step k · t = …"], ...].
+WATCH = """() => { window.__ghostSeen = [];
+  const note = () => { for (const e of document.querySelectorAll('[data-testid=ghost-player-step]')) {
+    const s = e.textContent; const seen = window.__ghostSeen;
+    if (/^.*step \\d+ · t =/.test(s) && (!seen.length || seen[seen.length - 1][1] !== s)) seen.push([performance.now(), s]); } };
+  new MutationObserver(note).observe(document.body, {subtree: true, childList: true, characterData: true}); }"""
+
+
+def _play(page, play_s: float) -> tuple[float, float]:  # noqa: ANN001 - playwright Page
+    """*play* on for ``play_s`` seconds: (seconds from the click to the player's first frame,
+    distinct steps shown per second from that frame on)."""
+    page.evaluate(WATCH)
+    t0 = page.evaluate("() => performance.now()")
+    page.get_by_text("play", exact=True).click()
+    time.sleep(play_s)
+    seen = page.evaluate("() => window.__ghostSeen")
+    t_end = page.evaluate("() => performance.now()")
+    page.get_by_text("play", exact=True).click()
+    if not seen:
+        return float("nan"), 0.0
+    steps = {s for _, s in seen}
+    return (seen[0][0] - t0) / 1e3, (len(steps) - 1) / max((t_end - seen[0][0]) / 1e3, 1e-9)
     page.close()
 
 
@@ -136,7 +168,7 @@ def _pcts(xs: list[float]) -> str:
 
 
 def report(r: BrowserTimes) -> None:
-    print("== navigation to an idle page (first visit, then later visits in fresh tabs)")
+    print("== navigation to an idle page (first visit in a new profile, then later visits in new tabs of one)")
     for name, later in r.later.items():
         verdict = "ok" if p50_p90(later)[0] <= LIMITS["page"] else "OVER the 2 s goal"
         print(f"  {name:17s} first {1000 * r.first[name]:7.0f} ms · later {_pcts(later)}  {verdict}")
@@ -144,7 +176,8 @@ def report(r: BrowserTimes) -> None:
     print(f"== slider step (→ to the next step shown, idle)  {_pcts(r.steps)}  {verdict}")
     if r.play_steps_per_s is not None:
         rate = r.play_steps_per_s
-        print(f"== playback: {rate:.1f} distinct steps shown per second "
+        print(f"== playback: {rate:.1f} distinct steps shown per second after the first frame, "
+              f"{1000 * (r.play_start_s or 0):.0f} ms from the click to it "
               f"({'ok' if rate >= 15 else 'UNDER the 15 steps/s goal'})")
 
 
