@@ -205,6 +205,8 @@ def stage_dashboard(z: Sizes, tmp: Path) -> list[Row]:
         if later:  # later visits in fresh tabs; the first (cold caches) beside them
             p50, p90 = p50_p90(later)
             what, note = "p50", f"p90 {1e3 * p90:.0f} ms, first visit {1e3 * first:.0f} ms, n={len(later)}"
+            if p50 > 2.0 and r.profile.get(name):  # short: where the time goes
+                note += f"; {db.profile_note(r.profile[name])}"
         else:  # the slider's page only (--quick): its one, first visit
             p50, what, note = first, "first visit", "n=1"
         out.append(Row(f"dashboard {name}: navigation to idle page, {what} ({d.episodes} episodes, browser)", 1e3 * p50,
@@ -212,7 +214,9 @@ def stage_dashboard(z: Sizes, tmp: Path) -> list[Row]:
     p50, p90 = p50_p90(r.steps)
     out.append(Row(f"dashboard slider step, → to idle page, p50 ({d.episodes} episodes, browser)", 1e3 * p50, 200.0,
                    p50 / 0.2, "<= 200 ms", _status(p50 <= 0.2), "ms", "the goal",
-                   f"p90 {1e3 * p90:.0f} ms, n={len(r.steps)}; {where}"))
+                   f"p90 {1e3 * p90:.0f} ms, n={len(r.steps)}; the step's caption shown at p50 "
+                   f"{1e3 * p50_p90(r.step_shown)[0]:.0f} ms (fragment rerun + delivery), the rest is the browser "
+                   f"drawing images and charts; {where}"))
     return out
 
 

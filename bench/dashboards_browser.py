@@ -45,7 +45,9 @@ class BrowserTimes:
 
     first: dict[str, float] = field(default_factory=dict)
     later: dict[str, list[float]] = field(default_factory=dict)
+    profile: dict[str, list[dict]] = field(default_factory=dict)  # per later visit, see _visit
     steps: list[float] = field(default_factory=list)
+    step_shown: list[float] = field(default_factory=list)  # per slider step: to its caption (before idle)
     play_steps_per_s: float | None = None  # distinct steps shown per second from the first frame on
     play_start_s: float | None = None      # from the click on *play* to the player's first frame
 
@@ -69,16 +71,44 @@ def missing() -> str:
 VIEWPORT = {"width": 1400, "height": 1000}
 
 
-def _visit(context, url: str, text: str) -> float:  # noqa: ANN001 - playwright BrowserContext
+# What a page holds once idle: Vega-Lite charts, data grids, images (the browser's drawing work).
+COUNTS = ("() => ({charts: document.querySelectorAll('.vega-embed').length,"
+          " tables: document.querySelectorAll('[data-testid=stDataFrame]').length,"
+          " images: document.querySelectorAll('[data-testid=stMain] img').length})")
+
+
+def _visit(context, url: str, text: str, profile: list[dict] | None = None) -> float:  # noqa: ANN001 - BrowserContext
+    """Seconds from navigation to the idle page; with ``profile``, appends where they went: ``shell``
+    (the app's HTML and scripts: DOMContentLoaded), ``text`` (the page's text shown: the script run
+    and its delivery), ``idle``, the charts / tables / images on the page and the kB it received
+    over the websocket."""
     page = context.new_page()
+    received = [0]
+    page.on("websocket", lambda ws: ws.on("framereceived", lambda b: received.__setitem__(0, received[0] + len(b))))
     try:
         t = time.perf_counter()
         page.goto(url, wait_until="domcontentloaded", timeout=120_000)
+        shell = time.perf_counter() - t
         page.get_by_text(text, exact=False).first.wait_for(timeout=120_000)
+        shown = time.perf_counter() - t
         page.wait_for_function(IDLE, timeout=120_000, polling=20)
-        return time.perf_counter() - t
+        idle = time.perf_counter() - t
+        if profile is not None:
+            profile.append({"shell": shell, "text": shown, "idle": idle, **page.evaluate(COUNTS),
+                            "ws_kB": received[0] / 1e3})
+        return idle
     finally:
         page.close()
+
+
+def profile_note(visits: list[dict]) -> str:
+    """The median visit's phases and contents, in words (the note of a page's row)."""
+    import numpy as np
+
+    med = {k: float(np.median([v[k] for v in visits])) for k in visits[0]}
+    return (f"median visit: app shell {1e3 * med['shell']:.0f} ms, page text at {1e3 * med['text']:.0f} ms "
+            f"(script run + delivery), drawn and idle at {1e3 * med['idle']:.0f} ms; {med['charts']:.0f} Vega charts, "
+            f"{med['tables']:.0f} tables, {med['images']:.0f} images, {med['ws_kB']:.0f} kB over the websocket")
 
 
 def bench_pages(browser, base: str, rollout: str, repeats: int, pages: tuple[str, ...], out: BrowserTimes) -> None:  # noqa: ANN001
@@ -95,7 +125,8 @@ def bench_pages(browser, base: str, rollout: str, repeats: int, pages: tuple[str
             cold = browser.new_context(viewport=VIEWPORT)
             out.first[name] = _visit(cold, url, text)
             cold.close()
-            out.later[name] = [_visit(tabs, url, text) for _ in range(repeats)]
+            out.profile[name] = []
+            out.later[name] = [_visit(tabs, url, text, out.profile[name]) for _ in range(repeats)]
     tabs.close()
 
 
@@ -110,6 +141,7 @@ def bench_steps(browser, base: str, rollout: str, steps: int, play_s: float, out
         t = time.perf_counter()
         page.locator("body").press("ArrowRight")
         page.get_by_text(f"step {k} · t =").first.wait_for(timeout=60_000)
+        out.step_shown.append(time.perf_counter() - t)
         page.wait_for_function(IDLE, timeout=60_000, polling=10)
         out.steps.append(time.perf_counter() - t)
     if play_s > 0:
@@ -172,8 +204,11 @@ def report(r: BrowserTimes) -> None:
     for name, later in r.later.items():
         verdict = "ok" if p50_p90(later)[0] <= LIMITS["page"] else "OVER the 2 s goal"
         print(f"  {name:17s} first {1000 * r.first[name]:7.0f} ms · later {_pcts(later)}  {verdict}")
+        if r.profile.get(name):
+            print(f"  {'':17s} {profile_note(r.profile[name])}")
     verdict = "ok" if p50_p90(r.steps)[0] <= LIMITS["step"] else "OVER the 200 ms goal"
-    print(f"== slider step (→ to the next step shown, idle)  {_pcts(r.steps)}  {verdict}")
+    print(f"== slider step (→ to the next step shown, idle)  {_pcts(r.steps)}  {verdict}; its caption shown "
+          f"at p50 {1e3 * p50_p90(r.step_shown)[0]:.0f} ms")
     if r.play_steps_per_s is not None:
         rate = r.play_steps_per_s
         print(f"== playback: {rate:.1f} distinct steps shown per second after the first frame, "

@@ -138,6 +138,8 @@ def goal_error_section(t: dict[str, Any]) -> None:
 
 def scatter(df: pl.DataFrame, x: str, x_title: str, y: str, y_title: str) -> alt.Chart:
     pick = alt.selection_point(name="pt", fields=["episode_id", "step"])
+    # only the columns drawn, picked or shown on hover go to the browser (the frames carry ~16)
+    df = df.select(*dict.fromkeys(["episode_id", "step", "path", "subgoal_index", "policy", x, y]))
     return alt.Chart(df.to_pandas()).mark_circle(opacity=0.6, size=40).encode(
         x=alt.X(f"{x}:Q", title=x_title), y=alt.Y(f"{y}:Q", title=y_title), color=method_color(),
         tooltip=["path", "step", "subgoal_index", x, y]).add_params(pick)
@@ -225,8 +227,9 @@ def attribution_section(t: dict[str, Any], bad_goal_m: float) -> None:
 def attribution_chart(a: pl.DataFrame, bad_goal_m: float) -> alt.LayerChart:
     """Each task step's mean goal error as a tick, by step outcome, the bad-goal threshold dashed."""
     pick = alt.selection_point(name="pt", fields=["episode_id", "step"])
-    shown = A.sample_rows(a).with_columns(pl.when(pl.col("success")).then(pl.lit("succeeded"))
-                                          .otherwise(pl.lit("failed")).alias("step outcome"))
+    shown = A.sample_rows(a).select("episode_id", "path", "policy", "subgoal_index", "step", "goal_error_m",
+                                    "attribution", "oracle_path", pl.when(pl.col("success")).then(pl.lit("succeeded"))
+                                    .otherwise(pl.lit("failed")).alias("step outcome"))
     dots = alt.Chart(shown.to_pandas()).mark_tick(thickness=4, size=22).encode(
         x=alt.X("goal_error_m:Q", title="mean goal error for the step (m)"),
         y=alt.Y("step outcome:N", title=None), color=method_color(),
