@@ -106,7 +106,8 @@ def list_and_counts(table: pl.DataFrame, shown: pl.DataFrame):  # noqa: ANN201 -
     for col, (facet, df) in zip(st.columns(len(counts)), counts.items(), strict=True):
         with col:
             st.caption(facet)
-            st.dataframe(df.rename({"value": facet}), hide_index=True, height=min(35 * (df.height + 1) + 3, 220))
+            # static tables: six data grids cost the browser more than the 1,000-row one below
+            st.table(df.rename({"value": facet}).to_pandas().set_index(facet))
     if shown.height > TABLE_ROWS:
         st.caption(f"the first {TABLE_ROWS:,} of {shown.height:,} episodes (by path); the filters narrow the list, "
                    "the counts above are for all of them")

@@ -21,6 +21,10 @@ from ghost_logs.analysis import grasps as G
 from ghost_logs.analysis import stats as A
 from ghost_logs.errors import GhostError
 
+# Points per scatter (a seeded sample): each is an SVG node the browser lays out; 2,000 on each of
+# four charts made the page's ~7,000 DOM nodes.
+SCATTER_POINTS = 500
+
 
 @st.cache_data(max_entries=4, show_spinner="computing k-step success…")
 def _tables(root: str, version: tuple[int, int], by: tuple[str, ...], bad_goal_m: float) -> dict[str, pl.DataFrame]:
@@ -119,7 +123,7 @@ def goal_error_section(t: dict[str, Any]) -> None:
     chart(t, "error_by_subgoal", lambda: box_chart(A.box_stats(e, "mean_error_m", ["policy", "run", "subgoal_index"]),
                                                    "subgoal_index:O", "sub-goal index", "goal error (m)"),
           where=c2, width="stretch")
-    shown = A.sample_rows(e)
+    shown = A.sample_rows(e, SCATTER_POINTS)
     if shown.height < e.height:
         st.caption(f"scatter plots show a seeded sample of {shown.height} of {e.height} predictions")
     c3, c4 = st.columns(2)
@@ -201,7 +205,7 @@ def landing_section(t: dict[str, Any]) -> None:
     chart(t, "landing_boxes", boxes, where=c1, width="stretch")
     with c2:
         point_links(chart(t, "landing_scatter", lambda: fit_x(scatter(
-            A.sample_rows(g), "given_to_true_m", "given goal → true goal (m)", "landing_to_given_m",
+            A.sample_rows(g, SCATTER_POINTS), "given_to_true_m", "given goal → true goal (m)", "landing_to_given_m",
             "landing → given goal (m)").properties(height=300)), width="stretch", on_select="rerun",
             key="landing_scatter"))
 
@@ -227,7 +231,7 @@ def attribution_section(t: dict[str, Any], bad_goal_m: float) -> None:
 def attribution_chart(a: pl.DataFrame, bad_goal_m: float) -> alt.LayerChart:
     """Each task step's mean goal error as a tick, by step outcome, the bad-goal threshold dashed."""
     pick = alt.selection_point(name="pt", fields=["episode_id", "step"])
-    shown = A.sample_rows(a).select("episode_id", "path", "policy", "subgoal_index", "step", "goal_error_m",
+    shown = A.sample_rows(a, SCATTER_POINTS).select("episode_id", "path", "policy", "subgoal_index", "step", "goal_error_m",
                                     "attribution", "oracle_path", pl.when(pl.col("success")).then(pl.lit("succeeded"))
                                     .otherwise(pl.lit("failed")).alias("step outcome"))
     dots = alt.Chart(shown.to_pandas()).mark_tick(thickness=4, size=22).encode(

@@ -28,12 +28,10 @@ def builder(ws, cat) -> None:
     for col, (by, df) in zip(st.columns(len(prev.counts)), prev.counts.items(), strict=True):
         with col:
             st.caption(f"by {by}")
-            if df.height:  # a table with in-cell bars: no chart to draw (a Vega view costs the browser seconds)
-                st.dataframe(df, hide_index=True, height=min(35 * (df.height + 1) + 3, 250), column_config={
-                    "count": st.column_config.ProgressColumn("ok episodes", format="%d", min_value=0,
-                                                             max_value=int(df["count"].max()))})
+            if df.height:  # static tables: no chart or data grid for the browser to load and draw
+                st.table(df.to_pandas().set_index(by))
     st.caption(f"first {prev.rows.height} of {prev.ok} ok episodes")
-    st.dataframe(prev.rows, hide_index=True)
+    st.table(prev.rows.to_pandas())
     with st.form("save_split"):
         a, b, c2, d = st.columns(4)
         name = a.text_input("name", key="split_name", placeholder="mug-in-bin-v1")

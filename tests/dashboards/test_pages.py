@@ -42,10 +42,10 @@ def episode_id(ws: Path, name: str) -> str:
 
 
 def frame_of(at: AppTest, caption: str) -> pl.DataFrame:
-    """The facet-count table shown under ``caption``."""
-    for df in at.dataframe:
-        if caption in df.value.columns:
-            return pl.from_pandas(df.value)
+    """The facet-count table shown under ``caption`` (a static table indexed by the facet's values)."""
+    for t in at.table:
+        if t.value.index.name == caption:
+            return pl.from_pandas(t.value.reset_index())
     raise AssertionError(f"no table with column {caption!r}")
 
 
