@@ -111,23 +111,32 @@ def profile_note(visits: list[dict]) -> str:
             f"{med['tables']:.0f} tables, {med['images']:.0f} images, {med['ws_kB']:.0f} kB over the websocket")
 
 
-def bench_pages(browser, base: str, rollout: str, repeats: int, pages: tuple[str, ...], out: BrowserTimes) -> None:  # noqa: ANN001
+def bench_pages(browser, bases: dict[str, str], rollout: str, repeats: int, pages: tuple[str, ...],  # noqa: ANN001
+                out: dict[str, BrowserTimes]) -> None:
     """First visit: a new browser profile (nothing cached, the server's caches cold too). Later
     visits: new tabs of one profile, as a researcher's browser opens them (Streamlit's scripts in
-    its HTTP cache; a new session on the server each)."""
-    tabs = browser.new_context(viewport=VIEWPORT)
-    prime = tabs.new_page()  # the profile holds the app's scripts before any visit is timed
-    prime.goto(f"{base}/runs", wait_until="load", timeout=120_000)
-    prime.close()
+    its HTTP cache; a new session on the server each). With several servers (``bases``), their
+    visits alternate, so a load that drifts meanwhile weighs on each alike."""
+    tabs = {}
+    for key, base in bases.items():
+        tabs[key] = browser.new_context(viewport=VIEWPORT)
+        prime = tabs[key].new_page()  # the profile holds the app's scripts before any visit is timed
+        prime.goto(f"{base}/runs", wait_until="load", timeout=120_000)
+        prime.close()
     for name, path, text in PAGES:
-        if name in pages:
-            url = f"{base}/{path.format(rollout=rollout)}"
+        if name not in pages:
+            continue
+        for key, base in bases.items():
             cold = browser.new_context(viewport=VIEWPORT)
-            out.first[name] = _visit(cold, url, text)
+            out[key].first[name] = _visit(cold, f"{base}/{path.format(rollout=rollout)}", text)
             cold.close()
-            out.profile[name] = []
-            out.later[name] = [_visit(tabs, url, text, out.profile[name]) for _ in range(repeats)]
-    tabs.close()
+            out[key].later[name], out[key].profile[name] = [], []
+        for _ in range(repeats):
+            for key, base in bases.items():
+                out[key].later[name].append(_visit(tabs[key], f"{base}/{path.format(rollout=rollout)}", text,
+                                                   out[key].profile[name]))
+    for t in tabs.values():
+        t.close()
 
 
 def bench_steps(browser, base: str, rollout: str, steps: int, play_s: float, out: BrowserTimes) -> None:  # noqa: ANN001
@@ -178,19 +187,35 @@ def measure(ws: Path, rollout: str, *, repeats: int, steps: int, play_s: float =
             pages: tuple[str, ...] = tuple(p[0] for p in PAGES), log: Path | None = None) -> BrowserTimes:
     """Serve ``ws`` and time ``pages`` (first visit + ``repeats``), ``steps`` slider steps in the
     episode view of ``rollout`` and, with ``play_s`` > 0, playback. Needs :func:`missing` to be ""."""
+    from bench.serve import REPO
+
+    return measure_checkouts(ws, rollout, {"": REPO}, repeats=repeats, steps=steps, play_s=play_s, pages=pages,
+                             log=log)[""]
+
+
+def measure_checkouts(ws: Path, rollout: str, checkouts: dict[str, Path], *, repeats: int, steps: int,
+                      play_s: float = 0.0, pages: tuple[str, ...] = tuple(p[0] for p in PAGES),
+                      log: Path | None = None) -> dict[str, BrowserTimes]:
+    """:func:`measure` of each checkout's dashboard (name: folder holding the packages), all served
+    at once on ``ws``, their page visits alternated."""
+    import contextlib
+
     from playwright.sync_api import sync_playwright
 
     from bench.serve import dashboard
 
-    out = BrowserTimes()
-    with dashboard(ws, log=log) as (_, port), sync_playwright() as pw:
+    out = {key: BrowserTimes() for key in checkouts}
+    with contextlib.ExitStack() as stack:
+        bases = {}
+        for key, repo in checkouts.items():
+            where = log.with_name(f"{log.stem}{'-' + key if key else ''}{log.suffix}") if log else None
+            bases[key] = f"http://127.0.0.1:{stack.enter_context(dashboard(ws, log=where, repo=repo))[1]}"
+        pw = stack.enter_context(sync_playwright())
         browser = pw.chromium.launch(executable_path=chromium(), args=FLAGS, headless=True)
-        try:
-            base = f"http://127.0.0.1:{port}"
-            bench_pages(browser, base, rollout, repeats, pages, out)
-            bench_steps(browser, base, rollout, steps, play_s, out)
-        finally:
-            browser.close()
+        stack.callback(browser.close)
+        bench_pages(browser, bases, rollout, repeats, pages, out)
+        for key, base in bases.items():
+            bench_steps(browser, base, rollout, steps, play_s, out[key])
     return out
 
 
@@ -224,15 +249,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--play-s", type=float, default=5.0)
     ap.add_argument("--keep", help="build the workspace here (reused when it exists) instead of a temp folder")
+    ap.add_argument("--baseline", metavar="CHECKOUT", help="another version's checkout (e.g. from `git worktree add`): "
+                    "its dashboard is served beside this one on the same workspace, visits alternated, both reported")
     args = ap.parse_args(argv)
     why = missing()
     if why:
         raise SystemExit(f"cannot run the browser benchmark: {why}")
     size = tuple(int(v) for v in args.image_size.split("x"))
     with bench_workspace(args.keep, args.episodes, size, args.steps, "ghost-bench-browser-") as (ws, rollout):
+        from bench.serve import REPO
+
+        checkouts = {"this checkout": REPO, **({"baseline": Path(args.baseline).resolve()} if args.baseline else {})}
         print(f"load average before: {load_text()}")
-        report(measure(ws, rollout, repeats=args.repeats, steps=args.repeats, play_s=args.play_s,
-                       log=ws.parent / "server.log"))
+        got = measure_checkouts(ws, rollout, checkouts, repeats=args.repeats, steps=args.repeats, play_s=args.play_s,
+                                log=ws.parent / "server.log")
+        for key, times in got.items():
+            if len(got) > 1:
+                print(f"######## {key}")
+            report(times)
         print(f"load average after:  {load_text()}")
     return 0
 
