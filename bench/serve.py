@@ -26,12 +26,13 @@ def free_port() -> int:
 def dashboard(ws: Path, *extra: str, log: Path | None = None, timeout_s: float = 90,
               repo: Path = REPO) -> Iterator[tuple[subprocess.Popen, int]]:
     """``ghost dashboard -w ws --port P`` of the checkout ``repo`` (this one by default) as a child
-    process; yields it with P once it answers its health check."""
+    process (run from ``repo``: ``python -m`` puts the working folder first on the path); yields it
+    with P once it answers its health check."""
     port = free_port()
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(repo), os.environ.get("PYTHONPATH", "")])}
     out = open(log, "wb") if log else subprocess.DEVNULL  # noqa: SIM115 - closed below
     proc = subprocess.Popen([sys.executable, "-m", "ghost_logs.cli.main", "dashboard", "-w", str(ws),
-                             "--port", str(port), *extra], stdout=out, stderr=subprocess.STDOUT, env=env,
+                             "--port", str(port), *extra], stdout=out, stderr=subprocess.STDOUT, env=env, cwd=repo,
                             start_new_session=True)
     try:
         deadline = time.monotonic() + timeout_s
