@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import streamlit as st
 
-from dashboards import charts
 from dashboards.context import header, open_catalog, show_error, workspace
 from ghost_logs.analysis import browse
 from ghost_logs.catalog.splits import STRATIFY_COLUMNS, check_split, create_split
@@ -29,10 +28,10 @@ def builder(ws, cat) -> None:
     for col, (by, df) in zip(st.columns(len(prev.counts)), prev.counts.items(), strict=True):
         with col:
             st.caption(f"by {by}")
-            if df.height:
-                st.altair_chart(charts.count_bars(df, by), width="stretch")
+            if df.height:  # static tables: no chart or data grid for the browser to load and draw
+                st.table(df.to_pandas().set_index(by))
     st.caption(f"first {prev.rows.height} of {prev.ok} ok episodes")
-    st.dataframe(prev.rows, hide_index=True)
+    st.table(prev.rows.to_pandas())
     with st.form("save_split"):
         a, b, c2, d = st.columns(4)
         name = a.text_input("name", key="split_name", placeholder="mug-in-bin-v1")
