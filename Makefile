@@ -23,7 +23,7 @@ DEMO_EPISODES ?= 2
 # Training steps of the demo's small runs (a few minutes in all on 2 CPU cores; see docs/training.md).
 DEMO_HI_STEPS ?= 300
 DEMO_LO_STEPS ?= 100
-# Trials per task of the shipped π_lo (about 5 s each here).
+# Trials per task of the shipped π_lo and of GHOST with the shipped π_hi (about 5 s each here).
 DEMO_SHIPPED_TRIALS ?= 5
 demo: venv
 	rm -rf $(WORKSPACE)
@@ -54,6 +54,9 @@ demo: venv
 	@# following the simulator's true sub-goals, beside the smoke-sized runs above
 	$(BIN)/ghost eval --method oracle --lo training/checkpoints/lo-sim60 --label shipped-lo-oracle \
 	  --task plate-on-table --task mug-on-table --trials $(DEMO_SHIPPED_TRIALS) --seed 0 -w $(WORKSPACE)
+	@# and GHOST itself: the shipped π_hi (training/checkpoints/hi-sim60h) predicting the sub-goals
+	$(BIN)/ghost eval --method ghost --hi training/checkpoints/hi-sim60h --lo training/checkpoints/lo-sim60 \
+	  --label shipped-ghost --task plate-on-table --task mug-on-table --trials $(DEMO_SHIPPED_TRIALS) --seed 0 -w $(WORKSPACE)
 	$(BIN)/ghost report -w $(WORKSPACE)
 	@echo
 	@echo "Browse it: $(BIN)/ghost dashboard -w $(WORKSPACE) --port $(DASHBOARD_PORT)   (or: make dashboard)"
