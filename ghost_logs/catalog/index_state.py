@@ -20,6 +20,7 @@ import contextlib
 import hashlib
 import json
 import os
+import stat
 from array import array
 from pathlib import Path
 from typing import Any
@@ -105,19 +106,62 @@ def rows_digest(rows: dict[str, dict[str, Any]], splits: dict[str, tuple[int, in
 
 
 def save(ws: Workspace, digest: str, invalid_total: int) -> None:
-    """Record that the catalog as it is now mirrors content ``digest``. Under the writer lock only."""
-    identity = catalog_identity(ws)
-    if identity is None:
-        invalidate(ws)
+    """Record that the catalog as it is now mirrors content ``digest``. Under the writer lock only.
+
+    Best-effort: the state only saves a later run time, so a failed write (full disk, a folder
+    one cannot write) leaves the index a success; the state file is then removed so it is never
+    stale. Remote workspaces keep none (their runs never take the no-change path)."""
+    if ws.remote:
         return
-    atomic_write_text(ws.root / STATE_FILE, json.dumps({"identity": identity, "digest": digest,
-                                                        "invalid_total": invalid_total}))
+    try:
+        identity = catalog_identity(ws)
+        if identity is not None:
+            atomic_write_text(ws.root / STATE_FILE, json.dumps({"identity": identity, "digest": digest,
+                                                                "invalid_total": invalid_total}))
+            return
+    except OSError:
+        pass
+    invalidate(ws)
 
 
 def invalidate(ws: Workspace) -> None:
-    """Forget the state: the catalog is about to change."""
-    with contextlib.suppress(FileNotFoundError):
+    """Forget the state: the catalog is about to change. Best-effort, and safe when it fails: a
+    state left behind records the old catalog's identity — its inode among it — and the new catalog
+    is always a temp copy swapped in by ``os.replace`` (:func:`ghost_logs.catalog.store.write_catalog`),
+    a file created while the old one still held its inode, with a new ctime and new headers. So a
+    state that outlives a swap never matches the catalog it finds, and the next run takes the full
+    path."""
+    with contextlib.suppress(OSError):
         os.unlink(ws.root / STATE_FILE)
+
+
+MAX_STATE_BYTES = 4096  # a state is ~300 bytes; anything bigger is not one of ours
+
+
+def _load(path: Path) -> dict[str, Any] | None:
+    """The state at ``path`` when it is a small regular file of the expected shape, else None.
+
+    A hostile or corrupt file (a FIFO, a huge or deeply nested one, out-of-range numbers) is
+    ignored, never trusted, and cannot block or crash the run."""
+    try:
+        st = os.lstat(path)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_STATE_BYTES:
+            return None
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW)  # swapped for a FIFO since: no wait
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                return None
+            data = os.read(fd, MAX_STATE_BYTES + 1)
+        finally:
+            os.close(fd)
+        state = json.loads(data.decode("utf-8"))
+    except Exception:  # any unreadable state (RecursionError, bad UTF-8, ...) means "no state"
+        return None
+    if not (isinstance(state, dict) and isinstance(state.get("identity"), list)
+            and isinstance(state.get("digest"), str) and type(state.get("invalid_total")) is int
+            and state["invalid_total"] >= 0):
+        return None
+    return state
 
 
 def unchanged(ws: Workspace, scan: EpisodeScan, splits: dict[str, tuple[int, int]], runs_fingerprint: str) -> int | None:
@@ -125,10 +169,12 @@ def unchanged(ws: Workspace, scan: EpisodeScan, splits: dict[str, tuple[int, int
     catalog, the walk, the splits and runs), else None: the full path decides."""
     if scan.sidecar_temps:
         return None
+    state = _load(ws.root / STATE_FILE)
+    if state is None:
+        return None
     try:
-        state = json.loads((ws.root / STATE_FILE).read_text(encoding="utf-8"))
         if state["identity"] != catalog_identity(ws) or state["digest"] != scan_digest(scan, splits, runs_fingerprint):
             return None
-        return int(state["invalid_total"])
-    except (OSError, ValueError, KeyError, TypeError):
+    except OSError:
         return None
+    return state["invalid_total"]

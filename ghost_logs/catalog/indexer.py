@@ -315,7 +315,9 @@ def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: 
         (report.updated if key in known else report.added).append(key)
     report.touched = [fs.key for fs in plan.touched]
     report.invalid_total += len(report.invalid)
-    index_state.invalidate(ws)  # before the swap: a run killed after it must not leave the old state trusted
+    # before the swap: a run killed after it must not leave the old state trusted (best-effort: a
+    # state that survives records the old catalog's inode, which the swapped-in copy never has)
+    index_state.invalidate(ws)
     write_catalog(ws, state is None, known, results, plan.touched, report.removed, splits_now, now, runs_fp)
     report.wrote = True
     after = _known_state(ws.catalog_path)  # what was written, read back: the next no-change run needs no DuckDB
