@@ -267,6 +267,14 @@ def publish(local: Path, url: str, *, callback: Any = None, part_bytes: int | No
     """Upload ``local`` to ``url`` so the object appears whole or not at all; the sha256 of the
     bytes goes into the object's metadata. A file of at least 2 x ``part_bytes`` (default 50 MiB,
     at least 5 MiB) goes up in parts. The local file is never removed here. Returns the sha256."""
+    try:
+        return _put(local, url, callback, part_bytes)
+    except StorageError as exc:
+        raise StorageError(f"{exc}; the local copy is kept at {local}") from None
+
+
+def _put(local: Path, url: str, callback: Any = None, part_bytes: int | None = None) -> str:
+    """:func:`publish` without the note on the local copy (callers that own it say what became of it)."""
     from fsspec.callbacks import DEFAULT_CALLBACK
 
     digest = sha256_of(local)
@@ -280,18 +288,40 @@ def publish(local: Path, url: str, *, callback: Any = None, part_bytes: int | No
     try:
         fs.put_file(str(local), path, callback=callback or DEFAULT_CALLBACK, **extra)
     except _ENGINE_ERRORS as exc:
-        raise StorageError(f"{failure(url, 'uploading', exc)}; the local copy is kept at {local}") from None
+        raise failure(url, "uploading", exc) from None
     return digest
 
 
-def publish_tree(local_dir: Path, url: str) -> list[str]:
-    """Upload every file under ``local_dir`` to the same relative keys under ``url``."""
-    out = []
-    for p in sorted(q for q in local_dir.rglob("*") if q.is_file()):
-        target = join(url, p.relative_to(local_dir).as_posix())
-        publish(p, str(target))
-        out.append(str(target))
+def publish_tree(local_dir: Path, url: str, *, last: str | None = None) -> list[str]:
+    """Upload every file under ``local_dir`` to the same relative keys under ``url``; the file at
+    relative path ``last`` (what marks the tree complete) goes up after all the others. On a failed
+    upload the objects this call put up are deleted again and the error says whether that worked;
+    the local files are left to the caller."""
+    files = sorted((q for q in local_dir.rglob("*") if q.is_file()),
+                   key=lambda q: (q.relative_to(local_dir).as_posix() == last, q.relative_to(local_dir).as_posix()))
+    out: list[str] = []
+    for p in files:
+        target = str(join(url, p.relative_to(local_dir).as_posix()))
+        try:
+            _put(p, target)
+        except StorageError as exc:
+            raise StorageError(f"{exc}; {_roll_back(url, out)}") from None
+        out.append(target)
     return out
+
+
+def _roll_back(url: str, uploaded: list[str]) -> str:
+    """Delete ``uploaded`` (a failed tree upload); says what became of them."""
+    left = []
+    for u in uploaded:
+        try:
+            delete(u)
+        except StorageError:
+            left.append(u)
+    if left:
+        return (f"{len(left)} of the {len(uploaded)} object(s) uploaded before it could not be deleted and are "
+                f"still under {url} (incomplete: delete them, e.g. `aws s3 rm --recursive {url}`, or use a new prefix)")
+    return f"the {len(uploaded)} object(s) uploaded before it were deleted, so {url} can be used again"
 
 
 def download_tree(url: str, local_dir: Path) -> list[Path]:

@@ -17,6 +17,7 @@ import torch
 from ghost_logs import storage
 from ghost_logs.catalog.rows import sha256_file
 from ghost_logs.errors import TrainingError
+from ghost_logs.storage import StorageError
 from training.runs import RunLayout, apply_ema, build_model, load_checkpoint, resolve_run, save_checkpoint
 
 DTYPES = {"float32": torch.float32, "float16": torch.float16}
@@ -42,6 +43,7 @@ def export_run(run: str | os.PathLike[str], out: str | os.PathLike[str], *, work
     parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{storage.name_of(storage.location(out))}.tmp-", dir=parent))
     tmp.chmod(0o755)  # mkdtemp makes it private; an export is for others to read
+    keep = False
     try:  # built aside, then renamed (or uploaded): no half-written export under the final name
         _write_slim(src, tmp, dtype)
         if not remote:
@@ -50,12 +52,18 @@ def export_run(run: str | os.PathLike[str], out: str | os.PathLike[str], *, work
                 shutil.rmtree(dst)
             os.replace(tmp, dst)
             return dst
-        _upload(tmp, str(out).rstrip("/"), stale=set(taken))
+        try:
+            _upload(tmp, str(out).rstrip("/"), stale=set(taken))
+        except StorageError as exc:  # kept, so the error's "local copy is kept at" holds
+            keep = True
+            raise TrainingError(f"{exc}; the whole export is kept at {tmp} (delete it when done); "
+                                "run the export again with --overwrite to replace what went up") from None
         return str(out).rstrip("/")
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if remote:
-            shutil.rmtree(parent, ignore_errors=True)
+        if not keep:
+            shutil.rmtree(tmp, ignore_errors=True)
+            if remote:
+                shutil.rmtree(parent, ignore_errors=True)
 
 
 def _write_slim(src: Path, tmp: Path, dtype: str) -> None:

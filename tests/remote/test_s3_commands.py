@@ -6,6 +6,7 @@ the doctor's findings compared with those on the same bytes as local files."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -272,3 +273,24 @@ def test_lerobot_export_to_a_prefix_uploads_the_local_layout(s3, bucket_url: str
     assert _body(s3, f"{out}/meta/info.json") == (tmp_path / "ds" / "meta" / "info.json").read_bytes()
     with pytest.raises(ExportError, match="already holds objects"):
         export_lerobot(bucket_url, "s", out, part="all", video="images", progress=False)
+    out2, real_put, calls = f"{bucket_url}/datasets/s2", storage._put, []
+
+    def fail_third(local, url, *a, **k):  # the link drops after two objects went up
+        calls.append(url)
+        if len(calls) == 3:
+            raise storage.failure(url, "uploading", ConnectionError("reset"))
+        return real_put(local, url, *a, **k)
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(storage, "_put", fail_third)
+        with pytest.raises(ExportError, match="were deleted, so .* can be used again; the exported dataset is kept at") as e:
+            export_lerobot(bucket_url, "s", out2, part="all", video="images", progress=False)
+    assert _keys(s3, out2) == set() and not calls[0].endswith("meta/info.json")
+    kept = Path(str(e.value).rsplit("kept at ", 1)[1].split(" (")[0])
+    assert {p.relative_to(kept).as_posix() for p in kept.rglob("*") if p.is_file()} == local
+    shutil.rmtree(kept.parent)
+    order = []
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(storage, "_put", lambda local, url, *a, **k: (order.append(url), real_put(local, url, *a, **k))[1])
+        export_lerobot(bucket_url, "s", out2, part="all", video="images", progress=False)  # the retry is not refused
+    assert _keys(s3, out2) == local and order[-1] == f"{out2}/meta/info.json"  # the completion marker last

@@ -302,3 +302,16 @@ def test_a_slim_export_loads_the_ema_weights_in_float16(workspace, tmp_path: Pat
     with pytest.raises(TrainingError, match="exists"):
         export_run(run, out)
     assert not list(tmp_path.glob(".slim.tmp-*"))
+    from ghost_logs import storage
+
+    def drop(local, url, *a, **k):  # an upload that fails: the error's "kept at" must be true
+        raise storage.failure(url, "uploading", ConnectionError("reset"))
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(storage, "_put", drop)
+        with pytest.raises(TrainingError, match="the whole export is kept at") as e:
+            export_run(run, "memory://ghost-test/slim")
+    file_kept = Path(str(e.value).split("the local copy is kept at ", 1)[1].split(";", 1)[0])
+    folder_kept = Path(str(e.value).split("the whole export is kept at ", 1)[1].split(" (", 1)[0])
+    assert file_kept.is_file() and (folder_kept / "SHA256SUMS").is_file()
+    shutil.rmtree(folder_kept.parent)

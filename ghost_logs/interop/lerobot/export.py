@@ -38,6 +38,7 @@ from ghost_logs.interop.lerobot.video import (
     require_av,
 )
 from ghost_logs.log.records import CameraSpec
+from ghost_logs.storage import StorageError
 from ghost_logs.workspace import Workspace, find_remote_episodes
 
 PARTS = ("train", "val", "all")
@@ -378,15 +379,22 @@ def export_lerobot(
 
 def _export_to_url(url: str, export: Any) -> ExportResult:
     """``export`` into a local staging folder, then every file uploaded under ``url`` (which must
-    hold nothing yet); the staging folder is removed either way."""
+    hold nothing yet), ``meta/info.json`` — what makes it a dataset — last. A failed upload takes
+    back what it put up and keeps the staging folder (named in the error); otherwise it is removed."""
     if storage.list_files(url, ""):
         raise L.ExportError(f"{url}: already holds objects; give a new prefix (the export never writes into an old one)")
     staging = Path(tempfile.mkdtemp(prefix="ghost-lerobot-"))
+    keep = False
     try:
         r = export(staging / storage.name_of(url))
-        storage.publish_tree(Path(r.out), url)
+        try:
+            storage.publish_tree(Path(r.out), url, last="meta/info.json")
+        except StorageError as exc:
+            keep = True
+            raise L.ExportError(f"{exc}; the exported dataset is kept at {r.out} (delete it when done)") from None
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        if not keep:
+            shutil.rmtree(staging, ignore_errors=True)
     return replace(r, out=url)
 
 
