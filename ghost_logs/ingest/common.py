@@ -320,8 +320,21 @@ class OutputBatch:
     def _url(self, final: Path) -> str:
         return str(storage.join(self.remote or "", final.relative_to(self.out_dir).as_posix()))
 
-    def _taken(self, final: Path) -> bool:
-        return final.exists() or (self.remote is not None and storage.stat(self._url(final)) is not None)
+    def _taken(self, final: Path) -> str | None:
+        """What holds ``final``'s name already (a line for the error), or None when it is free."""
+        if self.remote is None:
+            return f"{final} already exists" if final.exists() else None
+        if storage.stat(self._url(final)) is not None:
+            return f"{self._url(final)} already exists"
+        if final.exists():  # committed locally, then its upload failed: the bucket never got it
+            return (f"{final} is left in the local cache by an earlier import whose upload failed "
+                    f"({self._url(final)} does not exist); delete it and import again")
+        return None
+
+    def _refuse_taken(self, final: Path) -> None:
+        taken = self._taken(final)
+        if taken and not self.overwrite:
+            raise IngestError(f"{taken}; pass --overwrite to replace it, or choose another --name")
 
     def _upload(self) -> None:
         """Each committed episode to the bucket, then its local copy dropped."""
@@ -340,9 +353,7 @@ class OutputBatch:
         final = self.out_dir / f"{safe_name(name)}.mcap"
         if any(f == final for _, f in self._pending):
             raise IngestError(f"two episodes of this import would both be written to {final}; give them distinct names")
-        if self._taken(final) and not self.overwrite:
-            raise IngestError(f"{self._url(final) if self.remote else final} already exists; pass --overwrite to "
-                              "replace it, or choose another --name")
+        self._refuse_taken(final)
         tmp = self.out_dir / f".{final.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.partial"
         self._pending.append((tmp, final))
         return tmp
@@ -351,9 +362,7 @@ class OutputBatch:
         """Refuse up front (before any work) if an output name is taken."""
         for name in names:
             final = self.out_dir / f"{safe_name(name)}.mcap"
-            if self._taken(final) and not self.overwrite:
-                raise IngestError(f"{self._url(final) if self.remote else final} already exists; pass --overwrite "
-                                  "to replace it, or choose another --name")
+            self._refuse_taken(final)
         dupes = {n for n in names if names.count(n) > 1}
         if dupes:
             raise IngestError(f"several episodes of this import are named {sorted(dupes)}; give them distinct names")

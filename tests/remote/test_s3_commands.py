@@ -254,6 +254,18 @@ def test_an_import_into_a_remote_workspace_is_uploaded(s3, bucket_url: str, tmp_
     assert not list(Workspace.of(bucket_url).episodes_dir.rglob("*.mcap"))  # nothing left in the cache folder
     with pytest.raises(IngestError, match="already exists"):
         OutputBatch.for_workspace(bucket_url).check_free(["imported"])
+    def drop(_local, url, *_a, **_k):
+        raise storage.failure(url, "uploading", OSError("reset"))
+
+    with pytest.MonkeyPatch.context() as m:  # an upload that fails leaves the episode in the cache folder
+        m.setattr(storage, "_put", drop)
+        with pytest.raises(storage.StorageError), OutputBatch.for_workspace(bucket_url) as b:
+            write_synthetic_episode(b.reserve("second"), num_steps=4, seed=4, cameras=default_cameras(32, 24))
+    left = Workspace.of(bucket_url).episodes_dir / "second.mcap"
+    assert left.is_file() and not _keys(s3, f"{bucket_url}/episodes") & {"second.mcap"}
+    with pytest.raises(IngestError, match=f"{left} is left in the local cache .* does not exist.*delete it"):
+        OutputBatch.for_workspace(bucket_url).check_free(["second"])  # the local leftover named, not the URL
+    left.unlink()
 
 
 def test_lerobot_export_to_a_prefix_uploads_the_local_layout(s3, bucket_url: str, tmp_path: Path) -> None:
