@@ -292,12 +292,13 @@ def main() -> None:
     by = ("policy", "checkpoint", "task") if c1.toggle("split methods by checkpoint", key="by_ckpt") else ("policy", "task")
     bad_goal_m = c2.number_input("bad-goal threshold without an oracle (m)", 0.001, 1.0, A.BAD_GOAL_M, 0.005,
                                  format="%.3f", key="bad_goal_m")
+    key = (ws.name, catalog_version(ws), by, float(bad_goal_m))  # one version for the tables and the charts
     try:
-        t: dict[str, Any] = _tables(ws.name, catalog_version(ws), by, float(bad_goal_m))
+        t: dict[str, Any] = _tables(*key)
     except GhostError as exc:
         show_error(exc)
         return
-    t["key"] = (ws.name, catalog_version(ws), by, float(bad_goal_m))  # of every chart's cached spec
+    t["key"] = key  # of every chart's cached spec
     n = t["table"]["episode_id"].n_unique() if t["table"].height else 0
     if n == 0:
         st.info("No rollout episodes (kind 'rollout') in the catalog yet. Evaluate a policy with `ghost eval`, "
