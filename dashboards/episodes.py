@@ -21,7 +21,7 @@ from ghost_logs.analysis import browse, findings
 from ghost_logs.analysis.episode_view import EpisodeView
 from ghost_logs.errors import GhostError
 from ghost_logs.storage import name_of
-from ghost_logs.workspace import episode_stem
+from ghost_logs.workspace import rrd_path
 
 # Rows the table sends: 10,000 rows of 17 columns are ~3 MB the browser parses before the page is idle.
 TABLE_ROWS = 1000
@@ -243,7 +243,7 @@ def rrd_export(view: EpisodeView) -> None:
 
         try:
             with tempfile.TemporaryDirectory(prefix="ghost-rrd-") as tmp:  # nothing left in the workspace
-                out = Path(tmp) / f"{episode_stem(view.path)}.rrd"
+                out = Path(tmp) / name_of(rrd_path(view.path))
                 export_rrd(view.path, out, annotations=sidecar_annotations(view.path))
                 st.session_state["_rrd_export"] = (view.episode_id, out.read_bytes(), out.name)
         except GhostError as exc:

@@ -22,6 +22,8 @@ import hashlib
 import io
 import os
 import shutil
+import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -271,6 +273,21 @@ def publish(local: Path, url: str, *, callback: Any = None, part_bytes: int | No
         return _put(local, url, callback, part_bytes)
     except StorageError as exc:
         raise StorageError(f"{exc}; the local copy is kept at {local}") from None
+
+
+def build_and_publish(url: str, build: Callable[[Path], object]) -> None:
+    """``build(local)`` writes the object for ``url`` to a local temp file, which is uploaded whole
+    and removed with its folder. A failed build leaves nothing behind; a failed upload keeps the
+    local file, which its error names."""
+    tmp = Path(tempfile.mkdtemp(prefix="ghost-upload-"))
+    local = tmp / name_of(url)
+    try:
+        build(local)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    publish(local, url)
+    shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _put(local: Path, url: str, callback: Any = None, part_bytes: int | None = None) -> str:

@@ -25,6 +25,7 @@ from ghost_logs.errors import CatalogError
 EPISODE_SUFFIX = ".mcap"
 ANNOTATIONS_SUFFIX = ".annotations.json"
 META_SUFFIX = ".meta.json"
+RRD_SUFFIX = ".rrd"  # the Rerun export of an episode
 DEFAULT_WORKSPACE = "ghost_workspace"
 
 # A workspace's folders and files (W = the workspace root).
@@ -159,6 +160,11 @@ def annotations_path(episode: storage.Location) -> storage.Location:
 def meta_path(episode: storage.Location) -> storage.Location:
     """``ep.mcap`` -> ``ep.meta.json`` beside it (outcome and metadata corrections)."""
     return storage.sibling(episode, episode_stem(episode) + META_SUFFIX)
+
+
+def rrd_path(episode: storage.Location) -> storage.Location:
+    """``ep.mcap`` -> ``ep.rrd`` beside it: where ``ghost logs view`` writes its Rerun export."""
+    return storage.sibling(episode, episode_stem(episode) + RRD_SUFFIX)
 
 
 def find_remote_objects(ws: Workspace, extra: Iterable[str | os.PathLike[str]] = ()) -> dict[str, storage.Stat]:

@@ -89,7 +89,9 @@ def write_sidecar_text(path: storage.Location, text: str) -> None:
 
 
 def sidecar_exists(path: storage.Location) -> bool:
-    return path.exists() if isinstance(path, Path) else storage.stat(path) is not None
+    """Whether anything is in a sidecar's place: locally also a folder or a dangling link (the
+    read then refuses it rather than skip it); a URL: one lookup."""
+    return os.path.lexists(path) if isinstance(path, Path) else storage.stat(path) is not None
 
 
 def _printable(value: str) -> str:

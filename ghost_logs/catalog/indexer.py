@@ -42,6 +42,7 @@ import duckdb
 
 from ghost_logs import storage
 from ghost_logs.catalog import index_state
+from ghost_logs.catalog.annotations import sidecar_exists
 from ghost_logs.catalog.rows import EpisodeRows, FileStat, invalid_rows, read_episode_rows
 from ghost_logs.catalog.runs_index import FINGERPRINT_KEY, runs_fingerprint
 from ghost_logs.catalog.sandbox import attach_catalog
@@ -184,11 +185,8 @@ def _digest(path: Path | str) -> _Digest:
 
 def _sidecar(path: Path | str) -> tuple[Path | str | None, str | None]:
     """The annotation sidecar (if any) and one hash over all sidecars (annotations, metadata)."""
-    if isinstance(path, str):  # an extra remote object outside the listed prefixes: one lookup per sidecar
-        side = str(annotations_path(path))
-        return (side if storage.stat(side) is not None else None), sidecar_digest(path)
-    side = annotations_path(path)
-    return (side if os.path.lexists(side) else None), sidecar_digest(path)  # a folder there is refused, not skipped
+    side = annotations_path(path)  # a remote one (an extra object outside the listed prefixes): one lookup
+    return (side if sidecar_exists(side) else None), sidecar_digest(path)
 
 
 def _split_files(ws: Workspace) -> dict[str, tuple[Path, int, int]]:

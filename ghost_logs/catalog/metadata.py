@@ -135,9 +135,7 @@ def set_episode_meta(
 def episode_overrides(episode: Path | str, episode_id: str) -> dict[str, Any]:
     """The ``episodes`` columns the episode's sidecar overrides (``{}`` without one)."""
     side = meta_path(episode)
-    if isinstance(side, Path) and not os.path.lexists(side):  # a folder or a dangling link is refused by the read
-        return {}
-    if isinstance(side, str) and storage.stat(side) is None:
+    if not sidecar_exists(side):
         return {}
     doc = read_episode_meta(side)
     if doc.episode_id and doc.episode_id != episode_id:

@@ -25,16 +25,15 @@ from ghost_logs.workspace import (
     annotations_path,
     episode_stem,
     meta_path,
+    rrd_path,
 )
 
 SIDECAR_SUFFIXES = (ANNOTATIONS_SUFFIX, META_SUFFIX)
-RRD_SUFFIX = ".rrd"
 
 
 def companion_names(episode: storage.Location) -> list[storage.Location]:
     """Where ``episode``'s sidecars and ``.rrd`` would be (whether or not they exist)."""
-    rrd = storage.sibling(episode, episode_stem(episode) + RRD_SUFFIX)
-    return [annotations_path(episode), meta_path(episode), rrd]
+    return [annotations_path(episode), meta_path(episode), rrd_path(episode)]
 
 
 def companions(episode: Path) -> list[Path]:

@@ -19,7 +19,7 @@ from ghost_logs.errors import LogFormatError
 from ghost_logs.log.check import check_file
 from ghost_logs.log.info import episode_info, format_info
 from ghost_logs.log.recover import ORIGINAL_SUFFIX, recover
-from ghost_logs.workspace import Workspace, episode_stem, find_episode_urls
+from ghost_logs.workspace import RRD_SUFFIX, Workspace, find_episode_urls, rrd_path
 
 EXIT_INVALID, EXIT_CRASH = 1, 3
 
@@ -109,8 +109,8 @@ def view_output(episode: str, rrd: str | None) -> storage.Location:
     """Where ``ghost logs view`` may write: a ``.rrd`` path in an existing folder, never the input;
     for a remote episode without ``--rrd``, the object beside it (a URL ``--rrd`` is taken as is)."""
     src = storage.location(episode)
-    out = storage.location(rrd) if rrd else storage.sibling(src, episode_stem(src) + ".rrd")
-    if not storage.name_of(out).endswith(".rrd"):
+    out = storage.location(rrd) if rrd else rrd_path(src)
+    if not storage.name_of(out).endswith(RRD_SUFFIX):
         raise LogFormatError(f"--rrd {out}: a Rerun recording must end in .rrd (this command never writes over "
                              "an episode or any other file type)")
     if isinstance(out, str):
@@ -123,19 +123,19 @@ def view_output(episode: str, rrd: str | None) -> storage.Location:
 
 
 def _view(args: argparse.Namespace) -> int:
-    import shutil
-    import tempfile
-
     from ghost_logs.analysis.episode_view import sidecar_annotations
     from ghost_logs.log.rerun_view import export_rrd
 
     out = view_output(args.file, args.rrd)
-    local = out if isinstance(out, Path) else Path(tempfile.mkdtemp(prefix="ghost-rrd-")) / storage.name_of(out)
-    export_rrd(args.file, local, images=not args.no_images, every=args.every,
-               annotations=sidecar_annotations(args.file))
+
+    def build(local: Path) -> None:
+        export_rrd(args.file, local, images=not args.no_images, every=args.every,
+                   annotations=sidecar_annotations(args.file))
+
     if isinstance(out, str):  # written locally, uploaded whole (a failed upload keeps the local file)
-        storage.publish(local, out)
-        shutil.rmtree(local.parent, ignore_errors=True)
+        storage.build_and_publish(out, build)
+    else:
+        build(out)
     print(f"wrote {out}; open it with `rerun {out}`" if isinstance(out, Path) else
           f"wrote {out}; download it and open it with `rerun FILE`")
     return 0

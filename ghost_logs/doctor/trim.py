@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import shutil
-import tempfile
 import uuid
 from pathlib import Path
 
@@ -24,12 +22,13 @@ from ghost_logs.doctor.robot import idle_trim
 from ghost_logs.errors import GhostError
 from ghost_logs.log.copy import copy_episode
 from ghost_logs.log.reader import EpisodeReader
+from ghost_logs.workspace import episode_stem
 
 _TRIM_NAMESPACE = uuid.UUID("6f1c3c1e-5d0a-4c67-9a51-0b7e2f8d4a21")
 
 
 def trimmed_path(path: storage.Location, first: int, last: int) -> storage.Location:
-    return storage.sibling(path, f"{storage.name_of(path).removesuffix('.mcap')}.trim{first}-{last}.mcap")
+    return storage.sibling(path, f"{episode_stem(path)}.trim{first}-{last}.mcap")
 
 
 def trim_idle(path: str | os.PathLike[str], config: DoctorConfig | None = None) -> storage.Location | None:
@@ -49,10 +48,7 @@ def trim_idle(path: str | os.PathLike[str], config: DoctorConfig | None = None) 
 def _upload_range(reader: EpisodeReader, url: str, first: int, last: int) -> str:
     if storage.stat(url) is not None:
         raise GhostError(f"{url}: already exists; delete it first to write the trimmed copy again")
-    tmp = Path(tempfile.mkdtemp(prefix="ghost-trim-"))
-    local = write_range(reader, tmp / storage.name_of(url), first, last)
-    storage.publish(local, url)  # on failure the message names the local copy, which stays
-    shutil.rmtree(tmp, ignore_errors=True)
+    storage.build_and_publish(url, lambda local: write_range(reader, local, first, last))
     return url
 
 

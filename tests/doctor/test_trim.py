@@ -43,3 +43,31 @@ def test_fix_trim_writes_a_new_episode(tmp_path: Path, capsys: pytest.CaptureFix
     # again: the copy exists, so it is refused on one line and nothing is overwritten
     assert main(["doctor", str(src), "--fix", "trim"]) == 2
     assert "already exists" in capsys.readouterr().err
+
+
+def test_a_remote_copy_built_aside_leaves_no_temp_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """What a remote trim and `logs view` of a URL write through (storage.build_and_publish): a
+    failed build leaves nothing, a failed upload keeps the local file its error names."""
+    import tempfile
+
+    from ghost_logs import storage
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+
+    def broken(local: Path) -> None:
+        local.write_bytes(b"half")
+        raise ValueError("the copy failed")
+
+    with pytest.raises(ValueError, match="the copy failed"):
+        storage.build_and_publish("memory://ghost-test/ep.trim0-1.mcap", broken)
+    assert not list(tmp_path.iterdir())
+    storage.build_and_publish("memory://ghost-test/ep.trim0-1.mcap", lambda p: p.write_bytes(b"whole"))
+    assert not list(tmp_path.iterdir()) and storage.read_small("memory://ghost-test/ep.trim0-1.mcap", 10) == b"whole"
+
+    def drop(_local, url, *_a, **_k):
+        raise storage.failure(url, "uploading", OSError("reset"))
+
+    monkeypatch.setattr(storage, "_put", drop)
+    with pytest.raises(storage.StorageError, match="the local copy is kept at") as e:
+        storage.build_and_publish("memory://ghost-test/other.mcap", lambda p: p.write_bytes(b"kept"))
+    assert Path(str(e.value).rsplit("kept at ", 1)[1]).read_bytes() == b"kept"
