@@ -12,7 +12,7 @@ from __future__ import annotations
 import fnmatch
 import os
 import stat
-from collections.abc import Iterable, Iterator
+from collections.abc import Container, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -52,9 +52,17 @@ def scan_remote(ws: Workspace, extra: Iterable[str | os.PathLike[str]] = ()) -> 
     for url in out.remote:
         ann = str(annotations_path(url))
         out.sidecars[url] = (ann if ann in listed else None), sidecar_digest(url, listed)
-    out.orphaned = [u for u in listed for suffix in SIDECAR_SUFFIXES
-                    if u.endswith(suffix) and u[: -len(suffix)] + EPISODE_SUFFIX not in listed]
+    out.orphaned = list(_orphans(listed, listed))
     return out
+
+
+def _orphans(names: Iterable[str], episodes: Container[str]) -> Iterator[str]:
+    """The sidecar names (or URLs) among ``names`` whose episode, ``<stem>.mcap`` beside them, is
+    not in ``episodes``."""
+    for name in names:
+        suffix = next((s for s in SIDECAR_SUFFIXES if name.endswith(s)), None)
+        if suffix is not None and name[: -len(suffix)] + EPISODE_SUFFIX not in episodes:
+            yield name
 
 
 def _entries(folder: Path) -> list[os.DirEntry[str]]:
@@ -96,10 +104,7 @@ def scan_episodes(ws: Workspace) -> EpisodeScan:
                 _episode(out, folder, prefix, e, sidecars, present)
             elif fnmatch.fnmatchcase(e.name, SIDECAR_TMP_GLOB):
                 out.sidecar_temps.append(folder / e.name)
-        for name in sidecars:
-            suffix = next(s for s in SIDECAR_SUFFIXES if name.endswith(s))
-            if name[: -len(suffix)] + EPISODE_SUFFIX not in present:
-                out.orphaned.append(folder / name)
+        out.orphaned.extend(folder / name for name in _orphans(sidecars, present))
     out.files = dict(sorted(out.files.items()))
     out.dangling.sort(key=lambda d: Path(d[0]))
     out.orphaned.sort()

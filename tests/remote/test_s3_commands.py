@@ -149,6 +149,10 @@ def test_mv_and_rm_carry_sidecars_and_the_catalog_follows(s3, bucket_url: str, t
     assert _catalog(bucket_url, "SELECT path, episode_id, status FROM episodes") == [(new, eid, "ok")]
     assert _catalog(bucket_url, "SELECT label FROM subgoals WHERE source = 'annotation'") == [("grasp",)]
     assert "moved" in capsys.readouterr().out
+    (tmp_path / "stray.meta.json").write_text("{}")
+    stray = f"{bucket_url}/episodes/gone.meta.json"  # a sidecar whose episode is not there
+    storage.publish(tmp_path / "stray.meta.json", stray)
+    assert index_workspace(bucket_url).orphaned == [stray]
 
 
 def test_mv_refused_or_cut_off_leaves_the_old_name_whole(s3, bucket_url: str, tmp_path: Path,
