@@ -44,48 +44,35 @@ def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def _distort(xy: np.ndarray, D: np.ndarray) -> np.ndarray:
-    """Plumb-bob distortion of normalised image coordinates (N, 2)."""
+    """Plumb-bob distortion of normalised image coordinates (..., 2)."""
     k1, k2, p1, p2, k3 = (list(np.asarray(D, dtype=np.float64).ravel()) + [0.0] * 5)[:5]
-    x, y = xy[:, 0], xy[:, 1]
+    x, y = xy[..., 0], xy[..., 1]
     r2 = x * x + y * y
     radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return np.stack([xd, yd], axis=1)
+    return np.stack([xd, yd], axis=-1)
 
 
 def project_points(
     points_world: np.ndarray, K: np.ndarray, T_world_optical: np.ndarray, D: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Project world points (N, 3) into a camera.
+    """Project world points (N, 3) into a camera: ``K`` (3, 3), ``T_world_optical`` (4, 4); or
+    into M cameras at once: ``K`` (M, 3, 3), ``T_world_optical`` (M, 4, 4).
 
-    Returns ``(uv_px (N, 2), depth_m (N,))``; ``depth_m`` is z in the optical frame. Points at or
-    behind the camera (depth <= 0) get ``uv = NaN``.
+    Returns ``(uv_px (N, 2), depth_m (N,))`` — (M, N, 2) and (M, N) for M cameras; ``depth_m`` is
+    z in the optical frame. Points at or behind the camera (depth <= 0) get ``uv = NaN``.
     """
     pts = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
-    p_cam = transform_points(invert_transform(T_world_optical), pts)
-    z = p_cam[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xy = p_cam[:, :2] / z[:, None]
-    if D is not None and np.any(np.asarray(D) != 0):
-        xy = _distort(xy, D)
-    uv = xy @ K[:2, :2].T + K[:2, 2]
-    uv[z <= 0] = np.nan
-    return uv, z
-
-
-def project_points_many(
-    points_world: np.ndarray, K: np.ndarray, T_world_optical: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`project_points` (no distortion) of world points (N, 3) into M cameras at once:
-    ``K`` (M, 3, 3), ``T_world_optical`` (M, 4, 4) -> ``(uv_px (M, N, 2), depth_m (M, N))``."""
-    pts = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
-    R, t = T_world_optical[:, :3, :3], T_world_optical[:, :3, 3]
-    p_cam = np.einsum("mnk,mkj->mnj", pts[None] - t[:, None], R)  # R^T (p - t), row vectors
+    K, T = np.asarray(K, dtype=np.float64), np.asarray(T_world_optical, dtype=np.float64)
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    p_cam = (pts - t[..., None, :]) @ R  # R^T (p - t), row vectors
     z = p_cam[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         xy = p_cam[..., :2] / z[..., None]
-    uv = np.einsum("mnk,mjk->mnj", xy, K[:, :2, :2]) + K[:, None, :2, 2]
+    if D is not None and np.any(np.asarray(D) != 0):
+        xy = _distort(xy, D)
+    uv = xy @ np.swapaxes(K[..., :2, :2], -1, -2) + K[..., None, :2, 2]
     uv[z <= 0] = np.nan
     return uv, z
 
@@ -214,7 +201,7 @@ def goal_heatmaps(
     """
     one = np.ndim(T_world_optical) == 2
     K, T = (np.asarray(a, dtype=np.float64)[None] if one else np.asarray(a, dtype=np.float64) for a in (K, T_world_optical))
-    uv, _ = project_points_many(np.asarray(keypoints_world)[list(channels)], K, T)
+    uv, _ = project_points(np.asarray(keypoints_world)[list(channels)], K, T)
     heat = ee_heatmaps(uv, height, width)
     return heat[0] if one else heat
 
