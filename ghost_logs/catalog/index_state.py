@@ -126,11 +126,13 @@ def save(ws: Workspace, digest: str, invalid_total: int) -> None:
 
 def invalidate(ws: Workspace) -> None:
     """Forget the state: the catalog is about to change. Best-effort, and safe when it fails: a
-    state left behind records the old catalog's identity — its inode among it — and the new catalog
-    is always a temp copy swapped in by ``os.replace`` (:func:`ghost_logs.catalog.store.write_catalog`),
-    a file created while the old one still held its inode, with a new ctime and new headers. So a
-    state that outlives a swap never matches the catalog it finds, and the next run takes the full
-    path."""
+    state left behind records the old catalog's identity (inode, ctime_ns, header hash among it),
+    and the new catalog is always a temp copy swapped in by ``os.replace``
+    (:func:`ghost_logs.catalog.store.write_catalog`): a file created while the old one still held
+    its inode, so another inode (and should a later swap reuse the inode, another ctime_ns), with
+    headers its own checkpoint wrote. So a state that outlives a swap never matches the catalog it
+    finds, and the next run takes the full path (tests/catalog/test_index_state.py puts an old
+    state back after a swap)."""
     with contextlib.suppress(OSError):
         os.unlink(ws.root / STATE_FILE)
 
