@@ -42,6 +42,7 @@ import duckdb
 
 from ghost_logs import storage
 from ghost_logs.catalog import index_state
+from ghost_logs.catalog.annotations import sidecar_exists
 from ghost_logs.catalog.rows import EpisodeRows, FileStat, invalid_rows, read_episode_rows
 from ghost_logs.catalog.runs_index import FINGERPRINT_KEY, runs_fingerprint
 from ghost_logs.catalog.sandbox import attach_catalog
@@ -184,11 +185,8 @@ def _digest(path: Path | str) -> _Digest:
 
 def _sidecar(path: Path | str) -> tuple[Path | str | None, str | None]:
     """The annotation sidecar (if any) and one hash over all sidecars (annotations, metadata)."""
-    if isinstance(path, str):  # an extra remote object outside the listed prefixes: one lookup per sidecar
-        side = str(annotations_path(path))
-        return (side if storage.stat(side) is not None else None), sidecar_digest(path)
-    side = annotations_path(path)
-    return (side if os.path.lexists(side) else None), sidecar_digest(path)  # a folder there is refused, not skipped
+    side = annotations_path(path)  # a remote one (an extra object outside the listed prefixes): one lookup
+    return (side if sidecar_exists(side) else None), sidecar_digest(path)
 
 
 def _split_files(ws: Workspace) -> dict[str, tuple[Path, int, int]]:
@@ -315,7 +313,9 @@ def _index_locked(ws: Workspace, paths: Iterable[str | os.PathLike[str]], full: 
         (report.updated if key in known else report.added).append(key)
     report.touched = [fs.key for fs in plan.touched]
     report.invalid_total += len(report.invalid)
-    index_state.invalidate(ws)  # before the swap: a run killed after it must not leave the old state trusted
+    # before the swap: a run killed after it must not leave the old state trusted (best-effort: a
+    # state that survives records the old catalog's inode, which the swapped-in copy never has)
+    index_state.invalidate(ws)
     write_catalog(ws, state is None, known, results, plan.touched, report.removed, splits_now, now, runs_fp)
     report.wrote = True
     after = _known_state(ws.catalog_path)  # what was written, read back: the next no-change run needs no DuckDB

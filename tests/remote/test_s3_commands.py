@@ -6,6 +6,7 @@ the doctor's findings compared with those on the same bytes as local files."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -148,6 +149,10 @@ def test_mv_and_rm_carry_sidecars_and_the_catalog_follows(s3, bucket_url: str, t
     assert _catalog(bucket_url, "SELECT path, episode_id, status FROM episodes") == [(new, eid, "ok")]
     assert _catalog(bucket_url, "SELECT label FROM subgoals WHERE source = 'annotation'") == [("grasp",)]
     assert "moved" in capsys.readouterr().out
+    (tmp_path / "stray.meta.json").write_text("{}")
+    stray = f"{bucket_url}/episodes/gone.meta.json"  # a sidecar whose episode is not there
+    storage.publish(tmp_path / "stray.meta.json", stray)
+    assert index_workspace(bucket_url).orphaned == [stray]
 
 
 def test_mv_refused_or_cut_off_leaves_the_old_name_whole(s3, bucket_url: str, tmp_path: Path,
@@ -253,6 +258,18 @@ def test_an_import_into_a_remote_workspace_is_uploaded(s3, bucket_url: str, tmp_
     assert not list(Workspace.of(bucket_url).episodes_dir.rglob("*.mcap"))  # nothing left in the cache folder
     with pytest.raises(IngestError, match="already exists"):
         OutputBatch.for_workspace(bucket_url).check_free(["imported"])
+    def drop(_local, url, *_a, **_k):
+        raise storage.failure(url, "uploading", OSError("reset"))
+
+    with pytest.MonkeyPatch.context() as m:  # an upload that fails leaves the episode in the cache folder
+        m.setattr(storage, "_put", drop)
+        with pytest.raises(storage.StorageError), OutputBatch.for_workspace(bucket_url) as b:
+            write_synthetic_episode(b.reserve("second"), num_steps=4, seed=4, cameras=default_cameras(32, 24))
+    left = Workspace.of(bucket_url).episodes_dir / "second.mcap"
+    assert left.is_file() and not _keys(s3, f"{bucket_url}/episodes") & {"second.mcap"}
+    with pytest.raises(IngestError, match=f"{left} is left in the local cache .* does not exist.*delete it"):
+        OutputBatch.for_workspace(bucket_url).check_free(["second"])  # the local leftover named, not the URL
+    left.unlink()
 
 
 def test_lerobot_export_to_a_prefix_uploads_the_local_layout(s3, bucket_url: str, tmp_path: Path) -> None:
@@ -272,3 +289,24 @@ def test_lerobot_export_to_a_prefix_uploads_the_local_layout(s3, bucket_url: str
     assert _body(s3, f"{out}/meta/info.json") == (tmp_path / "ds" / "meta" / "info.json").read_bytes()
     with pytest.raises(ExportError, match="already holds objects"):
         export_lerobot(bucket_url, "s", out, part="all", video="images", progress=False)
+    out2, real_put, calls = f"{bucket_url}/datasets/s2", storage._put, []
+
+    def fail_third(local, url, *a, **k):  # the link drops after two objects went up
+        calls.append(url)
+        if len(calls) == 3:
+            raise storage.failure(url, "uploading", ConnectionError("reset"))
+        return real_put(local, url, *a, **k)
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(storage, "_put", fail_third)
+        with pytest.raises(ExportError, match="were deleted, so .* can be used again; the exported dataset is kept at") as e:
+            export_lerobot(bucket_url, "s", out2, part="all", video="images", progress=False)
+    assert _keys(s3, out2) == set() and not calls[0].endswith("meta/info.json")
+    kept = Path(str(e.value).rsplit("kept at ", 1)[1].split(" (")[0])
+    assert {p.relative_to(kept).as_posix() for p in kept.rglob("*") if p.is_file()} == local
+    shutil.rmtree(kept.parent)
+    order = []
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(storage, "_put", lambda local, url, *a, **k: (order.append(url), real_put(local, url, *a, **k))[1])
+        export_lerobot(bucket_url, "s", out2, part="all", video="images", progress=False)  # the retry is not refused
+    assert _keys(s3, out2) == local and order[-1] == f"{out2}/meta/info.json"  # the completion marker last
