@@ -52,11 +52,11 @@ demo: venv
 	$(BIN)/ghost eval --method dp --run $$dp --task mug-on-table --trials $(DEMO_EPISODES) --seed 0 -w $(WORKSPACE) --max-steps 60
 	@# a learned policy that works: the shipped π_lo (training/checkpoints/lo-sim60, 60 demos per task)
 	@# following the simulator's true sub-goals, beside the smoke-sized runs above
-	$(BIN)/ghost eval --method oracle --lo training/checkpoints/lo-sim60 --label shipped-lo-oracle \
+	$(BIN)/ghost eval --method oracle --lo training/checkpoints/lo-sim60 --label oracle-shipped \
 	  --task plate-on-table --task mug-on-table --trials $(DEMO_SHIPPED_TRIALS) --seed 0 -w $(WORKSPACE)
 	@# and GHOST itself: the shipped π_hi (training/checkpoints/hi-sim60h) predicting the sub-goals
 	$(BIN)/ghost eval --method ghost --hi training/checkpoints/hi-sim60h --lo training/checkpoints/lo-sim60 \
-	  --label shipped-ghost --task plate-on-table --task mug-on-table --trials $(DEMO_SHIPPED_TRIALS) --seed 0 -w $(WORKSPACE)
+	  --label ghost-shipped --task plate-on-table --task mug-on-table --trials $(DEMO_SHIPPED_TRIALS) --seed 0 -w $(WORKSPACE)
 	$(BIN)/ghost report -w $(WORKSPACE)
 	@echo
 	@echo "Browse it: $(BIN)/ghost dashboard -w $(WORKSPACE) --port $(DASHBOARD_PORT)   (or: make dashboard)"
