@@ -21,9 +21,11 @@ READER = textwrap.dedent(
     cat = Catalog(sys.argv[1])
     stop = Path(sys.argv[2])
     counts, errors = [], []
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 900  # a bound only: the test's stop file ends the loop
     print("ready", flush=True)
-    while not stop.exists() and time.monotonic() < deadline:
+    last = False
+    while not last and time.monotonic() < deadline:
+        last = stop.exists()  # one more read after the stop: the final state is always seen
         try:
             with cat.snapshot():  # two queries, one index run
                 eps = cat.episodes(columns=["episode_id"])
