@@ -26,6 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from bench.cpu_split import cpu_inside
 from ghost_logs.log.reader import EpisodeReader
 
 GOAL_RANDOM = 1.5      # random step(k) / floor
@@ -98,26 +99,9 @@ def split(fn: Callable[[], object]) -> dict[str, float]:
     from ghost_logs.log import decode, integrity
 
     owners = {"decode": decode, "integrity": integrity, "zlib": zlib}
-    cpu = dict.fromkeys([k for k, _, _ in _SPLIT] + ["cdr"], 0.0)
     targets = [(owners[o], name, key) for key, o, name in _SPLIT] + [(EpisodeReader, "_decode", "cdr")]
-    saved = [(owner, name, getattr(owner, name)) for owner, name, _ in targets]
-
-    def timer(f, key):  # noqa: ANN001, ANN202
-        def timed(*a, **kw):  # noqa: ANN002, ANN003, ANN202
-            c0 = time.process_time()
-            try:
-                return f(*a, **kw)
-            finally:
-                cpu[key] += time.process_time() - c0
-        return timed
-
-    for (owner, name, key), (_, _, f) in zip(targets, saved, strict=True):
-        setattr(owner, name, timer(f, key))
-    try:
+    with cpu_inside(targets) as cpu:
         total = _cpu(fn)
-    finally:
-        for owner, name, f in saved:
-            setattr(owner, name, f)
     cpu["rest"] = total - sum(cpu.values())
     return cpu
 

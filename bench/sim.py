@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.cpu_split import cpu_inside
 from ghost_logs.atomic import atomic_write_text
 from sim.config import EpisodeConfig
 from sim.episode import run_episode
@@ -124,29 +125,12 @@ def bare_split(task: str, seed: int, cfg: EpisodeConfig) -> dict[str, float]:
 
     from sim.scene import AlohaScene
 
-    cpu = dict.fromkeys(("physics", "draws", "readback", "render"), 0.0)
     targets = [(AlohaScene, "step_physics", "physics"), (AlohaScene, "settle", "physics"),
                (mujoco, "mjr_render", "draws"), (mujoco, "mjr_readPixels", "readback"), (AlohaScene, "render", "render")]
-    saved = [(owner, name, getattr(owner, name)) for owner, name, _ in targets]
-
-    def timer(fn, key):  # noqa: ANN001, ANN202
-        def timed(*a, **kw):  # noqa: ANN002, ANN003, ANN202
-            c0 = time.process_time()
-            try:
-                return fn(*a, **kw)
-            finally:
-                cpu[key] += time.process_time() - c0
-        return timed
-
-    for (owner, name, key), (_, _, fn) in zip(targets, saved, strict=True):
-        setattr(owner, name, timer(fn, key))
-    try:
+    with cpu_inside(targets) as cpu:
         c0 = time.process_time()
         steps = run_episode(task, seed, "robot", cfg, render_unlogged=True).num_steps
         total = time.process_time() - c0
-    finally:
-        for owner, name, fn in saved:
-            setattr(owner, name, fn)
     ms = {k: 1e3 * v / steps for k, v in cpu.items()}
     ms["render_python"] = ms.pop("render") - ms["draws"] - ms["readback"]
     ms["rest"] = 1e3 * total / steps - sum(ms.values())
