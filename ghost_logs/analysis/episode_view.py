@@ -11,8 +11,7 @@ wrist cameras through the step's ee pose — and the goal heatmaps are the train
 from __future__ import annotations
 
 import threading
-from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import astuple, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -86,8 +85,6 @@ class EpisodeView:
         self._memo: dict[tuple, dict | None] = {}  # per-step lookups of the catalog tables above
         self._reader = None
         self._lock = threading.Lock()  # one reader, shared by the reruns of a dashboard session
-        self._ahead: dict[tuple[int, tuple], Future] = {}  # frames decoded ahead (playback), by step and overlays
-        self._pool: ThreadPoolExecutor | None = None
 
     # ------------------------------------------------------------------ catalog side
     @property
@@ -196,25 +193,9 @@ class EpisodeView:
                 raise CatalogError(f"{self.row['path']}: the file was indexed but is gone") from None
         return self._reader
 
-    def prefetch(self, steps: list[int], overlays: Overlays) -> None:
-        """Decode and compose ``steps`` in a background thread, for :meth:`frames` to pick up (playback
-        shows step k while k+1.. are decoded). Keeps only the steps asked for last."""
-        key = astuple(overlays)
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ghost-prefetch")
-        wanted = {(k, key) for k in steps if 0 <= k < self.num_steps}
-        for old in [k for k in self._ahead if k not in wanted]:
-            self._ahead.pop(old).cancel()
-        for k, _ in sorted(wanted - set(self._ahead)):
-            self._ahead[(k, key)] = self._pool.submit(self._frames, k, overlays)
-
     def frames(self, step: int, overlays: Overlays | None = None) -> list[CameraFrame]:
         """Every camera at ``step``, decoded (this step only) and composed with ``overlays``."""
-        ov = overlays or Overlays()
-        ahead = self._ahead.pop((step, astuple(ov)), None)
-        if ahead is not None and not ahead.cancelled():
-            return ahead.result()  # decoded ahead; its errors surface here as they would have
-        return self._frames(step, ov)
+        return self._frames(step, overlays or Overlays())
 
     def _frames(self, step: int, ov: Overlays) -> list[CameraFrame]:
         if not 0 <= step < max(self.num_steps, 1) or self.num_steps == 0:
@@ -294,10 +275,6 @@ class EpisodeView:
         return CameraFrame(cam["camera"], img, depth_rgb, rng, notes)
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
-        self._ahead.clear()
         with self._lock:
             if self._reader is not None:
                 self._reader.close()

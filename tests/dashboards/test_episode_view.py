@@ -81,21 +81,3 @@ def test_goal_heatmap_peaks_at_the_next_subgoal(template_ws):
         targets = [pinhole(np.asarray(p), np.asarray(cam["K"]), np.asarray(cam["T_world_optical"]), scale)
                    for p in np.asarray(sub["keypoints_m"])[:3]]
         assert min(np.hypot(u - tu, v - tv) for tu, tv in targets) <= 1.5 * scale, (name, (u, v), targets)
-
-
-def test_frames_decoded_ahead_are_the_frames_decoded_on_demand(template_ws):
-    """Playback's prefetch hands back what a direct decode gives, step by step and camera by camera."""
-    with Catalog(template_ws) as cat:
-        eid = cat.episodes(columns=["episode_id", "path"]).filter(
-            pl.col("path").str.contains("rollout-ghost-mug-in-bin-100"))["episode_id"][0]
-        view = EpisodeView(cat, eid)
-        ov = Overlays(heatmap=True)
-        direct = {k: view.frames(k, ov) for k in (3, 4)}
-        view.prefetch([3, 4, view.num_steps + 5], ov)  # out of range: ignored
-        ahead = {k: view.frames(k, ov) for k in (3, 4)}
-        view.close()
-    for k in (3, 4):
-        assert [f.camera for f in ahead[k]] == [f.camera for f in direct[k]]
-        for a, d in zip(ahead[k], direct[k], strict=True):
-            assert np.array_equal(a.rgb, d.rgb) and np.array_equal(a.depth_rgb, d.depth_rgb)
-
