@@ -32,6 +32,7 @@ SAMPLED_RGB = (255, 140, 0)
 TRUE_RGB = (0, 255, 255)
 COMPONENT_RGB = (255, 255, 255)
 HEATMAP_WIDTH_PX = 128
+MAX_PIXEL = 1e5  # a projected point farther off the image than this is not drawn (lines to it neither)
 SOURCE_ORDER = {"gripper": 0, "annotation": 1, "true": 2}  # which sub-goal is "next" when two share a step
 
 
@@ -232,7 +233,8 @@ class EpisodeView:
         else:
             def px(points: np.ndarray) -> np.ndarray:
                 uv, z = project_points(np.asarray(points, dtype=np.float64).reshape(-1, 3), K, T_world_optical)
-                uv[z <= 0] = np.nan
+                # behind the camera, or so near its plane that the pixel overflows OpenCV's int coordinates
+                uv[(z <= 0) | ~np.all(np.abs(uv) < MAX_PIXEL, axis=1)] = np.nan
                 return uv
 
             r = max(2, W // 80)

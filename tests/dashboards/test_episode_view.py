@@ -81,3 +81,25 @@ def test_goal_heatmap_peaks_at_the_next_subgoal(template_ws):
         targets = [pinhole(np.asarray(p), np.asarray(cam["K"]), np.asarray(cam["T_world_optical"]), scale)
                    for p in np.asarray(sub["keypoints_m"])[:3]]
         assert min(np.hypot(u - tu, v - tv) for tu, tv in targets) <= 1.5 * scale, (name, (u, v), targets)
+
+
+def test_a_point_on_the_cameras_plane_is_skipped_not_a_crash(template_ws):
+    """A goal keypoint a hair in front of a camera (a wrist camera passing through a predicted goal)
+    projects to ~1e18 px, past OpenCV's int coordinates: it is left out, the rest is drawn."""
+    with Catalog(template_ws) as cat:
+        eid = cat.episodes(columns=["episode_id", "path"]).filter(
+            pl.col("path").str.contains("oracle-mug-in-bin-900"))["episode_id"][0]
+        view = EpisodeView(cat, eid)
+        cam = view.cameras.filter(pl.col("camera") == "left").row(0, named=True)
+        view.close()
+    T = np.asarray(cam["T_world_optical"], dtype=np.float64)
+    near = T[:3, 3] + T[:3, :3] @ np.array([0.05, 0.05, 1e-19])  # z > 0, off-axis: u, v overflow int32
+    far = T[:3, 3] + T[:3, :3] @ np.array([0.0, 0.0, 1.0])       # on the optical axis, 1 m out: the centre
+    sub = {"keypoints_m": [near.tolist(), far.tolist(), far.tolist(), far.tolist()]}
+    rgb = np.zeros((cam["height_px"], cam["width_px"], 3), np.uint8)
+    frame = view._compose(cam, rgb, None, T, None, sub, None, Overlays(keypoints=False, gmm=False))
+    drawn = np.argwhere(np.all(frame.rgb == (255, 0, 255), axis=-1))  # the sub-goal's magenta
+    assert drawn.size, "the points in view are still drawn"
+    cy, cx = np.asarray(cam["K"])[1][2], np.asarray(cam["K"])[0][2]
+    scale = frame.rgb.shape[1] / cam["width_px"]
+    assert np.abs(drawn.mean(axis=0) - [cy * scale, cx * scale]).max() < 6 * scale  # around the image centre
