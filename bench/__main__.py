@@ -64,7 +64,7 @@ class Sizes:
 @dataclass(frozen=True)
 class DashSizes:
     """The browser stage: catalog rows, the real files' image size and steps, pages timed, later
-    visits per page and slider steps."""
+    visits per page, slider steps and seconds of playback."""
 
     episodes: int = 10_000
     image: tuple[int, int] = (320, 240)
@@ -72,11 +72,12 @@ class DashSizes:
     pages: tuple[str, ...] = ("episodes", "episode view", "splits", "failure analysis", "runs")
     repeats: int = 5
     slider_steps: int = 10
+    play_s: float = 6.0
 
 
 FULL = Sizes(3, ((160, 120), (640, 480)), 3, 1000, 5, 1_000_000, 3, 6, 10, 10)
 QUICK = Sizes(1, ((160, 120), (160, 120)), 1, 12, 2, 2_000, 1, 2, 1, 1,
-              DashSizes(200, (64, 48), 20, (), 1, 2), QUICK_INFERENCE)
+              DashSizes(200, (64, 48), 20, (), 1, 2, 2.0), QUICK_INFERENCE)
 
 
 def _status(ok: bool) -> str:
@@ -197,7 +198,8 @@ def stage_dashboard(z: Sizes, tmp: Path) -> list[Row]:
                     "<= 2 s / <= 200 ms", "not measured", note=why)]
     with bench_workspace(str(tmp), d.episodes, d.image, d.file_steps, "") as (ws, rollout):
         load0 = _load()
-        r = db.measure(ws, rollout, repeats=d.repeats, steps=d.slider_steps, pages=d.pages, log=tmp / "server.log")
+        r = db.measure(ws, rollout, repeats=d.repeats, steps=d.slider_steps, pages=d.pages, play_s=d.play_s,
+                       log=tmp / "server.log")
     where = f"load average {load0} before, {_load()} after; `python -m bench.dashboards_browser`"
     out = []
     for name, first in r.first.items():
@@ -217,6 +219,14 @@ def stage_dashboard(z: Sizes, tmp: Path) -> list[Row]:
                    f"p90 {1e3 * p90:.0f} ms, n={len(r.steps)}; the step's caption shown at p50 "
                    f"{1e3 * p50_p90(r.step_shown)[0]:.0f} ms (fragment rerun + delivery), the rest is the browser "
                    f"drawing images and charts; {where}"))
+    if r.play_steps_per_s is not None:
+        rate = r.play_steps_per_s
+        out.append(Row(f"dashboard playback, distinct steps shown per second ({d.image[0]}x{d.image[1]} x 3 cameras "
+                       "+ 2 depth, browser)", rate, 15.0, rate / 15.0, ">= 15 steps/s", _status(rate >= 15.0 * 0.98),
+                       "steps/s", "the goal (the recording's 15 Hz)",
+                       f"{d.play_s:.0f} s of play, from the player's first frame to its last (it never runs "
+                       "faster than the recording, so 2% under counts as the goal: the page timer's jitter); "
+                       f"{1e3 * (r.play_start_s or 0):.0f} ms from the click to the first frame; {where}"))
     return out
 
 

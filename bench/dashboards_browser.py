@@ -174,13 +174,12 @@ def _play(page, play_s: float) -> tuple[float, float]:  # noqa: ANN001 - playwri
     page.get_by_text("play", exact=True).click()
     time.sleep(play_s)
     seen = page.evaluate("() => window.__ghostSeen")
-    t_end = page.evaluate("() => performance.now()")
     page.get_by_text("play", exact=True).click()
-    if not seen:
-        return float("nan"), 0.0
-    steps = {s for _, s in seen}
-    return (seen[0][0] - t0) / 1e3, (len(steps) - 1) / max((t_end - seen[0][0]) / 1e3, 1e-9)
     page.close()
+    if len(seen) < 2:
+        return float("nan"), 0.0
+    # steps after the first over the time from the first to the last: N frames span N - 1 intervals
+    return (seen[0][0] - t0) / 1e3, (len({s for _, s in seen}) - 1) / max((seen[-1][0] - seen[0][0]) / 1e3, 1e-9)
 
 
 def measure(ws: Path, rollout: str, *, repeats: int, steps: int, play_s: float = 0.0,

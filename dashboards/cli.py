@@ -14,7 +14,7 @@ from ghost_logs.cli.common import add_options
 from ghost_logs.errors import GhostError
 from ghost_logs.workspace import Workspace
 
-APP = Path(__file__).with_name("app.py")
+APP = Path(__file__).with_name("server.py")  # app.py, served with the frame route
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8501
 

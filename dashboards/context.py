@@ -35,6 +35,14 @@ def _catalog(root: str):  # noqa: ANN202 - ghost_logs.catalog.Catalog (thread-sa
     return Catalog(root)
 
 
+@st.cache_resource(max_entries=8, show_spinner=False)
+def cached_view(root: str, version: tuple[int, int], episode_id: str):  # noqa: ANN201 - EpisodeView
+    """One :class:`EpisodeView` per episode and catalog version, shared by the pages and the frame route."""
+    from ghost_logs.analysis.episode_view import EpisodeView
+
+    return EpisodeView(_catalog(root), episode_id)
+
+
 def catalog_version(ws: Workspace) -> tuple[int, int]:
     """Changes whenever ``ghost index`` replaces the catalog: the key of every cached table."""
     st_ = ws.catalog_path.stat()

@@ -9,13 +9,11 @@ or linked into the URL moves it, as does a click on a timeline.
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import astuple
 
 import polars as pl
 import streamlit as st
 
-from dashboards import charts, player
+from dashboards import charts, frames, player
 from ghost_logs.analysis.episode_view import EpisodeView, Overlays
 from ghost_logs.errors import GhostError
 from ghost_logs.storage import name_of
@@ -42,7 +40,7 @@ def step_controls(view: EpisodeView) -> int:
     c1, c2 = st.columns([6, 1])
     with c2:
         playing = st.toggle("play", key="playing", help="space: play/pause · ←/→: one step")
-    # playing: the next window starts here; paused: stay at the step the page showed
+    # paused after playing: stay at the step the player had reached
     resumed = player.resume_step(st.session_state, view.episode_id, playing, n, time.monotonic())
     if resumed is not None:
         st.session_state["step"] = resumed
@@ -174,7 +172,7 @@ def step_view(ws, view: EpisodeView, other: EpisodeView | None, refresh) -> None
     ov = overlay_toggles(view)
     st.caption(f"legend: {LEGEND}")
     if st.session_state.get("playing"):
-        play(view, other, step, ov)
+        play(ws, view, other, step, ov)
         return
     if other is not None:
         left, right = st.columns(2)
@@ -188,59 +186,27 @@ def step_view(ws, view: EpisodeView, other: EpisodeView | None, refresh) -> None
     annotation_tools(ws, view, step, refresh)
 
 
-def _images(view: EpisodeView, step: int, ov: Overlays, prefix: str = "") -> list[tuple[str, object]]:
-    out = []
-    for f in view.frames(step, ov):
-        out.append((f"{prefix}{f.camera} (colour)", f.rgb))
-        if f.depth_rgb is not None:
-            out.append((f"{prefix}{f.camera} depth {f.depth_range_mm[0]}–{f.depth_range_mm[1]} mm", f.depth_rgb))
-    return out
+def play(ws, view: EpisodeView, other: EpisodeView | None, step: int, ov: Overlays) -> None:  # noqa: ANN001
+    """Play at the recording's rate: one player goes to the page, which fetches the composed frames
+    from the frame route ahead of the step it shows (:mod:`dashboards.player`, :mod:`dashboards.frames`);
+    nothing reruns while it plays. A rerun meanwhile (an overlay switched) continues where its clock is."""
+    from dashboards.context import catalog_version
 
-
-@st.cache_resource(show_spinner=False)
-def _composer() -> ThreadPoolExecutor:
-    """The server's background threads that compose the next playback window while one plays."""
-    return ThreadPoolExecutor(max_workers=2, thread_name_prefix="ghost-player")
-
-
-def window_html(view: EpisodeView, other: EpisodeView | None, w: player.Window, ov: Overlays, fps: float) -> str:
-    """The player of window ``w``: every image of every step composed and JPEG-encoded."""
-    frames = []
-    for k in w.steps:
-        row = _images(view, k, ov)
-        if other is not None:  # the second episode at the same step (held at its last)
-            row += _images(other, min(k, other.num_steps - 1), ov, prefix="B · ")
-        frames.append(row)
-    tl = view.timeline()
-    times = [float(tl["time_s"][k]) if k < tl.height else k / fps for k in w.steps]
-    title = f"{view.row['policy'] or view.row['kind']} · " if other is not None else ""
-    return player.html(frames, w, times, fps, view.num_steps, title=title)
-
-
-def play(view: EpisodeView, other: EpisodeView | None, step: int, ov: Overlays) -> None:
-    """Play at the recording's rate: a window of steps goes to the page at once (:mod:`dashboards.player`);
-    the next is composed and encoded in the background meanwhile and sent before this one ends
-    (the fragment reruns for it and only picks it up)."""
     fps = float(view.row["fps"] or 15.0)
-    w = player.plan(step, view.num_steps, fps, first=player.is_first(st.session_state, view.episode_id))
-    ids = (view.episode_id, other.episode_id if other is not None else None, astuple(ov))
-    job = st.session_state.pop("_play_job", None)
-    try:
-        page = job[1].result() if job is not None and job[0] == (*ids, tuple(w.steps)) else \
-            window_html(view, other, w, ov, fps)
+    at = player.clock_step(st.session_state, view.episode_id, view.num_steps, time.monotonic())
+    start = step if at is None else at
+    try:  # the first strip now: its layout for the page, and a read error shown here, not as a broken image
+        _, tiles, height = frames.compose(ws.name, catalog_version(ws), view, other, start, ov)
     except GhostError as exc:
         st.error(str(exc))
         return
-    st.html(page, unsafe_allow_javascript=True)
-    player.sent(st.session_state, view.episode_id, w, time.monotonic(), fps)
-    nxt = player.plan(w.next_start, view.num_steps, fps)
-    st.session_state["_play_job"] = ((*ids, tuple(nxt.steps)),
-                                     _composer().submit(window_html, view, other, nxt, ov, fps))
+    tl = view.timeline()
+    times = [float(t) for t in tl["time_s"]][:view.num_steps]
+    times += [k / fps for k in range(len(times), view.num_steps)]
+    url = frames.frame_url(st.get_option("server.baseUrlPath") or "", view.episode_id,
+                           other.episode_id if other is not None else None, ov)
+    title = f"{view.row['policy'] or view.row['kind']} · " if other is not None else ""
+    st.html(player.html(url, [player.Tile(*t) for t in tiles], height, start, times, fps, title=title),
+            unsafe_allow_javascript=True)
+    player.started(st.session_state, view.episode_id, start, time.monotonic(), fps)
     st.caption("charts and annotations pause while playing; pause to see them at the step shown")
-    tick = st.empty()  # each update lets Streamlit stop this run at once when the user pauses
-    until = time.monotonic() + w.send_next_after_s
-    while (left := until - time.monotonic()) > 0:
-        time.sleep(min(0.1, left))
-        tick.empty()
-    player.due(st.session_state, view.episode_id, w)
-    st.rerun(scope="fragment")

@@ -15,7 +15,7 @@ import polars as pl
 import streamlit as st
 
 from dashboards import shortcuts
-from dashboards.context import catalog_version, header, open_catalog, show_error, workspace
+from dashboards.context import cached_view, catalog_version, header, open_catalog, show_error, workspace
 from dashboards.episode_step import step_view
 from ghost_logs.analysis import browse, findings
 from ghost_logs.analysis.episode_view import EpisodeView
@@ -35,13 +35,6 @@ def _to_url(name: str, value: str | None) -> None:
         st.query_params.pop(name, None)
     else:
         st.query_params[name] = value
-
-
-@st.cache_resource(max_entries=8, show_spinner=False)
-def _view(root: str, version: tuple[int, int], episode_id: str) -> EpisodeView:
-    from dashboards.context import _catalog
-
-    return EpisodeView(_catalog(root), episode_id)
 
 
 @st.cache_data(max_entries=4, show_spinner=False)
@@ -170,7 +163,7 @@ def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
 
 def episode_view(ws, cat, episode_id: str, ids: list[str], labels: dict[str, str]) -> None:
     try:
-        view = _view(ws.name, catalog_version(ws), episode_id)
+        view = cached_view(ws.name, catalog_version(ws), episode_id)
     except GhostError as exc:
         show_error(exc)
         return
@@ -193,7 +186,7 @@ def episode_view(ws, cat, episode_id: str, ids: list[str], labels: dict[str, str
         return
     other = compare_pick(ws, episode_id, ids, labels)
     shortcuts.install()
-    step_view(ws, view, other, refresh=lambda: (_view.clear(), _table.clear()))
+    step_view(ws, view, other, refresh=lambda: (cached_view.clear(), _table.clear()))
     rrd_export(view)
 
 
@@ -229,7 +222,7 @@ def compare_pick(ws, episode_id: str, ids: list[str], labels: dict[str, str]) ->
     if pick is None:
         return None
     try:
-        return _view(ws.name, catalog_version(ws), pick)
+        return cached_view(ws.name, catalog_version(ws), pick)
     except GhostError as exc:
         show_error(exc)
         return None

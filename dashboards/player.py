@@ -1,151 +1,143 @@
-"""Real-time playback: the server composes a window of steps (every camera, overlays included), the
-page swaps them on a timer at the recording's rate.
+"""Real-time playback, as a video player does it: the page fetches composed frames over HTTP ahead
+of the step it shows and swaps them on its own clock; the server only answers frame requests.
 
-A Streamlit rerun per step costs a round trip, the script and the image uploads — a few steps per
-second on a loaded machine, far from a 15 Hz recording. So playback sends ~2 s of steps at once as
-JPEG data URLs and a small script shows one per ``1/fps``. The next window is composed in the
-background while the page plays this one and is sent a little early; the page continues from the
-step it last showed, so consecutive windows join without a jump or a repeat.
+A Streamlit rerun per step costs a round trip, the script and the image uploads: a few steps per
+second on a loaded machine, far from a 15 Hz recording. Sending seconds of frames at once inside
+the page (an earlier design) made the browser stall ~0.6 s each time a multi-megabyte window
+arrived. So *play* sends one small script, once: it asks the dashboard's frame route
+(:mod:`dashboards.frames`, ``GET /ghost/frames?episode=…&step=…``) for each step's strip — every
+image of the step side by side in one JPEG, overlays drawn — keeps :data:`AHEAD_S` of them
+requested and decoded ahead (off the page's main thread), and draws each onto its canvases at
+the recording's rate. A frame that is late is skipped, never waited for: the page keeps real time.
 
-The script is this module's constant with the frames as JSON data, never user text.
+The script is this module's constant; the episode's values go in as JSON data, never as text.
 """
 
 from __future__ import annotations
 
-import base64
 import json
 import time
-from collections.abc import Mapping, MutableMapping
+from collections.abc import MutableMapping
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-WINDOW_S = 2.0        # seconds of steps per window: long enough to hide a rerun
-FIRST_WINDOW_S = 0.6  # the first window after *play* is short, so the first frames come at once
-OVERLAP_S = 0.4       # the next window is sent this early, so the page never waits on the server
-LOOKBACK_S = 0.6      # and starts this far back, for a page that plays slower than the server's clock
+AHEAD_S = 1.0  # frames requested ahead of the one shown: enough to hide a slow request
 
 SCRIPT = """<div class="ghost-player" id="__ID__">
-<p data-testid="ghost-player-step" style="font-size:0.875rem;opacity:0.7;margin:0 0 4px 0"></p>
+<p data-testid="ghost-player-step" style="font-size:0.875rem;opacity:0.7;margin:0 0 4px 0">buffering …</p>
 <div style="display:flex;gap:8px;flex-wrap:wrap">__FIGURES__</div>
 </div>
 <script>
 (() => {
-  const data = __DATA__;
-  const root = document.getElementById(data.id);
+  const d = __DATA__;
+  const root = document.getElementById(d.id);
   if (!root) return;
-  const imgs = root.querySelectorAll('img'), label = root.querySelector('[data-testid="ghost-player-step"]');
-  if (window.__ghostPlayer) clearInterval(window.__ghostPlayer);
-  // continue after the step the previous window showed last (windows overlap); else at the start
-  let i = data.steps.indexOf(((window.__ghostPlayerLast ?? -2) + 1) % data.num_steps);
-  if (i < 0) i = data.start;
-  const show = () => {
-    imgs.forEach((im, c) => { im.src = data.frames[i][c]; });
-    label.textContent = `${data.title}step ${data.steps[i]} · t = ${data.times[i].toFixed(2)} s · playing`;
-    window.__ghostPlayerLast = data.steps[i];
+  const canvases = [...root.querySelectorAll('canvas')], label = root.querySelector('[data-testid="ghost-player-step"]');
+  const ctxs = canvases.map(c => c.getContext('2d'));
+  const frames = new Map();  // position (not wrapped at the episode's end) -> {img, ready, failed}
+  const stepOf = p => ((p % d.num_steps) + d.num_steps) % d.num_steps;
+  const want = p => {
+    if (frames.has(p)) return frames.get(p);
+    const f = {img: new Image(), ready: false, failed: false};
+    f.img.decoding = 'async';
+    f.img.src = `${d.url}&step=${stepOf(p)}`;
+    f.img.decode().then(() => { f.ready = true; }, () => { f.failed = true; });  // decoded off the main thread
+    frames.set(p, f);
+    return f;
   };
-  show();
-  const timer = setInterval(() => {  // stops at the window's end, or when the page drops the player
-    if (root.isConnected && i + 1 < data.steps.length) { i += 1; show(); } else clearInterval(timer);
-  }, 1000 / data.fps);
-  window.__ghostPlayer = timer;
+  const ahead = Math.max(2, Math.round(d.fps * d.ahead_s));
+  let t0 = null, shown = d.start - 1;
+  const draw = p => {
+    const img = frames.get(p).img;
+    d.tiles.forEach(([x, w], c) => ctxs[c].drawImage(img, x, 0, w, d.height, 0, 0, w, d.height));
+    const k = stepOf(p);
+    label.textContent = `${d.title}step ${k} · t = ${d.times[k].toFixed(2)} s · playing`;
+    shown = p;
+  };
+  const tick = () => {
+    if (!root.isConnected) { clearInterval(timer); return; }  // paused: the page dropped the player
+    const now = performance.now();
+    if (t0 === null) {  // buffering: the clock starts with the first frame decoded
+      for (let k = 0; k < ahead; k++) want(d.start + k);
+      const first = frames.get(d.start);
+      if (first.failed) { label.textContent = `step ${stepOf(d.start)}: the frame could not be loaded`; clearInterval(timer); return; }
+      if (!first.ready) return;
+      t0 = now;
+    }
+    const target = d.start + Math.floor((now - t0) * d.fps / 1000);
+    for (let k = 0; k < ahead; k++) want(target + k);
+    for (let p = target; p > shown; p--) {  // the newest decoded frame up to the clock's: late ones are skipped
+      if (frames.get(p)?.ready) { draw(p); break; }
+    }
+    for (const p of frames.keys()) if (p < shown) frames.delete(p);
+  };
+  const timer = setInterval(tick, 500 / d.fps);
+  tick();
 })();
 </script>"""
 
 
 @dataclass(frozen=True)
-class Window:
-    """The steps one window holds (``steps[start_index]`` is where the server's clock is), and when
-    the server sends the next one."""
+class Tile:
+    """One image of a step's strip: its columns ``x`` .. ``x + width_px - 1`` and caption."""
 
-    steps: list[int]
-    start_index: int
-    next_start: int
-    send_next_after_s: float
+    x: int
+    width_px: int
+    caption: str
 
 
-def plan(start: int, num_steps: int, fps: float, first: bool = False) -> Window:
-    """Steps from ``start`` (wrapping at the episode's end) for :data:`WINDOW_S`
-    (:data:`FIRST_WINDOW_S` when ``first``), preceded by :data:`LOOKBACK_S` of steps unless ``first``;
-    the next window starts :data:`OVERLAP_S` before this one ends."""
-    n = max(1, min(num_steps, round((FIRST_WINDOW_S if first else WINDOW_S) * fps)))
-    overlap = min(n - 1, round(OVERLAP_S * fps))
-    back = 0 if first else min(round(LOOKBACK_S * fps), max(num_steps - n, 0))
-    steps = [(start + i) % num_steps for i in range(-back, n)]
-    return Window(steps, back, (start + n - overlap) % num_steps, (n - overlap) / fps)
+def html(frame_url: str, tiles: list[Tile], height_px: int, start: int, times_s: list[float], fps: float,
+         title: str = "") -> str:
+    """The player: from step ``start`` at ``fps``, frames from ``frame_url`` (a URL ending in query
+    parameters, to which ``&step=K`` is added), each a strip of ``tiles`` ``height_px`` high;
+    ``times_s[k]`` is step k's time."""
+    if not tiles or not times_s or not 0 <= start < len(times_s):
+        raise ValueError("the player needs at least one image and a start step inside the episode")
+    pid = f"ghost-player-{time.monotonic_ns()}"
+    data = {"id": pid, "url": frame_url, "fps": float(fps), "ahead_s": AHEAD_S, "num_steps": len(times_s),
+            "start": int(start), "times": [float(t) for t in times_s], "title": title, "height": int(height_px),
+            "tiles": [[t.x, t.width_px] for t in tiles]}
+    figures = "".join(
+        f'<figure style="margin:0;flex:1 1 0;min-width:160px"><canvas width="{t.width_px}" height="{int(height_px)}" '
+        f'style="width:100%" aria-label="{_escape(t.caption)}"></canvas>'
+        f'<figcaption style="font-size:0.8rem;opacity:0.7">{_escape(t.caption)}</figcaption></figure>'
+        for t in tiles)
+    # a ``<`` inside the script (``</script>``, ``<!--``) could end it early: JSON spells it \u003c
+    payload = json.dumps(data).replace("<", "\\u003c")
+    return SCRIPT.replace("__ID__", pid).replace("__FIGURES__", figures).replace("__DATA__", payload)
 
 
-# Session keys of playback: where the next window starts, and what the page was sent last (to
-# pause at the step it showed). Each holds its episode's id: a window of another episode is stale.
-NEXT_KEY, SENT_KEY = "_play_next", "_play_at"
+# Session key of playback: (episode id, step it started at, monotonic time the player was sent, fps).
+PLAY_KEY = "_play"
 
 
-def sent(state: MutableMapping[str, Any], episode_id: str, window: Window, sent_s: float, fps: float) -> None:
-    """Note the window just sent to the page at monotonic time ``sent_s`` (a pause lands in it)."""
-    state[SENT_KEY] = (episode_id, window.steps[window.start_index:], sent_s, fps)
+def started(state: MutableMapping[str, Any], episode_id: str, step: int, now_s: float, fps: float) -> None:
+    """Note a player sent to the page at ``now_s``, from ``step``."""
+    state[PLAY_KEY] = (episode_id, int(step), float(now_s), float(fps))
 
 
-def due(state: MutableMapping[str, Any], episode_id: str, window: Window) -> None:
-    """The next window is due: it starts where ``window`` said."""
-    state[NEXT_KEY] = (episode_id, window.next_start)
+def clock_step(state: MutableMapping[str, Any], episode_id: str, num_steps: int, now_s: float) -> int | None:
+    """Where the player of ``episode_id`` has reached at ``now_s`` on its clock (which starts as the
+    player is sent; the page's own starts with its first frame, a fraction of a second later, so
+    this is at most that far ahead); None without one (playback of another episode counts as none)."""
+    held = state.get(PLAY_KEY)
+    if held is None or held[0] != episode_id:
+        return None
+    _, step, sent_s, fps = held
+    return (step + int(max(now_s - sent_s, 0.0) * fps)) % max(num_steps, 1)
 
 
 def resume_step(state: MutableMapping[str, Any], episode_id: str, playing: bool, num_steps: int,
                 now_s: float) -> int | None:
-    """The step the view continues at: playing, where the next window starts; paused after playing,
-    the step the page was showing at ``now_s`` (its timer's position in the last window sent);
-    else None (the slider's own). Playback state of another episode (switched while playing) is
-    dropped, never applied to this one."""
-    for key in (NEXT_KEY, SENT_KEY):
-        if key in state and state[key][0] != episode_id:
-            del state[key]
-    if playing:
-        nxt = state.pop(NEXT_KEY, None)
-        return None if nxt is None else nxt[1] % num_steps
-    state.pop(NEXT_KEY, None)
-    sent = state.pop(SENT_KEY, None)
-    if sent is None:
+    """Paused after playing: the step the player had reached (:func:`clock_step`), and playback
+    ends; while playing or without playback: None (the slider's own). Playback of another episode
+    (switched while playing) is dropped, never applied to this one."""
+    held = state.get(PLAY_KEY)
+    if held is None or (playing and held[0] == episode_id):
         return None
-    _, steps, sent_s, fps = sent
-    return steps[min(max(int((now_s - sent_s) * fps), 0), len(steps) - 1)] % num_steps
-
-
-def is_first(state: Mapping[str, Any], episode_id: str) -> bool:
-    """Whether the next window is the first of a playback of ``episode_id`` (nothing sent yet)."""
-    return state.get(SENT_KEY, ("",))[0] != episode_id
-
-
-def jpeg_data_url(rgb: np.ndarray, quality: int = 85) -> str:
-    """``rgb`` (H, W, 3) uint8 as a ``data:image/jpeg;base64,...`` URL."""
-    import cv2
-
-    # cvtColor, not rgb[..., ::-1]: numpy's copy of the reversed view costs more than the encode
-    bgr = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
-    ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    if not ok:  # cv2 fails only on an empty or malformed array, which the composer never makes
-        raise ValueError("JPEG encoding failed")
-    return "data:image/jpeg;base64," + base64.b64encode(buf.tobytes()).decode("ascii")
-
-
-def html(frames: list[list[tuple[str, np.ndarray]]], window: Window, times_s: list[float], fps: float,
-         num_steps: int, title: str = "") -> str:
-    """The player for one window. ``frames[i]``: (caption, rgb (H, W, 3) uint8) per image at
-    ``window.steps[i]``; every step has the same images in the same order."""
-    if not frames or any(len(f) != len(frames[0]) for f in frames):
-        raise ValueError("every step of a window needs the same images")
-    pid = f"ghost-player-{time.monotonic_ns()}"
-    data = {"id": pid, "fps": float(fps), "num_steps": int(num_steps), "steps": [int(s) for s in window.steps],
-            "start": window.start_index,
-            "times": [float(t) for t in times_s], "title": title,
-            "frames": [[jpeg_data_url(rgb) for _, rgb in f] for f in frames]}
-    figures = "".join(
-        f'<figure style="margin:0;flex:1 1 0;min-width:160px"><img style="width:100%;image-rendering:auto" '
-        f'alt="{_escape(cap)}"/><figcaption style="font-size:0.8rem;opacity:0.7">{_escape(cap)}</figcaption></figure>'
-        for cap, _ in frames[0])
-    # a ``<`` inside the script (``</script>``, ``<!--``) could end it early: JSON spells it \u003c
-    payload = json.dumps(data).replace("<", "\\u003c")
-    return SCRIPT.replace("__ID__", pid).replace("__FIGURES__", figures).replace("__DATA__", payload)
+    step = clock_step(state, episode_id, num_steps, now_s)
+    del state[PLAY_KEY]
+    return step
 
 
 def _escape(text: str) -> str:

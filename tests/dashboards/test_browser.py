@@ -93,12 +93,14 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
             page.get_by_text("step 10 · t = 0.67 s · next sub-goal: grasp at step 10 (gripper)").first.wait_for(
                 timeout=60_000)
             page.screenshot(path=str(shots / "click-through.png"))
-            # play: the page's player swaps composed frames at the recording's rate (10 -> wraps to 0 -> 3)
+            # play: the page's player draws the frame route's strips at the recording's rate (10 -> wraps to 0 -> 3)
             page.get_by_text("play", exact=True).click()
             label = page.locator("[data-testid='ghost-player-step']")
             label.get_by_text("step 3 · t = 0.20 s").wait_for(timeout=60_000)
-            srcs = page.eval_on_selector_all(".ghost-player img", "els => els.map(e => e.src.slice(0, 23))")
-            assert srcs and set(srcs) == {"data:image/jpeg;base64,"}, srcs
+            drawn = page.eval_on_selector_all(".ghost-player canvas", CANVAS_INK)
+            assert len(drawn) >= 3 and all(v > 5 for v in drawn), drawn  # every canvas holds a picture
+            page.locator(".ghost-player").scroll_into_view_if_needed()
+            page.screenshot(path=str(shots / "playing.png"))
             page.get_by_text("play", exact=True).click()  # paused: the step view is back, no player left
             page.wait_for_function("() => !document.querySelector('.ghost-player')", timeout=60_000)
             page.get_by_text(re.compile(r"^step \d+ · t = ")).first.wait_for(timeout=60_000)
@@ -107,7 +109,12 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
         finally:
             browser.close()
     assert sorted(p.name for p in shots.iterdir()) == sorted([f"{n}.png" for n, _, _ in pages] + [
-        "click-through.png", "step-6.png", "side-by-side.png"])
+        "click-through.png", "step-6.png", "side-by-side.png", "playing.png"])
+
+
+# mean brightness of each player canvas (0 while nothing was drawn on it)
+CANVAS_INK = """els => els.map(c => { const px = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+  let sum = 0; for (let i = 0; i < px.length; i += 4) sum += px[i] + px[i + 1] + px[i + 2]; return sum / (px.length / 4) / 3; })"""
 
 
 def url_cursor_and_back(page, port: int, rollout: str, shots: Path) -> None:
