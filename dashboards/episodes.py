@@ -23,8 +23,9 @@ from ghost_logs.errors import GhostError
 from ghost_logs.storage import name_of
 from ghost_logs.workspace import rrd_path
 
-# Rows the table sends: 10,000 rows of 17 columns are ~3 MB the browser parses before the page is idle.
-TABLE_ROWS = 1000
+# Rows the table sends a page: 1,000 rows of 17 columns are ~350 kB the browser parses before the page
+# is idle (~0.4 s here); the pages beyond are one number away, the filters narrow them.
+TABLE_ROWS = 200
 FILTER_FACETS = ("task", "kind", "embodiment", "source", "status", "outcome", "variant", "policy")
 
 
@@ -90,30 +91,44 @@ def filters(values: dict[str, list[str]], lengths: tuple[int, int]) -> browse.Ep
     return flt
 
 
+def table_page(shown: pl.DataFrame) -> pl.DataFrame:
+    """The rows of the table's current page (:data:`TABLE_ROWS` a page, by path), page 1 when the
+    filters left fewer pages than the one chosen."""
+    pages = max(1, -(-shown.height // TABLE_ROWS))
+    if not 1 <= st.session_state.get("table_page", 1) <= pages:
+        st.session_state["table_page"] = 1
+    return shown.slice((st.session_state.get("table_page", 1) - 1) * TABLE_ROWS, TABLE_ROWS)
+
+
 def list_and_counts(table: pl.DataFrame, shown: pl.DataFrame):  # noqa: ANN201 - the table's selection event
-    """The facet counts and the table (at most :data:`TABLE_ROWS` rows), behind a toggle that is off
-    with an episode open: then none of it is sent (a 10,000-row table costs the browser seconds
+    """The facet counts and the table (one page of :data:`TABLE_ROWS` rows), behind a toggle that is
+    off with an episode open: then none of it is sent (a 10,000-row table costs the browser seconds
     before the episode view). No key: opening an episode turns it off again. None when off."""
     if not st.toggle("show the episode list and facet counts", value=not st.query_params.get("episode")):
         return None
+    page = table_page(shown)  # before the page box: a page the filters left out is reset first
     counts = browse.facet_counts(table, ("task", "kind", "embodiment", "status", "outcome"))
     counts["worst severity"] = findings.severity_counts(table).rename({"worst severity": "value"})
     for col, (facet, df) in zip(st.columns(len(counts)), counts.items(), strict=True):
         with col:
             st.caption(facet)
-            # static tables: six data grids cost the browser more than the 1,000-row one below
+            # static tables: six data grids cost the browser more than the table below
             st.table(df.rename({"value": facet}).to_pandas().set_index(facet))
-    if shown.height > TABLE_ROWS:
-        st.caption(f"the first {TABLE_ROWS:,} of {shown.height:,} episodes (by path); the filters narrow the list, "
-                   "the counts above are for all of them")
-    return st.dataframe(shown.head(TABLE_ROWS), hide_index=True, on_select="rerun", selection_mode="single-row", key="table",
-                         column_config={"duration_s": st.column_config.NumberColumn("duration (s)", format="%.1f"),
-                                        "num_steps": st.column_config.NumberColumn("steps"),
-                                        "worst_severity": st.column_config.TextColumn(
-                                            "worst finding", help="`ghost doctor`'s worst severity"),
-                                        "quality_score": st.column_config.NumberColumn(
-                                            "quality", format="%.2f", help="0.5^errors × 0.9^warnings "
-                                            "(distinct rules); 1 = clean")})
+    pages = max(1, -(-shown.height // TABLE_ROWS))
+    if pages > 1:
+        c1, c2 = st.columns([1, 3])
+        c1.number_input(f"page (of {pages:,})", 1, pages, key="table_page")
+        first = (st.session_state["table_page"] - 1) * TABLE_ROWS
+        c2.caption(f"episodes {first + 1:,}–{min(first + TABLE_ROWS, shown.height):,} of {shown.height:,} (by path); "
+                   "the filters narrow the list, the counts above are for all of them")
+    return st.dataframe(page, hide_index=True, on_select="rerun", selection_mode="single-row", key="table",
+                        column_config={"duration_s": st.column_config.NumberColumn("duration (s)", format="%.1f"),
+                                       "num_steps": st.column_config.NumberColumn("steps"),
+                                       "worst_severity": st.column_config.TextColumn(
+                                           "worst finding", help="`ghost doctor`'s worst severity"),
+                                       "quality_score": st.column_config.NumberColumn(
+                                           "quality", format="%.2f", help="0.5^errors × 0.9^warnings "
+                                           "(distinct rules); 1 = clean")})
 
 
 def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
@@ -138,12 +153,13 @@ def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
         st.session_state["_url_episode"] = url
         st.session_state["open_episode"] = url
     rows = event.selection.rows if event is not None and hasattr(event, "selection") else []
-    picked_row = shown["episode_id"][rows[0]] if rows else None
+    page = table_page(shown)
+    picked_row = page["episode_id"][rows[0]] if rows and rows[0] < page.height else None
     if picked_row != st.session_state.get("_table_pick"):  # a row clicked in the table
         st.session_state["_table_pick"] = picked_row
         if picked_row is not None:
             st.session_state["open_episode"] = picked_row
-    opts = shown.filter(pl.col("episode_id").is_not_null()).head(TABLE_ROWS)
+    opts = page.filter(pl.col("episode_id").is_not_null())
     ids = opts["episode_id"].to_list()
     labels = dict(zip(ids, opts["path"].to_list(), strict=True))
     current = st.session_state.get("open_episode")

@@ -50,6 +50,27 @@ def frame_of(at: AppTest, caption: str) -> pl.DataFrame:
 
 
 # ------------------------------------------------------------------------ Episodes
+def test_the_episode_table_pages_and_a_narrowing_filter_returns_to_page_one(monkeypatch, ws):
+    from dashboards.episodes import TABLE_ROWS
+    from ghost_logs.testing.catalog import append_synthetic_episodes
+
+    append_synthetic_episodes(ws, 2 * TABLE_ROWS + 7, seed=3)
+    with Catalog(ws) as cat:
+        rows = cat.episodes(columns=["path", "kind"])
+    by_path, total = rows.sort("path")["path"].to_list(), rows.height
+    humans = rows.filter(pl.col("kind") == "human").height
+    assert humans < TABLE_ROWS
+    at = run_page(monkeypatch, ws)
+    assert at.dataframe[0].value.shape[0] == TABLE_ROWS
+    at.number_input(key="table_page").set_value(3).run()
+    last = at.dataframe[0].value
+    assert last["path"].tolist() == by_path[2 * TABLE_ROWS:]  # the third page: the rest, by path
+    assert f"episodes {2 * TABLE_ROWS + 1:,}–{total:,} of {total:,} (by path)" in " ".join(texts(at.caption))
+    at.multiselect(key="facet_kind").set_value(["human"]).run()  # one page left: no page box, page 1
+    assert not at.exception and at.dataframe[0].value.shape[0] == humans
+    assert not [n for n in at.number_input if n.key == "table_page"]
+
+
 def test_episodes_counts_and_facets(monkeypatch, ws):
     at = run_page(monkeypatch, ws)
     assert f"{NUM_FILES} episodes" in texts(at.subheader)
