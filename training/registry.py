@@ -76,7 +76,9 @@ class ExperimentPart:
 
     runs: tuple[RunRecipe, ...] = ()
     evals: tuple[EvalEntry, ...] = ()
-    steps: Mapping[str, int] = field(default_factory=dict)              # train_steps entries
+    steps: Mapping[str, int] = field(default_factory=dict)              # train_steps entries (default protocol)
+    overrides: Mapping[str, dict] = field(default_factory=dict)         # model_overrides of the default protocol
+    paper_steps: Mapping[str, int] = field(default_factory=dict)        # ... of --protocol paper (else ``steps``)
     quick_steps: Mapping[str, int] = field(default_factory=dict)        # ... of the --quick protocol
     quick_overrides: Mapping[str, dict] = field(default_factory=dict)   # model_overrides of --quick
 

@@ -106,9 +106,20 @@ def test_protocols_and_the_eval_seed_come_from_the_command_line(tmp_path):
 
     paper, default = cfg("--protocol", "paper"), cfg()
     assert (paper.protocol, default.protocol) == ("paper", "default")
-    # today the default protocol records the paper's data: 20 clean demos per task, no recovery demos
-    assert (paper.robot_demos, paper.human_demos) == (default.robot_demos, default.human_demos) == (20, 20)
+    # the paper's 20 clean demos per task and its short CPU runs; the default protocol: 60 demos,
+    # each model trained to its validation plateau, EMA weights for the diffusion policies
+    assert (paper.robot_demos, paper.human_demos) == (20, 20)
+    assert (default.robot_demos, default.human_demos) == (60, 60)
+    assert paper.train_steps == {"dp": 1000, "lo": 1000, "hi": 2500, "mimicplay": 2500} and paper.model_overrides == {}
+    assert default.train_steps == {"dp": 2000, "lo": 2000, "hi": 10000, "mimicplay": 2500}
+    assert default.model_overrides["lo"] == {"use_ema": True} == default.model_overrides["dp"]
     assert default.recovery_demos == 0 and default.dart_noise_m == default.miss_prob == 0
+    from training.eval.experiment import Experiment as Exp
+    from training.eval.experiment import protocol_runs
+
+    for cfg_, ema in ((default, True), (paper, False)):  # what the runs are made with
+        method, recipe = protocol_runs()["lo"]
+        assert method.make_config("cpu", Exp(cfg_, log=False)._overrides(method, recipe, {})).use_ema is ema
     quick = cfg("--quick", "--protocol", "paper", "--eval-seed", "0")
     assert (quick.protocol, quick.eval_seed, quick.robot_demos) == ("paper", 0, ExperimentConfig.quick().robot_demos)
     assert cfg("--eval-seed", "123456").eval_seed == 123456 and json.loads(cfg("--eval-seed", "5").to_json())["eval_seed"] == 5

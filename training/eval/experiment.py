@@ -64,11 +64,14 @@ def _merged(attr: str) -> dict:
 
 @dataclass
 class ExperimentConfig(ConfigBase):
-    """The protocol's numbers. Defaults: the paper's data and trial counts, CPU training presets."""
+    """The protocol's numbers. Defaults: the default protocol — 60 demos per task (robot) and of
+    ``mug-on-table`` (human), the paper's trial counts, CPU presets trained to their validation
+    plateau with EMA weights for the diffusion policies (``of_protocol("paper")``: the paper's 20
+    demos and the earlier shorter runs)."""
 
     workspace: str = "experiment_workspace"
-    robot_demos: int = 20            # per in-distribution task
-    human_demos: int = 20            # of mug-on-table
+    robot_demos: int = 60            # per in-distribution task
+    human_demos: int = 60            # of mug-on-table
     record_seed: int = 0
     eval_seed: int = 1000
     trials: int = 30                 # per method and eval task
@@ -78,7 +81,7 @@ class ExperimentConfig(ConfigBase):
     # run lengths by the protocol runs' steps keys (the methods' ExperimentPart.steps)
     train_steps: dict[str, int] = field(default_factory=lambda: _merged("steps"))
     # model-config overrides per trained method, on top of the CPU preset
-    model_overrides: dict[str, dict] = field(default_factory=dict)
+    model_overrides: dict[str, dict] = field(default_factory=lambda: _merged("overrides"))
     workers: int = 2
     torch_threads: int = 1           # training and rollouts: one thread per process on shared cores
     latency_trials: int = 3          # measured vs baseline rollouts, alternating, for the per-step latency (0: skip)
@@ -129,9 +132,16 @@ class ExperimentConfig(ConfigBase):
 
     @classmethod
     def of_protocol(cls, protocol: str = "default", quick: bool = False) -> ExperimentConfig:
-        """The protocol's config (``quick``: at the 2-core machine's sizes). Today both protocols
-        record the same data; ``default`` is the one whose recovery fields may be set."""
+        """The protocol's config (``quick``: at the 2-core machine's sizes, the same for both).
+        ``paper``: the paper's 20 clean demos per task and the shorter CPU runs of the first
+        results (``ExperimentPart.paper_steps``), no EMA; ``default``: the class defaults, the one
+        whose recovery fields may be set."""
+        import dataclasses
+
         cfg = cls.quick() if quick else cls()
+        if protocol == "paper" and not quick:  # replaced, not merged: the paper's runs have no overrides
+            cfg = dataclasses.replace(cfg, robot_demos=20, human_demos=20, model_overrides={},
+                                      train_steps={**_merged("steps"), **_merged("paper_steps")})
         return cfg.with_overrides({"protocol": protocol}, "experiment config")
 
     @classmethod

@@ -47,5 +47,6 @@ METHOD = Method(
     eval_runs={"run": "dp"}, policy=_policy,
     experiment=ExperimentPart(runs=(RunRecipe("dp", "exp-robot", "dp", order=2),),
                               evals=(EvalEntry("dp", {"run": "dp"}, latency="baseline"),),
-                              steps={"dp": 1000}, quick_steps={"dp": 500}, quick_overrides={"dp": QUICK_OVERRIDES}),
+                              steps={"dp": 2000}, overrides={"dp": {"use_ema": True}},
+                              paper_steps={"dp": 1000}, quick_steps={"dp": 500}, quick_overrides={"dp": QUICK_OVERRIDES}),
 )

@@ -29,5 +29,8 @@ METHOD = Method(
     keys=lambda cfg: ("rgb", "patch_xyz", "patch_valid", "gripper", "instruction_emb", "embodiment", "target"),
     experiment=ExperimentPart(runs=(RunRecipe("hi-robot", "exp-robot", "hi", order=4),
                                     RunRecipe("hi-human", "exp-robot-human", "hi", order=5)),
-                              steps={"hi": 2500}, quick_steps={"hi": 300}, quick_overrides={"hi": {"batch_size": 16}}),
+                              # default: to the plateau of the validation curve (docs/training.md); the
+                              # paper protocol keeps the earlier clock-sized CPU run
+                              steps={"hi": 10000}, paper_steps={"hi": 2500},
+                              quick_steps={"hi": 300}, quick_overrides={"hi": {"batch_size": 16}}),
 )

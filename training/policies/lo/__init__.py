@@ -38,6 +38,7 @@ METHOD = Method(
     preprocess=lambda cfg: cfg.preprocess(), datasets=_datasets,
     keys=lambda cfg: cfg.batch_keys(),
     # one π_lo, shared by both GHOST variants and the oracle, as in the paper
-    experiment=ExperimentPart(runs=(RunRecipe("lo", "exp-robot", "lo", order=3),), steps={"lo": 1000},
+    experiment=ExperimentPart(runs=(RunRecipe("lo", "exp-robot", "lo", order=3),), steps={"lo": 2000},
+                              overrides={"lo": {"use_ema": True}}, paper_steps={"lo": 1000},
                               quick_steps={"lo": 500}, quick_overrides={"lo": QUICK_OVERRIDES}),
 )
