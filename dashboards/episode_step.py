@@ -116,7 +116,7 @@ def plots(view: EpisodeView, step: int) -> None:
         ge = _spec(view, "goal_error", lambda: charts.goal_error_over_time(view.goal_error_timeline(),
                                                                            view.num_steps, 0))
         st.vega_lite_chart(charts.at_step(ge, step), width="stretch")
-    if st.toggle("signals: commanded action and grasp-centre position", key="show_signals"):
+    if st.toggle("signals: joints, commanded action, end-effector pose, grasp centre", key="show_signals"):
         sig = view.signals()
         if sig.height:
             spec = _spec(view, "signals", lambda: charts.signals(sig, view.num_steps, 0))

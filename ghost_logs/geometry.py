@@ -110,6 +110,17 @@ def rotation_6d_from_matrix(R: np.ndarray) -> np.ndarray:
     return np.concatenate([R[..., :, 0], R[..., :, 1]], axis=-1)
 
 
+def roll_pitch_yaw_from_matrix(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) -> (..., 3) radians with ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (fixed-axis x-y-z,
+    as ROS's RPY); pitch in [-pi/2, pi/2]. At pitch = ±pi/2 (gimbal lock) roll is 0, yaw takes the rest."""
+    R = np.asarray(R, dtype=np.float64)
+    pitch = np.arcsin(np.clip(-R[..., 2, 0], -1.0, 1.0))
+    locked = np.abs(R[..., 2, 0]) > 1 - 1e-12
+    roll = np.where(locked, 0.0, np.arctan2(R[..., 2, 1], R[..., 2, 2]))
+    yaw = np.where(locked, np.arctan2(-R[..., 0, 1], R[..., 1, 1]), np.arctan2(R[..., 1, 0], R[..., 0, 0]))
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
 def matrix_from_rotation_6d(r6: np.ndarray) -> np.ndarray:
     """(..., 6) -> (..., 3, 3) by Gram-Schmidt; exact inverse of :func:`rotation_6d_from_matrix` on rotations."""
     r6 = np.asarray(r6, dtype=np.float64)

@@ -22,7 +22,7 @@ from ghost_logs.analysis.findings import episode_findings
 from ghost_logs.catalog.annotations import read_annotations, sidecar_exists
 from ghost_logs.catalog.catalog import Catalog
 from ghost_logs.errors import CatalogError, GhostError
-from ghost_logs.geometry import goal_heatmaps, project_points, scale_intrinsics
+from ghost_logs.geometry import goal_heatmaps, project_points, roll_pitch_yaw_from_matrix, scale_intrinsics
 from ghost_logs.workspace import annotations_path
 
 # RGB colours of the 4 keypoints (base, left tip, right tip, grasp centre), sub-goals, GMM.
@@ -139,7 +139,9 @@ class EpisodeView:
 
     def signals(self) -> pl.DataFrame:
         """Per-step signals in long form (``group`` with its unit, ``signal``, ``step``, ``value``): the
-        commanded action (position, 6D rotation, gripper) and the grasp-centre keypoint (world)."""
+        commanded action (position, 6D rotation, gripper) and the grasp-centre keypoint (world) from
+        the catalog; the joint positions and the end effector's pose (``/tf``: position, roll / pitch /
+        yaw) from the file's small topics (read once per view; no image is read)."""
         s = self.steps.select("step", "keypoints_m", "action")
         parts = []
         names = [("action: position (m)", ("x", "y", "z"), 0), ("action: rotation (6D, unitless)",
@@ -152,7 +154,42 @@ class EpisodeView:
             parts.append(s.select("step", pl.col("keypoints_m").arr.get(3, null_on_oob=True).arr.get(i, null_on_oob=True)
                                   .alias("value")).with_columns(pl.lit("grasp centre, world (m)").alias("group"),
                                                                 pl.lit(name).alias("signal")))
-        return pl.concat(parts).select("group", "signal", "step", "value").drop_nulls("value")
+        out = pl.concat(parts).select("group", "signal", "step", "value").drop_nulls("value")
+        return pl.concat([out, self.robot_signals()], how="vertical_relaxed")
+
+    def robot_signals(self) -> pl.DataFrame:
+        """Joint positions (``/joint_states``: rad for hinges, m for the fingers' slides) and the end
+        effector's world pose per step, long form as :meth:`signals`; remembered per view."""
+        key = ("robot_signals",)
+        if key not in self._memo:
+            self._memo[key] = self._robot_signals()
+        return self._memo[key]
+
+    def _robot_signals(self) -> pl.DataFrame:
+        rows: dict[str, list] = {"group": [], "signal": [], "step": [], "value": []}
+
+        def add(group: str, signal: str, step: int, value: float) -> None:
+            if np.isfinite(value):
+                rows["group"].append(group)
+                rows["signal"].append(signal)
+                rows["step"].append(step)
+                rows["value"].append(float(value))
+
+        with self._lock:
+            try:
+                for st in self._open().iter_steps(images=False):
+                    if st.joints is not None:
+                        for name, q in zip(st.joints.names, st.joints.position, strict=False):
+                            add("joints: position (rad; fingers m)", name.rsplit("/", 1)[-1], st.index, q)
+                    if st.ee_pose is not None:
+                        for name, v in zip("xyz", st.ee_pose[:3, 3], strict=True):
+                            add("end effector, world: position (m)", name, st.index, v)
+                        for name, v in zip(("roll", "pitch", "yaw"),
+                                           np.degrees(roll_pitch_yaw_from_matrix(st.ee_pose[:3, :3])), strict=True):
+                            add("end effector, world: rotation (deg)", name, st.index, v)
+            except GhostError as exc:
+                raise CatalogError(f"{self.row['path']}: its joints and poses could not be read ({exc})") from None
+        return pl.DataFrame(rows, schema={"group": pl.Utf8, "signal": pl.Utf8, "step": pl.Int32, "value": pl.Float64})
 
     def goal_at(self, step: int) -> dict | None:
         """The latest goal prediction made at or before ``step`` (remembered per step)."""

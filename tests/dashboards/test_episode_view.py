@@ -103,3 +103,31 @@ def test_a_point_on_the_cameras_plane_is_skipped_not_a_crash(template_ws):
     cy, cx = np.asarray(cam["K"])[1][2], np.asarray(cam["K"])[0][2]
     scale = frame.rgb.shape[1] / cam["width_px"]
     assert np.abs(drawn.mean(axis=0) - [cy * scale, cx * scale]).max() < 6 * scale  # around the image centre
+
+
+def test_signals_hold_the_joints_and_the_end_effector_pose_of_each_step(template_ws):
+    """Joints and ee pose in the signals equal what the reader's random access gives at that step
+    (the rotation checked by rebuilding the matrix from roll, pitch, yaw with explicit axis rotations)."""
+    with Catalog(template_ws) as cat:
+        eid = cat.episodes(columns=["episode_id", "path"]).filter(
+            pl.col("path").str.contains("teleop0"))["episode_id"][0]
+        view = EpisodeView(cat, eid)
+        sig = view.signals()
+        view.close()
+    assert {"joints: position (rad; fingers m)", "end effector, world: position (m)",
+            "end effector, world: rotation (deg)", "action: position (m)"} <= set(sig["group"].to_list())
+    with EpisodeReader(view.path) as r:
+        for k in (0, r.num_steps - 1):
+            s = r.step(k)
+            at = sig.filter(pl.col("step") == k)
+            value = dict(zip(zip(at["group"], at["signal"], strict=True), at["value"], strict=True))
+            for name, q in zip(s.joints.names, s.joints.position, strict=True):
+                assert value[("joints: position (rad; fingers m)", name)] == pytest.approx(q)
+            for i, axis in enumerate("xyz"):
+                assert value[("end effector, world: position (m)", axis)] == pytest.approx(s.ee_pose[i, 3])
+            roll, pitch, yaw = (np.radians(value[("end effector, world: rotation (deg)", a)])
+                                for a in ("roll", "pitch", "yaw"))
+            cz, sz, cy, sy, cx, sx = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
+            R = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]]) @ np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]]) \
+                @ np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+            np.testing.assert_allclose(R, s.ee_pose[:3, :3], atol=1e-9)

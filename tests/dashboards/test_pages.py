@@ -41,6 +41,18 @@ def episode_id(ws: Path, name: str) -> str:
     return df.filter(pl.col("path").str.contains(name, literal=True))["episode_id"][0]
 
 
+def _facet_rows(chart) -> set[str]:  # noqa: ANN001 - an AppTest element of a Vega-Lite chart
+    """The ``group`` values in a chart's datasets (a faceted signals chart's rows; empty for others)."""
+    import pyarrow as pa
+
+    out: set[str] = set()
+    for ds in chart.proto.datasets:
+        table = pa.ipc.open_stream(ds.data.data).read_all()
+        if "group" in table.column_names:
+            out |= set(table.column("group").to_pylist())
+    return out
+
+
 def frame_of(at: AppTest, caption: str) -> pl.DataFrame:
     """The facet-count table shown under ``caption`` (a static table indexed by the facet's values)."""
     for t in at.table:
@@ -99,6 +111,11 @@ def test_episode_view_of_a_rollout_opens_at_the_linked_step(monkeypatch, ws):
     assert "next sub-goal: release at step 20 (gripper)" in " ".join(texts(at.caption))
     at.toggle(key="ov_hm").set_value(True).run()
     assert not at.exception
+    at.toggle(key="show_signals").set_value(True).run()  # joints, action, ee pose: one facet per group
+    assert not at.exception
+    facets = {v for c in at.main if getattr(c, "type", "") == "vega_lite_chart" for v in _facet_rows(c)}
+    assert {"end effector, world: position (m)", "end effector, world: rotation (deg)",
+            "action: position (m)"} <= facets, facets
 
 
 def test_episode_without_depth_or_predictions_says_so(monkeypatch, ws):

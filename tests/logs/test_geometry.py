@@ -194,3 +194,25 @@ def test_matrix_from_quaternion_normalises_a_scaled_quaternion():
     for scale in (1e-3, 0.9, 3.0):
         np.testing.assert_allclose(g.matrix_from_quat_xyzw(scale * q), R, atol=1e-12)
     np.testing.assert_allclose(g.matrix_from_quat_xyzw(-2.0 * q), R, atol=1e-12)  # q and -q: one rotation
+
+
+def _axis(axis: int, a: float) -> np.ndarray:
+    """The rotation by ``a`` rad about x, y or z, written out."""
+    c, s = np.cos(a), np.sin(a)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R = np.eye(3)
+    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    return R
+
+
+def test_roll_pitch_yaw_recovers_the_angles_rz_ry_rx_were_built_from():
+    rng = np.random.default_rng(7)
+    angles = np.column_stack([rng.uniform(-np.pi, np.pi, 500), rng.uniform(-np.pi / 2 + 1e-4, np.pi / 2 - 1e-4, 500),
+                              rng.uniform(-np.pi, np.pi, 500)])
+    Rs = np.stack([_axis(2, y) @ _axis(1, p) @ _axis(0, r) for r, p, y in angles])
+    np.testing.assert_allclose(g.roll_pitch_yaw_from_matrix(Rs), angles, atol=1e-9)  # batched as (N, 3, 3)
+    for pitch in (np.pi / 2, -np.pi / 2):  # gimbal lock: the angles differ, the rotation is the same
+        R = _axis(2, 0.4) @ _axis(1, pitch) @ _axis(0, -0.3)
+        r, p, y = g.roll_pitch_yaw_from_matrix(R)
+        assert r == 0.0 and p == pytest.approx(pitch)
+        np.testing.assert_allclose(_axis(2, y) @ _axis(1, p) @ _axis(0, r), R, atol=1e-9)
