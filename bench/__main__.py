@@ -221,7 +221,7 @@ def stage_dashboard(z: Sizes, tmp: Path) -> list[Row]:
                    f"drawing images and charts; {where}"))
     if r.play_steps_per_s is not None:
         rate = r.play_steps_per_s
-        out.append(Row(f"dashboard playback, distinct steps shown per second ({d.image[0]}x{d.image[1]} x 3 cameras "
+        out.append(Row(f"dashboard playback, steps shown per second ({d.image[0]}x{d.image[1]} x 3 cameras "
                        "+ 2 depth, browser)", rate, 15.0, rate / 15.0, ">= 15 steps/s", _status(rate >= 15.0 * 0.98),
                        "steps/s", "the goal (the recording's 15 Hz)",
                        f"{d.play_s:.0f} s of play, from the player's first frame to its last (it never runs "

@@ -9,7 +9,7 @@ The workspace of :mod:`bench.dashboards` (``--episodes`` catalog rows, 4 real fi
    caches) and ``--repeats`` later visits in new tabs of one profile, against 2 s;
 2. a slider step in the episode view of a real file: → pressed to the next step's caption shown
    and the page idle, against 200 ms;
-3. playback: distinct steps the page's player shows per second (recorded in the page as they are
+3. playback: steps the page's player shows per second (recorded in the page as they are
    shown), from its first frame over the rest of ``--play-s`` seconds, against 15 steps/s; and
    the time from the click on *play* to that first frame.
 
@@ -48,7 +48,7 @@ class BrowserTimes:
     profile: dict[str, list[dict]] = field(default_factory=dict)  # per later visit, see _visit
     steps: list[float] = field(default_factory=list)
     step_shown: list[float] = field(default_factory=list)  # per slider step: to its caption (before idle)
-    play_steps_per_s: float | None = None  # distinct steps shown per second from the first frame on
+    play_steps_per_s: float | None = None  # steps shown per second from the first frame on
     play_start_s: float | None = None      # from the click on *play* to the player's first frame
 
 
@@ -168,7 +168,7 @@ WATCH = """() => { window.__ghostSeen = [];
 
 def _play(page, play_s: float) -> tuple[float, float]:  # noqa: ANN001 - playwright Page
     """*play* on for ``play_s`` seconds: (seconds from the click to the player's first frame,
-    distinct steps shown per second from that frame on)."""
+    steps shown per second from that frame on)."""
     page.evaluate(WATCH)
     t0 = page.evaluate("() => performance.now()")
     page.get_by_text("play", exact=True).click()
@@ -178,8 +178,9 @@ def _play(page, play_s: float) -> tuple[float, float]:  # noqa: ANN001 - playwri
     page.close()
     if len(seen) < 2:
         return float("nan"), 0.0
-    # steps after the first over the time from the first to the last: N frames span N - 1 intervals
-    return (seen[0][0] - t0) / 1e3, (len({s for _, s in seen}) - 1) / max((seen[-1][0] - seen[0][0]) / 1e3, 1e-9)
+    # frames shown after the first over the time from the first to the last (N frames span N - 1
+    # intervals); the watcher notes changes only, so an episode that wraps while playing counts on
+    return (seen[0][0] - t0) / 1e3, (len(seen) - 1) / max((seen[-1][0] - seen[0][0]) / 1e3, 1e-9)
 
 
 def measure(ws: Path, rollout: str, *, repeats: int, steps: int, play_s: float = 0.0,
@@ -235,7 +236,7 @@ def report(r: BrowserTimes) -> None:
           f"at p50 {1e3 * p50_p90(r.step_shown)[0]:.0f} ms")
     if r.play_steps_per_s is not None:
         rate = r.play_steps_per_s
-        print(f"== playback: {rate:.1f} distinct steps shown per second after the first frame, "
+        print(f"== playback: {rate:.1f} steps shown per second after the first frame, "
               f"{1000 * (r.play_start_s or 0):.0f} ms from the click to it "
               f"({'ok' if rate >= 15 else 'UNDER the 15 steps/s goal'})")
 

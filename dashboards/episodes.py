@@ -121,7 +121,9 @@ def list_and_counts(table: pl.DataFrame, shown: pl.DataFrame):  # noqa: ANN201 -
         first = (st.session_state["table_page"] - 1) * TABLE_ROWS
         c2.caption(f"episodes {first + 1:,}–{min(first + TABLE_ROWS, shown.height):,} of {shown.height:,} (by path); "
                    "the filters narrow the list, the counts above are for all of them")
-    return st.dataframe(page, hide_index=True, on_select="rerun", selection_mode="single-row", key="table",
+    # keyed by page: a row picked on one page is not a pick on the next
+    return st.dataframe(page, hide_index=True, on_select="rerun", selection_mode="single-row",
+                        key=f"table-p{st.session_state.get('table_page', 1)}",
                         column_config={"duration_s": st.column_config.NumberColumn("duration (s)", format="%.1f"),
                                        "num_steps": st.column_config.NumberColumn("steps"),
                                        "worst_severity": st.column_config.TextColumn(

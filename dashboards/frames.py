@@ -23,6 +23,8 @@ from ghost_logs.errors import GhostError
 ROUTE = "/ghost/frames"
 JPEG_QUALITY = 85
 CACHE_BYTES = 64 * 2**20  # composed strips kept: ~10 s of a 3-camera RGB-D episode at 320 px
+MAX_WIDTH_PX = 1280       # display width a request may ask for (the page asks 320): bounds a strip's memory
+COMPOSING = 2             # strips composed at once: requests beyond wait (the route's threads are many)
 OVERLAY_FLAGS = ("keypoints", "subgoal", "heatmap", "gmm")  # the order of the ``ov`` parameter's 0/1s
 
 
@@ -38,30 +40,43 @@ def parse_overlays(flags: str, display_width_px: int) -> Overlays:
                     display_width_px=display_width_px)
 
 
+def route_path(base_url_path: str) -> str:
+    """Where the route is served: under Streamlit's ``server.baseUrlPath`` (empty unless served
+    under a prefix), as Streamlit's own routes are."""
+    base = base_url_path.strip("/")
+    return f"/{base}{ROUTE}" if base else ROUTE
+
+
 def frame_url(base_url_path: str, episode_id: str, other_id: str | None, ov: Overlays) -> str:
-    """The route's URL for an episode (the player adds ``&step=K``); ``base_url_path`` is Streamlit's
-    ``server.baseUrlPath`` (empty unless served under a prefix)."""
+    """The route's URL for an episode (the player adds ``&step=K``)."""
     query = {"episode": episode_id, **({"b": other_id} if other_id else {}), "ov": overlay_flags(ov),
              "w": str(ov.display_width_px)}
-    prefix = "/" + base_url_path.strip("/") if base_url_path.strip("/") else ""
-    return f"{prefix}{ROUTE}?{urlencode(query)}"
+    return f"{route_path(base_url_path)}?{urlencode(query)}"
 
 
 def images(view: EpisodeView, step: int, ov: Overlays, prefix: str = "") -> list[tuple[str, np.ndarray]]:
-    """(caption, rgb (H, W, 3) uint8) of every image of ``step``: each camera's colour, then its depth."""
+    """(caption, rgb (H, W, 3) uint8) of every image of ``step``: each calibrated camera's colour,
+    then its depth when the camera has a depth stream. The list is the same at every step (the
+    player cuts every strip by the first one's layout): an image missing at this step is black."""
+    got = {f.camera: f for f in view.frames(step, ov)}
     out = []
-    for f in view.frames(step, ov):
-        out.append((f"{prefix}{f.camera} (colour)", f.rgb))
-        if f.depth_rgb is not None:
-            out.append((f"{prefix}{f.camera} depth (turbo, near blue)", f.depth_rgb))
+    for cam in view.cameras.iter_rows(named=True):
+        f = got.get(cam["camera"])
+        scale = max(ov.display_width_px / cam["width_px"], 1.0)
+        blank = np.zeros((round(cam["height_px"] * scale), round(cam["width_px"] * scale), 3), np.uint8)
+        out.append((f"{prefix}{cam['camera']} (colour)", blank if f is None else f.rgb))
+        if cam["has_depth"]:
+            depth = None if f is None else f.depth_rgb
+            out.append((f"{prefix}{cam['camera']} depth (turbo, near blue)", blank if depth is None else depth))
     return out
 
 
 def strip_images(view: EpisodeView, other: EpisodeView | None, step: int,
                  ov: Overlays) -> list[tuple[str, np.ndarray]]:
-    """The images of one strip: ``view``'s at ``step``, then ``other``'s at the same step (held at its last)."""
+    """The images of one strip: ``view``'s at ``step``, then ``other``'s at the same step (held at
+    its last; none of an episode without steps)."""
     out = images(view, step, ov)
-    if other is not None:
+    if other is not None and other.num_steps > 0:
         out += images(other, min(step, other.num_steps - 1), ov, prefix="B · ")
     return out
 
@@ -134,6 +149,17 @@ def _strips() -> StripCache:
     return strips()
 
 
+def _composing() -> threading.BoundedSemaphore:
+    """At most :data:`COMPOSING` strips composed at once in the process, whatever the request count."""
+    import streamlit as st
+
+    @st.cache_resource(show_spinner=False)
+    def gate() -> threading.BoundedSemaphore:
+        return threading.BoundedSemaphore(COMPOSING)
+
+    return gate()
+
+
 def compose(ws_name: str, version: tuple[int, int], view: EpisodeView, other: EpisodeView | None, step: int,
             ov: Overlays) -> Strip:
     """The strip of ``step`` (JPEG), its tiles and height; kept in the process's cache."""
@@ -141,9 +167,10 @@ def compose(ws_name: str, version: tuple[int, int], view: EpisodeView, other: Ep
            ov.display_width_px)
     item = _strips().get(key)
     if item is None:
-        imgs = strip_images(view, other, step, ov)
-        tiles, height = layout(imgs)
-        item = (encode_strip(imgs), tiles, height)
+        with _composing():
+            imgs = strip_images(view, other, step, ov)
+            tiles, height = layout(imgs)
+            item = (encode_strip(imgs), tiles, height)
         _strips().put(key, item)
     return item
 
@@ -160,8 +187,8 @@ def requested(query: dict[str, str]) -> tuple[str, str | None, int, Overlays]:
     except ValueError:
         raise GhostError(f"step={query.get('step', '')[:16]!r} and w={query.get('w', '')[:16]!r} must be "
                          "integers") from None
-    if not 64 <= width <= 4096:
-        raise GhostError(f"w={width}: the display width is 64..4096 px")
+    if not 64 <= width <= MAX_WIDTH_PX:
+        raise GhostError(f"w={width}: the display width is 64..{MAX_WIDTH_PX} px")
     return episode, query.get("b") or None, step, parse_overlays(query.get("ov", ""), width)
 
 

@@ -21,7 +21,9 @@ from collections.abc import MutableMapping
 from dataclasses import dataclass
 from typing import Any
 
-AHEAD_S = 1.0  # frames requested ahead of the one shown: enough to hide a slow request
+AHEAD_S = 1.0      # frames requested ahead of the one shown: enough to hide a slow request
+MAX_IN_FLIGHT = 4  # requests open at once: a server slower than the recording is skipped, not queued up
+MAX_FAILURES = 15  # frames in a row that could not be loaded before the player stops and says so
 
 SCRIPT = """<div class="ghost-player" id="__ID__">
 <p data-testid="ghost-player-step" style="font-size:0.875rem;opacity:0.7;margin:0 0 4px 0">buffering …</p>
@@ -36,17 +38,19 @@ SCRIPT = """<div class="ghost-player" id="__ID__">
   const ctxs = canvases.map(c => c.getContext('2d'));
   const frames = new Map();  // position (not wrapped at the episode's end) -> {img, ready, failed}
   const stepOf = p => ((p % d.num_steps) + d.num_steps) % d.num_steps;
-  const want = p => {
-    if (frames.has(p)) return frames.get(p);
+  const inFlight = () => { let n = 0; for (const f of frames.values()) if (!f.ready && !f.failed) n += 1; return n; };
+  const want = p => {  // requested in order, at most MAX_IN_FLIGHT at once: a slow server is never queued up
+    if (frames.has(p) || inFlight() >= d.max_in_flight) return;
     const f = {img: new Image(), ready: false, failed: false};
     f.img.decoding = 'async';
     f.img.src = `${d.url}&step=${stepOf(p)}`;
     f.img.decode().then(() => { f.ready = true; }, () => { f.failed = true; });  // decoded off the main thread
     frames.set(p, f);
-    return f;
   };
+  const drop = p => { const f = frames.get(p); if (f) { f.img.src = ''; frames.delete(p); } };
   const ahead = Math.max(2, Math.round(d.fps * d.ahead_s));
-  let t0 = null, shown = d.start - 1;
+  let t0 = null, shown = d.start - 1, failures = 0;
+  const stop = why => { label.textContent = why; clearInterval(timer); for (const p of [...frames.keys()]) drop(p); };
   const draw = p => {
     const img = frames.get(p).img;
     d.tiles.forEach(([x, w], c) => ctxs[c].drawImage(img, x, 0, w, d.height, 0, 0, w, d.height));
@@ -55,21 +59,24 @@ SCRIPT = """<div class="ghost-player" id="__ID__">
     shown = p;
   };
   const tick = () => {
-    if (!root.isConnected) { clearInterval(timer); return; }  // paused: the page dropped the player
+    if (!root.isConnected) { stop(''); return; }  // paused: the page dropped the player
     const now = performance.now();
     if (t0 === null) {  // buffering: the clock starts with the first frame decoded
       for (let k = 0; k < ahead; k++) want(d.start + k);
       const first = frames.get(d.start);
-      if (first.failed) { label.textContent = `step ${stepOf(d.start)}: the frame could not be loaded`; clearInterval(timer); return; }
+      if (first.failed) { stop(`step ${stepOf(d.start)}: the frame could not be loaded; pause and play again`); return; }
       if (!first.ready) return;
       t0 = now;
     }
     const target = d.start + Math.floor((now - t0) * d.fps / 1000);
-    for (let k = 0; k < ahead; k++) want(target + k);
     for (let p = target; p > shown; p--) {  // the newest decoded frame up to the clock's: late ones are skipped
-      if (frames.get(p)?.ready) { draw(p); break; }
+      if (frames.get(p)?.ready) { draw(p); failures = 0; break; }
     }
-    for (const p of frames.keys()) if (p < shown) frames.delete(p);
+    for (const [p, f] of [...frames.entries()]) {
+      if (p < target && p !== shown) { if (f.failed) failures += 1; drop(p); }  // past: never shown now
+    }
+    if (failures > d.max_failures) { stop(`frames could not be loaded (${failures} in a row); pause and play again`); return; }
+    for (let k = 0; k < ahead; k++) want(target + k);
   };
   const timer = setInterval(tick, 500 / d.fps);
   tick();
@@ -94,7 +101,8 @@ def html(frame_url: str, tiles: list[Tile], height_px: int, start: int, times_s:
     if not tiles or not times_s or not 0 <= start < len(times_s):
         raise ValueError("the player needs at least one image and a start step inside the episode")
     pid = f"ghost-player-{time.monotonic_ns()}"
-    data = {"id": pid, "url": frame_url, "fps": float(fps), "ahead_s": AHEAD_S, "num_steps": len(times_s),
+    data = {"id": pid, "url": frame_url, "fps": float(fps), "ahead_s": AHEAD_S, "max_in_flight": MAX_IN_FLIGHT,
+            "max_failures": MAX_FAILURES, "num_steps": len(times_s),
             "start": int(start), "times": [float(t) for t in times_s], "title": title, "height": int(height_px),
             "tiles": [[t.x, t.width_px] for t in tiles]}
     figures = "".join(

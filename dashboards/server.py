@@ -7,6 +7,8 @@ from __future__ import annotations
 import streamlit as st
 from starlette.routing import Route
 
-from dashboards.frames import ROUTE, endpoint
+from dashboards.frames import endpoint, route_path
 
-app = st.App("app.py", routes=[Route(ROUTE, endpoint, methods=["GET"])])
+# under server.baseUrlPath, as Streamlit's own routes (the command line's flags are loaded by now)
+app = st.App("app.py", routes=[Route(route_path(st.get_option("server.baseUrlPath") or ""), endpoint,
+                                     methods=["GET"])])

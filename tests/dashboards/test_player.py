@@ -75,7 +75,7 @@ def test_the_frame_route_answers_strips_and_refuses_bad_requests(template_ws, mo
         (f"{frames.ROUTE}?episode=nope&ov=1101&step=0", 404, "not in the catalog"),
         (f"{frames.ROUTE}?episode={eid}&ov=11%3Cb%3E&step=0", 400, "expected 4 characters"),
         (f"{frames.ROUTE}?ov=1101&step=0", 400, "episode=<id> is missing"),
-        (f"{url.replace('w=320', 'w=99999')}&step=0", 400, "64..4096"),
+        (f"{url.replace('w=320', 'w=99999')}&step=0", 400, f"64..{frames.MAX_WIDTH_PX}"),
     ]:
         r = client.get(query)
         assert r.status_code == status and message in r.text and "\n" not in r.text.strip(), (query, r.text)

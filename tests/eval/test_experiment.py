@@ -149,3 +149,18 @@ def test_a_workspace_of_another_protocol_is_refused_in_one_line(tmp_path):
     (Workspace(tmp_path).experiment_dir / "config.json").write_text(
         json.dumps({k: v for k, v in stored.items() if k not in ("protocol", "recovery_demos", "dart_noise_m", "miss_prob")}))
     Experiment(ExperimentConfig(workspace=str(tmp_path), protocol="paper"), log=False).check_config()
+
+
+def test_a_workspace_of_the_former_default_resumes_as_the_paper_protocol(tmp_path):
+    """Before the default protocol became the 60-demo recipe it recorded the paper's numbers under
+    the label 'default': such a workspace resumes with --protocol paper; another config names what differs."""
+    paper = ExperimentConfig.of_protocol("paper").with_overrides({"workspace": str(tmp_path)})
+    state = Workspace(tmp_path).experiment_dir
+    state.mkdir(parents=True)
+    (state / "config.json").write_text(json.dumps({**json.loads(paper.to_json()), "protocol": "default"}))
+    Experiment(paper, log=False).check_config()  # resumes
+    with pytest.raises(TrainingError, match="'paper' protocol"):
+        Experiment(ExperimentConfig(workspace=str(tmp_path)), log=False).check_config()
+    with pytest.raises(TrainingError) as e:
+        Experiment(paper.with_overrides({"trials": 7}), log=False).check_config()
+    assert "trials differ" in str(e.value) and "\n" not in str(e.value)

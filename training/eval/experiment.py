@@ -152,6 +152,14 @@ class ExperimentConfig(ConfigBase):
                    workers=2, latency_trials=2)
 
 
+def _was_paper(stored: dict[str, Any]) -> bool:
+    """Whether a stored config labelled ``default`` holds what is now the paper protocol's numbers
+    (the default protocol recorded the paper's data until it became the 60-demo recipe)."""
+    paper = json.loads(ExperimentConfig.of_protocol("paper").to_json())
+    keys = ("robot_demos", "human_demos", "train_steps", "model_overrides")
+    return all(stored.get(k) == paper[k] for k in keys)
+
+
 def _recorder_options() -> set[str]:
     """The recovery options the recorder's job accepts (the fields of ``sim.record.RecordJob``)."""
     import dataclasses
@@ -344,13 +352,18 @@ class Experiment:
         if path.exists():
             # A config from before protocols existed held the paper's, without recovery data.
             theirs = {**PRE_PROTOCOL_FIELDS, **json.loads(path.read_text())}
+            if theirs["protocol"] == "default" and _was_paper(theirs):
+                theirs["protocol"] = "paper"  # the default protocol before it became the 60-demo one
             was = theirs["protocol"]
             if was != self.cfg.protocol:
                 raise TrainingError(f"{self.ws} holds an experiment of the {was!r} protocol, not {self.cfg.protocol!r}; "
                                     f"resume with --protocol {was} or use another --workspace")
-            if theirs != json.loads(mine):
-                raise TrainingError(f"{self.ws} was started with another experiment config ({path}); "
-                                    "resume with the same flags or use another --workspace")
+            ours = json.loads(mine)
+            if theirs != {**ours, "protocol": was}:
+                differ = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k) and k != "protocol")
+                raise TrainingError(f"{self.ws} was started with another experiment config ({path}: "
+                                    f"{', '.join(differ)} differ); resume with the same flags or use another "
+                                    "--workspace")
             return
         self.state.mkdir(parents=True, exist_ok=True)
         path.write_text(mine)
