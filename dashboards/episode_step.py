@@ -136,7 +136,11 @@ def annotation_tools(ws, view: EpisodeView, step: int, refresh) -> None:  # noqa
     from ghost_logs.catalog.annotations import annotate
     from ghost_logs.catalog.indexer import index_workspace
 
-    with st.expander("Sub-goal annotations"):
+    # behind a switch: its seven widgets would otherwise be re-sent with every slider step
+    if not st.toggle("annotate sub-goals", key="show_annotate", help="add, move or remove a sub-goal annotation "
+                     "at the current step (written to the episode's sidecar, the catalog refreshed)"):
+        return
+    with st.container(border=True):
         ann = view.subgoals.filter(pl.col("source") == "annotation").select("index", "step", "label", "origin")
         st.dataframe(ann, hide_index=True) if ann.height else st.caption("no annotations yet")
         label = st.text_input("label", key="ann_label", placeholder="e.g. grasp")

@@ -143,6 +143,8 @@ def test_deleted_file_missing_workspace_empty_and_unindexed(monkeypatch, ws, emp
 def test_annotation_add_move_remove_refreshes_the_catalog(monkeypatch, ws):
     eid = episode_id(ws, "teleop0")
     at = run_page(monkeypatch, ws, episode=eid, step="3")
+    assert not [t for t in at.text_input if t.key == "ann_label"]  # behind its switch
+    at.toggle(key="show_annotate").set_value(True).run()
     at.text_input(key="ann_label").set_value("touch").run()
     at.button(key="ann_add").click().run()
     assert any("catalog refreshed" in s for s in texts(at.success))
