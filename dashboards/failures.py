@@ -115,6 +115,8 @@ def goal_error_section(t: dict[str, Any]) -> None:
         return
     e = e.with_columns(pl.concat_str(["policy", "checkpoint"], separator=" · ").alias("run"))
     st.dataframe(A.goal_error_summary(e, by=("policy", "checkpoint")), hide_index=True, key="goal_summary")
+    if not charts_shown("goal_charts", "goal-error charts: per keypoint and sub-goal, over time, chosen vs best"):
+        return
     c1, c2 = st.columns(2)
     chart(t, "error_by_keypoint", lambda: box_chart(A.box_stats(A.goal_errors_long(e), "error_m",
                                                                 ["policy", "run", "keypoint"]),
@@ -183,6 +185,13 @@ def box_chart(stats: pl.DataFrame, x: str, x_title: str, y_title: str) -> alt.La
     return fit_x(alt.layer(whisker, box, median).properties(height=220))
 
 
+def charts_shown(key: str, label: str) -> bool:
+    """A section's diagnostic charts on demand (its table is always shown): drawing every chart of the
+    page costs the browser over a second here, so the headline sections draw first."""
+    return st.toggle(label, key=key, help="the table above holds the section's numbers; the charts add the spread "
+                     "and click-through to single predictions")
+
+
 def landing_section(t: dict[str, Any]) -> None:
     st.subheader("Where grasps land (grasp centre at each gripper close)")
     g = t["landings"]
@@ -192,6 +201,8 @@ def landing_section(t: dict[str, Any]) -> None:
     st.caption("landing → given goal: execution (π_lo closed away from where it was told) · given → true goal: "
                "the goal (0 for an oracle) · landing → true goal: what the task sees. Click a point to open it.")
     st.dataframe(G.landing_summary(g), hide_index=True, key="landing_summary")
+    if not charts_shown("landing_charts", "landing charts: distances per run, landing against the goal's error"):
+        return
     g = g.with_columns(pl.concat_str(["policy", "checkpoint"], separator=" · ").alias("run"))
     c1, c2 = st.columns(2)
 

@@ -218,6 +218,12 @@ def test_failure_analysis_numbers(monkeypatch, ws):
     pairs = [p for p in links if p.label == "side by side"]
     oracles = {episode_id(ws, f"rollout-oracle-{o.task}-{o.seed}") for o in ORACLE_SPECS}
     assert {p.query_string.split("compare=")[1] for p in pairs} == oracles
+    # the diagnostic charts come on demand, beside the tables always shown
+    charts = lambda: sum(getattr(c, "type", "") == "vega_lite_chart" for c in at.main)  # noqa: E731
+    before = charts()
+    at.toggle(key="goal_charts").set_value(True).run()
+    at.toggle(key="landing_charts").set_value(True).run()
+    assert not at.exception and charts() >= before + 5, (before, charts())
 
 
 def test_failure_drill_down_links_to_the_failing_step(monkeypatch, ws):
