@@ -129,8 +129,8 @@ def bench_pages(ws: Path, rollout: str, repeats: int, steps: int) -> None:
     _fresh_app(app).run()  # warm the process: imports, DuckDB, Altair
     print("== first render of each page (caches cleared before each run)")
     cases = [("episodes", None, {}), ("episode view", None, {"episode": rollout, "step": "0"}),
-             ("splits", "pages/splits.py", {}), ("failure analysis", "pages/failures.py", {}),
-             ("runs", "pages/runs.py", {})]
+             ("splits", "page_scripts/splits.py", {}), ("failure analysis", "page_scripts/failures.py", {}),
+             ("runs", "page_scripts/runs.py", {})]
     for name, page, query in cases:
         times = []
         for _ in range(repeats):
@@ -199,7 +199,7 @@ def bench_preview(ws: Path, repeats: int) -> None:
                   f"{_verdict(statistics.median(times), 'preview')}")
     app = str(Path(dashboards.__file__).with_name("app.py"))
     at = _fresh_app(app)
-    at.switch_page("pages/splits.py")
+    at.switch_page("page_scripts/splits.py")
     at.run()
     times = []
     for i in range(repeats):

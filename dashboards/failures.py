@@ -172,7 +172,7 @@ def point_links(event: object) -> None:
     for p in (selection.get("pt") or [])[:10]:
         if p.get("episode_id") is not None and p.get("step") is not None:
             step = str(int(p["step"]))
-            st.page_link("pages/episodes.py", label=f"open episode {p['episode_id'][:8]}… at step {step}",
+            st.page_link("page_scripts/episodes.py", label=f"open episode {p['episode_id'][:8]}… at step {step}",
                          query_params={"episode": p["episode_id"], "step": step})
 
 
@@ -262,15 +262,15 @@ def oracle_pairs(a: pl.DataFrame) -> None:
     for r in failed.head(30).iter_rows(named=True):
         c = st.columns([5, 4, 2])
         q = {"episode": r["episode_id"], "step": str(r["step"])}
-        c[0].page_link("pages/episodes.py", label=f"{name_of(r['path'])} · task step {r['subgoal_index']} "
+        c[0].page_link("page_scripts/episodes.py", label=f"{name_of(r['path'])} · task step {r['subgoal_index']} "
                        f"({r['goal_error_m']:.3f} m off): {r['attribution']}", query_params=q)
         if r["oracle_episode_id"] is None:
             c[1].caption("no oracle rollout of this scene and π_lo")
             continue
         verdict = "succeeded" if r["oracle_success"] else "failed"
-        c[1].page_link("pages/episodes.py", label=f"oracle {name_of(r['oracle_path'])}: {verdict}",
+        c[1].page_link("page_scripts/episodes.py", label=f"oracle {name_of(r['oracle_path'])}: {verdict}",
                        query_params={"episode": r["oracle_episode_id"], "step": str(r["oracle_step"] or 0)})
-        c[2].page_link("pages/episodes.py", label="side by side", query_params={**q, "compare": r["oracle_episode_id"]})
+        c[2].page_link("page_scripts/episodes.py", label="side by side", query_params={**q, "compare": r["oracle_episode_id"]})
 
 
 def drill_down(t: dict[str, Any], by: tuple[str, ...]) -> None:
@@ -291,7 +291,7 @@ def drill_down(t: dict[str, Any], by: tuple[str, ...]) -> None:
     st.caption(f"{sel.height} {'failed' if failed else 'successful'} rollouts of {method} on {task} at k = {k}")
     for r in sel.head(50).iter_rows(named=True):
         step = r["failing_step"] if r["failing_step"] is not None else 0
-        st.page_link("pages/episodes.py", label=f"{r['path']} — step {step} {r['failure_reason']}",
+        st.page_link("page_scripts/episodes.py", label=f"{r['path']} — step {step} {r['failure_reason']}",
                      query_params={"episode": r["episode_id"], "step": str(step)})
 
 

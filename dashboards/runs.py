@@ -54,9 +54,13 @@ def main() -> None:
     data = metrics.drop_nulls("value")
     st.markdown("**final values** (last logged step of each metric)")
     st.dataframe(browse.final_values(data), hide_index=True, key="final_values")
-    # points on the lines: a validation metric logged every few hundred steps shows as its points
+    # one panel per metric with its unit in the title (an objective per method); points on the
+    # lines: a validation metric logged every few hundred steps shows as its points
+    data = browse.metric_panels(data, dict(zip(runs["run_id"].to_list(), runs["method"].to_list(), strict=True)))
     chart = alt.Chart(data.to_pandas()).mark_line(point=True).encode(
-        x=alt.X("step:Q", title="training step"), y=alt.Y("value:Q", title="value (loss: unitless)"),
-        color=alt.Color("run_id:N", title="run"), tooltip=["run_id", "metric", "step", "value"],
-    ).properties(height=200).facet(facet=alt.Facet("metric:N", title=None), columns=2).resolve_scale(y="independent")
+        x=alt.X("step:Q", title="training step"), y=alt.Y("value:Q", title=None),
+        color=alt.Color("run_id:N", title="run", legend=alt.Legend(orient="top", labelLimit=400)),
+        tooltip=["run_id", "metric", "step", "value"],
+    ).properties(height=200).facet(facet=alt.Facet("panel:N", title=None, header=alt.Header(labelLimit=400)),
+                                   columns=2).resolve_scale(y="independent")
     st.altair_chart(chart)

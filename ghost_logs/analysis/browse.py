@@ -234,6 +234,29 @@ def config_diff(configs: Mapping[str, Mapping[str, Any]]) -> pl.DataFrame:
     return pl.DataFrame(rows, schema={"key": pl.Utf8, **{rid: pl.Utf8 for rid in flat}}, orient="row")
 
 
+# a metric's unit from its name (the trainer's naming: ``*_m``, ``*_deg``, ``lr``, ``samples_per_s``);
+# the rest are the methods' own objectives, unitless and comparable only within one method
+_UNIT_SUFFIXES = (("_err_m", "m"), ("_m", "m"), ("_deg", "degrees"), ("_per_s", "per second"))
+
+
+def metric_unit(metric: str) -> str:
+    """The unit of a training metric, by its name; ``objective`` for losses and NLLs."""
+    if metric == "lr":
+        return "learning rate"
+    return next((u for suffix, u in _UNIT_SUFFIXES if metric.endswith(suffix)), "objective")
+
+
+def metric_panels(metrics: pl.DataFrame, methods: dict[str, str]) -> pl.DataFrame:
+    """:func:`run_metrics` rows with ``panel``: the chart a row is drawn in — the metric and its unit;
+    an objective (loss, NLL) per method too, since ~12 of one method's and ~0.2 of another's on
+    one axis flattens the second. ``methods``: run id -> method."""
+    units = {m: metric_unit(m) for m in metrics["metric"].drop_nulls().unique().to_list()}
+    return metrics.with_columns(pl.struct("metric", "run_id").map_elements(
+        lambda r: f"{r['metric']} ({units[r['metric']]}"
+                  + (f", {methods.get(r['run_id']) or '?'})" if units[r["metric"]] == "objective" else ")"),
+        return_dtype=pl.Utf8).alias("panel"))
+
+
 def final_values(metrics: pl.DataFrame) -> pl.DataFrame:
     """Per run and metric of :func:`run_metrics`: the last logged ``step`` and its ``value``."""
     m = metrics.drop_nulls("value")

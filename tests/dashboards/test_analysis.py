@@ -4,6 +4,7 @@ against a direct computation, the Wilson interval against scipy's."""
 from __future__ import annotations
 
 import numpy as np
+import polars as pl
 import pytest
 
 from ghost_logs.analysis import attribution as T
@@ -208,3 +209,16 @@ def test_grasp_landings_match_a_direct_computation(template_ws):
     # an oracle is given the true goal (a goal-noise one a displaced goal); GHOST's fixtures an offset one
     assert (got.filter(policy="oracle")["given_to_true_m"] < 1e-9).any()
     assert (got.filter(policy="ghost")["given_to_true_m"] > 1e-3).any()
+
+
+def test_runs_panels_carry_units_and_keep_each_methods_objective_apart():
+    from ghost_logs.analysis.browse import metric_panels, metric_unit
+
+    assert [metric_unit(m) for m in ("val_grasp_err_m", "val_action_rot_err_deg", "samples_per_s", "lr", "loss",
+                                     "train_nll")] == ["m", "degrees", "per second", "learning rate", "objective",
+                                                       "objective"]
+    rows = pl.DataFrame({"run_id": ["h", "d", "h", "d", "h"], "metric": ["loss", "loss", "lr", "lr", "val_grasp_err_m"],
+                         "step": [1, 1, 1, 1, 1], "value": [12.0, 0.2, 1e-3, 1e-3, 0.02]})
+    panels = metric_panels(rows, {"h": "hi", "d": "dp"})["panel"].to_list()
+    assert panels == ["loss (objective, hi)", "loss (objective, dp)", "lr (learning rate)", "lr (learning rate)",
+                      "val_grasp_err_m (m)"]

@@ -71,6 +71,12 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
             page = browser.new_page(viewport={"width": 1400, "height": 1000})
             js_errors: list[str] = []
             page.on("pageerror", lambda exc: js_errors.append(str(exc)))
+            # the fresh server's first visit is a page's URL: it runs through the app's navigation
+            # (titled menu, wide layout), not a script Streamlit found in a pages/ folder by itself
+            page.goto(f"http://127.0.0.1:{port}/runs", wait_until="domcontentloaded", timeout=60_000)
+            page.get_by_text("No training runs in the catalog yet").first.wait_for(timeout=60_000)
+            nav = page.locator("[data-testid='stSidebarNav']").inner_text()
+            assert "Failure analysis" in nav and "failures" not in nav, nav
             for name, path, expected in pages:
                 page.goto(f"http://127.0.0.1:{port}/{path}", wait_until="domcontentloaded", timeout=60_000)
                 page.wait_for_selector("[data-testid='stMain']", timeout=60_000)

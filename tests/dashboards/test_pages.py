@@ -25,7 +25,7 @@ def run_page(monkeypatch, ws: Path, page: str | None = None, **query: str) -> Ap
     for k, v in query.items():
         at.query_params[k] = v
     if page:
-        at.switch_page(f"pages/{page}.py")
+        at.switch_page(f"page_scripts/{page}.py")
     at.run()
     assert not at.exception, [e.value for e in at.exception]
     return at
