@@ -51,6 +51,11 @@ def chart(t: dict[str, Any], name: str, build: Callable[[], alt.TopLevelMixin], 
     return where.vega_lite_chart(_spec(t["key"], name, build), **kw)
 
 
+def static_table(df: pl.DataFrame) -> None:
+    """A summary table as static HTML: a few rows, and a data grid costs the browser ~0.2 s to draw here."""
+    st.table(df.to_pandas().style.hide(axis="index").format(precision=4))
+
+
 def _method(df: pl.DataFrame, by: tuple[str, ...]) -> pl.DataFrame:
     return df.with_columns(pl.concat_str([pl.col(c) for c in by if c != "task"], separator=" · ").alias("method"))
 
@@ -91,7 +96,7 @@ def kstep_section(t: dict[str, Any], by: tuple[str, ...]) -> None:
         st.session_state["drill_method"] = s.get("method")
     table = ks.with_columns(pl.format("{} [{}, {}]", pl.col("mean_pct").round(1), pl.col("low_pct").round(1),
                                       pl.col("high_pct").round(1)).alias("success (%)"))
-    st.dataframe(table.select(*by, "k", "n", "successes", "success (%)"), hide_index=True, key="kstep_table")
+    static_table(table.select(*by, "k", "n", "successes", "success (%)"))
 
 
 def reasons_section(t: dict[str, Any]) -> None:
@@ -114,7 +119,7 @@ def goal_error_section(t: dict[str, Any]) -> None:
         st.info("No goal predictions with a true goal in these rollouts (methods without π_hi log none).")
         return
     e = e.with_columns(pl.concat_str(["policy", "checkpoint"], separator=" · ").alias("run"))
-    st.dataframe(A.goal_error_summary(e, by=("policy", "checkpoint")), hide_index=True, key="goal_summary")
+    static_table(A.goal_error_summary(e, by=("policy", "checkpoint")))
     if not charts_shown("goal_charts", "goal-error charts: per keypoint and sub-goal, over time, chosen vs best"):
         return
     c1, c2 = st.columns(2)
@@ -200,7 +205,7 @@ def landing_section(t: dict[str, Any]) -> None:
         return
     st.caption("landing → given goal: execution (π_lo closed away from where it was told) · given → true goal: "
                "the goal (0 for an oracle) · landing → true goal: what the task sees. Click a point to open it.")
-    st.dataframe(G.landing_summary(g), hide_index=True, key="landing_summary")
+    static_table(G.landing_summary(g))
     if not charts_shown("landing_charts", "landing charts: distances per run, landing against the goal's error"):
         return
     g = g.with_columns(pl.concat_str(["policy", "checkpoint"], separator=" · ").alias("run"))
@@ -235,7 +240,7 @@ def attribution_section(t: dict[str, Any], bad_goal_m: float) -> None:
                       on_select="rerun", key="attribution_chart"))
     counts = T.attribution_counts(a)
     small_n_warning(counts["failed steps"], "these shares")
-    st.dataframe(counts, hide_index=True, key="attribution_table")
+    static_table(counts)
     oracle_pairs(a)
 
 

@@ -196,18 +196,18 @@ def test_split_preview_counts_refusals_and_save(monkeypatch, ws):
 def test_failure_analysis_numbers(monkeypatch, ws):
     at = run_page(monkeypatch, ws, page="failures")
     assert {m.label: m.value for m in at.metric}["rollouts"] == str(NUM_ROLLOUTS)
-    table = pl.from_pandas(next(d.value for d in at.dataframe if "success (%)" in d.value.columns))
+    table = pl.from_pandas(next(d.value for d in at.table if "success (%)" in d.value.columns))
     specs = SPECS + EXTRA_SPECS
     for row in table.iter_rows(named=True):
         mine = [s for s in specs if (s.policy, s.task) == (row["policy"], row["task"])]
         want = 100 * sum(s.kstep_success(row["k"]) for s in mine) / len(mine)
         assert row["success (%)"].split(" [")[0] == f"{round(want, 1)}", row
-    summary = pl.from_pandas(next(d.value for d in at.dataframe if "median_error_m" in d.value.columns))
+    summary = pl.from_pandas(next(d.value for d in at.table if "median_error_m" in d.value.columns))
     for s in SPECS:
         assert summary.filter(policy=s.policy)["median_error_m"][0] == pytest.approx(s.goal_offset_m)
-    landing = pl.from_pandas(next(d.value for d in at.dataframe if "median_landing_to_given_m" in d.value.columns))
+    landing = pl.from_pandas(next(d.value for d in at.table if "median_landing_to_given_m" in d.value.columns))
     assert set(landing["policy"]) <= {s.policy for s in specs} and landing["grasps"].sum() > 0
-    attributed = pl.from_pandas(next(d.value for d in at.dataframe if "policy" in d.value.columns
+    attributed = pl.from_pandas(next(d.value for d in at.table if "policy" in d.value.columns
                                      and "bad goal" in d.value.columns))
     dp_failures = sum(1 for s in SPECS if s.policy == "dp" and not s.success)
     assert attributed.filter(policy="dp")["bad goal"][0] == dp_failures
