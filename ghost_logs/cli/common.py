@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -150,18 +151,29 @@ def _cut(s: str, width: int) -> str:
     return "…" + s[len(s) - width + 1:] if "/" in s else s[: width - 1] + "…"
 
 
-def fit_widths(header: list[int], cells: list[int], width: int) -> list[int]:
+def fit_widths(header: list[int], cells: list[int], width: int, keep: frozenset[int] = frozenset()) -> list[int]:
     """Column widths whose aligned lines (two spaces between columns) fit ``width`` characters where
-    they can: the widest column gives a character at a time, never below its header's width."""
+    they can: the widest column gives a character at a time, never below its header's width; the
+    columns in ``keep`` (a row's name, numbers: a cut "100.0 ± …" says nothing) only when no other can."""
     widths = [max(h, c) for h, c in zip(header, cells, strict=True)]
     excess = sum(widths) + 2 * (len(widths) - 1) - width
     while excess > 0:
-        i = max(range(len(widths)), key=lambda j: (widths[j] - header[j] > 0, widths[j]))
+        i = max(range(len(widths)), key=lambda j: (widths[j] - header[j] > 0, j not in keep, widths[j]))
         if widths[i] <= header[i]:
             break  # every column at its header's width: the headers alone are wider than `width`
         widths[i] -= 1
         excess -= 1
     return widths
+
+
+_WORDISH = re.compile(r"[A-DF-Za-df-z_=@]")  # a letter (but the e of 1e-3) or a name's punctuation
+
+
+def _kept(columns: list[list[str]]) -> frozenset[int]:
+    """The first column (what names a row) unless it holds paths (cut keeping their file name), and
+    every column whose cells are all numbers or empty."""
+    first = {0} if columns and not any("/" in c for c in columns[0]) else set()
+    return frozenset(first | {i for i, col in enumerate(columns) if col and all(not _WORDISH.search(c) for c in col)})
 
 
 def format_table(df: pl.DataFrame, width: int | None = TABLE_WIDTH) -> str:
@@ -171,7 +183,7 @@ def format_table(df: pl.DataFrame, width: int | None = TABLE_WIDTH) -> str:
     full = [max([0] + [len(r[i]) for r in rows]) for i in range(df.width)]
     header = [len(c) for c in df.columns]
     widths = [max(h, c) for h, c in zip(header, full, strict=True)] if width is None else \
-        fit_widths(header, full, width)
+        fit_widths(header, full, width, _kept([[r[i] for r in rows] for i in range(df.width)]))
     rows = [[_cut(v, w) for v, w in zip(r, widths, strict=True)] for r in rows]
     lines = ["  ".join(c.ljust(w) for c, w in zip(df.columns, widths, strict=True)).rstrip()]
     lines += ["  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip() for r in rows]

@@ -71,3 +71,18 @@ def test_a_missing_workspace_is_said_to_be_missing(tmp_path, command):
     assert line.startswith("ghost: error: ") and "missing_ws" in line and "does not exist" in line, line
     assert "no catalog yet" not in line  # not "no catalog yet; build it with `ghost index`"
     assert not (tmp_path / "missing_ws").exists()
+
+
+def test_a_narrow_table_cuts_text_before_names_and_numbers():
+    import polars as pl
+
+    from ghost_logs.cli.common import format_table
+
+    df = pl.DataFrame({"method": ["ghost-shipped", "oracle"], "task": ["plate-on-table", "mug-on-table"],
+                       "checkpoint": [CHECKPOINT, "lo=lo-x"], "success %": ["100.0 ± 0.0", "40.0 ± 40.0"],
+                       "err m": ["0.020/0.097", "–/–"]})
+    lines = format_table(df, width=60).splitlines()
+    assert max(map(len, lines)) <= 60
+    body = "\n".join(lines[1:])
+    assert "ghost-shipped" in body and "100.0 ± 0.0" in body and "40.0 ± 40.0" in body and "0.020/0.097" in body
+    assert CHECKPOINT not in body and "…" in body  # the free text gave way
