@@ -212,7 +212,8 @@ def test_dashboard_data_on_a_remote_workspace(s3, bucket_url: str, tmp_path: Pat
     import numpy as np
 
     from dashboards import episodes as page
-    from dashboards.context import catalog_version, workspace
+    from dashboards import frames
+    from dashboards.context import cached_view, catalog_version, workspace
     from ghost_logs.analysis import browse
     from ghost_logs.analysis.episode_view import Overlays
     from ghost_logs.catalog.indexer import index_workspace
@@ -226,13 +227,15 @@ def test_dashboard_data_on_a_remote_workspace(s3, bucket_url: str, tmp_path: Pat
     version = catalog_version(ws)
     table = page._table(ws.name, version, browse.EpisodeFilter())  # the page's cached data functions
     assert sorted(table["path"].to_list()) == urls
-    view = page._view(ws.name, version, table.filter(table["path"] == urls[1])["episode_id"][0])
+    view = cached_view(ws.name, version, table.filter(table["path"] == urls[1])["episode_id"][0])
     try:
         assert view.path == urls[1]
         plain = Overlays(keypoints=False, subgoal=False, heatmap=False, gmm=False, display_width_px=1)  # raw pixels
         got = {f.camera: f.rgb for f in view.frames(3, plain)}
+        strip, tiles, _ = frames.compose(ws.name, version, view, None, 3, plain)  # what playback fetches
+        assert strip[:2] == b"\xff\xd8" and len(tiles) >= len(got)  # a JPEG of every image of the step
     finally:
-        page._view.clear()
+        cached_view.clear()
         page._table.clear()
     with EpisodeReader(tmp_path / "ep1.mcap") as r:  # the same step decoded from the local file
         want = r.step(3).color
