@@ -154,13 +154,14 @@ def _cut(s: str, width: int) -> str:
 def fit_widths(header: list[int], cells: list[int], width: int, keep: frozenset[int] = frozenset()) -> list[int]:
     """Column widths whose aligned lines (two spaces between columns) fit ``width`` characters where
     they can: the widest column gives a character at a time, never below its header's width; the
-    columns in ``keep`` (a row's name, numbers: a cut "100.0 ± …" says nothing) only when no other can."""
+    columns in ``keep`` (a row's name, numbers: a cut "100.0 ± …" says nothing) never give, the line
+    grows instead."""
     widths = [max(h, c) for h, c in zip(header, cells, strict=True)]
     excess = sum(widths) + 2 * (len(widths) - 1) - width
     while excess > 0:
-        i = max(range(len(widths)), key=lambda j: (widths[j] - header[j] > 0, j not in keep, widths[j]))
-        if widths[i] <= header[i]:
-            break  # every column at its header's width: the headers alone are wider than `width`
+        i = max(range(len(widths)), key=lambda j: (widths[j] - header[j] > 0 and j not in keep, widths[j]))
+        if widths[i] <= header[i] or i in keep:
+            break  # the headers and the kept columns alone are wider than `width`: a longer line, not a cut number
         widths[i] -= 1
         excess -= 1
     return widths
