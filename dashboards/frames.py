@@ -16,6 +16,7 @@ from collections import OrderedDict
 from urllib.parse import urlencode
 
 import numpy as np
+import streamlit as st
 
 from ghost_logs.analysis.episode_view import EpisodeView, Overlays
 from ghost_logs.errors import GhostError
@@ -94,11 +95,10 @@ def layout(imgs: list[tuple[str, np.ndarray]]) -> tuple[list[tuple[int, int, str
     return tiles, height
 
 
-def encode_strip(imgs: list[tuple[str, np.ndarray]]) -> bytes:
-    """The images side by side (:func:`layout`) as one JPEG."""
+def encode_strip(imgs: list[tuple[str, np.ndarray]], tiles: list[tuple[int, int, str]], height: int) -> bytes:
+    """The images side by side, where :func:`layout` put them, as one JPEG."""
     import cv2
 
-    tiles, height = layout(imgs)
     strip = np.zeros((height, tiles[-1][0] + tiles[-1][1], 3), np.uint8)
     for (x, w, _), (_, rgb) in zip(tiles, imgs, strict=True):
         strip[:, x:x + w] = rgb if rgb.shape[:2] == (height, w) else cv2.resize(rgb, (w, height),
@@ -138,26 +138,16 @@ class StripCache:
                 self._size -= len(self._items.popitem(last=False)[1][0])
 
 
+@st.cache_resource(show_spinner=False)
 def _strips() -> StripCache:
     """The process's strip cache (a Streamlit resource: one per server, shared by its sessions)."""
-    import streamlit as st
-
-    @st.cache_resource(show_spinner=False)
-    def strips() -> StripCache:
-        return StripCache()
-
-    return strips()
+    return StripCache()
 
 
+@st.cache_resource(show_spinner=False)
 def _composing() -> threading.BoundedSemaphore:
     """At most :data:`COMPOSING` strips composed at once in the process, whatever the request count."""
-    import streamlit as st
-
-    @st.cache_resource(show_spinner=False)
-    def gate() -> threading.BoundedSemaphore:
-        return threading.BoundedSemaphore(COMPOSING)
-
-    return gate()
+    return threading.BoundedSemaphore(COMPOSING)
 
 
 def compose(ws_name: str, version: tuple[int, int], view: EpisodeView, other: EpisodeView | None, step: int,
@@ -170,7 +160,7 @@ def compose(ws_name: str, version: tuple[int, int], view: EpisodeView, other: Ep
         with _composing():
             imgs = strip_images(view, other, step, ov)
             tiles, height = layout(imgs)
-            item = (encode_strip(imgs), tiles, height)
+            item = (encode_strip(imgs, tiles, height), tiles, height)
         _strips().put(key, item)
     return item
 

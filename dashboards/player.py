@@ -19,6 +19,7 @@ import json
 import time
 from collections.abc import MutableMapping
 from dataclasses import dataclass
+from html import escape
 from typing import Any
 
 AHEAD_S = 1.0      # frames requested ahead of the one shown: enough to hide a slow request
@@ -107,8 +108,8 @@ def html(frame_url: str, tiles: list[Tile], height_px: int, start: int, times_s:
             "tiles": [[t.x, t.width_px] for t in tiles]}
     figures = "".join(
         f'<figure style="margin:0;flex:1 1 0;min-width:160px"><canvas width="{t.width_px}" height="{int(height_px)}" '
-        f'style="width:100%" aria-label="{_escape(t.caption)}"></canvas>'
-        f'<figcaption style="font-size:0.8rem;opacity:0.7">{_escape(t.caption)}</figcaption></figure>'
+        f'style="width:100%" aria-label="{escape(t.caption)}"></canvas>'
+        f'<figcaption style="font-size:0.8rem;opacity:0.7">{escape(t.caption)}</figcaption></figure>'
         for t in tiles)
     # a ``<`` inside the script (``</script>``, ``<!--``) could end it early: JSON spells it \u003c
     payload = json.dumps(data).replace("<", "\\u003c")
@@ -146,7 +147,3 @@ def resume_step(state: MutableMapping[str, Any], episode_id: str, playing: bool,
     step = clock_step(state, episode_id, num_steps, now_s)
     del state[PLAY_KEY]
     return step
-
-
-def _escape(text: str) -> str:
-    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace('"', "&quot;")
