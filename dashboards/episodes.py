@@ -100,13 +100,12 @@ def table_page(shown: pl.DataFrame) -> pl.DataFrame:
     return shown.slice((st.session_state.get("table_page", 1) - 1) * TABLE_ROWS, TABLE_ROWS)
 
 
-def list_and_counts(table: pl.DataFrame, shown: pl.DataFrame):  # noqa: ANN201 - the table's selection event
+def list_and_counts(table: pl.DataFrame, shown: pl.DataFrame, page: pl.DataFrame):  # noqa: ANN201 - selection event
     """The facet counts and the table (one page of :data:`TABLE_ROWS` rows), behind a toggle that is
     off with an episode open: then none of it is sent (a 10,000-row table costs the browser seconds
     before the episode view). No key: opening an episode turns it off again. None when off."""
     if not st.toggle("show the episode list and facet counts", value=not st.query_params.get("episode")):
         return None
-    page = table_page(shown)  # before the page box: a page the filters left out is reset first
     counts = browse.facet_counts(table, ("task", "kind", "embodiment", "status", "outcome"))
     counts["worst severity"] = findings.severity_counts(table).rename({"worst severity": "value"})
     for col, (facet, df) in zip(st.columns(len(counts)), counts.items(), strict=True):
@@ -149,13 +148,13 @@ def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
     shown = table.select("path", "status", "kind", "embodiment", "task", "variant", "policy", "outcome",
                          "worst_severity", "quality_score", "steps_completed", "steps_total", "num_steps",
                          "duration_s", "recorded_at", "reason", "episode_id")
-    event = list_and_counts(table, shown)
+    page = table_page(shown)  # before the page box: a page the filters left out is reset first
+    event = list_and_counts(table, shown, page)
     url = st.query_params.get("episode")
     if url != st.session_state.get("_url_episode"):  # a link or a typed URL: the selection follows it
         st.session_state["_url_episode"] = url
         st.session_state["open_episode"] = url
     rows = event.selection.rows if event is not None and hasattr(event, "selection") else []
-    page = table_page(shown)
     picked_row = page["episode_id"][rows[0]] if rows and rows[0] < page.height else None
     if picked_row != st.session_state.get("_table_pick"):  # a row clicked in the table
         st.session_state["_table_pick"] = picked_row
