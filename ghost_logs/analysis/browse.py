@@ -251,10 +251,10 @@ def metric_panels(metrics: pl.DataFrame, methods: dict[str, str]) -> pl.DataFram
     an objective (loss, NLL) per method too, since ~12 of one method's and ~0.2 of another's on
     one axis flattens the second. ``methods``: run id -> method."""
     units = {m: metric_unit(m) for m in metrics["metric"].drop_nulls().unique().to_list()}
-    return metrics.with_columns(pl.struct("metric", "run_id").map_elements(
-        lambda r: f"{r['metric']} ({units[r['metric']]}"
-                  + (f", {methods.get(r['run_id']) or '?'})" if units[r["metric"]] == "objective" else ")"),
-        return_dtype=pl.Utf8).alias("panel"))
+    unit = pl.col("metric").replace_strict(units, default=None, return_dtype=pl.Utf8)
+    method = pl.col("run_id").replace_strict(methods, default=None, return_dtype=pl.Utf8).fill_null("?")
+    return metrics.with_columns(pl.when(unit == "objective").then(pl.format("{} ({}, {})", "metric", unit, method))
+                                .otherwise(pl.format("{} ({})", "metric", unit)).alias("panel"))
 
 
 def final_values(metrics: pl.DataFrame) -> pl.DataFrame:
