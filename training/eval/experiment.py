@@ -30,7 +30,7 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -136,11 +136,9 @@ class ExperimentConfig(ConfigBase):
         ``paper``: the paper's 20 clean demos per task and the shorter CPU runs of the first
         results (``ExperimentPart.paper_steps``), no EMA; ``default``: the class defaults, the one
         whose recovery fields may be set."""
-        import dataclasses
-
         cfg = cls.quick() if quick else cls()
         if protocol == "paper" and not quick:  # replaced, not merged: the paper's runs have no overrides
-            cfg = dataclasses.replace(cfg, robot_demos=20, human_demos=20, model_overrides={},
+            cfg = replace(cfg, robot_demos=20, human_demos=20, model_overrides={},
                                       train_steps={**_merged("steps"), **_merged("paper_steps")})
         return cfg.with_overrides({"protocol": protocol}, "experiment config")
 
@@ -359,7 +357,7 @@ class Experiment:
                 raise TrainingError(f"{self.ws} holds an experiment of the {was!r} protocol, not {self.cfg.protocol!r}; "
                                     f"resume with --protocol {was} or use another --workspace")
             ours = json.loads(mine)
-            if theirs != {**ours, "protocol": was}:
+            if theirs != ours:
                 differ = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k) and k != "protocol")
                 raise TrainingError(f"{self.ws} was started with another experiment config ({path}: "
                                     f"{', '.join(differ)} differ); resume with the same flags or use another "
