@@ -60,9 +60,10 @@ def serve(workspace: str | os.PathLike[str] | None = None, *, port: int = DEFAUL
     previous = signal.signal(signal.SIGTERM, lambda *_: proc.terminate()) if main_thread else None
     try:
         return proc.wait()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # Ctrl-C: the server goes too; the shell's code for an interrupt, not the child's
         proc.terminate()
-        return proc.wait()
+        proc.wait()
+        return 130
     finally:
         if main_thread:
             signal.signal(signal.SIGTERM, previous)

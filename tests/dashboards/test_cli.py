@@ -29,6 +29,23 @@ def test_stopping_the_command_stops_its_server(template_ws, tmp_path):
     assert not alive, [p.cmdline() for p in alive]
 
 
+@pytest.mark.slow
+def test_ctrl_c_stops_the_server_and_exits_130_without_a_traceback(template_ws, tmp_path):
+    """Ctrl-C in a terminal: SIGINT to the whole foreground group, the command and its server."""
+    import os
+    import signal
+
+    import psutil
+
+    log = tmp_path / "server.log"
+    with dashboard(template_ws, log=log) as (proc, _port):
+        servers = [c for c in psutil.Process(proc.pid).children(recursive=True) if "streamlit" in " ".join(c.cmdline())]
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=30) == 130
+    _gone, alive = psutil.wait_procs(servers, timeout=20)
+    assert not alive and "Traceback" not in log.read_text(), log.read_text()[-2000:]
+
+
 def test_host_is_passed_only_when_asked(tmp_path):
     cmd = server_command(tmp_path)
     assert cmd[cmd.index("--server.address") + 1] == "127.0.0.1"
