@@ -38,10 +38,20 @@ def test_ctrl_c_stops_the_server_and_exits_130_without_a_traceback(template_ws, 
     import psutil
 
     log = tmp_path / "server.log"
-    with dashboard(template_ws, log=log) as (proc, _port):
-        servers = [c for c in psutil.Process(proc.pid).children(recursive=True) if "streamlit" in " ".join(c.cmdline())]
-        os.killpg(proc.pid, signal.SIGINT)
-        assert proc.wait(timeout=30) == 130
+    # a terminal's child has SIGINT at its default; a suite started in the background (nohup, &) has
+    # it ignored, and an ignored SIGINT is inherited: give the command the terminal's disposition
+    try:
+        before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    except ValueError:
+        pytest.skip("signals can be set from the main thread only")
+    try:
+        with dashboard(template_ws, log=log) as (proc, _port):
+            servers = [c for c in psutil.Process(proc.pid).children(recursive=True)
+                       if "streamlit" in " ".join(c.cmdline())]
+            os.killpg(proc.pid, signal.SIGINT)
+            assert proc.wait(timeout=30) == 130
+    finally:
+        signal.signal(signal.SIGINT, before)
     _gone, alive = psutil.wait_procs(servers, timeout=20)
     assert not alive and "Traceback" not in log.read_text(), log.read_text()[-2000:]
 
