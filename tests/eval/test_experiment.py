@@ -120,6 +120,12 @@ def test_protocols_and_the_eval_seed_come_from_the_command_line(tmp_path):
     for cfg_, ema in ((default, True), (paper, False)):  # what the runs are made with
         method, recipe = protocol_runs()["lo"]
         assert method.make_config("cpu", Exp(cfg_, log=False)._overrides(method, recipe, {})).use_ema is ema
+        # MimicPlay's low level is a DP and trains as DP does, EMA included; its planner keeps none
+        method, recipe = protocol_runs()["mimicplay"]
+        low = method.make_config("cpu", Exp(cfg_, log=False)._overrides(method, recipe, {"mimicplay-high": "RUN"}))
+        assert (low.stage, low.plan_run, low.low.use_ema, low.use_ema) == ("low", "RUN", ema, ema)
+        method, recipe = protocol_runs()["mimicplay-high"]
+        assert method.make_config("cpu", Exp(cfg_, log=False)._overrides(method, recipe, {})).use_ema is False
     quick = cfg("--quick", "--protocol", "paper", "--eval-seed", "0")
     assert (quick.protocol, quick.eval_seed, quick.robot_demos) == ("paper", 0, ExperimentConfig.quick().robot_demos)
     assert cfg("--eval-seed", "123456").eval_seed == 123456 and json.loads(cfg("--eval-seed", "5").to_json())["eval_seed"] == 5

@@ -249,11 +249,20 @@ def test_mimicplay_planner_then_plan_conditioned_dp(workspace) -> None:  # noqa:
     for k in ("batch_size", "warmup_steps"):
         low_cfg.pop(k)
     low = train("mimicplay", "robot", workspace, steps=2, train_overrides=FAST, progress=False,
-                overrides={**hi, "stage": "low", "plan_run": high.name, "low": {**low_cfg, "heatmap_mode": "none"}})
+                overrides={**hi, "stage": "low", "plan_run": high.name,
+                           "low": {**low_cfg, "heatmap_mode": "none", "use_ema": True}})
     planner = load_checkpoint(high)["model"]
+    assert load_checkpoint(high)["ema"] is None  # the planner keeps no EMA, as π_hi keeps none
     pol = load_policy(low, workspace)
     for k, v in pol.model.high.state_dict().items():  # the planner stayed frozen through low-level training
         assert torch.equal(v, planner[k]), k
+    # the low level (a DP) kept an EMA of its weights, as DP does, and it is what evaluates
+    ck = load_checkpoint(low)
+    named = list(pol.model.named_parameters())
+    assert len(ck["ema"]["shadow_params"]) == len(named)
+    for (_, p), s in zip(named, ck["ema"]["shadow_params"], strict=True):
+        torch.testing.assert_close(p.detach(), s)
+    assert any(not torch.equal(s, ck["model"][n]) for (n, _), s in zip(named, ck["ema"]["shadow_params"], strict=True))
     import polars as pl
 
     m = pl.read_parquet(RunLayout(low).metrics_path)

@@ -52,13 +52,15 @@ def _prepare(model: Any, cfg: MimicPlayConfig, workspace: Path) -> None:
 
 
 def _low_overrides(model_overrides: Any, runs: Any) -> dict[str, Any]:
-    """The protocol's low level: MimicPlay's overrides, its planner frozen, and DP's batch and lr
-    (its low level is a DP: it trains as DP does)."""
+    """The protocol's low level: MimicPlay's overrides, its planner frozen, and DP's batch, lr and
+    EMA (its low level is a DP: it trains as DP does)."""
     from training.registry import get_method
 
     dp = get_method("dp")
     dp_cfg = dp.make_config("cpu", model_overrides.get(dp.name) or None)
-    return {**(model_overrides.get(METHOD.name) or {}), "stage": "low", "plan_run": runs["mimicplay-high"],
+    own = dict(model_overrides.get(METHOD.name) or {})
+    low = {"use_ema": dp_cfg.use_ema, **(own.pop("low", None) or {})}
+    return {**own, "stage": "low", "plan_run": runs["mimicplay-high"], "low": low,
             "batch_size": dp_cfg.batch_size, "lr": dp_cfg.lr}
 
 

@@ -49,6 +49,21 @@ class MimicPlayConfig(ConfigBase):
         if self.modes < 1 or self.waypoints < 1 or self.waypoint_every < 1:
             raise TrainingError("mimicplay modes, waypoints and waypoint_every must be >= 1")
 
+    # The trainer keeps an EMA of the weights when the config's ``use_ema`` says so; for MimicPlay
+    # that is the low level's setting (``--set low.use_ema=true``), as for DP. The planner keeps
+    # none, as π_hi keeps none.
+    @property
+    def use_ema(self) -> bool:
+        return self.stage == "low" and self.low.use_ema
+
+    @property
+    def ema_power(self) -> float:
+        return self.low.ema_power
+
+    @property
+    def ema_max_decay(self) -> float:
+        return self.low.ema_max_decay
+
     def low_config(self) -> DiffusionConfig:
         """The low level's Diffusion Policy config: ``low`` conditioned on the planner's plan (B, d_model)."""
         return replace(self.low, cond_keys=(("plan", self.hi.d_model),), heatmap_mode="none")
