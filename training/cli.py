@@ -19,9 +19,20 @@ def _parse_sets(items: list[str] | None) -> dict[str, Any]:
             raise TrainingError(f"--set {item!r}: use FIELD=VALUE (VALUE as JSON, e.g. layers=3 or lr=3e-4)")
         k, v = item.split("=", 1)
         try:
-            out[k] = json.loads(v)
+            value = json.loads(v)
         except ValueError:
-            out[k] = v
+            value = v
+        # a dotted field names a nested config's field: low.use_ema=true is low={"use_ema": true}
+        *parents, leaf = k.split(".")
+        if not leaf or not all(parents):
+            raise TrainingError(f"--set {item!r}: FIELD is a field name or a dotted path to one (e.g. low.use_ema)")
+        node = out
+        for name in parents:
+            child = node.get(name)
+            if not isinstance(child, dict):
+                child = node[name] = {}
+            node = child
+        node[leaf] = value
     return out
 
 

@@ -58,12 +58,27 @@ def test_a_changed_nested_value_survives_the_round_trip() -> None:
     assert back.hi.pre.patch_px == MimicPlayConfig().hi.pre.patch_px   # a partial nested dict keeps the other values
 
 
+def test_a_dotted_set_changes_one_nested_field() -> None:
+    from training.cli import _parse_sets
+    from training.policies.mimicplay.config import MimicPlayConfig
+
+    sets = _parse_sets(["low.use_ema=true", "hi.pre.image_hw=[96, 128]", "low.down_dims=[8, 16]", "stage=low"])
+    assert sets == {"low": {"use_ema": True, "down_dims": [8, 16]}, "hi": {"pre": {"image_hw": [96, 128]}}, "stage": "low"}
+    base = MimicPlayConfig()
+    cfg = base.with_overrides({**sets, "plan_run": "r"})
+    assert cfg.low.use_ema and cfg.low.down_dims == (8, 16) and cfg.hi.pre.image_hw == (96, 128)
+    assert cfg.low.horizon == base.low.horizon and cfg.hi.pre.patch_px == base.hi.pre.patch_px  # the rest kept
+
+
 @pytest.mark.parametrize(("args", "words"), [
     (["--set", "layers=abc"], ["HiConfig.layers", "int", "'abc'"]),
     (["--set", "lyers=3"], ["HiConfig", "'lyers'", "fields:", "layers"]),
     (["--set", "variances=[0.1, \"x\"]"], ["HiConfig.variances[1]", "float"]),
     (["--set", "pre={\"image_hw\": [8]}"], ["HiConfig.pre.image_hw", "2 values"]),
     (["--set", "batch_size=true"], ["HiConfig.batch_size", "int", "True"]),
+    (["--set", "pre.image_hw=[8]"], ["HiConfig.pre.image_hw", "2 values"]),
+    (["--set", "pre.imge_hw=[8, 8]"], ["HiConfig.pre", "'imge_hw'", "image_hw"]),
+    (["--set", "pre..x=1"], ["--set", "dotted path"]),
     (["--train-set", "eval_evry=5"], ["TrainConfig", "'eval_evry'", "eval_every"]),
     (["--train-set", "seed=1.5"], ["TrainConfig.seed", "int"]),
 ])
