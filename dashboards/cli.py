@@ -28,6 +28,10 @@ def server_command(workspace: str | os.PathLike[str] | None = None, *, port: int
         "--server.address", host, "--server.port", str(int(port)), "--server.headless", "true",
         "--browser.gatherUsageStats", "false", "--server.fileWatcherType", "none",
         "--global.developmentMode", "false", "--client.toolbarMode", "viewer",
+        # no full garbage collection after every script run: it holds the GIL for ~70 ms or more
+        # (the server's heap of modules and cached views), and the next page's script, or the next
+        # slider step, waits behind it — measured, a small page's first text moved 0.5 s later
+        "--runner.postScriptGC", "false",
         "--", "--workspace", ws.remote or str(ws.root.resolve()),
     ]
 

@@ -69,3 +69,15 @@ def test_missing_workspace_is_one_line(tmp_path, capsys):
     assert main(["dashboard", "-w", str(tmp_path / "nowhere")]) == 2
     err = "\n".join(line for line in capsys.readouterr().err.splitlines() if "warning: command group" not in line)
     assert err.startswith("ghost: error: workspace") and "does not exist" in err and len(err.splitlines()) == 1
+
+
+def test_every_server_option_is_one_streamlit_knows():
+    """Each ``--section.option`` the server is started with exists in this Streamlit (an unknown one
+    would make ``streamlit run`` refuse to start) and parses to what we meant."""
+    from streamlit import config
+
+    cmd = server_command("ws")
+    opts = {a[2:]: cmd[i + 1] for i, a in enumerate(cmd[:cmd.index("--")]) if a.startswith("--")}
+    known = config.get_config_options()
+    assert set(opts) <= set(known), set(opts) - set(known)
+    assert opts["runner.postScriptGC"] == "false" and known["runner.postScriptGC"].type is bool
