@@ -63,31 +63,81 @@ def _quality(root: str, version: tuple[int, int]) -> tuple[pl.DataFrame, pl.Data
     return findings.episode_quality(cat), cat.query("findings", columns=["episode_id", "rule", "severity"])
 
 
-def findings_filter(rules: list[str]) -> findings.FindingsFilter:
-    """The sidebar's facet by `ghost doctor`'s findings (severities and rules; with or without)."""
-    sb = st.sidebar
-    sb.header("Doctor findings")
-    sev = sb.multiselect("severity", list(findings.SEVERITIES), key="find_sev")
-    picked = sb.multiselect("rule", rules, key="find_rule", disabled=not rules,
-                            help=None if rules else "no episode has findings")
-    having = sb.radio("keep episodes", ["with such findings", "without such findings"], key="find_having",
-                      horizontal=True, disabled=not (sev or picked))
+# The sidebar's filter widgets and the values they keep while hidden: with an episode open the list is
+# folded and so are its filters (their dozen widgets cost the browser ~0.2 s of every episode view);
+# Streamlit forgets a widget's value when it is not drawn, so the values live on under this key.
+KEPT = "_filters_kept"
+
+
+def _kept(key: str, default=None):  # noqa: ANN001, ANN202 - a widget's value
+    """The value of filter widget ``key``: its own while drawn, else the one kept from when it was."""
+    return st.session_state.get(key, st.session_state.get(KEPT, {}).get(key, default))
+
+
+def _restore(key: str) -> bool:
+    """Before filter widget ``key`` is drawn again: give it its kept value. True when it has one (then
+    the widget must not be given a default too)."""
+    kept = st.session_state.get(KEPT, {})
+    if key not in st.session_state and key in kept:
+        st.session_state[key] = kept[key]
+    return key in st.session_state
+
+
+def _keep(*keys: str) -> None:
+    st.session_state[KEPT] = {**st.session_state.get(KEPT, {}), **{k: st.session_state[k] for k in keys
+                                                                   if k in st.session_state}}
+
+
+def findings_filter(rules: list[str], shown: bool = True) -> findings.FindingsFilter:
+    """The sidebar's facet by `ghost doctor`'s findings (severities and rules; with or without);
+    not ``shown``: the kept values, no widgets."""
+    keys = ("find_sev", "find_rule", "find_having")
+    if shown:
+        sb = st.sidebar
+        sb.header("Doctor findings")
+        for k in keys:
+            _restore(k)
+        sb.multiselect("severity", list(findings.SEVERITIES), key="find_sev")
+        sb.multiselect("rule", rules, key="find_rule", disabled=not rules,
+                       help=None if rules else "no episode has findings")
+        sb.radio("keep episodes", ["with such findings", "without such findings"], key="find_having",
+                 horizontal=True, disabled=not (_kept("find_sev") or _kept("find_rule")))
+        _keep(*keys)
+    sev, picked = list(_kept("find_sev", [])), [r for r in _kept("find_rule", []) if r in rules]
+    having = _kept("find_having", "with such findings")
     return findings.FindingsFilter(severities=sev, rules=picked, having=having == "with such findings")
 
 
-def filters(values: dict[str, list[str]], lengths: tuple[int, int]) -> browse.EpisodeFilter:
+def filters(values: dict[str, list[str]], lengths: tuple[int, int], shown: bool = True) -> browse.EpisodeFilter:
+    """The sidebar's facets, length and date range; not ``shown``: the kept values and a line saying
+    which are active."""
     sb = st.sidebar
-    sb.header("Filter")
-    chosen = {f: sb.multiselect(f, values[f], key=f"facet_{f}") for f in FILTER_FACETS if values.get(f)}
+    facets = [f for f in FILTER_FACETS if values.get(f)]
     lo, hi = lengths
+    if shown:
+        sb.header("Filter")
+        for f in facets:
+            _restore(f"facet_{f}")
+            sb.multiselect(f, values[f], key=f"facet_{f}")
+        if hi > lo:
+            sb.slider("length (steps)", lo, hi, **({} if _restore("length") else {"value": (lo, hi)}), key="length")
+        sb.date_input("recorded between", **({} if _restore("dates") else {"value": ()}), key="dates")
+        _keep(*(f"facet_{f}" for f in facets), "length", "dates")
+    chosen = {f: [v for v in _kept(f"facet_{f}", []) if v in values[f]] for f in facets}
     flt = browse.EpisodeFilter(values=chosen)
     if hi > lo:
-        flt.min_steps, flt.max_steps = sb.slider("length (steps)", lo, hi, (lo, hi), key="length")
-    dates = sb.date_input("recorded between", value=(), key="dates")
+        a, b = _kept("length", (lo, hi))
+        flt.min_steps, flt.max_steps = max(lo, int(a)), min(hi, int(b))
+    dates = _kept("dates", ())
     if isinstance(dates, tuple) and len(dates) == 2:
         flt.date_from, flt.date_to = dates
     elif isinstance(dates, _dt.date):
         flt.date_from = dates
+    if not shown:
+        active = [f for f, v in chosen.items() if v] + (["length"] if hi > lo and (flt.min_steps, flt.max_steps)
+                                                          != (lo, hi) else []) + (["date"] if dates else [])
+        sb.caption(f"Filters: {', '.join(active) if active else 'none'} active. They narrow the episode list; "
+                   "show the list to change them.")
     return flt
 
 
@@ -101,11 +151,9 @@ def table_page(shown: pl.DataFrame) -> pl.DataFrame:
 
 
 def list_and_counts(table: pl.DataFrame, shown: pl.DataFrame, page: pl.DataFrame):  # noqa: ANN201 - selection event
-    """The facet counts and the table (one page of :data:`TABLE_ROWS` rows), behind a toggle that is
-    off with an episode open: then none of it is sent (a 10,000-row table costs the browser seconds
-    before the episode view). No key: opening an episode turns it off again. None when off."""
-    if not st.toggle("show the episode list and facet counts", value=not st.query_params.get("episode")):
-        return None
+    """The facet counts and the table (one page of :data:`TABLE_ROWS` rows). Drawn only while the
+    list is shown, which it is not with an episode open: a 10,000-row table costs the browser
+    seconds before the episode view."""
     counts = browse.facet_counts(table, ("task", "kind", "embodiment", "status", "outcome"))
     counts["worst severity"] = findings.severity_counts(table).rename({"worst severity": "value"})
     for col, (facet, df) in zip(st.columns(len(counts)), counts.items(), strict=True):
@@ -141,15 +189,17 @@ def episode_list(ws) -> tuple[str | None, list[str], dict[str, str]]:
                 "then run `ghost index`.")
         return None, [], {}
     quality, found = _quality(ws.name, version)
-    flt = filters(values, lengths)
+    # no key: its default follows the URL, so opening an episode folds the list (and its filters) away
+    show = st.toggle("show the episode list, its filters and facet counts", value=not st.query_params.get("episode"))
+    flt = filters(values, lengths, shown=show)
     table = findings.with_findings(_table(ws.name, version, flt), quality, found,
-                                   findings_filter(findings.rule_ids(found)))
+                                   findings_filter(findings.rule_ids(found), shown=show))
     st.subheader(f"{table.height} episodes")
     shown = table.select("path", "status", "kind", "embodiment", "task", "variant", "policy", "outcome",
                          "worst_severity", "quality_score", "steps_completed", "steps_total", "num_steps",
                          "duration_s", "recorded_at", "reason", "episode_id")
     page = table_page(shown)  # before the page box: a page the filters left out is reset first
-    event = list_and_counts(table, shown, page)
+    event = list_and_counts(table, shown, page) if show else None
     url = st.query_params.get("episode")
     if url != st.session_state.get("_url_episode"):  # a link or a typed URL: the selection follows it
         st.session_state["_url_episode"] = url

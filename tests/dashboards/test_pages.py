@@ -95,6 +95,27 @@ def test_episodes_counts_and_facets(monkeypatch, ws):
     assert not at.exception
 
 
+def test_filters_fold_with_the_list_and_keep_their_values(monkeypatch, ws):
+    """With an episode open the list and its filter widgets are not drawn; the filter still narrows
+    *Open episode*, the sidebar names it, and showing the list again brings the widget back with
+    the value the user set."""
+    at = run_page(monkeypatch, ws)
+    at.multiselect(key="facet_kind").set_value(["human"]).run()
+    assert len(at.selectbox(key="open_episode").options) == NUM_HUMAN + 1  # and "—"
+    with Catalog(ws) as cat:
+        eps = cat.episodes(columns=["episode_id", "kind"])
+    at.selectbox(key="open_episode").set_value(eps.filter(kind="human")["episode_id"][0]).run()
+    assert not at.exception
+    assert not [m for m in at.sidebar.multiselect if m.key == "facet_kind"]  # folded away
+    assert any("Filters: kind active" in c for c in texts(at.sidebar.caption))
+    assert f"{NUM_HUMAN} episodes" in texts(at.subheader)  # the filter still narrows the list
+    assert len(at.selectbox(key="open_episode").options) == NUM_HUMAN + 1
+    toggle = next(t for t in at.toggle if t.label.startswith("show the episode list"))
+    toggle.set_value(True).run()
+    assert at.multiselect(key="facet_kind").value == ["human"] and not at.exception
+    assert f"{NUM_HUMAN} episodes" in texts(at.subheader)
+
+
 def test_episode_view_of_a_rollout_opens_at_the_linked_step(monkeypatch, ws):
     spec = next(s for s in SPECS if s.policy == "ghost")
     eid = episode_id(ws, f"rollout-ghost-{spec.task}-{spec.seed}")
