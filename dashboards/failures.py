@@ -12,6 +12,7 @@ import altair as alt
 import polars as pl
 import streamlit as st
 
+from dashboards import links as L
 from dashboards.charts import fit_x
 from dashboards.context import catalog_version, header, open_catalog, show_error, workspace
 from dashboards.palette import method_color
@@ -26,7 +27,9 @@ from ghost_logs.storage import name_of
 SCATTER_POINTS = 500
 
 
-@st.cache_data(max_entries=4, show_spinner="computing k-step success…")
+# cache_resource, not cache_data: a hit hands back the same frames (they are never changed in place)
+# instead of unpickling every table on every visit (~25 ms of the script here)
+@st.cache_resource(max_entries=4, show_spinner="computing k-step success…")
 def _tables(root: str, version: tuple[int, int], by: tuple[str, ...], bad_goal_m: float) -> dict[str, pl.DataFrame]:
     from dashboards.context import _catalog
 
@@ -39,10 +42,11 @@ def _tables(root: str, version: tuple[int, int], by: tuple[str, ...], bad_goal_m
                 "landings": G.grasp_landings(cat)}
 
 
-@st.cache_data(max_entries=64, show_spinner=False)
+@st.cache_resource(max_entries=64, show_spinner=False)
 def _spec(key: tuple, name: str, _build: Callable[[], alt.TopLevelMixin]) -> dict:
     """Chart ``name``'s Vega-Lite dict, built (data prepared, Altair's validation) once per catalog
-    version and page setting (``key``), not per visit: ``_build`` is not part of the cache key."""
+    version and page setting (``key``), not per visit: ``_build`` is not part of the cache key.
+    Shared by every session: Streamlit copies a spec before it changes it."""
     return _build().to_dict()
 
 
@@ -236,11 +240,12 @@ def attribution_section(t: dict[str, Any], bad_goal_m: float) -> None:
                "eval seed) with the true goals — succeeded at it, as **bad execution** when the oracle failed it "
                f"too; without an oracle, a goal more than the task's precision off is a bad goal (precision from the "
                f"goal-noise oracle curve where one exists, else {bad_goal_m * 100:.0f} cm, set above).")
-    point_links(chart(t, "attribution", lambda: attribution_chart(a, bad_goal_m), width="stretch",
-                      on_select="rerun", key="attribution_chart"))
     counts = T.attribution_counts(a)
     small_n_warning(counts["failed steps"], "these shares")
     static_table(counts)
+    if charts_shown("attribution_charts", "attribution chart: each task step's goal error against the threshold"):
+        point_links(chart(t, "attribution", lambda: attribution_chart(a, bad_goal_m), width="stretch",
+                          on_select="rerun", key="attribution_chart"))
     oracle_pairs(a)
 
 
@@ -263,19 +268,23 @@ def oracle_pairs(a: pl.DataFrame) -> None:
     """Every failed step with a prediction, its oracle beside it (links to both, and to both side by side)."""
     failed = a.filter(~pl.col("success")).sort("policy", "task", "seed", "subgoal_index")
     st.markdown(f"**Failed steps and their oracle** ({failed.height}; "
-                f"{failed['oracle_episode_id'].is_not_null().sum()} with an oracle rollout)")
+                f"{failed['oracle_episode_id'].is_not_null().sum()} with an oracle rollout"
+                f"{'; the first 30 below' if failed.height > 30 else ''})")
+    base = st.get_option("server.baseUrlPath") or ""
+    rows = []
     for r in failed.head(30).iter_rows(named=True):
-        c = st.columns([5, 4, 2])
-        q = {"episode": r["episode_id"], "step": str(r["step"])}
-        c[0].page_link("page_scripts/episodes.py", label=f"{name_of(r['path'])} · task step {r['subgoal_index']} "
-                       f"({r['goal_error_m']:.3f} m off): {r['attribution']}", query_params=q)
+        own = L.a(f"{name_of(r['path'])} · task step {r['subgoal_index']}",
+                  L.episode_href(base, r["episode_id"], r["step"]))
         if r["oracle_episode_id"] is None:
-            c[1].caption("no oracle rollout of this scene and π_lo")
-            continue
-        verdict = "succeeded" if r["oracle_success"] else "failed"
-        c[1].page_link("page_scripts/episodes.py", label=f"oracle {name_of(r['oracle_path'])}: {verdict}",
-                       query_params={"episode": r["oracle_episode_id"], "step": str(r["oracle_step"] or 0)})
-        c[2].page_link("page_scripts/episodes.py", label="side by side", query_params={**q, "compare": r["oracle_episode_id"]})
+            oracle, both = L.cell("no oracle rollout of this scene and π_lo"), ""
+        else:
+            verdict = "succeeded" if r["oracle_success"] else "failed"
+            oracle = L.a(f"oracle {name_of(r['oracle_path'])}: {verdict}",
+                         L.episode_href(base, r["oracle_episode_id"], r["oracle_step"] or 0))
+            both = L.a("side by side", L.episode_href(base, r["episode_id"], r["step"], compare=r["oracle_episode_id"]))
+        rows.append([own, L.cell(f"{r['goal_error_m']:.3f}"), L.cell(r["attribution"]), oracle, both])
+    if rows:
+        L.show(L.table(["failed step", "goal error (m)", "verdict", "the same scene's oracle", ""], rows))
 
 
 def drill_down(t: dict[str, Any], by: tuple[str, ...]) -> None:
@@ -293,11 +302,16 @@ def drill_down(t: dict[str, Any], by: tuple[str, ...]) -> None:
     failed = c[3].radio("show", ["failed", "succeeded"], key="drill_failed", horizontal=True) == "failed"
     sel = table.filter((pl.col("method") == method) & (pl.col("task") == task) & (pl.col("k") == k)
                        & (pl.col("success") != failed)).sort("episode_id")
-    st.caption(f"{sel.height} {'failed' if failed else 'successful'} rollouts of {method} on {task} at k = {k}")
+    st.caption(f"{sel.height} {'failed' if failed else 'successful'} rollouts of {method} on {task} at k = {k}"
+               f"{'; the first 50 below' if sel.height > 50 else ''}; each opens at its failing step")
+    base = st.get_option("server.baseUrlPath") or ""
+    rows = []
     for r in sel.head(50).iter_rows(named=True):
         step = r["failing_step"] if r["failing_step"] is not None else 0
-        st.page_link("page_scripts/episodes.py", label=f"{r['path']} — step {step} {r['failure_reason']}",
-                     query_params={"episode": r["episode_id"], "step": str(step)})
+        rows.append([L.a(r["path"], L.episode_href(base, r["episode_id"], step)), L.cell(step),
+                     L.cell(r["failure_reason"] or "—")])
+    if rows:
+        L.show(L.table(["rollout", "step", "failure reason"], rows))
 
 
 def main() -> None:
@@ -310,11 +324,10 @@ def main() -> None:
                                  format="%.3f", key="bad_goal_m")
     key = (ws.name, catalog_version(ws), by, float(bad_goal_m))  # one version for the tables and the charts
     try:
-        t: dict[str, Any] = _tables(*key)
+        t: dict[str, Any] = {**_tables(*key), "key": key}  # key: of every chart's cached spec
     except GhostError as exc:
         show_error(exc)
         return
-    t["key"] = key  # of every chart's cached spec
     n = t["table"]["episode_id"].n_unique() if t["table"].height else 0
     if n == 0:
         st.info("No rollout episodes (kind 'rollout') in the catalog yet. Evaluate a policy with `ghost eval`, "

@@ -93,7 +93,9 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
             oracle_side_by_side(page, port, shots)
             # click-through: the first failing rollout behind the default bar opens at its failing step
             page.goto(f"http://127.0.0.1:{port}/failures", wait_until="domcontentloaded", timeout=60_000)
-            link = page.get_by_role("link", name="step 10 missed grasp").first
+            row = page.locator("table.ghost-links tr", has=page.locator("td", has_text=re.compile(r"^10$"))).filter(
+                has=page.locator("td", has_text=re.compile(r"^missed grasp$")))
+            link = row.get_by_role("link").first
             link.wait_for(timeout=60_000)
             link.click()
             page.get_by_text("step 10 · t = 0.67 s · next sub-goal: grasp at step 10 (gripper)").first.wait_for(

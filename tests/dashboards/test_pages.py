@@ -3,7 +3,10 @@ something is missing. Expected numbers come from the fixture's constants and rol
 
 from __future__ import annotations
 
+import html as html_module
+import re
 from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
 
 import polars as pl
 import pytest
@@ -33,6 +36,26 @@ def run_page(monkeypatch, ws: Path, page: str | None = None, **query: str) -> Ap
 
 def texts(elements) -> list[str]:
     return [str(e.value) for e in elements]
+
+
+def html_links(at: AppTest) -> list[tuple[str, dict[str, list[str]]]]:
+    """(text, query) of every link of the page's HTML tables (the failure page's lists)."""
+    out = []
+    for body in html_bodies(at):
+        for href, text in re.findall(r'<a href="([^"]*)" target="_self">([^<]*)</a>', body):
+            out.append((html_module.unescape(text), parse_qs(urlsplit(html_module.unescape(href)).query)))
+    return out
+
+
+def html_bodies(at: AppTest) -> list[str]:
+    return [e.proto.body for e in at.get("html")]
+
+
+def attributed_rows(ws: Path) -> list[dict]:
+    from ghost_logs.analysis import attribution
+
+    with Catalog(ws) as cat:
+        return attribution.attribute(cat, 0.05).to_dicts()
 
 
 def episode_id(ws: Path, name: str) -> str:
@@ -235,10 +258,12 @@ def test_failure_analysis_numbers(monkeypatch, ws):
     ghost = attributed.filter(policy="ghost").row(0, named=True)  # one oracle failed too, one succeeded
     assert (ghost["bad goal"], ghost["bad execution"], ghost["with oracle"]) == (1, 1, len(ORACLE_SPECS))
     assert any("small n" in w for w in texts(at.warning))
-    links = [e.proto for e in at.get("page_link")]
-    pairs = [p for p in links if p.label == "side by side"]
+    pairs = [q for label, q in html_links(at) if label == "side by side"]
     oracles = {episode_id(ws, f"rollout-oracle-{o.task}-{o.seed}") for o in ORACLE_SPECS}
-    assert {p.query_string.split("compare=")[1] for p in pairs} == oracles
+    assert {q["compare"][0] for q in pairs} == oracles
+    for q in pairs:  # each opens the failed GHOST rollout at its failing step, the oracle beside it
+        failed = next(r for r in attributed_rows(ws) if r["episode_id"] == q["episode"][0] and not r["success"])
+        assert q["step"] == [str(failed["step"])]
     # the diagnostic charts come on demand, beside the tables always shown
     charts = lambda: sum(getattr(c, "type", "") == "vega_lite_chart" for c in at.main)  # noqa: E731
     before = charts()
@@ -253,12 +278,15 @@ def test_failure_drill_down_links_to_the_failing_step(monkeypatch, ws):
     at.selectbox(key="drill_task").set_value("mug-in-bin")
     at.selectbox(key="drill_k").set_value(1).run()
     n = sum(1 for s in SPECS if (s.policy, s.task) == ("dp", "mug-in-bin") and s.steps_completed == 0)
-    assert f"{n} failed rollouts of dp on mug-in-bin at k = 1" in texts(at.caption)
-    links = [e for e in at.main if type(e).__name__ == "UnknownElement" and e.type == "page_link"] or \
-        at.get("page_link")
-    links = [link for link in links if " — step " in link.proto.label]  # the drill-down's own
-    assert len(links) == n
-    assert "step 10 missed grasp" in links[0].proto.label
+    assert any(c.startswith(f"{n} failed rollouts of dp on mug-in-bin at k = 1;") for c in texts(at.caption))
+    table = next(b for b in html_bodies(at) if "<th>failure reason</th>" in b)  # the drill-down's own
+    rows = re.findall(r"<tr><td>(<a [^>]*>[^<]*</a>)</td><td>(\d+)</td><td>([^<]*)</td></tr>", table)
+    assert len(rows) == n
+    spec = next(s for s in SPECS if (s.policy, s.task) == ("dp", "mug-in-bin") and s.steps_completed == 0)
+    assert ("10", "missed grasp") in {(step, why) for _, step, why in rows}, rows
+    for link, step, _ in rows:  # each opens its rollout at the failing step
+        assert parse_qs(urlsplit(html_module.unescape(re.search(r'href="([^"]*)"', link)[1])).query)["step"] == [step]
+    assert spec.failure_reason in {why for _, _, why in rows}
     assert not at.exception
 
 
