@@ -11,6 +11,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -253,6 +254,18 @@ def test_mimicplay_planner_then_plan_conditioned_dp(workspace) -> None:  # noqa:
                            "low": {**low_cfg, "heatmap_mode": "none", "use_ema": True}})
     planner = load_checkpoint(high)["model"]
     assert load_checkpoint(high)["ema"] is None  # the planner keeps no EMA, as π_hi keeps none
+    # bench.plan_probe's input-blind baseline, over every training sample, against numpy on the samples
+    from bench.plan_probe import probe
+    from training.data import split_episodes
+    from training.registry import DataRequest, get_method
+
+    got = probe(str(high), str(workspace), part="train", samples=10_000)
+    train_ds, _ = get_method("mimicplay").datasets(load_policy(high, workspace).config,
+                                                   DataRequest(split_episodes(workspace, "all")[1], workspace, 5, False))
+    still = [np.linalg.norm(np.asarray(x["waypoints"], np.float64) - np.asarray(x["gripper"], np.float64)[None, :3],
+                            axis=1).mean() for x in (train_ds[i] for i in range(len(train_ds)))]
+    assert got["samples"] == len(still) and got["standing_still_mean_m"] == pytest.approx(np.mean(still), rel=1e-5)
+    assert got["top_mode_mean_m"] > 0 and got["plan_dim_std"] > 0
     pol = load_policy(low, workspace)
     for k, v in pol.model.high.state_dict().items():  # the planner stayed frozen through low-level training
         assert torch.equal(v, planner[k]), k
