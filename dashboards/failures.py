@@ -56,8 +56,9 @@ def chart(t: dict[str, Any], name: str, build: Callable[[], alt.TopLevelMixin], 
 
 
 def static_table(df: pl.DataFrame) -> None:
-    """A summary table as static HTML: a few rows, and a data grid costs the browser ~0.2 s to draw here."""
-    st.table(df.to_pandas().style.hide(axis="index").format(precision=4))
+    """A summary table as static HTML (:mod:`dashboards.links`): a data grid costs the browser ~0.2 s
+    to draw here, and ``st.table`` of a styled frame ~0.08 s a table."""
+    L.show(L.frame_table(df))
 
 
 def _method(df: pl.DataFrame, by: tuple[str, ...]) -> pl.DataFrame:
@@ -105,6 +106,8 @@ def kstep_section(t: dict[str, Any], by: tuple[str, ...]) -> None:
 
 def reasons_section(t: dict[str, Any]) -> None:
     st.subheader("Failure reasons")
+    st.caption("each failed rollout's first failure reason, its measured numbers shown as … so that one kind of "
+               "failure is one bar (hover for a full example; the drill-down below lists them whole)")
     r = t["reasons"]
     if r.height == 0:
         st.caption("no failed rollouts")
@@ -112,7 +115,7 @@ def reasons_section(t: dict[str, Any]) -> None:
     chart(t, "reasons", lambda: fit_x(alt.Chart(r.to_pandas()).mark_bar().encode(
         x=alt.X("count:Q", title="failed rollouts", axis=alt.Axis(tickMinStep=1, format="d")),
         y=alt.Y("failure_reason:N", title=None, sort="-x", axis=alt.Axis(labelLimit=520)),
-        color=method_color(), tooltip=["policy", "failure_reason", "count"]
+        color=method_color(), tooltip=["policy", "failure_reason", "count", alt.Tooltip("example", title="e.g.")]
     ).properties(height=28 * r["failure_reason"].n_unique())), width="stretch")
 
 

@@ -196,15 +196,32 @@ def kstep_success(catalog: Catalog, by: tuple[str, ...] = ("policy", "task"), *,
     return pl.DataFrame(rows, schema=out_schema, orient="row").sort(cols)
 
 
+# A number in a failure reason (a measured offset, a height, a list of them): the reason's kind is
+# its text without them, so "0.069 m off centre" and "0.11 m off centre" count as one reason.
+_NUMBER_LIST = r"\[\s*-?\d+(?:\.\d+)?(?:e-?\d+)?(?:\s*,\s*-?\d+(?:\.\d+)?(?:e-?\d+)?)*\s*\]"
+_NUMBER = r"(^|[\s(=:])-?\d+(?:\.\d+)?(?:e-?\d+)?\b"  # a number after a space, "(", "=" or ":"
+
+
+def reason_kind(reason: pl.Expr) -> pl.Expr:
+    """A failure reason with its measured numbers replaced by "…" (a bracketed list by "[…]")."""
+    return reason.str.replace_all(_NUMBER_LIST, "[…]").str.replace_all(_NUMBER, "${1}…")
+
+
 def failure_reasons(catalog: Catalog, by: tuple[str, ...] = ("policy",), *,
                     table: pl.DataFrame | None = None) -> pl.DataFrame:
-    """Why rollouts failed: count of episodes per group and first failure reason (``count``).
-    ``table``: a :func:`kstep_table` already computed."""
+    """Why rollouts failed: count of episodes per group and kind of first failure reason
+    (``failure_reason``, its numbers replaced by :func:`reason_kind`), with one full reason of each
+    (``example``). ``table``: a :func:`kstep_table` already computed."""
     table = kstep_table(catalog) if table is None else table
     if table.height == 0:
-        return pl.DataFrame(schema={**{c: pl.Utf8 for c in by}, "failure_reason": pl.Utf8, "count": pl.UInt32})
+        return pl.DataFrame(schema={**{c: pl.Utf8 for c in by}, "failure_reason": pl.Utf8, "count": pl.UInt32,
+                                    "example": pl.Utf8})
     first = (table.filter(~pl.col("success")).sort("k").group_by("episode_id", maintain_order=True).first())
-    return first.group_by([*by, "failure_reason"]).len("count").sort([*by, "count"], descending=[False] * len(by) + [True])
+    kinds = first.with_columns(pl.col("failure_reason").alias("example"),
+                               reason_kind(pl.col("failure_reason").fill_null("")).alias("failure_reason"))
+    return (kinds.sort("episode_id").group_by([*by, "failure_reason"], maintain_order=True)
+            .agg(pl.len().alias("count"), pl.col("example").first())
+            .sort([*by, "count", "failure_reason"], descending=[False] * len(by) + [True, False]))
 
 
 def episodes_behind(catalog: Catalog, *, k: int | None = None, failed: bool = True,

@@ -87,6 +87,20 @@ def test_failure_reasons_and_the_episodes_behind_a_bar(template_ws):
     assert behind["failing_step"].to_list() == [10] * behind.height  # the grasp sub-goal's step (24-step rollouts)
 
 
+def test_failure_reasons_of_one_kind_count_together():
+    """The simulator's reasons carry measured numbers (sim/checks.py, sim/env.py): one kind of failure
+    is one bar, whatever its numbers; names (props, tasks) stay."""
+    got = pl.DataFrame({"r": [
+        "not over the toy_table: [0.069, 0.329] m off centre, limit [0.093, 0.083]",
+        "not over the toy_table: [0.11, 0.031] m off centre, limit [0.092, 0.082]",
+        "not resting on the toy_table's surface: bottom at 0.091 m, surface at 0.070 m",
+        "the red_mug fell off the table", "the mug2 fell", "offset -1.5e-3 m", "x=3.5", "v1.2 build"]}).select(
+        A.reason_kind(pl.col("r"))).to_series().to_list()
+    assert got == ["not over the toy_table: […] m off centre, limit […]"] * 2 + [
+        "not resting on the toy_table's surface: bottom at … m, surface at … m", "the red_mug fell off the table",
+        "the mug2 fell", "offset … m", "x=…", "v1.2 build"]
+
+
 def test_goal_errors_are_the_specs_offsets(template_ws):
     with Catalog(template_ws) as cat:
         errors = A.goal_errors(cat)

@@ -47,6 +47,45 @@ def html_links(at: AppTest) -> list[tuple[str, dict[str, list[str]]]]:
     return out
 
 
+def html_frames(at: AppTest) -> list[pl.DataFrame]:
+    """Every HTML table of the page as a frame of strings (cell text as shown), read with the
+    standard library's parser."""
+    from html.parser import HTMLParser
+
+    class Tables(HTMLParser):
+        def __init__(self) -> None:
+            super().__init__()
+            self.tables: list[tuple[list[str], list[list[str]]]] = []
+            self.cell: list[str] | None = None
+
+        def handle_starttag(self, tag, attrs):  # noqa: ANN001
+            if tag == "table":
+                self.tables.append(([], []))
+            elif tag == "tr" and self.tables:
+                self.tables[-1][1].append([])
+            elif tag in ("td", "th"):
+                self.cell = []
+
+        def handle_data(self, data):  # noqa: ANN001
+            if self.cell is not None:
+                self.cell.append(data)
+
+        def handle_endtag(self, tag):  # noqa: ANN001
+            if tag in ("td", "th") and self.cell is not None:
+                head, rows = self.tables[-1]
+                (head if tag == "th" else rows[-1]).append("".join(self.cell))
+                self.cell = None
+
+    out = []
+    for body in html_bodies(at):
+        p = Tables()
+        p.feed(body)
+        for head, rows in p.tables:
+            rows = [r for r in rows if r]
+            out.append(pl.DataFrame([dict(zip(head, r, strict=True)) for r in rows], schema=dict.fromkeys(head, pl.Utf8)))
+    return out
+
+
 def html_bodies(at: AppTest) -> list[str]:
     return [e.proto.body for e in at.get("html")]
 
@@ -240,19 +279,20 @@ def test_split_preview_counts_refusals_and_save(monkeypatch, ws):
 def test_failure_analysis_numbers(monkeypatch, ws):
     at = run_page(monkeypatch, ws, page="failures")
     assert {m.label: m.value for m in at.metric}["rollouts"] == str(NUM_ROLLOUTS)
-    table = pl.from_pandas(next(d.value for d in at.table if "success (%)" in d.value.columns))
+    tables = html_frames(at)
+    table = next(t for t in tables if "success (%)" in t.columns)
     specs = SPECS + EXTRA_SPECS
     for row in table.iter_rows(named=True):
         mine = [s for s in specs if (s.policy, s.task) == (row["policy"], row["task"])]
-        want = 100 * sum(s.kstep_success(row["k"]) for s in mine) / len(mine)
+        want = 100 * sum(s.kstep_success(int(row["k"])) for s in mine) / len(mine)
         assert row["success (%)"].split(" [")[0] == f"{round(want, 1)}", row
-    summary = pl.from_pandas(next(d.value for d in at.table if "median_error_m" in d.value.columns))
+    summary = next(t for t in tables if "median_error_m" in t.columns)
     for s in SPECS:
-        assert summary.filter(policy=s.policy)["median_error_m"][0] == pytest.approx(s.goal_offset_m)
-    landing = pl.from_pandas(next(d.value for d in at.table if "median_landing_to_given_m" in d.value.columns))
-    assert set(landing["policy"]) <= {s.policy for s in specs} and landing["grasps"].sum() > 0
-    attributed = pl.from_pandas(next(d.value for d in at.table if "policy" in d.value.columns
-                                     and "bad goal" in d.value.columns))
+        assert float(summary.filter(policy=s.policy)["median_error_m"][0]) == pytest.approx(s.goal_offset_m, abs=1e-4)
+    landing = next(t for t in tables if "median_landing_to_given_m" in t.columns)
+    assert set(landing["policy"]) <= {s.policy for s in specs} and landing["grasps"].cast(int).sum() > 0
+    attributed = next(t for t in tables if "policy" in t.columns and "bad goal" in t.columns).with_columns(
+        pl.col("bad goal", "bad execution", "with oracle").cast(int))
     dp_failures = sum(1 for s in SPECS if s.policy == "dp" and not s.success)
     assert attributed.filter(policy="dp")["bad goal"][0] == dp_failures
     ghost = attributed.filter(policy="ghost").row(0, named=True)  # one oracle failed too, one succeeded
