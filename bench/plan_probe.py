@@ -32,14 +32,17 @@ def probe(run: str, workspace: str, part: str = "val", samples: int = 384, seed:
     from training.registry import DataRequest, get_method
     from training.runs import load_policy
 
+    if samples < 1:
+        raise GhostError(f"--samples must be >= 1, got {samples}")
     pol = load_policy(run, workspace)
     if pol.method != "mimicplay" or pol.config.stage != "high":
         raise GhostError(f"{run}: not a MimicPlay stage-'high' run (a planner); pass the planner's run id")
     _, episodes = split_episodes(workspace, pol.split)
     train, val = get_method("mimicplay").datasets(pol.config, DataRequest(episodes, workspace, 5, False))
     data = {"train": train, "val": val}[part]
-    if data is None or len(data) == 0:
-        raise GhostError(f"{run}: split {pol.split!r} has no {part} samples")
+    if data is None or len(data) == 0 or len(train) == 0:
+        raise GhostError(f"{run}: split {pol.split!r} has no {part if data is None or len(data) == 0 else 'train'} "
+                         "samples")
     rng = np.random.default_rng(seed)
 
     def draw(ds, n):  # noqa: ANN001, ANN202

@@ -120,6 +120,10 @@ def filters(values: dict[str, list[str]], lengths: tuple[int, int], shown: bool 
             _restore(f"facet_{f}")
             sb.multiselect(f, values[f], key=f"facet_{f}")
         if hi > lo:
+            kept = st.session_state.get(KEPT, {}).get("length")
+            if "length" not in st.session_state and kept is not None:  # within the bounds of this catalog
+                a, b = max(lo, min(hi, int(kept[0]))), max(lo, min(hi, int(kept[1])))
+                st.session_state[KEPT] = {**st.session_state[KEPT], "length": (a, b)}
             sb.slider("length (steps)", lo, hi, **({} if _restore("length") else {"value": (lo, hi)}), key="length")
         sb.date_input("recorded between", **({} if _restore("dates") else {"value": ()}), key="dates")
         _keep(*(f"facet_{f}" for f in facets), "length", "dates")
@@ -134,8 +138,9 @@ def filters(values: dict[str, list[str]], lengths: tuple[int, int], shown: bool 
     elif isinstance(dates, _dt.date):
         flt.date_from = dates
     if not shown:
+        dated = isinstance(dates, _dt.date) or (isinstance(dates, tuple) and len(dates) == 2)
         active = [f for f, v in chosen.items() if v] + (["length"] if hi > lo and (flt.min_steps, flt.max_steps)
-                                                          != (lo, hi) else []) + (["date"] if dates else [])
+                                                          != (lo, hi) else []) + (["date"] if dated else [])
         sb.caption(f"Filters: {', '.join(active) if active else 'none'} active. They narrow the episode list; "
                    "show the list to change them.")
     return flt

@@ -46,7 +46,8 @@ def _tables(root: str, version: tuple[int, int], by: tuple[str, ...], bad_goal_m
 def _spec(key: tuple, name: str, _build: Callable[[], alt.TopLevelMixin]) -> dict:
     """Chart ``name``'s Vega-Lite dict, built (data prepared, Altair's validation) once per catalog
     version and page setting (``key``), not per visit: ``_build`` is not part of the cache key.
-    Shared by every session: Streamlit copies a spec before it changes it."""
+    Shared by every session: Streamlit copies a spec's top level before it changes it (its one
+    nested write, an empty legend title, is the same every time)."""
     return _build().to_dict()
 
 

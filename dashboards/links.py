@@ -24,8 +24,9 @@ def episode_href(base_url_path: str, episode_id: str, step: int | None = None, c
 
 
 def a(text: str, href: str) -> str:
-    """An escaped link that opens in this tab."""
-    return f'<a href="{html.escape(href, quote=True)}" target="_self">{html.escape(text)}</a>'
+    """An escaped link; it opens in this tab (a plain link's default: st.html's sanitiser keeps no
+    ``target`` but ``_blank``), so it is a full page load and Back returns."""
+    return f'<a href="{html.escape(href, quote=True)}">{html.escape(text)}</a>'
 
 
 def table(header: Sequence[str], rows: Sequence[Sequence[str]], numeric: Sequence[bool] = ()) -> str:

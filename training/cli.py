@@ -10,6 +10,7 @@ from typing import Any
 
 from ghost_logs.cli.common import add_options
 from ghost_logs.errors import TrainingError
+from training.configbase import merge_fields
 
 
 def _parse_sets(items: list[str] | None) -> dict[str, Any]:
@@ -32,7 +33,9 @@ def _parse_sets(items: list[str] | None) -> dict[str, Any]:
             if not isinstance(child, dict):
                 child = node[name] = {}
             node = child
-        node[leaf] = value
+        # a later nested object merges with what earlier --set gave the same config, as with the config
+        old = node.get(leaf)
+        node[leaf] = merge_fields(old, value) if isinstance(old, dict) and isinstance(value, dict) else value
     return out
 
 

@@ -198,13 +198,18 @@ def kstep_success(catalog: Catalog, by: tuple[str, ...] = ("policy", "task"), *,
 
 # A number in a failure reason (a measured offset, a height, a list of them): the reason's kind is
 # its text without them, so "0.069 m off centre" and "0.11 m off centre" count as one reason.
-_NUMBER_LIST = r"\[\s*-?\d+(?:\.\d+)?(?:e-?\d+)?(?:\s*,\s*-?\d+(?:\.\d+)?(?:e-?\d+)?)*\s*\]"
-_NUMBER = r"(^|[\s(=:])-?\d+(?:\.\d+)?(?:e-?\d+)?\b"  # a number after a space, "(", "=" or ":"
+_NUM = r"[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?"
+_NUMBER_LIST = rf"\[\s*{_NUM}(?:\s*,\s*{_NUM})*\s*\]"
+# a whole number after a space, "(", "[", ",", "=" or ":" (not the digit of a name: "mug2"), up to a
+# non-digit: a unit glued on ("0.5m") stays. No look-around in polars' regex: the character after
+# the number is matched and put back, so two numbers one character apart need a second pass.
+_NUMBER = rf"(^|[\s(\[,=:]){_NUM}([^\d.]|$)"
 
 
 def reason_kind(reason: pl.Expr) -> pl.Expr:
     """A failure reason with its measured numbers replaced by "…" (a bracketed list by "[…]")."""
-    return reason.str.replace_all(_NUMBER_LIST, "[…]").str.replace_all(_NUMBER, "${1}…")
+    out = reason.str.replace_all(_NUMBER_LIST, "[…]")
+    return out.str.replace_all(_NUMBER, "${1}…${2}").str.replace_all(_NUMBER, "${1}…${2}")
 
 
 def failure_reasons(catalog: Catalog, by: tuple[str, ...] = ("policy",), *,

@@ -94,11 +94,12 @@ def test_failure_reasons_of_one_kind_count_together():
         "not over the toy_table: [0.069, 0.329] m off centre, limit [0.093, 0.083]",
         "not over the toy_table: [0.11, 0.031] m off centre, limit [0.092, 0.082]",
         "not resting on the toy_table's surface: bottom at 0.091 m, surface at 0.070 m",
-        "the red_mug fell off the table", "the mug2 fell", "offset -1.5e-3 m", "x=3.5", "v1.2 build"]}).select(
+        "the red_mug fell off the table", "the mug2 fell", "offset -1.5e-3 m", "x=3.5", "v1.2 build",
+        "off by 0.5m", "at (0.1,0.2)", "t=+2E-3s, 7 tries"]}).select(
         A.reason_kind(pl.col("r"))).to_series().to_list()
     assert got == ["not over the toy_table: […] m off centre, limit […]"] * 2 + [
         "not resting on the toy_table's surface: bottom at … m, surface at … m", "the red_mug fell off the table",
-        "the mug2 fell", "offset … m", "x=…", "v1.2 build"]
+        "the mug2 fell", "offset … m", "x=…", "v1.2 build", "off by …m", "at (…,…)", "t=…s, … tries"]
 
 
 def test_goal_errors_are_the_specs_offsets(template_ws):

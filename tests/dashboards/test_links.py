@@ -44,7 +44,7 @@ def test_links_carry_the_query_under_the_base_path_and_names_stay_text(base):
     p.feed(html)
     assert "script" not in p.tags and "img" not in p.tags and "b" not in p.tags  # all text, no element
     [(attrs, text)] = p.links
-    assert text == name and attrs["target"] == "_self"
+    assert text == name and set(attrs) == {"href"}
     url = urlsplit(attrs["href"])
     prefix = base.strip("/")
     assert url.path == (f"/{prefix}/" if prefix else "/")

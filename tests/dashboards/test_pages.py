@@ -42,7 +42,7 @@ def html_links(at: AppTest) -> list[tuple[str, dict[str, list[str]]]]:
     """(text, query) of every link of the page's HTML tables (the failure page's lists)."""
     out = []
     for body in html_bodies(at):
-        for href, text in re.findall(r'<a href="([^"]*)" target="_self">([^<]*)</a>', body):
+        for href, text in re.findall(r'<a href="([^"]*)">([^<]*)</a>', body):
             out.append((html_module.unescape(text), parse_qs(urlsplit(html_module.unescape(href)).query)))
     return out
 
@@ -172,9 +172,13 @@ def test_filters_fold_with_the_list_and_keep_their_values(monkeypatch, ws):
     assert any("Filters: kind active" in c for c in texts(at.sidebar.caption))
     assert f"{NUM_HUMAN} episodes" in texts(at.subheader)  # the filter still narrows the list
     assert len(at.selectbox(key="open_episode").options) == NUM_HUMAN + 1
+    # a length range kept from before a re-index that narrowed the catalog's lengths: clamped, no error
+    lo, hi = at.session_state["_filters_kept"]["length"]
+    at.session_state["_filters_kept"] = {**at.session_state["_filters_kept"], "length": (lo - 50, hi + 50)}
     toggle = next(t for t in at.toggle if t.label.startswith("show the episode list"))
     toggle.set_value(True).run()
-    assert at.multiselect(key="facet_kind").value == ["human"] and not at.exception
+    assert not at.exception, [e.value for e in at.exception]
+    assert at.multiselect(key="facet_kind").value == ["human"] and at.slider(key="length").value == (lo, hi)
     assert f"{NUM_HUMAN} episodes" in texts(at.subheader)
 
 

@@ -68,6 +68,9 @@ def test_a_dotted_set_changes_one_nested_field() -> None:
     cfg = base.with_overrides({**sets, "plan_run": "r"})
     assert cfg.low.use_ema and cfg.low.down_dims == (8, 16) and cfg.hi.pre.image_hw == (96, 128)
     assert cfg.low.horizon == base.low.horizon and cfg.hi.pre.patch_px == base.hi.pre.patch_px  # the rest kept
+    # a nested object after a dotted field of the same config merges with it, whichever comes first
+    for order in (["low.use_ema=true", 'low={"horizon": 8}'], ['low={"horizon": 8}', "low.use_ema=true"]):
+        assert _parse_sets(order) == {"low": {"use_ema": True, "horizon": 8}}, order
 
 
 @pytest.mark.parametrize(("args", "words"), [
