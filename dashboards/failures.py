@@ -201,7 +201,7 @@ def box_chart(stats: pl.DataFrame, x: str, x_title: str, y_title: str) -> alt.La
 def charts_shown(key: str, label: str) -> bool:
     """A section's diagnostic charts on demand (its table is always shown): drawing every chart of the
     page costs the browser over a second here, so the headline sections draw first."""
-    return st.toggle(label, key=key, help="the table above holds the section's numbers; the charts add the spread "
+    return st.toggle(label, key=key, bind="query-params", help="the table above holds the section's numbers; the charts add the spread "
                      "and click-through to single predictions")
 
 
@@ -297,13 +297,15 @@ def drill_down(t: dict[str, Any], by: tuple[str, ...]) -> None:
     methods, tasks = sorted(table["method"].unique().to_list()), sorted(table["task"].unique().to_list())
     ks = sorted(table["k"].unique().to_list())
     for key, options in (("drill_method", methods), ("drill_task", tasks), ("drill_k", ks)):
-        if st.session_state.get(key) not in options:
+        # a value from the URL (a link, a reload, Back) wins when it is one of the options
+        if st.session_state.get(key) not in options and str(st.query_params.get(key)) not in map(str, options):
             st.session_state[key] = options[0]
     c = st.columns(4)
-    method = c[0].selectbox("method", methods, key="drill_method")
-    task = c[1].selectbox("task", tasks, key="drill_task")
-    k = c[2].selectbox("k", ks, key="drill_k")
-    failed = c[3].radio("show", ["failed", "succeeded"], key="drill_failed", horizontal=True) == "failed"
+    method = c[0].selectbox("method", methods, key="drill_method", bind="query-params")
+    task = c[1].selectbox("task", tasks, key="drill_task", bind="query-params")
+    k = c[2].selectbox("k", ks, key="drill_k", bind="query-params")
+    failed = c[3].radio("show", ["failed", "succeeded"], key="drill_failed", horizontal=True,
+                        bind="query-params") == "failed"
     sel = table.filter((pl.col("method") == method) & (pl.col("task") == task) & (pl.col("k") == k)
                        & (pl.col("success") != failed)).sort("episode_id")
     st.caption(f"{sel.height} {'failed' if failed else 'successful'} rollouts of {method} on {task} at k = {k}"
@@ -319,13 +321,15 @@ def drill_down(t: dict[str, Any], by: tuple[str, ...]) -> None:
 
 
 def main() -> None:
+    # the page's settings are bound to the URL (Streamlit drops a default): a link back, a reload or
+    # Back from an episode (the lists' links load the page anew) returns to the same view
     ws = workspace()
     header("Failure analysis", ws)
     open_catalog(ws)  # says what is missing (workspace, catalog) and stops the page
     c1, c2 = st.columns(2)
-    by = ("policy", "checkpoint", "task") if c1.toggle("split methods by checkpoint", key="by_ckpt") else ("policy", "task")
+    by = ("policy", "checkpoint", "task") if c1.toggle("split methods by checkpoint", key="by_ckpt", bind="query-params") else ("policy", "task")
     bad_goal_m = c2.number_input("bad-goal threshold without an oracle (m)", 0.001, 1.0, A.BAD_GOAL_M, 0.005,
-                                 format="%.3f", key="bad_goal_m")
+                                 format="%.3f", key="bad_goal_m", bind="query-params")
     key = (ws.name, catalog_version(ws), by, float(bad_goal_m))  # one version for the tables and the charts
     try:
         t: dict[str, Any] = {**_tables(*key), "key": key}  # key: of every chart's cached spec

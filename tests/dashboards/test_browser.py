@@ -50,7 +50,7 @@ def _browser_or_skip() -> str:
 @pytest.mark.timeout(600)
 def test_every_page_renders_in_chromium(template_ws, tmp_path):
     executable = _browser_or_skip()
-    from playwright.sync_api import sync_playwright
+    from playwright.sync_api import expect, sync_playwright
 
     with Catalog(template_ws) as cat:
         eps = cat.episodes(columns=["episode_id", "path"])
@@ -92,7 +92,8 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
             url_cursor_and_back(page, port, rollout, shots)
             oracle_side_by_side(page, port, shots)
             # click-through: the first failing rollout behind the default bar opens at its failing step
-            page.goto(f"http://127.0.0.1:{port}/failures", wait_until="domcontentloaded", timeout=60_000)
+            drill = "bad_goal_m=0.1&drill_method=dp&drill_task=mug-in-bin&drill_k=1"  # the view's settings, in its URL
+            page.goto(f"http://127.0.0.1:{port}/failures?{drill}", wait_until="domcontentloaded", timeout=60_000)
             row = page.locator("table.ghost-links tr", has=page.locator("td", has_text=re.compile(r"^10$"))).filter(
                 has=page.locator("td", has_text=re.compile(r"^missed grasp$")))
             link = row.get_by_role("link").first
@@ -101,6 +102,15 @@ def test_every_page_renders_in_chromium(template_ws, tmp_path):
             page.get_by_text("step 10 · t = 0.67 s · next sub-goal: grasp at step 10 (gripper)").first.wait_for(
                 timeout=60_000)
             page.screenshot(path=str(shots / "click-through.png"))
+            page.go_back()  # the link loaded the episode anew; Back returns to the same failure view
+            page.get_by_text("failed rollouts of dp on mug-in-bin at k = 1").first.wait_for(timeout=60_000)
+            page.wait_for_function(IDLE, timeout=90_000)
+            assert "bad_goal_m=0.1" in page.url  # a setting that is not the default stays in the URL, and on the page
+            expect(page.get_by_label("bad-goal threshold without an oracle (m)")).to_have_value("0.100", timeout=30_000)
+            page.go_forward()
+            page.get_by_text("step 10 · t = 0.67 s · next sub-goal: grasp at step 10 (gripper)").first.wait_for(
+                timeout=60_000)
+            page.wait_for_function(IDLE, timeout=90_000)
             # play: the page's player draws the frame route's strips at the recording's rate (10 -> wraps to 0 -> 3)
             page.get_by_text("play", exact=True).click()
             label = page.locator("[data-testid='ghost-player-step']")

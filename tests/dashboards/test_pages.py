@@ -334,6 +334,20 @@ def test_failure_drill_down_links_to_the_failing_step(monkeypatch, ws):
     assert not at.exception
 
 
+def test_failure_page_settings_come_back_from_the_url(monkeypatch, ws):
+    """The lists' links load pages anew; the settings live in the URL, so Back (or a shared link)
+    returns to the same view; a value that is not an option falls back to the first."""
+    at = run_page(monkeypatch, ws, page="failures", drill_method="dp", drill_task="mug-in-bin", drill_k="1",
+                  drill_failed="failed", bad_goal_m="0.1", goal_charts="true")
+    assert (at.selectbox(key="drill_method").value, at.selectbox(key="drill_task").value,
+            at.selectbox(key="drill_k").value) == ("dp", "mug-in-bin", 1)
+    assert at.number_input(key="bad_goal_m").value == pytest.approx(0.1) and at.toggle(key="goal_charts").value
+    n = sum(1 for s in SPECS if (s.policy, s.task) == ("dp", "mug-in-bin") and s.steps_completed == 0)
+    assert any(c.startswith(f"{n} failed rollouts of dp on mug-in-bin at k = 1;") for c in texts(at.caption))
+    at = run_page(monkeypatch, ws, page="failures", drill_method="no-such-method")
+    assert at.selectbox(key="drill_method").value == at.selectbox(key="drill_method").options[0]
+
+
 def test_failure_analysis_without_rollouts(monkeypatch, empty_ws):
     at = run_page(monkeypatch, empty_ws, page="failures")
     assert any("No rollout episodes" in i for i in texts(at.info))
