@@ -18,6 +18,7 @@ from urllib.parse import urlencode
 import numpy as np
 import streamlit as st
 
+from dashboards.links import under_base
 from ghost_logs.analysis.episode_view import EpisodeView, Overlays
 from ghost_logs.errors import GhostError
 
@@ -42,10 +43,8 @@ def parse_overlays(flags: str, display_width_px: int) -> Overlays:
 
 
 def route_path(base_url_path: str) -> str:
-    """Where the route is served: under Streamlit's ``server.baseUrlPath`` (empty unless served
-    under a prefix), as Streamlit's own routes are."""
-    base = base_url_path.strip("/")
-    return f"/{base}{ROUTE}" if base else ROUTE
+    """Where the route is served: :data:`ROUTE` under Streamlit's ``server.baseUrlPath``."""
+    return under_base(base_url_path, ROUTE)
 
 
 def frame_url(base_url_path: str, episode_id: str, other_id: str | None, ov: Overlays) -> str:

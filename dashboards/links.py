@@ -14,13 +14,18 @@ from urllib.parse import urlencode
 import polars as pl
 
 
-def episode_href(base_url_path: str, episode_id: str, step: int | None = None, compare: str | None = None) -> str:
-    """The Episodes page's URL for ``episode_id`` at ``step`` (beside ``compare``), under Streamlit's
-    ``server.baseUrlPath`` as its own pages are."""
+def under_base(base_url_path: str, path: str) -> str:
+    """``path`` (absolute, e.g. ``/`` or ``/ghost/frames``) under Streamlit's ``server.baseUrlPath``
+    (empty unless served under a prefix), as Streamlit's own pages and routes are."""
     base = base_url_path.strip("/")
+    return f"/{base}{path}" if base else path
+
+
+def episode_href(base_url_path: str, episode_id: str, step: int | None = None, compare: str | None = None) -> str:
+    """The Episodes page's URL for ``episode_id`` at ``step`` (beside ``compare``)."""
     query = {"episode": episode_id, **({"step": str(int(step))} if step is not None else {}),
              **({"compare": compare} if compare else {})}
-    return f"/{base}/?{urlencode(query)}" if base else f"/?{urlencode(query)}"
+    return f"{under_base(base_url_path, '/')}?{urlencode(query)}"
 
 
 def a(text: str, href: str) -> str:
