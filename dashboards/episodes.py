@@ -114,24 +114,23 @@ def filters(values: dict[str, list[str]], lengths: tuple[int, int], shown: bool 
     sb = st.sidebar
     facets = [f for f in FILTER_FACETS if values.get(f)]
     lo, hi = lengths
+    kept = st.session_state.get(KEPT, {})
+    if "length" in kept:  # kept from before a re-index: within this catalog's bounds (a slider refuses others)
+        a, b = (max(lo, min(hi, int(x))) for x in kept["length"])
+        st.session_state[KEPT] = {**kept, "length": (a, b)}
     if shown:
         sb.header("Filter")
         for f in facets:
             _restore(f"facet_{f}")
             sb.multiselect(f, values[f], key=f"facet_{f}")
         if hi > lo:
-            kept = st.session_state.get(KEPT, {}).get("length")
-            if "length" not in st.session_state and kept is not None:  # within the bounds of this catalog
-                a, b = max(lo, min(hi, int(kept[0]))), max(lo, min(hi, int(kept[1])))
-                st.session_state[KEPT] = {**st.session_state[KEPT], "length": (a, b)}
             sb.slider("length (steps)", lo, hi, **({} if _restore("length") else {"value": (lo, hi)}), key="length")
         sb.date_input("recorded between", **({} if _restore("dates") else {"value": ()}), key="dates")
         _keep(*(f"facet_{f}" for f in facets), "length", "dates")
     chosen = {f: [v for v in _kept(f"facet_{f}", []) if v in values[f]] for f in facets}
     flt = browse.EpisodeFilter(values=chosen)
     if hi > lo:
-        a, b = _kept("length", (lo, hi))
-        flt.min_steps, flt.max_steps = max(lo, int(a)), min(hi, int(b))
+        flt.min_steps, flt.max_steps = (int(x) for x in _kept("length", (lo, hi)))
     dates = _kept("dates", ())
     if isinstance(dates, tuple) and len(dates) == 2:
         flt.date_from, flt.date_to = dates
