@@ -40,9 +40,9 @@ def probe(run: str, workspace: str, part: str = "val", samples: int = 384, seed:
     _, episodes = split_episodes(workspace, pol.split)
     train, val = get_method("mimicplay").datasets(pol.config, DataRequest(episodes, workspace, 5, False))
     data = {"train": train, "val": val}[part]
-    if data is None or len(data) == 0 or len(train) == 0:
-        raise GhostError(f"{run}: split {pol.split!r} has no {part if data is None or len(data) == 0 else 'train'} "
-                         "samples")
+    for name, ds in ((part, data), ("train", train)):  # the train part also fits the constant offset
+        if ds is None or len(ds) == 0:
+            raise GhostError(f"{run}: split {pol.split!r} has no {name} samples")
     rng = np.random.default_rng(seed)
 
     def draw(ds, n):  # noqa: ANN001, ANN202
@@ -86,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     except GhostError as exc:
         print(f"plan_probe: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("plan_probe: interrupted; nothing was written", file=sys.stderr)
+        return 130
     print(f"{int(r['samples'])} {args.part} samples; waypoint error, median / mean (m):")
     for name in ("top_mode", "nearest_mode", "standing_still", "constant_offset"):
         print(f"  {name.replace('_', ' '):16s} {r[name + '_median_m']:.3f} / {r[name + '_mean_m']:.3f}")

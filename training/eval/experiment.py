@@ -139,7 +139,7 @@ class ExperimentConfig(ConfigBase):
         cfg = cls.quick() if quick else cls()
         if protocol == "paper" and not quick:  # replaced, not merged: the paper's runs have no overrides
             cfg = replace(cfg, robot_demos=20, human_demos=20, model_overrides={},
-                                      train_steps={**_merged("steps"), **_merged("paper_steps")})
+                          train_steps={**_merged("steps"), **_merged("paper_steps")})
         return cfg.with_overrides({"protocol": protocol}, "experiment config")
 
     @classmethod
