@@ -151,6 +151,21 @@ def train(method_name: str, split: str, workspace: str | os.PathLike[str], **opt
     ``until`` stops early at that step, which is how a run is trained in pieces. ``workspace`` may be
     the URL of one on object storage: its episodes are read from there, the frame cache and the
     run folder are local (its cache folder, ``ghost_logs.storage.cache_dir``)."""
+    try:
+        return _train(method_name, split, workspace, options)
+    finally:
+        _end_dist()
+
+
+def _end_dist() -> None:
+    """Tear the process group down before the interpreter exits: a gloo group left to the
+    interpreter's shutdown can abort the process ("terminate called without an active exception")
+    while its peer is still connected, and torchrun then reports the whole run as failed."""
+    if dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
+
+
+def _train(method_name: str, split: str, workspace: str | os.PathLike[str], options: dict[str, Any]) -> Path:
     o = TrainOptions.from_dict(options, "train()")
     preset, steps, resume, device, progress = o.preset, o.steps, o.resume, o.device, o.progress
     ws = storage.location(workspace)
@@ -193,6 +208,8 @@ def train(method_name: str, split: str, workspace: str | os.PathLike[str], **opt
         R.write_run(st.run_dir, {**st.info, "status": "finished" if st.step >= st.tcfg.steps else "paused",
                                  "last_step": st.step, "updated_at": _now(), "final": final})
         R.publish_run(st.run_dir, st.workspace)  # ... and its final config.json
+    if st.world > 1:
+        dist.barrier()  # no rank returns before the run's files are final
     return st.run_dir
 
 
