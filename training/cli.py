@@ -58,8 +58,8 @@ def _check_train_args(args: argparse.Namespace) -> Any:
     require_positive(args, "steps")
     sets, train_sets = _parse_sets(args.set), _parse_sets(args.train_set)
     if args.resume:
-        if sets or train_sets or args.config or args.preset or args.log:
-            raise TrainingError("--set / --train-set / --config / --preset / --log do not apply to --resume: a resumed "
+        if sets or train_sets or args.config or args.preset or args.log or args.init_from:
+            raise TrainingError("--set / --train-set / --config / --preset / --log / --init-from do not apply to --resume: a resumed "
                                 "run keeps its config and loggers (only --steps changes its length); start a new run "
                                 "to change them")
         return TrainRequest(args.split or "", "cpu", {}, {})
@@ -81,7 +81,7 @@ def _train(args: argparse.Namespace) -> int:
     try:
         run = train(args.method, req.split, args.workspace, preset=req.preset, steps=args.steps, resume=args.resume,
                     device=args.device, overrides=req.overrides, train_overrides=req.train_overrides,
-                    progress=not args.quiet, log=req.log)
+                    progress=not args.quiet, log=req.log, init_from=args.init_from)
     except TrainingInterrupted as exc:
         if dist_info()[0] == 0:
             print(_interrupted(exc.run_dir, exc.step, args.workspace), file=sys.stderr)
@@ -226,6 +226,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "settings); a run's config.json repeats that run. The options here override the file's")
     p.add_argument("--steps", type=int, default=None, help="total optimiser steps (default: the preset's)")
     p.add_argument("--resume", metavar="RUN", default=None, help="continue run RUN (id or folder) from its latest checkpoint")
+    p.add_argument("--init-from", metavar="RUN[@STEP]", default=None,
+                   help="warm start (fine-tuning, a DAgger round): a new run that starts from run RUN's weights (its "
+                        "EMA where it kept one; latest checkpoint unless @STEP), with its model config (--set over "
+                        "it) and normalisation statistics; optimiser and schedule start fresh")
     p.add_argument("--device", default="cpu", help="cpu or cuda (cuda:N)")
     p.add_argument("--log", "--loggers", dest="log", action="append", metavar="NAMES",
                    help="also log the metrics to tensorboard (W/runs/RUN/tensorboard/) and/or wandb-offline "

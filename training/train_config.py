@@ -59,6 +59,7 @@ class TrainOptions(ConfigBase):
     until: int | None = None                          # stop early at this step (the schedule still spans ``steps``)
     progress: bool = True
     log: tuple[str, ...] = ()                         # also log metrics to these (training.loggers; ``--log``)
+    init_from: str | None = None                      # warm start: this run's weights (``RUN`` or ``RUN@STEP``)
 
     def __post_init__(self) -> None:
         for name in ("steps", "until"):
@@ -68,6 +69,19 @@ class TrainOptions(ConfigBase):
         check_loggers(self.log)
         if self.log and self.resume:
             raise TrainingError("log does not apply to resume: a resumed run keeps the loggers it started with")
+        if self.init_from is not None and self.resume:
+            raise TrainingError("--init-from does not apply to --resume: a resumed run continues from its own checkpoint")
+        if self.init_from is not None and not str(self.init_from).strip():
+            raise TrainingError("--init-from needs a run (id or folder, optionally RUN@STEP)")
+
+
+def split_init_from(spec: str) -> tuple[str, int | None]:
+    """``RUN`` or ``RUN@STEP`` -> (run, step or None); a path may hold '@' elsewhere, so only a
+    trailing ``@digits`` is a step."""
+    run, sep, step = str(spec).rpartition("@")
+    if sep and step.isdigit() and run:
+        return run, int(step)
+    return str(spec), None
 
 
 def fresh_settings(method: Method, preset: str, steps: int | None, overrides: dict[str, Any] | None,

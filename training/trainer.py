@@ -24,13 +24,14 @@ from ghost_logs import storage
 from ghost_logs.errors import TrainingError
 from ghost_logs.workspace import RunLayout
 from training import runs as R
+from training.configbase import merge_fields
 from training.data import collate, require_cameras, split_episodes
 from training.frame_cache import CacheShard
 from training.loggers import MetricLogger, open_loggers
 from training.metrics import validation_metrics
 from training.optim import make_ema, make_lr_scheduler, make_optimizer
 from training.registry import DataRequest, Method, get_method
-from training.train_config import TrainConfig, TrainOptions, fresh_settings
+from training.train_config import TrainConfig, TrainOptions, fresh_settings, split_init_from
 
 
 # ----------------------------------------------------------------------------- distribution
@@ -128,6 +129,24 @@ class _Setup:
     split: str
     run_dir: Path | None = None
     info: dict[str, Any] = field(default_factory=dict)
+    init: _WarmStart | None = None   # a new run's starting weights (``--init-from``)
+
+
+@dataclass(frozen=True)
+class _WarmStart:
+    """The weights a new run starts from: another run's checkpoint, with its EMA applied where it
+    kept one (the weights its evaluation used), and the normalisation statistics they were
+    trained with — kept, so a weight means what it meant (a new split's min-max would shift it)."""
+
+    run_id: str
+    step: int
+    path: str
+    config: dict[str, Any]
+    stats: dict[str, Any]
+    weights: dict[str, Any]
+
+    def record(self) -> dict[str, Any]:
+        return {"run_id": self.run_id, "step": self.step, "path": self.path}
 
 
 def _now() -> str:
@@ -175,10 +194,12 @@ def _train(method_name: str, split: str, workspace: str | os.PathLike[str], opti
     if not method.trainable:
         raise TrainingError(f"method {method_name!r} is not trained; it is evaluated from its runs (`ghost eval`)")
     setup = (_resumed(method, ws, resume, steps, split) if resume else
-             _fresh(method, preset, split, steps, o.overrides, o.train_overrides))
+             _fresh(method, preset, split, steps, o.overrides, o.train_overrides, o.init_from, ws))
     st = _build(method, setup, ws, device, progress)
     if not resume:
         _start(st, ws, setup.split, preset, o.log)
+        if setup.init is not None:
+            st.info["init_from"] = setup.init.record()
     st.info.update(status="running", updated_at=_now(), steps=st.tcfg.steps, train=st.tcfg.to_dict())
     if st.rank == 0:
         R.write_run(st.run_dir, st.info)
@@ -269,9 +290,37 @@ def _resumed(method: Method, ws: Path | str, resume: str, steps: int | None, spl
 
 
 def _fresh(method: Method, preset: str, split: str, steps: int | None, overrides: dict[str, Any] | None,
-           train_overrides: dict[str, Any] | None) -> _Setup:
-    cfg, tcfg = fresh_settings(method, preset, steps, overrides, train_overrides)
-    return _Setup(cfg, tcfg, split)
+           train_overrides: dict[str, Any] | None, init_from: str | None = None, ws: Path | str | None = None
+           ) -> _Setup:
+    if init_from is None:
+        cfg, tcfg = fresh_settings(method, preset, steps, overrides, train_overrides)
+        return _Setup(cfg, tcfg, split)
+    init = _warm_start(method, init_from, ws)
+    _, tcfg = fresh_settings(method, preset, steps, None, train_overrides)
+    # the model config is the starting run's (its architecture is what the weights fit), --set over it
+    cfg = method.config_cls.from_dict(merge_fields(init.config, overrides or {}),  # type: ignore[union-attr]
+                                      f"--set over run {init.run_id}'s config")
+    return _Setup(cfg, tcfg, split, init=init)
+
+
+def _warm_start(method: Method, spec: str, ws: Path | str | None) -> _WarmStart:
+    """``--init-from RUN[@STEP]``: that run's weights (EMA applied), config and statistics."""
+    run, step = split_init_from(spec)
+    pol = R.load_policy(run, ws, step)
+    if pol.method != method.name:
+        raise TrainingError(f"--init-from {spec}: run {pol.run_id} is a {pol.method!r} run; a {method.name!r} run "
+                            f"starts from {method.name!r} weights only")
+    return _WarmStart(pol.run_id, pol.step, str(R.resolve_run(run, ws)), pol.config.to_dict(), pol.stats,
+                      {k: v.detach().clone() for k, v in pol.model.state_dict().items()})
+
+
+def _load_warm_start(model: torch.nn.Module, init: _WarmStart) -> None:
+    try:
+        model.load_state_dict(init.weights, strict=True)
+    except RuntimeError as exc:
+        first = " ".join(str(exc).split())[:300]
+        raise TrainingError(f"--init-from {init.run_id}@{init.step}: its weights do not fit this run's model ({first}); "
+                            "leave out the --set that changes the architecture") from None
 
 
 def _build(method: Method, setup: _Setup, ws: Path | str, device: str, progress: bool) -> TrainState:
@@ -288,10 +337,17 @@ def _build(method: Method, setup: _Setup, ws: Path | str, device: str, progress:
         raise TrainingError(f"split {split!r} changed since run {setup.info['run_id']} started (manifest hash differs); "
                             "start a new run")
     train_ds, val_ds = make_datasets(method, cfg, tcfg, ws, episodes, progress)
-    stats = train_ds.stats() if hasattr(train_ds, "stats") else {}
+    if setup.init is not None:
+        stats = setup.init.stats
+    elif setup.run_dir is not None and setup.info.get("init_from"):  # a warm-started run keeps its start's
+        stats = R.load_checkpoint(setup.run_dir).get("stats") or {}
+    else:
+        stats = train_ds.stats() if hasattr(train_ds, "stats") else {}
     torch.manual_seed(tcfg.seed)
     model = method.model(cfg, stats).to(device)  # type: ignore[misc]
-    if method.prepare is not None and setup.run_dir is None:
+    if setup.init is not None:
+        _load_warm_start(model, setup.init)  # instead of prepare(): the starting run's weights hold all of it
+    elif method.prepare is not None and setup.run_dir is None:
         method.prepare(model, cfg, ws)
     opt = make_optimizer(cfg, model)
     st = TrainState(method, cfg, tcfg, setup.run_dir or Path(), setup.info, model, opt,
