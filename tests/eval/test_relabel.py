@@ -142,3 +142,36 @@ def test_a_relabelled_split_trains_pi_lo_on_the_labels(relabelled):
     n = min(16, len(labels))
     np.testing.assert_allclose(item["action"][:n], labels[:n], atol=1e-6)
     assert len(eps[0].subgoal_steps) >= 1  # the true sub-goals, on the rollout's steps
+
+
+def test_a_relabelled_split_trains_pi_hi_on_the_true_subgoals(relabelled):
+    """DAgger for π_hi: at every step of a rollout that never reached its grasp, π_hi's target is the
+    expert's grasp in the simulator (its demonstration of the same seed and layout, float64), not
+    a sub-goal of the rollout's own trajectory."""
+    import json
+
+    from ghost_logs.catalog.splits import create_split
+    from ghost_logs.workspace import Workspace
+    from sim.episode import run_episode
+    from training.data import HiDataConfig, HiDataset, split_episodes
+    from training.eval.relabel import rollout_env
+    from training.preprocess import PreprocessConfig
+
+    ws, _, res = relabelled
+    create_split(ws, "dagger-hi", "relabelled_from IS NOT NULL", val_frac=0.0, seed=0, overwrite=True)
+    _, eps = split_episodes(ws, "dagger-hi")
+    with EpisodeReader(res.path) as r:
+        info, kp, instruction = r.record.info, r.trajectory()["keypoints"], r.instruction
+    cache = Workspace(ws).cache_dir / "instructions-minilm.json"
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    cache.write_text(json.dumps({instruction: [0.0] * 384}))
+    env = rollout_env(info, 48, 36)
+    expert = run_episode(TASK, int(info.seed), "robot", env.cfg, variant=env.variant)
+    grasp = np.asarray(expert.subgoals[0].keypoints, dtype=np.float64)  # (4, 3) m
+    pre = PreprocessConfig(cameras=("left",), image_hw=(36, 48), patch_px=12, depth_cameras=("left",))
+    ds = HiDataset(eps, pre, ws, HiDataConfig(), progress=False)
+    assert len(ds) == len(kp) - 1  # every step before the last, where the unreached grasp is placed
+    for i in (0, len(ds) // 2, len(ds) - 1):
+        target = ds[i]["target"].astype(np.float64)
+        np.testing.assert_allclose(target, grasp, atol=1e-5)
+        assert np.linalg.norm(target - kp[-1], axis=1).min() > 0.02  # not where the noop rollout ended
