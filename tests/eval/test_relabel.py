@@ -175,3 +175,36 @@ def test_a_relabelled_split_trains_pi_hi_on_the_true_subgoals(relabelled):
         target = ds[i]["target"].astype(np.float64)
         np.testing.assert_allclose(target, grasp, atol=1e-5)
         assert np.linalg.norm(target - kp[-1], axis=1).min() > 0.02  # not where the noop rollout ended
+
+
+def test_the_experts_subgoal_follows_the_target_state_a_push_a_hold_and_a_place():
+    """``expert_subgoals`` on a scripted sequence of target states: the grasp moves rigidly with a
+    pushed target (checked against an explicit float64 rotation), a close on air aims the grasp
+    again, a held target heads for the place, a placed one for the withdrawal, a tipped one ends
+    the labels; the next event after each step is the label of that step."""
+    from ghost_logs.log.records import SubGoal
+    from training.eval.relabel import TargetState, expert_subgoals
+
+    rng = np.random.default_rng(3)
+    G, P, F = (rng.normal(size=(4, 3)) * 0.05 + c for c in ([0.1, 0.5, 0.1], [0.3, 0.6, 0.2], [0.0, 0.3, 0.4]))
+    demo = [SubGoal(0, 30, "grasp", G), SubGoal(1, 60, "release", P), SubGoal(2, 80, "final", F)]
+    p0, I3 = np.array([0.12, 0.52, 0.03]), np.eye(3)
+    yaw = np.pi / 2
+    Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+    pushed = p0 + np.array([0.05, 0.0, 0.0])
+    st = lambda held, placed, pos, rot, up=True: TargetState(held, placed, up, pos, rot)  # noqa: E731
+    states = ([st(False, False, p0, I3)] * 3 + [st(False, False, pushed, Rz)] * 2   # standing, then pushed and turned
+              + [st(True, False, pushed, Rz)] * 3 + [st(False, False, pushed, Rz)]  # held, then dropped where it was
+              + [st(True, False, pushed, Rz)] * 2 + [st(False, True, pushed, Rz)] * 2)  # held again, placed
+    events = expert_subgoals(demo, states)
+    G_pushed = (Rz @ (G - p0).T).T + pushed  # a keypoint's offset from the prop turns with it
+    want = [G] * 3 + [G_pushed] * 2 + [P] * 3 + [G_pushed] + [P] * 2 + [F] * 1  # the label of steps 0 .. n-2
+    steps = np.array([e.step for e in events])
+    assert list(steps) == sorted(steps) and steps[-1] == len(states) - 1
+    for t, w in enumerate(want):
+        nxt = events[int(np.searchsorted(steps, t, side="right"))]  # as training.data reads them
+        np.testing.assert_allclose(nxt.keypoints, w, atol=1e-9, err_msg=f"step {t}")
+    assert [e.label for e in events] == ["grasp", "grasp", "release", "grasp", "release", "final"]
+    tipped = [st(False, False, p0, I3)] * 2 + [st(False, False, p0, I3, up=False)] * 4
+    assert [e.step for e in expert_subgoals(demo, tipped)] == [2]  # no label from the fall on
+    assert expert_subgoals(demo[:1], states) == []  # no place to head for: no labels at all

@@ -11,10 +11,13 @@ the episode is refused in one line (the sim build or its settings differ from th
 The labelled copy is a NEW episode (never an edit in place, :func:`ghost_logs.log.copy.copy_episode`):
 ``episodes/relabelled/<rollout folder>/<name>`` with the source's streams, kind ``rollout``,
 ``extra.relabelled_from`` = the source's episode id, its ``/intervention`` flags all False (a
-relabelled step is no human takeover), and the simulator's true sub-goals
-(``sim.oracle.true_subgoals``) as its sub-goals, each at the step the rollout reached it (the
-runner's :class:`~training.live.policy.GoalTracker`), so π_lo's heatmap goal at step t is the true
-sub-goal the policy was heading for. A split of these trains π_lo / DP on the expert's labels
+relabelled step is no human takeover), and as its sub-goals the expert's next sub-goal *at each
+state* (:func:`expert_subgoals`): the place while the target is held, the withdrawal once it is
+placed, else the grasp of the expert's demonstration of the same seed and layout
+(``sim.oracle.true_subgoals``) moved with the target wherever the rollout pushed it. So the
+sub-goal after step t is what the expert would do next from there — after a close on air, grasp
+again — the label π_hi learns from (DAgger for π_hi) and the goal π_lo's label action heads for.
+A split of these trains π_hi on those sub-goals and π_lo / DP on the expert's actions
 (``training.data``: a label stream wins over the executed action).
 """
 
@@ -89,43 +92,97 @@ def _refusal(info: EpisodeInfo, actions: np.ndarray | None) -> str:
     return ""
 
 
+@dataclass(frozen=True)
+class TargetState:
+    """The task's target prop at one step of a replay, as the closed-loop expert reads it."""
+
+    held: bool            # closed on it, both fingers touching (the sim's contacts)
+    placed: bool          # the task's place check has passed
+    upright: bool         # standing (a tipped or fallen prop ends what the expert can do)
+    pos: np.ndarray       # (3,) m, world
+    rot: np.ndarray       # (3, 3) world from prop
+
+
+def _target_state(env: Any) -> TargetState:
+    from sim.checks import UPRIGHT_MIN_COS, prop_state
+
+    name = env.layout.target
+    ps = prop_state(env.scene, name)
+    placed = any(s.success and s.label == "place" for s in env.step_status())
+    return TargetState(bool(ps.held_left and ps.held_right and env.gripper_closed), placed, ps.up_z >= UPRIGHT_MIN_COS,
+                       np.array(env.scene.prop_pos(name), dtype=np.float64), np.array(env.scene.prop_rot(name), dtype=np.float64))
+
+
 def _replay(env: Any, actions: np.ndarray, logged_kp: np.ndarray, tol_m: float
-            ) -> tuple[np.ndarray, np.ndarray, list[SubGoal], float, str]:
-    """Replay ``actions`` (N, 10) in ``env``: (labels (N, 10), tracked sub-goal index (N,), the true
-    sub-goals, the largest replay error m, the refusal or '')."""
+            ) -> tuple[np.ndarray, list[TargetState], list[SubGoal], float, str]:
+    """Replay ``actions`` (N, 10) in ``env``: (labels (N, 10), the target's state at each step (N),
+    the expert's demonstrated sub-goals, the largest replay error m, the refusal or '')."""
     from sim.oracle import true_subgoals
-    from training.eval.config import RolloutConfig
-    from training.live.policy import GoalTracker
 
     n = len(actions)
-    labels, index = np.full((n, 10), np.nan), np.zeros(n, dtype=np.int64)
+    labels, states = np.full((n, 10), np.nan), []
     with env:
         obs = env.reset()
-        tracker = GoalTracker(true_subgoals(env), RolloutConfig().subgoal_tol_m)  # as the runner tracks them
-        statuses, worst = list(env.step_status()), 0.0
+        demo, worst = true_subgoals(env), 0.0
         for k in range(n):
             err = float(np.max(np.linalg.norm(np.asarray(obs.keypoints, dtype=np.float64) - logged_kp[k], axis=1)))
             worst = max(worst, err)
             if not err <= tol_m:
-                return labels, index, [], worst, (f"replayed keypoints differ from the logged ones by {err:.2e} m at step {k} "
-                                                  f"(tolerance {tol_m:.0e} m): the sim build or settings differ from the recording's")
-            index[k] = tracker.update(obs, statuses)
+                return labels, states, [], worst, (f"replayed keypoints differ from the logged ones by {err:.2e} m at step {k} "
+                                                   f"(tolerance {tol_m:.0e} m): the sim build or settings differ from the recording's")
+            states.append(_target_state(env))
             labels[k] = np.asarray(env.expert().act(obs), dtype=np.float64)  # a fresh expert, at this state
             if k < n - 1:
                 obs = env.step(actions[k])
-                statuses = list(env.step_status())
-    return labels, index, tracker.subgoals, worst, ""
+    return labels, states, demo, worst, ""
 
 
-def subgoals_on_rollout(subgoals: list[SubGoal], index: np.ndarray) -> list[SubGoal]:
-    """The true sub-goals placed on the rollout's steps: sub-goal i at the first step the tracker had
-    passed it (so the next sub-goal after step t is the one the policy was heading for), the
-    current one at the end on the last step, the ones never current left out."""
-    n, out = len(index), []
-    for i, sg in enumerate(subgoals[: int(index[-1]) + 1]):
-        passed = np.flatnonzero(index > i)
-        out.append(dataclasses.replace(sg, index=i, step=int(passed[0]) if len(passed) else n - 1, source="gripper",
-                                       log_time_ns=None))
+REGRASP_MOVE_M = 0.01  # a pushed target's grasp is a new sub-goal once it has moved this far from the last one
+
+
+def expert_subgoals(demo: list[SubGoal], states: list[TargetState]) -> list[SubGoal]:
+    """The expert's next sub-goal at every replayed state, as sub-goal events: the next event after
+    step t holds what the expert would do next from step t's state.
+
+    - target placed: the demonstration's last sub-goal (the withdrawal);
+    - target held: its first release (the place);
+    - otherwise, while the target stands: its first grasp, moved rigidly with the target from where
+      it stood at reset (a grasp that closed on air, or pushed the target, is aimed again);
+    - the target tipped over or fell: nothing the expert can do — no sub-goal from there on.
+
+    A run of steps with one label becomes one event, placed on the step after the run (the last
+    step for the final run); a moving grasp starts a new event each ``REGRASP_MOVE_M``. A
+    demonstration without a grasp, a later release and a final sub-goal gives no events."""
+    demo = sorted(demo, key=lambda sg: sg.step)
+    grasp = next((i for i, sg in enumerate(demo) if sg.label == "grasp"), None)
+    place = next((i for i, sg in enumerate(demo) if grasp is not None and i > grasp and sg.label == "release"), None)
+    if grasp is None or place is None or place == len(demo) - 1 or not states:
+        return []
+    p0, r0 = states[0].pos, states[0].rot
+    g0 = np.asarray(demo[grasp].keypoints, dtype=np.float64)  # (4, 3) m
+    per_step: list[tuple[int, np.ndarray] | None] = []  # (demo index, keypoints (4, 3)) per step
+    for s in states:
+        if not s.upright and not s.held:
+            break
+        if s.placed and not s.held:
+            per_step.append((len(demo) - 1, np.asarray(demo[-1].keypoints, dtype=np.float64)))
+        elif s.held:
+            per_step.append((place, np.asarray(demo[place].keypoints, dtype=np.float64)))
+        else:  # the grasp, where the target is now: world <- prop now <- prop at reset
+            per_step.append((grasp, (g0 - p0) @ r0 @ s.rot.T + s.pos))
+    n, out, run_start = len(states), [], 0
+    for k in range(1, len(per_step) + 1):
+        cur = per_step[run_start]
+        ends = k == len(per_step) or per_step[k][0] != cur[0] or (
+            float(np.max(np.linalg.norm(per_step[k][1] - cur[1], axis=1))) > REGRASP_MOVE_M)
+        if ends:
+            i, kp = per_step[k - 1]
+            step = min(k, n - 1)
+            if out and step <= out[-1].step:  # a one-step run at the very end: nothing left to label
+                break
+            out.append(dataclasses.replace(demo[i], index=len(out), step=step, keypoints=kp.copy(), source="gripper",
+                                           log_time_ns=None))
+            run_start = k
     return out
 
 
@@ -149,7 +206,7 @@ def relabel_episode(source: str | os.PathLike[str], workspace: str | os.PathLike
             env = rollout_env(info, cam.width if cam else 160, cam.height if cam else 120)
         except GhostError as exc:
             return RelabelResult(src, None, refused=f"its sim episode cannot be rebuilt: {exc}")
-        labels, index, subgoals, err, why = _replay(env, traj["action"], traj["keypoints"], tol_m)
+        labels, states, demo, err, why = _replay(env, traj["action"], traj["keypoints"], tol_m)
         if why:
             return RelabelResult(src, None, replay_error_m=err, refused=why)
         new = dataclasses.replace(info, episode_id=str(uuid.uuid5(RELABEL_NAMESPACE, info.episode_id)),
@@ -157,7 +214,7 @@ def relabel_episode(source: str | os.PathLike[str], workspace: str | os.PathLike
         local = out if isinstance(out, Path) else Workspace.of(workspace).root / "relabelled" / storage.name_of(out)
         local.parent.mkdir(parents=True, exist_ok=True)
         copy_episode(r, local, new, expert_action=labels, intervention=np.zeros(len(labels), dtype=bool),
-                     subgoals=subgoals_on_rollout(subgoals, index))
+                     subgoals=expert_subgoals(demo, states))
     if isinstance(out, str):  # written in the cache folder, uploaded whole, the local copy dropped
         storage.publish(local, out)
         local.unlink()
