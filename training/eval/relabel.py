@@ -98,7 +98,7 @@ class TargetState:
 
     held: bool            # closed on it, both fingers touching (the sim's contacts)
     placed: bool          # the task's place check has passed
-    upright: bool         # standing (a tipped or fallen prop ends what the expert can do)
+    upright: bool         # standing on the table (a tipped or fallen prop ends what the expert can do)
     pos: np.ndarray       # (3,) m, world
     rot: np.ndarray       # (3, 3) world from prop
 
@@ -109,7 +109,8 @@ def _target_state(env: Any) -> TargetState:
     name = env.layout.target
     ps = prop_state(env.scene, name)
     placed = any(s.success and s.label == "place" for s in env.step_status())
-    return TargetState(bool(ps.held_left and ps.held_right and env.gripper_closed), placed, ps.up_z >= UPRIGHT_MIN_COS,
+    return TargetState(bool(ps.held_left and ps.held_right and env.gripper_closed), placed,
+                       ps.up_z >= UPRIGHT_MIN_COS and not env.fell,
                        np.array(env.scene.prop_pos(name), dtype=np.float64), np.array(env.scene.prop_rot(name), dtype=np.float64))
 
 
