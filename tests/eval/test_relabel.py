@@ -192,7 +192,7 @@ def test_the_experts_subgoal_follows_the_target_state_a_push_a_hold_and_a_place(
     yaw = np.pi / 2
     Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
     pushed = p0 + np.array([0.05, 0.0, 0.0])
-    st = lambda held, placed, pos, rot, up=True: TargetState(held, placed, up, pos, rot)  # noqa: E731
+    st = lambda held, placed, pos, rot, up=True: TargetState(held, held, placed, up, pos, rot)  # noqa: E731
     states = ([st(False, False, p0, I3)] * 3 + [st(False, False, pushed, Rz)] * 2   # standing, then pushed and turned
               + [st(True, False, pushed, Rz)] * 3 + [st(False, False, pushed, Rz)]  # held, then dropped where it was
               + [st(True, False, pushed, Rz)] * 2 + [st(False, True, pushed, Rz)] * 2)  # held again, placed
@@ -208,3 +208,39 @@ def test_the_experts_subgoal_follows_the_target_state_a_push_a_hold_and_a_place(
     tipped = [st(False, False, p0, I3)] * 2 + [st(False, False, p0, I3, up=False)] * 4
     assert [e.step for e in expert_subgoals(demo, tipped)] == [2]  # no label from the fall on
     assert expert_subgoals(demo[:1], states) == []  # no place to head for: no labels at all
+    # a held plate's contacts flicker: closed and lifted, it is still in hand; let go over the place
+    # it is settling there (the place check passes only once it rests): the withdrawal, not a grasp
+    flicker = TargetState(True, False, False, True, pushed + [0, 0, 0.05], Rz, lift_m=0.05)
+    settling = TargetState(False, False, False, True, np.r_[P[3, :2] + 0.01, 0.03], Rz)
+    ev = expert_subgoals(demo, [st(False, False, p0, I3), flicker, flicker, settling, settling])
+    assert [e.label for e in ev] == ["grasp", "release", "final"] and [e.step for e in ev] == [1, 3, 4]
+
+
+def test_an_expert_rollout_relabels_to_its_own_demonstrations_subgoals(tmp_path):
+    """Relabelled, a rollout of the expert itself gets the sub-goals of its demonstration: grasp,
+    place, withdrawal, each within a few steps of the demo's gripper event (read from the file)."""
+    from tests.eval.conftest import SMALL
+    from training.eval.config import EvalSpec
+    from training.eval.evaluate import evaluate
+    from training.eval.relabel import relabel
+
+    s = evaluate(EvalSpec("expert", rollout=SMALL), [TASK], 1, 11, tmp_path, progress=False)
+    src = Path(s.results[0].path)
+    [res] = relabel([str(src)], tmp_path)
+    assert not res.refused, res.refused
+    with EpisodeReader(src) as r:
+        assert r.record.outcome.success
+        demo = {sg.label: sg.step for sg in r.subgoals()}  # the runner derives none; the index does
+    with EpisodeReader(res.path) as r:
+        got = sorted(r.subgoals(), key=lambda sg: sg.step)
+        kp = r.trajectory()["keypoints"]
+    assert [sg.label for sg in got] == ["grasp", "release", "final"]
+    closed = np.flatnonzero(np.diff(np.asarray(_gripper(src), dtype=int)) == 1)  # open -> closed
+    assert len(closed) >= 1 and abs(got[0].step - (closed[0] + 1)) <= 4, (got[0].step, closed[:3], demo)
+    # the grasp label is where the gripper stood when it closed (same seed, same layout), within 1 cm
+    assert np.linalg.norm(got[0].keypoints[3] - kp[closed[0] + 1][3]) < 0.01
+
+
+def _gripper(path: Path) -> np.ndarray:
+    with EpisodeReader(path) as r:
+        return r.trajectory()["gripper_closed"]
