@@ -208,10 +208,10 @@ def test_the_experts_subgoal_follows_the_target_state_a_push_a_hold_and_a_place(
     tipped = [st(False, False, p0, I3)] * 2 + [st(False, False, p0, I3, up=False)] * 4
     assert [e.step for e in expert_subgoals(demo, tipped)] == [2]  # no label from the fall on
     assert expert_subgoals(demo[:1], states) == []  # no place to head for: no labels at all
-    # a held plate's contacts flicker: closed and lifted, it is still in hand; let go over the place
-    # it is settling there (the place check passes only once it rests): the withdrawal, not a grasp
+    # a held plate's contacts flicker: closed and lifted, it is still in hand; let go over its
+    # receptacle it is settling (the place check passes only once it rests): the withdrawal
     flicker = TargetState(True, False, False, True, pushed + [0, 0, 0.05], Rz, lift_m=0.05)
-    settling = TargetState(False, False, False, True, np.r_[P[3, :2] + 0.01, 0.03], Rz)
+    settling = TargetState(False, False, False, True, pushed, Rz, over_receptacle=True)
     ev = expert_subgoals(demo, [st(False, False, p0, I3), flicker, flicker, settling, settling])
     assert [e.label for e in ev] == ["grasp", "release", "final"] and [e.step for e in ev] == [1, 3, 4]
 

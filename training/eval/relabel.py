@@ -103,6 +103,7 @@ class TargetState:
     pos: np.ndarray       # (3,) m, world
     rot: np.ndarray       # (3, 3) world from prop
     lift_m: float = 0.0   # height above where it rested at reset
+    over_receptacle: bool = False  # its centre lies over the task's receptacle (in the bin, on the table)
 
     @property
     def held(self) -> bool:
@@ -111,7 +112,6 @@ class TargetState:
 
 
 HELD_LIFT_M = 0.01    # a target this far above its rest with the gripper closed is in hand
-PLACE_NEAR_M = 0.05   # an open gripper's target this near (horizontally) the place sub-goal is being placed
 
 
 def _target_state(env: Any) -> TargetState:
@@ -120,9 +120,12 @@ def _target_state(env: Any) -> TargetState:
     name = env.layout.target
     ps = prop_state(env.scene, name)
     placed = any(s.success and s.label == "place" for s in env.step_status())
+    rec = env.scene.receptacle
+    over = bool(np.all(np.abs(np.asarray(ps.pos[:2]) - np.asarray(rec.pos)) < np.asarray(rec.inner_half_m)))
     return TargetState(bool(env.gripper_closed), bool(ps.held_left and ps.held_right), placed,
                        ps.up_z >= UPRIGHT_MIN_COS and not env.fell, np.array(ps.pos, dtype=np.float64),
-                       np.array(env.scene.prop_rot(name), dtype=np.float64), float(ps.pos[2] - ps.initial_pos[2]))
+                       np.array(env.scene.prop_rot(name), dtype=np.float64), float(ps.pos[2] - ps.initial_pos[2]),
+                       over)
 
 
 def _replay(env: Any, actions: np.ndarray, logged_kp: np.ndarray, tol_m: float
@@ -156,8 +159,8 @@ def expert_subgoals(demo: list[SubGoal], states: list[TargetState]) -> list[SubG
     """The expert's next sub-goal at every replayed state, as sub-goal events: the next event after
     step t holds what the expert would do next from step t's state.
 
-    - target placed, or let go within ``PLACE_NEAR_M`` of the place (it is settling): the
-      demonstration's last sub-goal (the withdrawal);
+    - target placed, or let go over its receptacle (settling: the place check passes only once
+      it rests): the demonstration's last sub-goal (the withdrawal);
     - target held (:attr:`TargetState.held`): its first release (the place);
     - otherwise, while the target stands: its first grasp, moved rigidly with the target from where
       it stood at reset (a grasp that closed on air, or pushed the target, is aimed again);
@@ -174,12 +177,10 @@ def expert_subgoals(demo: list[SubGoal], states: list[TargetState]) -> list[SubG
     p0, r0 = states[0].pos, states[0].rot
     g0 = np.asarray(demo[grasp].keypoints, dtype=np.float64)  # (4, 3) m
     per_step: list[tuple[int, np.ndarray] | None] = []  # (demo index, keypoints (4, 3)) per step
-    place_xy = np.asarray(demo[place].keypoints, dtype=np.float64)[3, :2]  # the grasp centre at the release
     for s in states:
         if not s.upright and not s.held:
             break
-        settling = not s.closed and float(np.linalg.norm(s.pos[:2] - place_xy)) < PLACE_NEAR_M
-        if (s.placed or settling) and not s.held:
+        if (s.placed or (s.over_receptacle and not s.closed)) and not s.held:
             per_step.append((len(demo) - 1, np.asarray(demo[-1].keypoints, dtype=np.float64)))
         elif s.held:
             per_step.append((place, np.asarray(demo[place].keypoints, dtype=np.float64)))
