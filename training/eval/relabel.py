@@ -176,7 +176,7 @@ def expert_subgoals(demo: list[SubGoal], states: list[TargetState]) -> list[SubG
         return []
     p0, r0 = states[0].pos, states[0].rot
     g0 = np.asarray(demo[grasp].keypoints, dtype=np.float64)  # (4, 3) m
-    per_step: list[tuple[int, np.ndarray] | None] = []  # (demo index, keypoints (4, 3)) per step
+    per_step: list[tuple[int, np.ndarray]] = []  # (demo index, keypoints (4, 3)) per step
     for s in states:
         if not s.upright and not s.held:
             break
