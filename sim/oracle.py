@@ -1,10 +1,16 @@
-"""The expert's sub-goal oracle: the sub-goals of the scripted demonstration of an env's own seed.
+"""The expert's sub-goal oracle: the sub-goals of the scripted demonstration of an env's own seed,
+and which of them the closed-loop expert would head for from a state (:class:`PickPlaceGoals`):
+one rule, used live by the runner's goal tracker and offline by ``ghost relabel``.
 
 It sits above :mod:`sim.episode` (it replays a demonstration) so that :mod:`sim.env` needs no
 recorder: the layers run ``env`` < ``episode`` < ``oracle``.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
 
 from ghost_logs.log.records import SubGoal
 from sim.env import SimEnv
@@ -17,3 +23,82 @@ def true_subgoals(env: SimEnv) -> list[SubGoal]:
 
     A replay costs a whole episode of physics: call it once per rollout."""
     return list(run_episode(env.task.name, env.seed, env.embodiment, env.cfg, variant=env.variant).subgoals)
+
+
+# ----------------------------------------------------------------------------- the next sub-goal from a state
+HELD_LIFT_M = 0.01  # a target this far above its rest with the gripper closed is in hand
+
+
+@dataclass(frozen=True)
+class TargetState:
+    """The task's target prop at one step, as the closed-loop expert reads it."""
+
+    closed: bool          # the gripper is closed
+    contacts: bool        # both fingers touch the target (the sim's contacts; they flicker on a held plate's rim)
+    placed: bool          # the task's place check has passed
+    upright: bool         # standing on the table (a tipped or fallen prop ends what the expert can do)
+    pos: np.ndarray       # (3,) m, world
+    rot: np.ndarray       # (3, 3) world from prop
+    lift_m: float = 0.0   # height above where it rested at reset
+    over_receptacle: bool = False  # its centre lies over the task's receptacle (in the bin, on the table)
+
+    @property
+    def held(self) -> bool:
+        """Closed on it: both fingers touching, or lifted off its rest (contacts alone flicker)."""
+        return self.closed and (self.contacts or self.lift_m > HELD_LIFT_M)
+
+
+def target_state(env: SimEnv) -> TargetState:
+    """The target's state in ``env`` now (robot or hand; a task without a receptacle has none over)."""
+    from sim.checks import UPRIGHT_MIN_COS, prop_state
+
+    name = env.layout.target
+    ps = prop_state(env.scene, name)
+    placed = any(s.success and s.label == "place" for s in env.step_status())
+    rec = env.scene.receptacle
+    over = bool(np.all(np.abs(np.asarray(ps.pos[:2]) - np.asarray(rec.pos)) < np.asarray(rec.inner_half_m)))
+    return TargetState(bool(env.gripper_closed), bool(ps.held_left and ps.held_right), placed,
+                       ps.up_z >= UPRIGHT_MIN_COS and not env.fell, np.array(ps.pos, dtype=np.float64),
+                       np.array(env.scene.prop_rot(name), dtype=np.float64), float(ps.pos[2] - ps.initial_pos[2]),
+                       over)
+
+
+@dataclass(frozen=True)
+class PickPlaceGoals:
+    """A pick-and-place demonstration's sub-goals by role: indices of its first grasp, the first
+    release after it (the place) and its last sub-goal (the withdrawal)."""
+
+    demo: list[SubGoal]
+    grasp: int
+    place: int
+
+    @classmethod
+    def of(cls, demo: list[SubGoal]) -> PickPlaceGoals | None:
+        """The place is the last release, the grasp the last grasp before it (a demonstration that
+        missed first reads grasp, release, grasp, release, final); None without a grasp, a later
+        release and a sub-goal after that."""
+        demo = sorted(demo, key=lambda sg: sg.step)
+        place = next((i for i in range(len(demo) - 2, -1, -1) if demo[i].label == "release"), None)
+        grasp = next((i for i in range(place - 1, -1, -1) if demo[i].label == "grasp"), None) if place else None
+        if grasp is None or place is None:
+            return None
+        return cls(demo, grasp, place)
+
+    def next_from(self, s: TargetState, start: TargetState) -> tuple[int, np.ndarray] | None:
+        """What the closed-loop expert does next from state ``s`` (``start``: the state at reset):
+        (index into the demo, keypoints (4, 3) m), or None when the target tipped over or fell.
+
+        - placed, or let go over its receptacle (settling: the place check passes only once it
+          rests): the withdrawal;
+        - held: the place;
+        - otherwise, while it stands: the grasp, moved rigidly with the target from where it stood
+          at reset (a close on air, a push or a turn: aim again)."""
+        if not s.upright and not s.held:
+            return None
+        last = len(self.demo) - 1
+        if (s.placed or (s.over_receptacle and not s.closed)) and not s.held:
+            return last, np.asarray(self.demo[last].keypoints, dtype=np.float64)
+        if s.held:
+            return self.place, np.asarray(self.demo[self.place].keypoints, dtype=np.float64)
+        g0 = np.asarray(self.demo[self.grasp].keypoints, dtype=np.float64)  # world <- prop now <- prop at reset
+        return self.grasp, (g0 - start.pos) @ start.rot @ s.rot.T + s.pos

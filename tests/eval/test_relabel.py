@@ -183,7 +183,8 @@ def test_the_experts_subgoal_follows_the_target_state_a_push_a_hold_and_a_place(
     again, a held target heads for the place, a placed one for the withdrawal, a tipped one ends
     the labels; the next event after each step is the label of that step."""
     from ghost_logs.log.records import SubGoal
-    from training.eval.relabel import TargetState, expert_subgoals
+    from sim.oracle import TargetState
+    from training.eval.relabel import expert_subgoals
 
     rng = np.random.default_rng(3)
     G, P, F = (rng.normal(size=(4, 3)) * 0.05 + c for c in ([0.1, 0.5, 0.1], [0.3, 0.6, 0.2], [0.0, 0.3, 0.4]))

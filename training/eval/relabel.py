@@ -92,47 +92,12 @@ def _refusal(info: EpisodeInfo, actions: np.ndarray | None) -> str:
     return ""
 
 
-@dataclass(frozen=True)
-class TargetState:
-    """The task's target prop at one step of a replay, as the closed-loop expert reads it."""
-
-    closed: bool          # the gripper is closed
-    contacts: bool        # both fingers touch the target (the sim's contacts; they flicker on a held plate's rim)
-    placed: bool          # the task's place check has passed
-    upright: bool         # standing on the table (a tipped or fallen prop ends what the expert can do)
-    pos: np.ndarray       # (3,) m, world
-    rot: np.ndarray       # (3, 3) world from prop
-    lift_m: float = 0.0   # height above where it rested at reset
-    over_receptacle: bool = False  # its centre lies over the task's receptacle (in the bin, on the table)
-
-    @property
-    def held(self) -> bool:
-        """Closed on it: both fingers touching, or lifted off its rest (contacts alone flicker)."""
-        return self.closed and (self.contacts or self.lift_m > HELD_LIFT_M)
-
-
-HELD_LIFT_M = 0.01    # a target this far above its rest with the gripper closed is in hand
-
-
-def _target_state(env: Any) -> TargetState:
-    from sim.checks import UPRIGHT_MIN_COS, prop_state
-
-    name = env.layout.target
-    ps = prop_state(env.scene, name)
-    placed = any(s.success and s.label == "place" for s in env.step_status())
-    rec = env.scene.receptacle
-    over = bool(np.all(np.abs(np.asarray(ps.pos[:2]) - np.asarray(rec.pos)) < np.asarray(rec.inner_half_m)))
-    return TargetState(bool(env.gripper_closed), bool(ps.held_left and ps.held_right), placed,
-                       ps.up_z >= UPRIGHT_MIN_COS and not env.fell, np.array(ps.pos, dtype=np.float64),
-                       np.array(env.scene.prop_rot(name), dtype=np.float64), float(ps.pos[2] - ps.initial_pos[2]),
-                       over)
-
-
 def _replay(env: Any, actions: np.ndarray, logged_kp: np.ndarray, tol_m: float
-            ) -> tuple[np.ndarray, list[TargetState], list[SubGoal], float, str]:
-    """Replay ``actions`` (N, 10) in ``env``: (labels (N, 10), the target's state at each step (N),
-    the expert's demonstrated sub-goals, the largest replay error m, the refusal or '')."""
-    from sim.oracle import true_subgoals
+            ) -> tuple[np.ndarray, list[Any], list[SubGoal], float, str]:
+    """Replay ``actions`` (N, 10) in ``env``: (labels (N, 10), the target's state at each step (N,
+    ``sim.oracle.TargetState``), the expert's demonstrated sub-goals, the largest replay error m,
+    the refusal or '')."""
+    from sim.oracle import target_state, true_subgoals
 
     n = len(actions)
     labels, states = np.full((n, 10), np.nan), []
@@ -145,7 +110,7 @@ def _replay(env: Any, actions: np.ndarray, logged_kp: np.ndarray, tol_m: float
             if not err <= tol_m:
                 return labels, states, [], worst, (f"replayed keypoints differ from the logged ones by {err:.2e} m at step {k} "
                                                    f"(tolerance {tol_m:.0e} m): the sim build or settings differ from the recording's")
-            states.append(_target_state(env))
+            states.append(target_state(env))
             labels[k] = np.asarray(env.expert().act(obs), dtype=np.float64)  # a fresh expert, at this state
             if k < n - 1:
                 obs = env.step(actions[k])
@@ -155,37 +120,27 @@ def _replay(env: Any, actions: np.ndarray, logged_kp: np.ndarray, tol_m: float
 REGRASP_MOVE_M = 0.01  # a pushed target's grasp is a new sub-goal once it has moved this far from the last one
 
 
-def expert_subgoals(demo: list[SubGoal], states: list[TargetState]) -> list[SubGoal]:
-    """The expert's next sub-goal at every replayed state, as sub-goal events: the next event after
-    step t holds what the expert would do next from step t's state.
-
-    - target placed, or let go over its receptacle (settling: the place check passes only once
-      it rests): the demonstration's last sub-goal (the withdrawal);
-    - target held (:attr:`TargetState.held`): its first release (the place);
-    - otherwise, while the target stands: its first grasp, moved rigidly with the target from where
-      it stood at reset (a grasp that closed on air, or pushed the target, is aimed again);
-    - the target tipped over or fell: nothing the expert can do — no sub-goal from there on.
+def expert_subgoals(demo: list[SubGoal], states: list[Any]) -> list[SubGoal]:
+    """The expert's next sub-goal at every replayed state (``sim.oracle.PickPlaceGoals.next_from``:
+    the place while held, the withdrawal once placed, else the grasp moved with the target; none
+    from the step it tipped or fell), as sub-goal events: the next event after step t holds what
+    the expert would do next from step t's state.
 
     A run of steps with one label becomes one event, placed on the step after the run (the last
     step for the final run); a moving grasp starts a new event each ``REGRASP_MOVE_M``. A
     demonstration without a grasp, a later release and a final sub-goal gives no events."""
-    demo = sorted(demo, key=lambda sg: sg.step)
-    grasp = next((i for i, sg in enumerate(demo) if sg.label == "grasp"), None)
-    place = next((i for i, sg in enumerate(demo) if grasp is not None and i > grasp and sg.label == "release"), None)
-    if grasp is None or place is None or place == len(demo) - 1 or not states:
+    from sim.oracle import PickPlaceGoals
+
+    goals = PickPlaceGoals.of(demo)
+    if goals is None or not states:
         return []
-    p0, r0 = states[0].pos, states[0].rot
-    g0 = np.asarray(demo[grasp].keypoints, dtype=np.float64)  # (4, 3) m
+    demo = goals.demo
     per_step: list[tuple[int, np.ndarray]] = []  # (demo index, keypoints (4, 3)) per step
     for s in states:
-        if not s.upright and not s.held:
+        nxt = goals.next_from(s, states[0])
+        if nxt is None:
             break
-        if (s.placed or (s.over_receptacle and not s.closed)) and not s.held:
-            per_step.append((len(demo) - 1, np.asarray(demo[-1].keypoints, dtype=np.float64)))
-        elif s.held:
-            per_step.append((place, np.asarray(demo[place].keypoints, dtype=np.float64)))
-        else:  # the grasp, where the target is now: world <- prop now <- prop at reset
-            per_step.append((grasp, (g0 - p0) @ r0 @ s.rot.T + s.pos))
+        per_step.append(nxt)
     n, out, run_start = len(states), [], 0
     for k in range(1, len(per_step) + 1):
         cur = per_step[run_start]

@@ -145,6 +145,8 @@ def run_rollout(job: RolloutJob, *, env: Any = None, policy: Policy | None = Non
 def _loop(job: RolloutJob, env: Any, policy: Policy, tracker: GoalTracker, obs: Any, w: Any,
           write_observation: Any) -> tuple[EpisodeOutcome, int]:
     """The step loop; returns the outcome and the number of executed steps."""
+    from sim.oracle import target_state
+
     achieved: dict[int, int] = {}      # task step -> first step it succeeded
     pending: list[StepOutcome] = []    # outcomes decided at the step about to be written
     statuses: list[StepOutcome] = list(env.step_status())
@@ -152,7 +154,7 @@ def _loop(job: RolloutJob, env: Any, policy: Policy, tracker: GoalTracker, obs: 
     t = 0
     unstable0 = _instabilities(env)
     for t in range(job.cfg.max_steps):  # noqa: B007 - t is the number of executed steps after the loop
-        tracker.update(obs, statuses)
+        tracker.update(obs, statuses, target_state(env) if tracker.follows_state else None)
         try:
             d: Decision = policy.act(obs, tracker)
             a = np.asarray(d.action, dtype=np.float64).reshape(-1) if d.action is not None else np.full(1, np.nan)

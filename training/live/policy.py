@@ -5,7 +5,10 @@ the learned ones share :class:`ChunkedPolicy` (``training.live.learned``), which
 ``action_horizon`` steps.
 
 :class:`GoalTracker` follows the simulator's true sub-goals (``sim.oracle.true_subgoals(env)``) through the
-rollout: it gives the oracle its goal and every logged goal prediction its true target.
+rollout: it gives the oracle its goal and every logged goal prediction its true target. Given the
+target's state each step (pick-and-place tasks), the current sub-goal is the one the closed-loop
+expert would head for from there (``sim.oracle.PickPlaceGoals``, the rule ``ghost relabel``
+labels with): after a close on air the grasp again, moved with a pushed target.
 """
 
 from __future__ import annotations
@@ -66,22 +69,43 @@ class timed:
 class GoalTracker:
     """Which of the expert's planned sub-goals is next, as the rollout goes.
 
-    Sub-goals come from gripper events (grasp at close, release at open, then the final pose);
-    sub-goal ``i`` counts as reached when the gripper base and grasp centre are within ``tol_m``
-    of it with the gripper in that sub-goal's state (closed after a grasp, open after a release),
-    or — for a grasp — when the sim's grasp check succeeds. The last sub-goal stays current.
+    Sub-goals come from gripper events (grasp at close, release at open, then the final pose).
+    With the target's state (``update(..., state=sim.oracle.target_state(env))``, a pick-and-place
+    demonstration): the sub-goal the closed-loop expert heads for from that state — the place
+    while the target is held, the withdrawal once it is placed, otherwise the grasp moved with the
+    target (``sim.oracle.PickPlaceGoals.next_from``); it may go back (a drop, a close on air).
+    Without: progress — sub-goal ``i`` counts as reached when the gripper base and grasp centre are
+    within ``tol_m`` of it with the gripper in that sub-goal's state (closed after a grasp, open
+    after a release), or — for a grasp — when the sim's grasp check succeeds. The last sub-goal
+    stays current.
     """
 
     def __init__(self, subgoals: list[SubGoal], tol_m: float) -> None:
         self.subgoals = sorted(subgoals, key=lambda s: s.step)
         self.tol_m = tol_m
         self.index = 0
+        self._roles = None
+        if self.subgoals:
+            from sim.oracle import PickPlaceGoals
+
+            self._roles = PickPlaceGoals.of(self.subgoals)
+        self._start: Any = None                # the target's state at the first update
+        self._moved: SubGoal | None = None     # the current sub-goal as the state places it
+
+    @property
+    def follows_state(self) -> bool:
+        """Whether :meth:`update` uses the target's state (a pick-and-place demonstration)."""
+        return self._roles is not None
 
     @property
     def current(self) -> SubGoal | None:
+        if self._moved is not None:
+            return self._moved
         return self.subgoals[self.index] if self.subgoals else None
 
-    def update(self, obs: Any, statuses: list[StepOutcome]) -> int:
+    def update(self, obs: Any, statuses: list[StepOutcome], state: Any = None) -> int:
+        if state is not None and self._roles is not None:
+            return self._update_from_state(state)
         grasp_ok = any(s.success and s.label == "grasp" for s in statuses)
         while self.index < len(self.subgoals) - 1:
             sg = self.subgoals[self.index]
@@ -96,6 +120,17 @@ class GoalTracker:
             if not reached:
                 break
             self.index += 1
+        return self.index
+
+    def _update_from_state(self, state: Any) -> int:
+        import dataclasses
+
+        if self._start is None:
+            self._start = state
+        nxt = self._roles.next_from(state, self._start)  # type: ignore[union-attr]
+        if nxt is not None:  # tipped or fallen: nothing the expert can do; the last sub-goal stays
+            self.index, kp = nxt
+            self._moved = dataclasses.replace(self.subgoals[self.index], keypoints=kp)
         return self.index
 
 
