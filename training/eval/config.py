@@ -6,9 +6,15 @@ import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 from ghost_logs.errors import TrainingError
 from training.configbase import ConfigBase
+
+# How the runner tracks the true sub-goals (part of a goal-using method's rollout folder): from the
+# target's state since the closed-loop expert's rule (training.live.policy.GoalTracker), so an
+# evaluation made with progress tracking is never resumed into.
+GOAL_TRACKING = "state"
 
 
 @dataclass
@@ -92,5 +98,10 @@ class EvalSpec(ConfigBase):
             del r["goal_noise_m"]
         if r["hi_replan"] == "chunk":  # likewise the default re-planning
             del r["hi_replan"]
-        key = json.dumps({"m": self.method, "c": checkpoints, "r": r}, sort_keys=True)
+        from training.registry import get_method
+
+        k: dict[str, Any] = {"m": self.method, "c": checkpoints, "r": r}
+        if get_method(self.method).uses_goals:  # the true sub-goals it follows or is scored against
+            k["t"] = GOAL_TRACKING
+        key = json.dumps(k, sort_keys=True)
         return hashlib.sha256(key.encode()).hexdigest()[:8]
