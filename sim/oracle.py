@@ -44,12 +44,13 @@ class TargetState:
 
     @property
     def held(self) -> bool:
-        """Closed on it: both fingers touching, or lifted off its rest (contacts alone flicker)."""
-        return self.closed and (self.contacts or self.lift_m > HELD_LIFT_M)
+        """Closed on it: both fingers touching, or lifted off its rest away from its receptacle
+        (a held plate's contacts flicker; one resting on a raised toy table is lifted, not held)."""
+        return self.closed and (self.contacts or (self.lift_m > HELD_LIFT_M and not self.over_receptacle))
 
 
 def target_state(env: SimEnv) -> TargetState:
-    """The target's state in ``env`` now (robot or hand; a task without a receptacle has none over)."""
+    """The target's state in ``env`` now (the task's target prop and receptacle)."""
     from sim.checks import UPRIGHT_MIN_COS, prop_state
 
     name = env.layout.target
@@ -65,8 +66,8 @@ def target_state(env: SimEnv) -> TargetState:
 
 @dataclass(frozen=True)
 class PickPlaceGoals:
-    """A pick-and-place demonstration's sub-goals by role: indices of its first grasp, the first
-    release after it (the place) and its last sub-goal (the withdrawal)."""
+    """A pick-and-place demonstration's sub-goals by role: indices of its grasp (the last before
+    the place), its place (the last release) and its withdrawal (the final sub-goal)."""
 
     demo: list[SubGoal]
     grasp: int
@@ -75,11 +76,13 @@ class PickPlaceGoals:
     @classmethod
     def of(cls, demo: list[SubGoal]) -> PickPlaceGoals | None:
         """The place is the last release, the grasp the last grasp before it (a demonstration that
-        missed first reads grasp, release, grasp, release, final); None without a grasp, a later
-        release and a sub-goal after that."""
+        missed first reads grasp, release, grasp, release, final); None unless it ends grasp ...
+        release, final."""
         demo = sorted(demo, key=lambda sg: sg.step)
+        if not demo or demo[-1].label != "final":
+            return None
         place = next((i for i in range(len(demo) - 2, -1, -1) if demo[i].label == "release"), None)
-        grasp = next((i for i in range(place - 1, -1, -1) if demo[i].label == "grasp"), None) if place else None
+        grasp = next((i for i in range(place - 1, -1, -1) if demo[i].label == "grasp"), None) if place is not None else None
         if grasp is None or place is None:
             return None
         return cls(demo, grasp, place)
@@ -91,14 +94,17 @@ class PickPlaceGoals:
         - placed, or let go over its receptacle (settling: the place check passes only once it
           rests): the withdrawal;
         - held: the place;
-        - otherwise, while it stands: the grasp, moved rigidly with the target from where it stood
-          at reset (a close on air, a push or a turn: aim again)."""
-        if not s.upright and not s.held:
-            return None
+        - tipped over or off the table: None (the expert cannot go on from here);
+        - otherwise: the grasp, translated with the target from where it stood at reset (a close
+          on air, a push: aim again). Translated, not turned: the expert aims in the world frame
+          (a plate's rim on the side facing the robot, a mug's jaw angle folded to one half-turn),
+          so a turned prop keeps the grasp's direction."""
         last = len(self.demo) - 1
         if (s.placed or (s.over_receptacle and not s.closed)) and not s.held:
             return last, np.asarray(self.demo[last].keypoints, dtype=np.float64)
         if s.held:
             return self.place, np.asarray(self.demo[self.place].keypoints, dtype=np.float64)
-        g0 = np.asarray(self.demo[self.grasp].keypoints, dtype=np.float64)  # world <- prop now <- prop at reset
-        return self.grasp, (g0 - start.pos) @ start.rot @ s.rot.T + s.pos
+        if not s.upright:
+            return None
+        g0 = np.asarray(self.demo[self.grasp].keypoints, dtype=np.float64)  # (4, 3) m
+        return self.grasp, g0 + (s.pos - start.pos)

@@ -98,14 +98,16 @@ def fresh_settings(method: Method, preset: str, steps: int | None, overrides: di
 # What a run's config.json holds beside its settings: read and ignored when that file is a --config.
 RUN_RECORD_KEYS = frozenset({"format", "run_id", "split_manifest_sha256", "preprocess", "created_at", "device",
                              "world_size", "num_train_samples", "num_val_samples", "status", "updated_at", "steps",
-                             "last_step", "final", "evaluations"})
+                             "last_step", "final", "evaluations", "init_from"})
 
 
 @dataclass(frozen=True)
 class RunFile(ConfigBase):
     """``ghost train --config FILE`` (YAML, or a run's own ``config.json``): the method, split,
     preset, model-config fields (``config``, partial or whole), run settings (``train``) and the
-    loggers (``log``: a list, or a comma list as ``--log`` takes it)."""
+    loggers (``log``: a list, or a comma list as ``--log`` takes it). A warm-started run's record
+    of its start (``init_from``) is not repeated: its ``config`` already holds the start's model
+    config; pass ``--init-from`` again for the weights."""
 
     method: str = ""
     split: str = ""
@@ -116,11 +118,17 @@ class RunFile(ConfigBase):
 
     @classmethod
     def read(cls, path: str | Path) -> RunFile:
+        import json
+
         import yaml
 
         p = Path(path)
         try:
-            d = yaml.safe_load(p.read_text())
+            text = p.read_text()
+            try:  # JSON first: YAML 1.1 reads JSON's 1e-06 as a string, and a run's config.json has floats so written
+                d = json.loads(text)
+            except ValueError:
+                d = yaml.safe_load(text)
         except OSError as exc:
             raise TrainingError(f"--config {p}: not readable ({exc.strerror or exc})") from None
         except yaml.YAMLError as exc:

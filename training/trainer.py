@@ -170,16 +170,18 @@ def train(method_name: str, split: str, workspace: str | os.PathLike[str], **opt
     ``until`` stops early at that step, which is how a run is trained in pieces. ``workspace`` may be
     the URL of one on object storage: its episodes are read from there, the frame cache and the
     run folder are local (its cache folder, ``ghost_logs.storage.cache_dir``)."""
+    ours = not (dist.is_available() and dist.is_initialized())  # a caller's own group is the caller's to end
     try:
         return _train(method_name, split, workspace, options)
     finally:
-        _end_dist()
+        if ours:
+            _end_dist()
 
 
 def _end_dist() -> None:
-    """Tear the process group down before the interpreter exits: a gloo group left to the
-    interpreter's shutdown can abort the process ("terminate called without an active exception")
-    while its peer is still connected, and torchrun then reports the whole run as failed."""
+    """Tear down the process group this run made, before the interpreter exits: a gloo group left
+    to the interpreter's shutdown can abort the process ("terminate called without an active
+    exception") while its peer is still connected, and torchrun then reports the run as failed."""
     if dist.is_available() and dist.is_initialized():
         dist.destroy_process_group()
 
@@ -300,6 +302,10 @@ def _fresh(method: Method, preset: str, split: str, steps: int | None, overrides
     # the model config is the starting run's (its architecture is what the weights fit), --set over it
     cfg = method.config_cls.from_dict(merge_fields(init.config, overrides or {}),  # type: ignore[union-attr]
                                       f"--set over run {init.run_id}'s config")
+    changed = [k for k, v in cfg.to_dict().items() if k.endswith("_run") and v != init.config.get(k)]
+    if method.prepare is not None and changed:  # prepare() is skipped: the weights it loads come with the start
+        raise TrainingError(f"--init-from {init.run_id}: --set {changed[0]} would name another run than the one "
+                            f"whose weights the start already holds ({init.config.get(changed[0])!r}); leave it out")
     return _Setup(cfg, tcfg, split, init=init)
 
 
@@ -310,7 +316,7 @@ def _warm_start(method: Method, spec: str, ws: Path | str | None) -> _WarmStart:
     if pol.method != method.name:
         raise TrainingError(f"--init-from {spec}: run {pol.run_id} is a {pol.method!r} run; a {method.name!r} run "
                             f"starts from {method.name!r} weights only")
-    return _WarmStart(pol.run_id, pol.step, str(R.resolve_run(run, ws)), pol.config.to_dict(), pol.stats,
+    return _WarmStart(pol.run_id, pol.step, str(R.resolve_run(run, ws).resolve()), pol.config.to_dict(), pol.stats,
                       {k: v.detach().clone() for k, v in pol.model.state_dict().items()})
 
 

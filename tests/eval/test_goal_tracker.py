@@ -44,7 +44,8 @@ def test_the_tracker_keeps_the_grasp_through_a_close_on_air_then_the_place_while
     miss = closes[0]
     air = [r for r in rows[miss:closes[1]] if r[0] and not r[1]]  # closed, nothing between the fingers
     assert air and all(r[2] == "grasp" for r in air)
-    # the target did not move before the real grasp: the grasp sub-goal is the demo's, to float precision
+    # the target did not move before the real grasp: the grasp sub-goal is the demo's (within the
+    # millimetres the miss's closing fingers may nudge it)
     np.testing.assert_allclose(air[0][3], np.asarray(demo[0].keypoints, dtype=np.float64), atol=2e-3)
     held = [r for r in rows[closes[1]:] if r[0] and r[1]]
     assert held and sum(r[2] == "release" for r in held) >= 0.9 * len(held)

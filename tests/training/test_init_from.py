@@ -22,7 +22,7 @@ FROZEN = 1e-30  # an AdamW step of this lr leaves float32 weights as they are: t
 def test_a_warm_start_begins_at_the_source_runs_ema_weights_and_keeps_its_stats(workspace) -> None:  # noqa: F811
     src = train("dp", "robot", workspace, steps=4, overrides={**TINY_LO, "use_ema": True}, train_overrides=FAST,
                 progress=False)
-    create_split(workspace, "robot-a", "kind = 'teleop' AND task = 'task-a'", val_frac=0.0, seed=0)
+    create_split(workspace, "robot-a", "kind = 'teleop' AND task = 'task-a'", val_frac=0.0, seed=0, overwrite=True)
     run = train("dp", "robot-a", workspace, steps=1, overrides={"lr": FROZEN}, train_overrides=FAST,
                 init_from=src.name, progress=False)
     a, b = load_checkpoint(src), load_checkpoint(run)
@@ -35,9 +35,19 @@ def test_a_warm_start_begins_at_the_source_runs_ema_weights_and_keeps_its_stats(
         moved += not torch.equal(a["model"][name], s)
     assert moved > 0  # the source's EMA differs from its raw weights, so the check above can tell them apart
     # the start's statistics, not those of the new split (which differ: another task's actions)
+    fresh = load_checkpoint(train("dp", "robot-a", workspace, steps=1, overrides=TINY_LO, train_overrides=FAST,
+                                  progress=False))
+    differ = 0
     for part in ("action", "state"):
         for k in ("min", "max"):
             assert np.allclose(np.asarray(b["stats"][part][k]), np.asarray(a["stats"][part][k]))
+            differ += not np.allclose(np.asarray(fresh["stats"][part][k]), np.asarray(a["stats"][part][k]))
+    assert differ > 0
+    # its config.json still serves as a --config (the start is recorded, not repeated)
+    from ghost_logs.workspace import RunLayout
+    from training.train_config import RunFile
+
+    assert RunFile.read(RunLayout(run).config_path).config["lr"] == FROZEN
     assert b["config"]["down_dims"] == TINY_LO["down_dims"] and b["config"]["lr"] == FROZEN  # its config, --set over it
     assert read_run(run)["init_from"]["run_id"] == src.name and read_run(run)["init_from"]["step"] == 4
 

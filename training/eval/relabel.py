@@ -122,38 +122,34 @@ REGRASP_MOVE_M = 0.01  # a pushed target's grasp is a new sub-goal once it has m
 
 def expert_subgoals(demo: list[SubGoal], states: list[Any]) -> list[SubGoal]:
     """The expert's next sub-goal at every replayed state (``sim.oracle.PickPlaceGoals.next_from``:
-    the place while held, the withdrawal once placed, else the grasp moved with the target; none
-    from the step it tipped or fell), as sub-goal events: the next event after step t holds what
-    the expert would do next from step t's state.
+    the place while held, the withdrawal once placed, else the grasp moved with the target), as
+    sub-goal events: the next event after step t holds what the expert would do next from step t.
 
     A run of steps with one label becomes one event, placed on the step after the run (the last
-    step for the final run); a moving grasp starts a new event each ``REGRASP_MOVE_M``. A
-    demonstration without a grasp, a later release and a final sub-goal gives no events."""
+    step for the final run); a moving grasp starts a new event each ``REGRASP_MOVE_M``. Steps
+    where the target is tipped over take the label of the steps after them (it may land upright
+    and be grasped again); from the last labelled step on, nothing (it stayed down). A
+    demonstration that is not grasp ... release, final gives no events."""
     from sim.oracle import PickPlaceGoals
 
     goals = PickPlaceGoals.of(demo)
     if goals is None or not states:
         return []
-    demo = goals.demo
-    per_step: list[tuple[int, np.ndarray]] = []  # (demo index, keypoints (4, 3)) per step
-    for s in states:
-        nxt = goals.next_from(s, states[0])
-        if nxt is None:
+    labelled = [(k, nxt) for k, s in enumerate(states) if (nxt := goals.next_from(s, states[0])) is not None]
+    n, out, first = len(states), [], 0
+    for j in range(1, len(labelled) + 1):
+        _, (i0, kp0) = labelled[first]
+        ends = j == len(labelled) or labelled[j][1][0] != i0 or (
+            float(np.max(np.linalg.norm(labelled[j][1][1] - kp0, axis=1))) > REGRASP_MOVE_M)
+        if not ends:
+            continue
+        k_last, (i, kp) = labelled[j - 1]
+        step = min(k_last + 1, n - 1)
+        if out and step <= out[-1].step:  # a one-step run at the very end: nothing left to label
             break
-        per_step.append(nxt)
-    n, out, run_start = len(states), [], 0
-    for k in range(1, len(per_step) + 1):
-        cur = per_step[run_start]
-        ends = k == len(per_step) or per_step[k][0] != cur[0] or (
-            float(np.max(np.linalg.norm(per_step[k][1] - cur[1], axis=1))) > REGRASP_MOVE_M)
-        if ends:
-            i, kp = per_step[k - 1]
-            step = min(k, n - 1)
-            if out and step <= out[-1].step:  # a one-step run at the very end: nothing left to label
-                break
-            out.append(dataclasses.replace(demo[i], index=len(out), step=step, keypoints=kp.copy(), source="gripper",
-                                           log_time_ns=None))
-            run_start = k
+        out.append(dataclasses.replace(goals.demo[i], index=len(out), step=step, keypoints=kp.copy(), source="gripper",
+                                       log_time_ns=None))
+        first = j
     return out
 
 

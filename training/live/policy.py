@@ -106,6 +106,7 @@ class GoalTracker:
     def update(self, obs: Any, statuses: list[StepOutcome], state: Any = None) -> int:
         if state is not None and self._roles is not None:
             return self._update_from_state(state)
+        self._moved = None
         grasp_ok = any(s.success and s.label == "grasp" for s in statuses)
         while self.index < len(self.subgoals) - 1:
             sg = self.subgoals[self.index]
