@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ghost_logs.log.records import SubGoal
+from ghost_logs.log.records import StepOutcome, SubGoal
 from sim.env import SimEnv
 from sim.episode import run_episode
 
@@ -38,7 +38,6 @@ class TargetState:
     placed: bool          # the task's place check has passed
     upright: bool         # standing on the table (a tipped or fallen prop ends what the expert can do)
     pos: np.ndarray       # (3,) m, world
-    rot: np.ndarray       # (3, 3) world from prop
     lift_m: float = 0.0   # height above where it rested at reset
     over_receptacle: bool = False  # its centre lies over the task's receptacle (in the bin, on the table)
 
@@ -49,19 +48,19 @@ class TargetState:
         return self.closed and (self.contacts or (self.lift_m > HELD_LIFT_M and not self.over_receptacle))
 
 
-def target_state(env: SimEnv) -> TargetState:
-    """The target's state in ``env`` now (the task's target prop and receptacle)."""
+def target_state(env: SimEnv, statuses: list[StepOutcome] | None = None) -> TargetState:
+    """The target's state in ``env`` now (the task's target prop and receptacle); ``statuses``:
+    ``env.step_status()`` where the caller has it already."""
     from sim.checks import UPRIGHT_MIN_COS, prop_state
 
     name = env.layout.target
     ps = prop_state(env.scene, name)
-    placed = any(s.success and s.label == "place" for s in env.step_status())
+    placed = any(s.success and s.label == "place" for s in (env.step_status() if statuses is None else statuses))
     rec = env.scene.receptacle
     over = bool(np.all(np.abs(np.asarray(ps.pos[:2]) - np.asarray(rec.pos)) < np.asarray(rec.inner_half_m)))
     return TargetState(bool(env.gripper_closed), bool(ps.held_left and ps.held_right), placed,
                        ps.up_z >= UPRIGHT_MIN_COS and not env.fell, np.array(ps.pos, dtype=np.float64),
-                       np.array(env.scene.prop_rot(name), dtype=np.float64), float(ps.pos[2] - ps.initial_pos[2]),
-                       over)
+                       float(ps.pos[2] - ps.initial_pos[2]), over)
 
 
 @dataclass(frozen=True)

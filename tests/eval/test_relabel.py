@@ -178,8 +178,8 @@ def test_a_relabelled_split_trains_pi_hi_on_the_true_subgoals(relabelled):
 
 
 def test_the_experts_subgoal_follows_the_target_state_a_push_a_hold_and_a_place():
-    """``expert_subgoals`` on a scripted sequence of target states: the grasp follows a pushed and
-    turned target by its translation (the expert aims in the world frame), a close on air aims the
+    """``expert_subgoals`` on a scripted sequence of target states: the grasp follows a pushed
+    target by its translation (the expert aims in the world frame), a close on air aims the
     grasp again, a held target heads for the place, a placed one for the withdrawal, one that stays
     tipped ends the labels; the next event after each step is the label of that step."""
     from ghost_logs.log.records import SubGoal
@@ -189,14 +189,12 @@ def test_the_experts_subgoal_follows_the_target_state_a_push_a_hold_and_a_place(
     rng = np.random.default_rng(3)
     G, P, F = (rng.normal(size=(4, 3)) * 0.05 + c for c in ([0.1, 0.5, 0.1], [0.3, 0.6, 0.2], [0.0, 0.3, 0.4]))
     demo = [SubGoal(0, 30, "grasp", G), SubGoal(1, 60, "release", P), SubGoal(2, 80, "final", F)]
-    p0, I3 = np.array([0.12, 0.52, 0.03]), np.eye(3)
-    yaw = np.pi / 2
-    Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+    p0 = np.array([0.12, 0.52, 0.03])
     pushed = p0 + np.array([0.05, 0.0, 0.0])
-    st = lambda held, placed, pos, rot, up=True: TargetState(held, held, placed, up, pos, rot)  # noqa: E731
-    states = ([st(False, False, p0, I3)] * 3 + [st(False, False, pushed, Rz)] * 2   # standing, then pushed and turned
-              + [st(True, False, pushed, Rz)] * 3 + [st(False, False, pushed, Rz)]  # held, then dropped where it was
-              + [st(True, False, pushed, Rz)] * 2 + [st(False, True, pushed, Rz)] * 2)  # held again, placed
+    st = lambda held, placed, pos, up=True: TargetState(held, held, placed, up, pos)  # noqa: E731
+    states = ([st(False, False, p0)] * 3 + [st(False, False, pushed)] * 2   # standing, then pushed
+              + [st(True, False, pushed)] * 3 + [st(False, False, pushed)]  # held, then dropped where it was
+              + [st(True, False, pushed)] * 2 + [st(False, True, pushed)] * 2)  # held again, placed
     events = expert_subgoals(demo, states)
     G_pushed = G + (pushed - p0)  # float64, by hand: the same grasp, shifted by the push
     want = [G] * 3 + [G_pushed] * 2 + [P] * 3 + [G_pushed] + [P] * 2 + [F] * 1  # the label of steps 0 .. n-2
@@ -206,21 +204,21 @@ def test_the_experts_subgoal_follows_the_target_state_a_push_a_hold_and_a_place(
         nxt = events[int(np.searchsorted(steps, t, side="right"))]  # as training.data reads them
         np.testing.assert_allclose(nxt.keypoints, w, atol=1e-9, err_msg=f"step {t}")
     assert [e.label for e in events] == ["grasp", "grasp", "release", "grasp", "release", "final"]
-    tipped = [st(False, False, p0, I3)] * 2 + [st(False, False, p0, I3, up=False)] * 4
+    tipped = [st(False, False, p0)] * 2 + [st(False, False, p0, up=False)] * 4
     assert [e.step for e in expert_subgoals(demo, tipped)] == [2]  # it stayed down: no label from the fall on
-    wobble = [st(False, False, p0, I3)] * 2 + [st(False, False, p0, Rz, up=False)] * 2 + [st(False, False, p0, I3)] * 2
+    wobble = [st(False, False, p0)] * 2 + [st(False, False, p0, up=False)] * 2 + [st(False, False, p0)] * 2
     ev = expert_subgoals(demo, wobble)  # tipped for two steps, then upright again: grasp throughout
     assert [(e.label, e.step) for e in ev] == [("grasp", 5)]
     assert expert_subgoals(demo[:1], states) == []  # no place to head for: no labels at all
     # a held plate's contacts flicker: closed and lifted, it is still in hand; let go over its
     # receptacle it is settling (the place check passes only once it rests): the withdrawal
-    flicker = TargetState(True, False, False, True, pushed + [0, 0, 0.05], Rz, lift_m=0.05)
-    settling = TargetState(False, False, False, True, pushed, Rz, over_receptacle=True)
-    ev = expert_subgoals(demo, [st(False, False, p0, I3), flicker, flicker, settling, settling])
+    flicker = TargetState(True, False, False, True, pushed + [0, 0, 0.05], lift_m=0.05)
+    settling = TargetState(False, False, False, True, pushed, over_receptacle=True)
+    ev = expert_subgoals(demo, [st(False, False, p0), flicker, flicker, settling, settling])
     assert [e.label for e in ev] == ["grasp", "release", "final"] and [e.step for e in ev] == [1, 3, 4]
     # resting on a raised toy table it is 7 cm above its start: a closed gripper there holds nothing
-    on_table = TargetState(True, False, True, True, pushed + [0, 0, 0.07], I3, lift_m=0.07, over_receptacle=True)
-    assert not on_table.held and expert_subgoals(demo, [st(False, False, p0, I3), on_table, on_table])[-1].label == "final"
+    on_table = TargetState(True, False, True, True, pushed + [0, 0, 0.07], lift_m=0.07, over_receptacle=True)
+    assert not on_table.held and expert_subgoals(demo, [st(False, False, p0), on_table, on_table])[-1].label == "final"
 
 
 def test_an_expert_rollout_relabels_to_its_own_demonstrations_subgoals(tmp_path):

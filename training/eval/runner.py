@@ -154,7 +154,7 @@ def _loop(job: RolloutJob, env: Any, policy: Policy, tracker: GoalTracker, obs: 
     t = 0
     unstable0 = _instabilities(env)
     for t in range(job.cfg.max_steps):  # noqa: B007 - t is the number of executed steps after the loop
-        tracker.update(obs, statuses, target_state(env) if tracker.follows_state else None)
+        tracker.update(obs, statuses, target_state(env, statuses) if tracker.follows_state else None)
         try:
             d: Decision = policy.act(obs, tracker)
             a = np.asarray(d.action, dtype=np.float64).reshape(-1) if d.action is not None else np.full(1, np.nan)

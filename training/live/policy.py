@@ -14,7 +14,7 @@ labels with): after a close on air the grasp again, moved with a pushed target.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -124,14 +124,12 @@ class GoalTracker:
         return self.index
 
     def _update_from_state(self, state: Any) -> int:
-        import dataclasses
-
         if self._start is None:
             self._start = state
         nxt = self._roles.next_from(state, self._start)  # type: ignore[union-attr]
         if nxt is not None:  # tipped or fallen: nothing the expert can do; the last sub-goal stays
             self.index, kp = nxt
-            self._moved = dataclasses.replace(self.subgoals[self.index], keypoints=kp)
+            self._moved = replace(self.subgoals[self.index], keypoints=kp)
         return self.index
 
 
