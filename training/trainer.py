@@ -312,12 +312,13 @@ def _fresh(method: Method, preset: str, split: str, steps: int | None, overrides
 def _warm_start(method: Method, spec: str, ws: Path | str | None) -> _WarmStart:
     """``--init-from RUN[@STEP]``: that run's weights (EMA applied), config and statistics."""
     run, step = split_init_from(spec)
-    pol = R.load_policy(run, ws, step)
+    run_dir = R.resolve_run(run, ws)
+    pol = R.load_policy(run_dir, None, step)
     if pol.method != method.name:
         raise TrainingError(f"--init-from {spec}: run {pol.run_id} is a {pol.method!r} run; a {method.name!r} run "
                             f"starts from {method.name!r} weights only")
-    return _WarmStart(pol.run_id, pol.step, str(R.resolve_run(run, ws).resolve()), pol.config.to_dict(), pol.stats,
-                      {k: v.detach().clone() for k, v in pol.model.state_dict().items()})
+    return _WarmStart(pol.run_id, pol.step, str(run_dir.resolve()), pol.config.to_dict(), pol.stats,
+                      pol.model.state_dict())
 
 
 def _load_warm_start(model: torch.nn.Module, init: _WarmStart) -> None:
@@ -343,10 +344,12 @@ def _build(method: Method, setup: _Setup, ws: Path | str, device: str, progress:
         raise TrainingError(f"split {split!r} changed since run {setup.info['run_id']} started (manifest hash differs); "
                             "start a new run")
     train_ds, val_ds = make_datasets(method, cfg, tcfg, ws, episodes, progress)
+    # resumed: the checkpoint's own statistics (a warm-started run's are its start's, not its split's)
+    ck = R.load_checkpoint(setup.run_dir, None, map_location=device) if setup.run_dir is not None else None
     if setup.init is not None:
         stats = setup.init.stats
-    elif setup.run_dir is not None and setup.info.get("init_from"):  # a warm-started run keeps its start's
-        stats = R.load_checkpoint(setup.run_dir).get("stats") or {}
+    elif ck is not None:
+        stats = ck.get("stats") or {}
     else:
         stats = train_ds.stats() if hasattr(train_ds, "stats") else {}
     torch.manual_seed(tcfg.seed)
@@ -359,8 +362,8 @@ def _build(method: Method, setup: _Setup, ws: Path | str, device: str, progress:
     st = TrainState(method, cfg, tcfg, setup.run_dir or Path(), setup.info, model, opt,
                     make_lr_scheduler(cfg, opt, tcfg.steps), make_ema(cfg, model), train_ds, val_ds, stats, mhash,
                     device, rank, world, workspace=ws)
-    if setup.run_dir is not None:
-        _restore(st)
+    if ck is not None:
+        _restore(st, ck)
     return st
 
 
@@ -375,9 +378,9 @@ def _cameras_set(cfg: Any, cams: list[str]) -> str:
     return f"--set pre='{json.dumps({'cameras': cams, 'depth_cameras': depth})}'"
 
 
-def _restore(st: TrainState) -> None:
-    """A resumed run's model, optimiser, schedule, EMA and RNG states, step and metrics so far."""
-    ck = R.load_checkpoint(st.run_dir, None, map_location=st.device)
+def _restore(st: TrainState, ck: dict[str, Any]) -> None:
+    """A resumed run's model, optimiser, schedule, EMA and RNG states, step and metrics so far,
+    from its latest checkpoint ``ck``."""
     st.model.load_state_dict(ck["model"])
     st.opt.load_state_dict(ck["optimizer"])
     st.sched.load_state_dict(ck["scheduler"])
